@@ -1,0 +1,1 @@
+"""Pure numerics: tracks, trajectories, planning, vehicles. No threads, sockets, files or printing."""

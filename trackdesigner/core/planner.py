@@ -1,0 +1,371 @@
+"""Minimum-derivative trajectories through the gates: the fixed-time stage (paper IV-A).
+
+The QP of the paper (eq. 4-12) is solved in its reduced form. Every segment of odd degree
+``2k+1`` is written through its end derivatives 0..k (Hermite form), on time normalised to
+[0, 1]. The variables are those end derivatives at the knots (start pose and gate passages):
+
+* derivatives 0..c (``continuity``) are shared by the two segments meeting at a knot, so the
+  continuity constraints (eq. 10-11) hold by construction; derivatives c+1..k belong to one
+  segment end;
+* a gate's position is a constant (eq. 9) or, ``within_opening``, the centre plus two bounded
+  in-plane offsets (the paper's "nonzero acceptable radius" as inequalities);
+* a gate's velocity is ``s * axis`` with one scalar speed ``s`` (the direction constraint of
+  eq. 12, eliminated by substitution), bounded below by ``min_gate_speed_mps``;
+* a start pose is at rest: position given, derivatives 1..c zero.
+
+The cost is block-banded in these variables. With no active inequality it is an unconstrained
+quadratic solved by a banded Cholesky factorisation (LAPACK pbtrf via scipy); with inequalities it
+goes to OSQP, whose workspace is kept and warm-started for the next solve of the same structure.
+A vanishing tie-break (``TIE_BREAK`` times the lower derivatives' cost) makes the minimiser unique
+where the problem alone is not (a degree-5 snap spline through two gates); it moves the cost by
+less than 1e-9 relative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import osqp
+import scipy.linalg.lapack
+import scipy.sparse as sp
+
+from .errors import InvalidOptionError, PlanningError
+from .frames import FloatArray
+from .polynomial import hermite_cost_matrix, hermite_order, hermite_to_power
+from .track import Track
+from .trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP, Trajectory
+from .yaw import forward_yaw_coefficients
+
+TIE_BREAK = 1e-9
+MIN_DURATION_S = 0.01
+MAX_DURATION_S = 1000.0
+SUPPORTED_DEGREES = (3, 5, 7, 9)
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Options of the fixed-time stage.
+
+    Attributes:
+        degree: Polynomial degree per segment (odd: 3, 5, 7, 9; the paper uses 5).
+        minimize: Derivative order whose squared integral is minimised (2 acceleration,
+            3 jerk, 4 snap).
+        continuity: Highest derivative continuous across junctions (2 = acceleration, the
+            paper's; at most (degree - 1) / 2).
+        within_opening: Let the trajectory pass anywhere in the central ``opening_fraction``
+            of each gate's opening instead of exactly through its centre.
+        opening_fraction: Usable fraction of width and height with ``within_opening``.
+        min_gate_speed_mps: Lower bound of the speed along each gate's axis (> 0: positive).
+        yaw: ``"forward"``: psi = atan2(vy, vx), unwrapped; ``"zero"``: psi = 0 (the paper).
+    """
+
+    degree: int = 5
+    minimize: int = SNAP
+    continuity: int = ACCELERATION
+    within_opening: bool = False
+    opening_fraction: float = 0.5
+    min_gate_speed_mps: float = 0.1
+    yaw: Literal["forward", "zero"] = "forward"
+
+    def __post_init__(self) -> None:
+        if self.degree not in SUPPORTED_DEGREES:
+            raise InvalidOptionError(f"degree must be one of {SUPPORTED_DEGREES}, got {self.degree}")
+        if isinstance(self.minimize, str):
+            if self.minimize not in DERIVATIVE_NAMES:
+                raise InvalidOptionError(f"unknown derivative {self.minimize!r}")
+            object.__setattr__(self, "minimize", DERIVATIVE_NAMES[self.minimize])
+        if not 1 <= self.minimize < self.degree:
+            raise InvalidOptionError(
+                f"minimize must be a derivative order 1..{self.degree - 1} for degree "
+                f"{self.degree}, got {self.minimize}")
+        k = hermite_order(self.degree)
+        if not 1 <= self.continuity <= k:
+            raise InvalidOptionError(
+                f"continuity must be 1..{k} for degree {self.degree}, got {self.continuity}")
+        if not 0.0 <= self.opening_fraction <= 1.0:
+            raise InvalidOptionError(f"opening_fraction must be in [0, 1], got {self.opening_fraction}")
+        if not (np.isfinite(self.min_gate_speed_mps) and self.min_gate_speed_mps > 0.0):
+            raise InvalidOptionError(
+                f"min_gate_speed_mps must be positive, got {self.min_gate_speed_mps}")
+        if self.yaw not in ("forward", "zero"):
+            raise InvalidOptionError(f"yaw must be 'forward' or 'zero', got {self.yaw!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """Result of one fixed-time solve.
+
+    Attributes:
+        trajectory: The piecewise polynomial (yaw included).
+        cost: Integral of the squared ``minimize``-th derivative over all segments and axes.
+        method: ``"banded"`` (direct solve, no active inequality) or ``"osqp"``.
+        hermite: End derivatives (real time) per segment, shape (S, 2k+2, 3): index p < k+1 is
+            derivative p at the start, k+1+p derivative p at the end.
+        active_bounds: Variable slots whose inequality is active at the optimum.
+        solver_iterations: OSQP iterations (0 for the direct solve).
+    """
+
+    trajectory: Trajectory
+    cost: float
+    method: str
+    hermite: FloatArray
+    z: FloatArray = field(repr=False)
+    active_bounds: np.ndarray = field(repr=False)
+    solver_iterations: int = 0
+
+
+class _Layout:
+    """Index bookkeeping shared by every solve with the same structure.
+
+    Slots: knot i owns ``B`` consecutive slots: 3 per shared derivative 0..c, then 3 per
+    segment-owned derivative c+1..k at the start and at the end of segment i. A segment touches
+    its start knot's block and the shared slots of its end knot: ``L`` consecutive slots. Each
+    Hermite value group p (end, derivative) of a segment reads 3 consecutive slots.
+    """
+
+    def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions) -> None:
+        k, c = hermite_order(opts.degree), opts.continuity
+        self.k, self.c, self.K, self.S = k, c, n_knots, n_knots - 1
+        self.nh = 2 * (k + 1)
+        self.shared = 3 * (c + 1)
+        self.B = self.shared + 6 * (k - c)
+        self.L = self.B + self.shared
+        self.n = self.K * self.B
+        S, nh, B = self.S, self.nh, self.B
+
+        slot_of = np.zeros(nh, dtype=int)
+        private = np.zeros((nh, 3, 3))
+        for m in range(k + 1):
+            if m <= c:
+                slot_of[m], slot_of[k + 1 + m] = 3 * m, B + 3 * m
+            else:
+                slot_of[m] = self.shared + 3 * (m - c - 1)
+                slot_of[k + 1 + m] = self.shared + 3 * (k - c) + 3 * (m - c - 1)
+                private[m] = private[k + 1 + m] = np.eye(3)
+        self.private = private
+        group_index = (np.arange(S)[:, None, None] * B + slot_of[None, :, None]
+                       + np.arange(3)[None, None, :])  # (S, nh, 3) slots
+
+        used = np.zeros((self.K, B), dtype=bool)
+        first_gate = int(has_start)
+        used[first_gate:, 3] = True  # speed along the gate axis
+        used[first_gate:, 6:self.shared] = True  # free shared derivatives 2..c
+        if opts.within_opening:
+            used[first_gate:, 0:2] = True  # in-plane offsets
+        used[:-1, self.shared:] = True  # segment-owned derivatives
+        # Variables are the used slots, in slot order (which keeps the matrix banded).
+        compact = np.full(self.n, -1)
+        compact[used.ravel()] = np.arange(int(used.sum()))
+        self.nv = int(used.sum())
+        self.var_index = compact[group_index]  # (S, nh, 3); -1 where the slot is a constant
+        # Hessian blocks come ordered (segment, group p, slot b, group q, slot c).
+        rows = np.broadcast_to(self.var_index[:, :, :, None, None], (S, nh, 3, nh, 3)).ravel()
+        cols = np.broadcast_to(self.var_index[:, None, None, :, :], (S, nh, 3, nh, 3)).ravel()
+        keep = (rows >= 0) & (cols >= 0) & (rows <= cols)
+        self.u = u = int((cols[keep] - rows[keep]).max(initial=0))
+        self.band_select = np.flatnonzero(keep)
+        self.band_flat = (u + rows[keep] - cols[keep]) * self.nv + cols[keep]
+        self.band_rows = u + 1
+        self.q_select = np.flatnonzero(self.var_index.ravel() >= 0)
+        self.q_flat = self.var_index.ravel()[self.q_select]
+        self.z_index = np.where(self.var_index >= 0, self.var_index, self.nv)  # nv -> a zero
+        self.speed_vars = compact[np.arange(self.K)[used[:, 3]] * B + 3]
+        plane = np.arange(self.K)[used[:, 0]]
+        self.plane_vars = compact[np.stack([plane * B, plane * B + 1], axis=1).ravel()]
+        self.plane_knot = np.repeat(plane, 2)
+        self.plane_axis = np.tile([0, 1], plane.size)
+        self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
+        self.osqp_state: list | None = None
+
+    def csc_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """CSC pattern (indptr, indices) of the upper triangle and the position of each of its
+        entries in the flattened band."""
+        cols = self.band_flat % self.nv
+        rows = cols - self.u + self.band_flat // self.nv
+        key = np.unique(cols * self.nv + rows)
+        cc, rr = np.divmod(key, self.nv)
+        indptr = np.concatenate(([0], np.cumsum(np.bincount(cc, minlength=self.nv))))
+        return indptr, rr, (self.u + rr - cc) * self.nv + cc
+
+
+@dataclass(frozen=True, eq=False)
+class _System:
+    """One assembled problem: Hermite map, weights and the scaled banded system."""
+
+    T: FloatArray  # (S,) durations
+    M: FloatArray  # (S, nh, 3, 3) slot -> Hermite value maps
+    e: FloatArray  # (S, nh, 3) constant Hermite values
+    ab: FloatArray  # (u+1, nv) upper band of the Hessian (LAPACK storage)
+    q: FloatArray  # (nv,) linear term: cost = z P z + 2 q z + const
+    half: FloatArray  # (K, 2) in-plane half extents
+
+
+class MinSnapPlanner:
+    """Fixed-time minimum-derivative solver. It keeps its index layouts and OSQP workspaces
+    between solves of the same structure, so the designer's drag loop and the time optimiser
+    re-solve through one instance with warm starts."""
+
+    def __init__(self, options: PlannerOptions | None = None) -> None:
+        self.options = options or PlannerOptions()
+        self._layouts: dict[tuple[int, bool], _Layout] = {}
+        o = self.options
+        h = hermite_cost_matrix(o.degree, o.minimize).copy()
+        for lower in range(1, o.minimize):
+            h += TIE_BREAK * hermite_cost_matrix(o.degree, lower)
+        self._h_solve = h
+        self._h_cost = hermite_cost_matrix(o.degree, o.minimize)
+        k = hermite_order(o.degree)
+        self._expo = np.concatenate([np.arange(k + 1), np.arange(k + 1)]).astype(float)
+
+    def layout(self, track: Track) -> _Layout:
+        n_knots = len(track.passages) + int(track.start is not None)
+        if n_knots < 2:
+            raise PlanningError("a trajectory needs at least two points: add a gate or a start pose")
+        key = (n_knots, track.start is not None)
+        lay = self._layouts.get(key)
+        if lay is None:
+            if len(self._layouts) > 16:
+                self._layouts.clear()
+            lay = self._layouts[key] = _Layout(n_knots, key[1], self.options)
+        return lay
+
+    def segment_weights(self, durations: FloatArray, deriv: int = 0) -> FloatArray:
+        """``d^deriv/dT^deriv`` of each segment's weight ``T^(1-2r) S(T) H S(T)``, (S, nh, nh).
+
+        The cost of a segment is ``sum_axes h^T W h`` for its real-time end derivatives h."""
+        r = self.options.minimize
+        p = 1.0 - 2 * r + self._expo[:, None] + self._expo[None, :]
+        coef = np.ones_like(p)
+        for i in range(deriv):
+            coef = coef * (p - i)
+        tp = durations[:, None] ** self._expo[None, :]  # (S, nh)
+        scale = durations ** (1.0 - 2 * r - deriv)
+        return (coef * self._h_solve)[None] * (scale[:, None, None] * tp[:, :, None] * tp[:, None, :])
+
+    def _assemble(self, track: Track, lay: _Layout, T: FloatArray) -> _System:
+        o, k, c = self.options, lay.k, lay.c
+        off = int(track.start is not None)
+        rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
+        G = np.zeros((lay.K, c + 1, 3, 3))
+        G[off:, 1, :, 0] = rot[:, :, 0]
+        G[off:, 2:] = np.eye(3)
+        half = np.zeros((lay.K, 2))
+        if o.within_opening:
+            G[off:, 0, :, 0:2] = rot[:, :, 1:3]
+            half[off:] = 0.5 * o.opening_fraction * track.gate_sizes[track.passage_array]
+        M = np.broadcast_to(lay.private, (lay.S, *lay.private.shape)).copy()
+        M[:, :c + 1] = G[:-1]
+        M[:, k + 1:k + 2 + c] = G[1:]
+        e = np.zeros((lay.S, lay.nh, 3))
+        pts = track.waypoint_positions()
+        e[:, 0], e[:, k + 1] = pts[:-1], pts[1:]
+
+        W = self.segment_weights(T)
+        X = np.swapaxes(M, 1, 2).reshape(lay.S, 3, lay.nh * 3)  # (S, axis, (group, slot))
+        MtM = np.matmul(np.swapaxes(X, 1, 2), X).reshape(lay.S, lay.nh, 3, lay.nh, 3)
+        blocks = (W[:, :, None, :, None] * MtM).ravel()
+        ab = np.bincount(lay.band_flat, blocks[lay.band_select],
+                         minlength=lay.band_rows * lay.nv).reshape(lay.band_rows, lay.nv)
+        ql = np.matmul(np.swapaxes(M, -1, -2), np.matmul(W, e)[..., None])  # (S, nh, 3, 1)
+        q = np.bincount(lay.q_flat, ql.ravel()[lay.q_select], minlength=lay.nv)
+        return _System(T, M, e, ab, q, half)
+
+    def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True) -> Solution:
+        """Optimal trajectory for fixed segment ``durations_s`` (shape (S,), seconds).
+
+        ``yaw=False`` skips the yaw post-processing (the time optimiser's inner solves)."""
+        lay = self.layout(track)
+        T = np.asarray(durations_s, dtype=float)
+        check_durations(T, lay.S)
+        sys_ = self._assemble(track, lay, T)
+        method, iters, active = "banded", 0, np.zeros(0, dtype=int)
+        z = None
+        if not self.options.within_opening:
+            _, z, info = scipy.linalg.lapack.dpbsv(sys_.ab, -sys_.q, lower=0)
+            if info != 0:
+                raise PlanningError("the cost matrix is not positive definite "
+                                    "(coincident gates or extreme durations?)")
+            if np.any(z[lay.speed_vars] < self.options.min_gate_speed_mps * (1 - 1e-9)):
+                z = None  # a speed bound is active: the inequality-constrained QP decides
+        if z is None:
+            z, iters, active = self._solve_osqp(lay, sys_)
+            method = "osqp"
+        if not np.all(np.isfinite(z)):
+            raise PlanningError("the solver returned non-finite values")
+        return self._finish(track, lay, sys_, z, method, iters, active, yaw)
+
+    def _solve_osqp(self, lay: _Layout, sys_: _System) -> tuple[FloatArray, int, np.ndarray]:
+        """Solve with the bounds, in Jacobi-scaled variables z = d * y (OSQP's own Ruiz
+        scaling is off: on these problems it slowed convergence a hundredfold)."""
+        diag = sys_.ab[-1]
+        if not (np.all(np.isfinite(diag)) and np.all(diag > 0)):
+            raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
+        d = 1.0 / np.sqrt(diag)
+        if lay.osqp_state is None:
+            indptr, indices, band_pos = lay.csc_pattern()
+            nb = lay.bounded.size
+            A = sp.csc_matrix((np.ones(nb), (np.arange(nb), lay.bounded)), shape=(nb, lay.nv))
+            lay.osqp_state = [None, indptr, indices, band_pos, A]
+        state = lay.osqp_state
+        solver, indptr, indices, band_pos, A = state
+        rows = band_pos % lay.nv - lay.u + band_pos // lay.nv
+        px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
+        ns = lay.speed_vars.size
+        lo = np.full(lay.bounded.size, -np.inf)
+        hi = np.full(lay.bounded.size, np.inf)
+        lo[:ns] = self.options.min_gate_speed_mps
+        hp = sys_.half[lay.plane_knot, lay.plane_axis]
+        lo[ns:], hi[ns:] = -hp, hp
+        db = d[lay.bounded]
+        lo_s, hi_s, qs = lo / db, hi / db, sys_.q * d
+        if solver is None:
+            P = sp.csc_matrix((px, indices, indptr), shape=(lay.nv, lay.nv))
+            solver = osqp.OSQP()
+            solver.setup(P, qs, A, lo_s, hi_s, verbose=False, eps_abs=1e-8, eps_rel=1e-8,
+                         scaling=0, polishing=True, max_iter=20000, warm_starting=True)
+            state[0] = solver
+        else:
+            solver.update(Px=px, q=qs, l=lo_s, u=hi_s)
+        res = solver.solve()
+        status = res.info.status
+        if status not in ("solved", "solved inaccurate") or res.x is None:
+            lay.osqp_state = None
+            raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
+        ymax = float(np.abs(res.y).max(initial=0.0))
+        active = lay.bounded[np.abs(res.y) > 1e-9 * max(1.0, ymax)]
+        return res.x * d, int(res.info.iter), active
+
+    def _finish(self, track: Track, lay: _Layout, sys_: _System, z: FloatArray, method: str,
+                iters: int, active: np.ndarray, yaw: bool) -> Solution:
+        T = sys_.T
+        zz = np.append(z, 0.0)[lay.z_index]  # (S, nh, 3) slot values, constants as 0
+        h = np.matmul(sys_.M, zz[..., None])[..., 0] + sys_.e  # (S, nh, 3)
+        hhat = h * (T[:, None] ** self._expo)[:, :, None]
+        scale = T ** (1.0 - 2 * self.options.minimize)
+        cost = float(np.sum(scale * np.sum(hhat * np.matmul(self._h_cost, hhat), axis=(1, 2))))
+        coef_tau = np.matmul(hermite_to_power(self.options.degree), hhat)  # (S, n, 3)
+        powers = T[:, None] ** np.arange(self.options.degree + 1)
+        coef = np.swapaxes(coef_tau, 1, 2) / powers[:, None, :]
+        yaw_coef = None
+        if yaw and self.options.yaw == "forward":
+            yaw0 = track.start.yaw_rad if track.start is not None else None
+            yaw_coef = forward_yaw_coefficients(coef_tau, T, yaw0)
+        off = int(track.start is not None)
+        starts = np.concatenate(([0.0], np.cumsum(T)))
+        traj = Trajectory(T, coef, starts[off:], yaw_coef, cost)
+        return Solution(traj, cost, method, h, z, active, iters)
+
+
+def check_durations(durations_s: FloatArray, n_segments: int) -> None:
+    """Refuse durations of the wrong count or outside [MIN_DURATION_S, MAX_DURATION_S]."""
+    if durations_s.shape != (n_segments,):
+        raise InvalidOptionError(
+            f"expected {n_segments} segment durations, got shape {durations_s.shape}")
+    bad = np.flatnonzero(~((durations_s >= MIN_DURATION_S) & (durations_s <= MAX_DURATION_S)))
+    if bad.size:
+        i = int(bad[0])
+        raise PlanningError(
+            f"segment {i} would last {durations_s[i]:.4g} s; durations must be "
+            f"{MIN_DURATION_S}-{MAX_DURATION_S} s (change the speed or move the gates)")
