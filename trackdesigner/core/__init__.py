@@ -1,1 +1,4 @@
-"""Pure numerics: tracks, trajectories, planning, vehicles. No threads, sockets, files or printing."""
+"""Pure numerics: tracks, trajectories, planning, vehicles.
+
+No threads, sockets, files or printing here; the CLI and the server layer own those.
+"""

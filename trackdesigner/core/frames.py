@@ -41,12 +41,21 @@ def quat_from_euler_zyx(yaw_rad: float, pitch_rad: float, roll_rad: float) -> Fl
 
 
 def euler_zyx_from_quat(q_wxyz: ArrayLike) -> tuple[float, float, float]:
-    """(yaw, pitch, roll) in radians of a wxyz quaternion; pitch in [-pi/2, pi/2]."""
-    w, x, y, z = quat_normalize(q_wxyz)
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    return float(yaw), float(pitch), float(roll)
+    """(yaw, pitch, roll) in radians of a wxyz quaternion; pitch in [-pi/2, pi/2].
+
+    Extracted sequentially (roll, then pitch with ``atan2``, then yaw from what remains) so the
+    angles rebuild the rotation to machine precision even at pitch = +-90 deg (gimbal lock),
+    where ``arcsin``-based formulas lose about 1e-8.
+    """
+    r = rotmat_from_quat(q_wxyz)
+    roll = np.arctan2(r[2, 1], r[2, 2])
+    pitch = np.arctan2(-r[2, 0], np.hypot(r[2, 1], r[2, 2]))
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    rx_t = np.array([[1.0, 0.0, 0.0], [0.0, cr, sr], [0.0, -sr, cr]])
+    ry_t = np.array([[cp, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp]])
+    rz = r @ rx_t @ ry_t
+    return float(np.arctan2(rz[1, 0], rz[0, 0])), float(pitch), float(roll)
 
 
 def rotmat_from_quat(q_wxyz: ArrayLike) -> FloatArray:

@@ -71,7 +71,8 @@ class PlannerOptions:
 
     def __post_init__(self) -> None:
         if self.degree not in SUPPORTED_DEGREES:
-            raise InvalidOptionError(f"degree must be one of {SUPPORTED_DEGREES}, got {self.degree}")
+            raise InvalidOptionError(
+                f"degree must be one of {SUPPORTED_DEGREES}, got {self.degree}")
         if isinstance(self.minimize, str):
             if self.minimize not in DERIVATIVE_NAMES:
                 raise InvalidOptionError(f"unknown derivative {self.minimize!r}")
@@ -85,7 +86,8 @@ class PlannerOptions:
             raise InvalidOptionError(
                 f"continuity must be 1..{k} for degree {self.degree}, got {self.continuity}")
         if not 0.0 <= self.opening_fraction <= 1.0:
-            raise InvalidOptionError(f"opening_fraction must be in [0, 1], got {self.opening_fraction}")
+            raise InvalidOptionError(
+                f"opening_fraction must be in [0, 1], got {self.opening_fraction}")
         if not (np.isfinite(self.min_gate_speed_mps) and self.min_gate_speed_mps > 0.0):
             raise InvalidOptionError(
                 f"min_gate_speed_mps must be positive, got {self.min_gate_speed_mps}")
@@ -114,6 +116,7 @@ class Solution:
     z: FloatArray = field(repr=False)
     active_bounds: np.ndarray = field(repr=False)
     solver_iterations: int = 0
+    system: _System | None = field(default=None, repr=False)
 
 
 class _Layout:
@@ -222,7 +225,8 @@ class MinSnapPlanner:
     def layout(self, track: Track) -> _Layout:
         n_knots = len(track.passages) + int(track.start is not None)
         if n_knots < 2:
-            raise PlanningError("a trajectory needs at least two points: add a gate or a start pose")
+            raise PlanningError(
+                "a trajectory needs at least two points: add a gate or a start pose")
         key = (n_knots, track.start is not None)
         lay = self._layouts.get(key)
         if lay is None:
@@ -242,7 +246,8 @@ class MinSnapPlanner:
             coef = coef * (p - i)
         tp = durations[:, None] ** self._expo[None, :]  # (S, nh)
         scale = durations ** (1.0 - 2 * r - deriv)
-        return (coef * self._h_solve)[None] * (scale[:, None, None] * tp[:, :, None] * tp[:, None, :])
+        weight = scale[:, None, None] * tp[:, :, None] * tp[:, None, :]
+        return (coef * self._h_solve)[None] * weight
 
     def _assemble(self, track: Track, lay: _Layout, T: FloatArray) -> _System:
         o, k, c = self.options, lay.k, lay.c
@@ -272,10 +277,12 @@ class MinSnapPlanner:
         q = np.bincount(lay.q_flat, ql.ravel()[lay.q_select], minlength=lay.nv)
         return _System(T, M, e, ab, q, half)
 
-    def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True) -> Solution:
+    def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True,
+              speed_bounds: bool = True) -> Solution:
         """Optimal trajectory for fixed segment ``durations_s`` (shape (S,), seconds).
 
-        ``yaw=False`` skips the yaw post-processing (the time optimiser's inner solves)."""
+        ``yaw=False`` skips the yaw post-processing and ``speed_bounds=False`` ignores the
+        minimum gate speed (both for the time optimiser's inner solves)."""
         lay = self.layout(track)
         T = np.asarray(durations_s, dtype=float)
         check_durations(T, lay.S)
@@ -287,7 +294,8 @@ class MinSnapPlanner:
             if info != 0:
                 raise PlanningError("the cost matrix is not positive definite "
                                     "(coincident gates or extreme durations?)")
-            if np.any(z[lay.speed_vars] < self.options.min_gate_speed_mps * (1 - 1e-9)):
+            if speed_bounds and np.any(
+                    z[lay.speed_vars] < self.options.min_gate_speed_mps * (1 - 1e-9)):
                 z = None  # a speed bound is active: the inequality-constrained QP decides
         if z is None:
             z, iters, active = self._solve_osqp(lay, sys_)
@@ -355,7 +363,44 @@ class MinSnapPlanner:
         off = int(track.start is not None)
         starts = np.concatenate(([0.0], np.cumsum(T)))
         traj = Trajectory(T, coef, starts[off:], yaw_coef, cost)
-        return Solution(traj, cost, method, h, z, active, iters)
+        return Solution(traj, cost, method, h, z, active, iters, sys_)
+
+
+def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution
+                         ) -> tuple[FloatArray, FloatArray]:
+    """Gradient (S,) and Hessian (S, S) of the optimal cost with respect to the durations.
+
+    The constraints do not depend on the durations in the Hermite form, so by the envelope
+    theorem the gradient is the partial derivative at the optimal end derivatives. The Hessian
+    adds the response of the optimum: ``diag(J_TT) - G^T (2 P_ff)^-1 G`` with
+    ``G = d(grad_z J)/dT`` over the free variables (active bounds held fixed).
+    """
+    lay, sys_ = planner.layout(track), sol.system
+    assert sys_ is not None
+    T, h = sys_.T, sol.hermite
+    W1h = np.matmul(planner.segment_weights(T, 1), h)
+    grad = np.sum(h * W1h, axis=(1, 2))
+    j_tt = np.sum(h * np.matmul(planner.segment_weights(T, 2), h), axis=(1, 2))
+    g_local = 2.0 * np.matmul(np.swapaxes(sys_.M, -1, -2), W1h[..., None])[..., 0]  # (S, nh, 3)
+    G = np.zeros((lay.nv, lay.S))
+    seg = np.broadcast_to(np.arange(lay.S)[:, None, None], lay.var_index.shape)
+    ok = lay.var_index >= 0
+    G[lay.var_index[ok], seg[ok]] = g_local[ok]
+    ab = sys_.ab.copy()
+    if sol.active_bounds.size:
+        fixed = np.zeros(lay.nv, dtype=bool)
+        fixed[sol.active_bounds] = True
+        o, j = np.meshgrid(np.arange(lay.band_rows), np.arange(lay.nv), indexing="ij")
+        i = np.clip(j - lay.u + o, 0, None)
+        ab[fixed[j] | fixed[i]] = 0.0
+        ab[-1, fixed] = 1.0
+        G[fixed] = 0.0
+    c, info = scipy.linalg.lapack.dpbtrf(ab, lower=0)
+    if info != 0:
+        raise PlanningError("the cost matrix is not positive definite")
+    X, info = scipy.linalg.lapack.dpbtrs(c, G, lower=0)
+    hess = np.diag(j_tt) - 0.5 * (G.T @ X)
+    return grad, 0.5 * (hess + hess.T)
 
 
 def check_durations(durations_s: FloatArray, n_segments: int) -> None:

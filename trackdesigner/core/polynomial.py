@@ -7,7 +7,7 @@ become shared or fixed variables instead of constraint rows.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from math import factorial
 
 import numpy as np
@@ -20,7 +20,7 @@ def hermite_order(degree: int) -> int:
     return (degree - 1) // 2
 
 
-@lru_cache(maxsize=None)
+@cache
 def endpoint_matrix(degree: int) -> FloatArray:
     """Matrix A, shape (degree+1, degree+1): ``A @ c`` = [p^(0..k)(0), p^(0..k)(1)] for the
     power-basis coefficients c of p on tau in [0, 1]."""
@@ -35,7 +35,7 @@ def endpoint_matrix(degree: int) -> FloatArray:
     return a
 
 
-@lru_cache(maxsize=None)
+@cache
 def hermite_to_power(degree: int) -> FloatArray:
     """Inverse of :func:`endpoint_matrix`: end derivatives -> power-basis coefficients."""
     m = np.linalg.inv(endpoint_matrix(degree))
@@ -43,7 +43,7 @@ def hermite_to_power(degree: int) -> FloatArray:
     return m
 
 
-@lru_cache(maxsize=None)
+@cache
 def power_cost_matrix(degree: int, order: int) -> FloatArray:
     """Q with ``c @ Q @ c = int_0^1 (d^order p / dtau^order)^2 dtau`` (the paper's eq. 6-7,
     generalised to any degree and derivative order)."""
@@ -58,7 +58,7 @@ def power_cost_matrix(degree: int, order: int) -> FloatArray:
     return q
 
 
-@lru_cache(maxsize=None)
+@cache
 def hermite_cost_matrix(degree: int, order: int) -> FloatArray:
     """The cost of :func:`power_cost_matrix` expressed in the end-derivative (Hermite) basis."""
     minv = hermite_to_power(degree)

@@ -28,7 +28,10 @@ def check_finite(path: str, value: float, limit: float) -> float:
     """``value`` as float, refused unless finite and ``|value| <= limit``."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         raise InvalidTrackError(path, f"must be a number, got {type(value).__name__}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InvalidTrackError(path, f"magnitude exceeds the limit {limit:g}") from None
     if not math.isfinite(v):
         raise InvalidTrackError(path, f"must be finite, got {v}")
     if abs(v) > limit:

@@ -88,8 +88,8 @@ class Trajectory:
     def _locate(self, t: ArrayLike) -> tuple[np.ndarray, FloatArray]:
         """Segment index and local time for absolute times (clamped to [0, duration])."""
         tt = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
-        seg = np.searchsorted(self._start_times, tt, side="right") - 1
-        np.clip(seg, 0, self.n_segments - 1, out=seg)
+        seg = np.clip(np.searchsorted(self._start_times, tt, side="right") - 1, 0,
+                      self.n_segments - 1)
         return seg, tt - self._start_times[seg]
 
     def _basis(self, tau: FloatArray, orders: range) -> FloatArray:
@@ -139,3 +139,12 @@ class Trajectory:
         n = max(2, int(np.ceil(self.duration_s / dt_s)) + 1)
         t = np.linspace(0.0, self.duration_s, n)
         return t, self.evaluate(t)
+
+
+def arc_length_m(traj: Trajectory, points_per_segment: int = 16) -> float:
+    """Path length (m) by Gauss-Legendre quadrature of the speed on every segment."""
+    x, w = np.polynomial.legendre.leggauss(points_per_segment)
+    tau = 0.5 * (x + 1.0)
+    t = traj.segment_start_times_s[:, None] + tau[None, :] * traj.durations_s[:, None]
+    speed = np.linalg.norm(traj.evaluate(t, VELOCITY), axis=-1)
+    return float(np.sum(0.5 * w[None, :] * speed * traj.durations_s[:, None]))

@@ -3,21 +3,26 @@
 The heading is sampled on every segment, unwrapped over the whole flight, and fitted per segment
 by a polynomial of the trajectory's degree that matches psi and its rate exactly at both segment
 ends (so yaw is C1 across junctions) and the samples in between in least squares.
+
+Where the horizontal speed is below ``BLEND_SPEED_MPS`` the heading of the velocity is
+ill-conditioned (its rate grows like 1/speed: a climb through a gate would ask for a spin);
+there the yaw is interpolated linearly between the headings on either side, and held before the
+first and after the last well-defined heading.
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
 from .frames import FloatArray
 
-MIN_HORIZONTAL_SPEED_MPS = 1e-3
+BLEND_SPEED_MPS = 0.5
 SAMPLES_PER_SEGMENT = 24
 
 
-@lru_cache(maxsize=None)
+@cache
 def _fit_operator(degree: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Linear map (samples psi(tau_i), psi(0), dpsi/dtau(0), psi(1), dpsi/dtau(1)) ->
     coefficients on tau in [0, 1]; also the sample times and the first and second derivative
@@ -62,22 +67,34 @@ def forward_yaw_coefficients(coefficients_tau: FloatArray, durations_s: FloatArr
     acc = np.matmul(d2, coefficients_tau) / (T * T)[:, None, None]
     vx, vy = vel[..., 0], vel[..., 1]
     sp2 = vx * vx + vy * vy
-    defined = sp2 > MIN_HORIZONTAL_SPEED_MPS**2
-    psi = np.arctan2(vy, vx).ravel()
-    rate = np.where(defined, (vx * acc[..., 1] - vy * acc[..., 0]) / np.where(defined, sp2, 1.0),
-                    0.0)
-    ok = defined.ravel()
-    if not ok.any():
-        psi[:] = initial_yaw_rad or 0.0
-    elif not ok.all():
-        idx = np.where(ok, np.arange(psi.size), 0)
-        np.maximum.accumulate(idx, out=idx)
-        first = int(np.argmax(ok))
-        idx[:first] = first
-        psi = psi[idx]
-        if first > 0 and initial_yaw_rad is not None:
-            psi[:first] = initial_yaw_rad
-    psi = np.unwrap(psi).reshape(vx.shape)
+    ok = (sp2 > BLEND_SPEED_MPS**2).ravel()
+    starts = np.concatenate(([0.0], np.cumsum(T)[:-1]))
+    t = (starts[:, None] + tau[None, :] * T[:, None]).ravel()
+    if ok.all():
+        psi = np.unwrap(np.arctan2(vy, vx).ravel())
+        rate = ((vx * acc[..., 1] - vy * acc[..., 0]) / sp2).ravel()
+    elif not ok.any():
+        psi = np.full(t.size, initial_yaw_rad or 0.0)
+        rate = np.zeros(t.size)
+    else:
+        good = np.unwrap(np.arctan2(vy, vx).ravel()[ok])
+        psi = np.interp(t, t[ok], good)
+        if initial_yaw_rad is not None and not ok[0]:
+            # Before the first defined heading: from the start pose's yaw (nearest turn).
+            first = int(np.argmax(ok))
+            y0 = good[0] + np.angle(np.exp(1j * (initial_yaw_rad - good[0])))
+            psi[:first] = np.interp(t[:first], [t[0], t[first]], [y0, good[0]])
+        # Slope of the interpolation (zero where the heading is held).
+        t_ok = t[ok]
+        j = np.clip(np.searchsorted(t_ok, t, side="right") - 1, 0, t_ok.size - 1)
+        k = np.minimum(j + 1, t_ok.size - 1)
+        dt = t_ok[k] - t_ok[j]
+        inside = (t > t_ok[0]) & (t < t_ok[-1]) & (dt > 0)
+        rate = np.where(inside, (good[k] - good[j]) / np.where(dt > 0, dt, 1.0), 0.0)
+        exact = ((vx * acc[..., 1] - vy * acc[..., 0]) / np.maximum(sp2, 1e-300)).ravel()
+        rate = np.where(ok, exact, rate)
+    psi = psi.reshape(vx.shape)
+    rate = rate.reshape(vx.shape)
     data = np.concatenate([psi, psi[:, :1], rate[:, :1] * T[:, None],
                            psi[:, -1:], rate[:, -1:] * T[:, None]], axis=1)
     coef = data @ op.T

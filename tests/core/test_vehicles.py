@@ -1,0 +1,236 @@
+"""Vehicle presets, derived limits, and the dict / file round trips."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import fields, replace
+
+import numpy as np
+import pytest
+
+from trackdesigner.core.errors import InvalidVehicleError
+from trackdesigner.core.vehicles import (
+    GRAVITY_MPS2,
+    PRESET_SOURCES,
+    PRESETS,
+    Vehicle,
+    VehicleLimits,
+    get_vehicle,
+    vehicle_from_dict,
+    vehicle_to_dict,
+)
+from trackdesigner.vehicle_files import load_vehicle
+
+
+def test_racer_thrust_to_weight_from_parameters() -> None:
+    v = get_vehicle("racer")
+    expected = 4 * 1.91e-6 * 2200.0**2 / (1.0 * 9.81)
+    assert v.thrust_to_weight == pytest.approx(expected, rel=1e-12)
+    assert v.thrust_to_weight == pytest.approx(3.77, abs=0.005)
+    assert v.max_thrust_n == pytest.approx(4 * 1.91e-6 * 2200.0**2)
+    assert v.max_thrust_mps2 == pytest.approx(v.max_thrust_n / v.mass_kg)
+
+
+def test_racer_matches_flightgoggles_values() -> None:
+    v = get_vehicle("racer")
+    assert v.mass_kg == 1.0
+    assert v.inertia_kg_m2 == (0.0049, 0.0049, 0.0069)
+    assert v.arm_length_m == 0.08
+    assert v.torque_coefficient_nm_s2 == 2.6e-7
+    assert v.motor_time_constant_s == 0.02
+    assert v.rotor_inertia_kg_m2 == 6.62e-6
+    assert v.drag_coefficient_kg_m == 0.1
+    assert v.aero_moment_coefficient_nm_s2 == (0.003, 0.003, 0.003)
+    # "about 1.2 g at 11 m/s"
+    assert v.drag_coefficient_kg_m * 11.0**2 / v.weight_n == pytest.approx(1.23, abs=0.01)
+
+
+def test_crazyflie_thrust_to_weight_and_coefficients() -> None:
+    v = get_vehicle("crazyflie")
+    assert v.thrust_to_weight == pytest.approx(2.25, rel=1e-9)
+    assert v.thrust_coefficient_n_s2 == pytest.approx(2.88e-8, rel=2e-3)
+    assert v.torque_coefficient_nm_s2 == pytest.approx(7.24e-10, rel=2e-3)
+    assert v.mass_kg == 0.027
+    expected_w = math.sqrt(2.25 * 0.027 * 9.81 / (4 * v.thrust_coefficient_n_s2))
+    assert v.max_rotor_speed_rad_s == pytest.approx(expected_w)
+    # centre-to-rotor distance 0.0397 m
+    assert np.linalg.norm(v.rotor_positions_m[0]) == pytest.approx(0.0397)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_hover_rotor_speed_carries_the_weight(name: str) -> None:
+    v = get_vehicle(name)
+    w2 = v.hover_rotor_speed_rad_s**2
+    assert 4 * v.thrust_coefficient_n_s2 * w2 == pytest.approx(v.mass_kg * GRAVITY_MPS2)
+    wrench = v.allocation_matrix @ np.full(4, w2)
+    np.testing.assert_allclose(wrench, [v.weight_n, 0.0, 0.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_allocation_signs(name: str) -> None:
+    v = get_vehicle(name)
+    w2 = np.full(4, v.hover_rotor_speed_rad_s**2)
+    # rotors 0, 1 at +y: speeding them up rolls positive about x
+    _, tx, ty, _ = v.allocation_matrix @ (w2 + np.array([1.0, 1.0, 0.0, 0.0]))
+    assert tx > 0 and ty == pytest.approx(0.0, abs=1e-15)
+    # rotors 1, 2 at -x: speeding them up pitches positive about y
+    _, tx, ty, _ = v.allocation_matrix @ (w2 + np.array([0.0, 1.0, 1.0, 0.0]))
+    assert ty > 0 and tx == pytest.approx(0.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_limits_are_consistent(name: str) -> None:
+    v = get_vehicle(name)
+    lim = v.limits
+    assert isinstance(lim, VehicleLimits)
+    assert lim.max_thrust_mps2 == pytest.approx(v.thrust_to_weight * GRAVITY_MPS2)
+    assert lim.max_tilt_rad == v.max_tilt_rad
+    assert lim.max_body_rate_rad_s == min(v.max_body_rates_rad_s[:2])
+    assert lim.max_yaw_rate_rad_s == v.max_body_rates_rad_s[2]
+    assert lim.max_speed_mps == v.max_speed_mps
+    # level flight at the tilt limit leaves thrust headroom
+    assert GRAVITY_MPS2 / math.cos(v.max_tilt_rad) < 0.7 * lim.max_thrust_mps2
+    # the drag-limited speed at the tilt limit is not below the speed limit (rounded)
+    assert v.max_speed_mps <= v.level_speed_at_max_tilt_mps + 1e-9
+    assert all(a > 0 for a in v.max_angular_accel_rad_s2)
+
+
+def test_racer_speed_limit_from_drag() -> None:
+    v = get_vehicle("racer")
+    expected = math.sqrt(v.weight_n * math.tan(v.max_tilt_rad) / v.drag_coefficient_kg_m)
+    assert v.level_speed_at_max_tilt_mps == pytest.approx(expected)
+    assert v.max_speed_mps == pytest.approx(expected, abs=0.05)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_preset_value_has_a_source(name: str) -> None:
+    sources = PRESET_SOURCES[name]
+    names = {f.name for f in fields(Vehicle)} - {"name"}
+    assert names <= set(sources)
+    assert all(isinstance(s, str) and len(s) > 10 for s in sources.values())
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_dict_round_trip(name: str) -> None:
+    v = get_vehicle(name)
+    doc = vehicle_to_dict(v)
+    assert set(doc) == {f.name for f in fields(Vehicle)}
+    assert vehicle_from_dict(doc) == v
+    assert vehicle_from_dict(json.loads(json.dumps(doc))) == v
+
+
+def _doc() -> dict:
+    return vehicle_to_dict(get_vehicle("racer"))
+
+
+def test_optional_keys_default_to_zero() -> None:
+    doc = _doc()
+    del doc["linear_drag_coefficient_kg_s"], doc["min_rotor_speed_rad_s"]
+    v = vehicle_from_dict(doc)
+    assert v.linear_drag_coefficient_kg_s == 0.0 and v.min_rotor_speed_rad_s == 0.0
+
+
+def test_unknown_key_refused_by_name() -> None:
+    doc = _doc() | {"wingspan_m": 1.0}
+    with pytest.raises(InvalidVehicleError, match="wingspan_m"):
+        vehicle_from_dict(doc)
+
+
+@pytest.mark.parametrize("key", ["mass_kg", "inertia_kg_m2", "name", "max_speed_mps"])
+def test_missing_key_refused_by_name(key: str) -> None:
+    doc = _doc()
+    del doc[key]
+    with pytest.raises(InvalidVehicleError, match=rf"missing.*{key}"):
+        vehicle_from_dict(doc)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("mass_kg", 0.0),
+        ("mass_kg", -1.0),
+        ("mass_kg", float("nan")),
+        ("mass_kg", float("inf")),
+        ("mass_kg", True),
+        ("mass_kg", "1.0"),
+        ("mass_kg", None),
+        ("thrust_coefficient_n_s2", False),
+        ("drag_coefficient_kg_m", -0.1),
+        ("inertia_kg_m2", [0.1, 0.1]),
+        ("inertia_kg_m2", [0.1, 0.1, -0.1]),
+        ("inertia_kg_m2", [0.1, True, 0.1]),
+        ("inertia_kg_m2", 0.1),
+        ("max_body_rates_rad_s", [1.0, float("nan"), 1.0]),
+        ("max_tilt_rad", 2.0),
+        ("max_rotor_speed_rad_s", 500.0),  # cannot hover
+        ("min_rotor_speed_rad_s", 5000.0),
+    ],
+)
+def test_bad_values_refused_naming_the_key(key: str, value: object) -> None:
+    doc = _doc()
+    doc[key] = value
+    with pytest.raises(InvalidVehicleError, match=key):
+        vehicle_from_dict(doc)
+
+
+def test_zero_allowed_for_coefficients() -> None:
+    v = vehicle_from_dict(_doc() | {"drag_coefficient_kg_m": 0, "rotor_inertia_kg_m2": 0})
+    assert v.drag_coefficient_kg_m == 0.0 and isinstance(v.drag_coefficient_kg_m, float)
+
+
+def test_not_an_object_refused() -> None:
+    with pytest.raises(InvalidVehicleError):
+        vehicle_from_dict([1, 2, 3])
+
+
+def test_name_must_be_a_string() -> None:
+    with pytest.raises(InvalidVehicleError, match="name"):
+        vehicle_from_dict(_doc() | {"name": 3})
+
+
+def test_direct_construction_is_validated_and_frozen() -> None:
+    v = get_vehicle("racer")
+    with pytest.raises(InvalidVehicleError, match="mass_kg"):
+        replace(v, mass_kg=-1.0)
+    with pytest.raises(AttributeError):
+        v.mass_kg = 2.0  # type: ignore[misc]
+
+
+def test_get_vehicle_unknown_name_lists_known() -> None:
+    with pytest.raises(InvalidVehicleError, match=r"crazyflie.*racer"):
+        get_vehicle("blimp")
+
+
+def test_vehicle_limits_validation() -> None:
+    with pytest.raises(InvalidVehicleError, match="max_thrust_mps2"):
+        VehicleLimits(5.0, 1.0, 1.0, 1.0, 1.0)
+    with pytest.raises(InvalidVehicleError, match="max_speed_mps"):
+        VehicleLimits(20.0, 1.0, 1.0, 1.0, 0.0)
+    with pytest.raises(InvalidVehicleError, match="min_thrust_mps2"):
+        VehicleLimits(20.0, 1.0, 1.0, 1.0, 1.0, min_thrust_mps2=10.0)
+
+
+def test_load_vehicle_preset_and_file(tmp_path) -> None:
+    assert load_vehicle("racer") is get_vehicle("racer")
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps(vehicle_to_dict(get_vehicle("crazyflie")) | {"name": "mine"}))
+    v = load_vehicle(str(path))
+    assert v.name == "mine" and v.mass_kg == 0.027
+    assert load_vehicle(path) == v
+
+
+def test_load_vehicle_errors_name_the_file(tmp_path) -> None:
+    missing = tmp_path / "nope.json"
+    with pytest.raises(InvalidVehicleError, match=r"nope.json"):
+        load_vehicle(str(missing))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(InvalidVehicleError, match=r"bad.json.*line 1"):
+        load_vehicle(str(bad))
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps(_doc() | {"mass_kg": -1}))
+    with pytest.raises(InvalidVehicleError, match=r"wrong.json.*mass_kg"):
+        load_vehicle(str(wrong))
+    with pytest.raises(InvalidVehicleError, match="racer"):
+        load_vehicle("blimp")

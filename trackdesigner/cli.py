@@ -1,0 +1,264 @@
+"""The ``trackdesigner`` command line: ``solve`` (more subcommands come with later issues)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .core.errors import TrackDesignerError
+from .core.plan import DEFAULT_SPEED_MPS, PlanResult, TimingSpec, plan_trajectory
+from .core.planner import SUPPORTED_DEGREES, MinSnapPlanner, PlannerOptions
+from .core.track import Track
+from .core.trajectory import ACCELERATION, DERIVATIVE_NAMES, POSITION, VELOCITY, arc_length_m
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+SUMMARY_DT_S = 0.002
+
+
+def limit_blas_threads() -> None:
+    """One BLAS thread: every matrix here is small, and OpenBLAS's spinning threads made the
+    banded solves 100x slower on a busy 2-core machine."""
+    import scipy.linalg  # noqa: F401  (loads SciPy's own OpenBLAS so the limit reaches it)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _derivative(name: str) -> int:
+    if name.isdigit():
+        return int(name)
+    if name not in DERIVATIVE_NAMES:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(DERIVATIVE_NAMES)}")
+    return DERIVATIVE_NAMES[name]
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= v <= 100_000:
+        raise argparse.ArgumentTypeError(f"must be 1-100000, got {v}")
+    return v
+
+
+def add_track_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("track", nargs="?", metavar="TRACK",
+                   help="track file: .json (trackdesigner/track@1), FlightGoggles .yaml or "
+                        "lsy_drone_racing .toml; default: the built-in 15-gate track")
+    p.add_argument("--gate-library", metavar="FILE",
+                   help="FlightGoggles gate library (default: nominal_gate_locations.yaml "
+                        "beside the challenge file)")
+
+
+def add_planner_arguments(p: argparse.ArgumentParser) -> None:
+    """Timing and planner options, shared by solve, simulate and experiment."""
+    t = p.add_argument_group("timing")
+    t.add_argument("--speed", type=_positive, default=DEFAULT_SPEED_MPS, metavar="MPS",
+                   help="constant speed along the straight lines between gates (paper); with "
+                        "--optimize-time alone: the target mean speed (default %(default)s)")
+    t.add_argument("--optimize-time", action="store_true",
+                   help="optimise segment durations: cost + alpha * total time (paper eq. 13)")
+    knob = t.add_mutually_exclusive_group()
+    knob.add_argument("--alpha", type=_positive, metavar="A",
+                      help="time weight for --optimize-time (cost units per second)")
+    knob.add_argument("--lap-time", type=_positive, metavar="S",
+                      help="target total time for --optimize-time, seconds")
+    q = p.add_argument_group("planner")
+    q.add_argument("--degree", type=int, choices=SUPPORTED_DEGREES, default=5,
+                   help="polynomial degree per segment (default %(default)s, the paper's)")
+    q.add_argument("--minimize", type=_derivative, default="snap",
+                   metavar="{acceleration,jerk,snap}",
+                   help="derivative whose squared integral is minimised (default snap)")
+    q.add_argument("--continuity", type=_derivative, default="acceleration",
+                   metavar="{velocity,acceleration,jerk,snap}",
+                   help="highest derivative continuous at junctions (default acceleration; "
+                        "up to (degree-1)/2)")
+    q.add_argument("--within-opening", action="store_true",
+                   help="pass anywhere in the central part of each gate's opening, not its centre")
+    q.add_argument("--opening-fraction", type=float, default=0.5, metavar="F",
+                   help="usable fraction of width and height with --within-opening "
+                        "(default %(default)s)")
+    q.add_argument("--min-gate-speed", type=_positive, default=0.1, metavar="MPS",
+                   help="minimum speed along each gate's axis (default %(default)s)")
+    q.add_argument("--yaw", choices=("forward", "zero"), default="forward",
+                   help="forward: psi = atan2(vy, vx); zero: psi = 0 (the paper) (default forward)")
+    v = p.add_argument_group("vehicle")
+    v.add_argument("--vehicle", default="racer", metavar="NAME|FILE",
+                   help="vehicle preset (racer, crazyflie) or a vehicle .json file "
+                        "(default %(default)s)")
+    v.add_argument("--feasible", action="store_true",
+                   help="stretch the timing until the trajectory meets the vehicle's limits")
+
+
+def load_track_argument(args: argparse.Namespace) -> Track:
+    from .builtin import default_track
+    from .files import load_track
+
+    if args.track is None:
+        return default_track()
+    return load_track(args.track, gate_library=args.gate_library)
+
+
+def planner_options(args: argparse.Namespace) -> PlannerOptions:
+    return PlannerOptions(degree=args.degree, minimize=args.minimize, continuity=args.continuity,
+                          within_opening=args.within_opening,
+                          opening_fraction=args.opening_fraction,
+                          min_gate_speed_mps=args.min_gate_speed, yaw=args.yaw)
+
+
+def timing_spec(args: argparse.Namespace) -> TimingSpec:
+    if (args.alpha is not None or args.lap_time is not None) and not args.optimize_time:
+        raise SystemExit("error: --alpha and --lap-time need --optimize-time")
+    return TimingSpec(speed_mps=args.speed, optimize=args.optimize_time, alpha=args.alpha,
+                      lap_time_s=args.lap_time)
+
+
+def summarize(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:
+    """The ``solve --json`` object."""
+    traj = result.trajectory
+    t = np.linspace(0.0, traj.duration_s, max(2, int(traj.duration_s / SUMMARY_DT_S) + 1))
+    derivs = traj.evaluate_up_to(t, ACCELERATION)
+    speed = np.linalg.norm(derivs[VELOCITY], axis=-1)
+    accel = np.linalg.norm(derivs[ACCELERATION], axis=-1)
+    length = arc_length_m(traj)
+    rep = result.feasibility
+    out: dict[str, Any] = {
+        "track": track.name,
+        "segments": traj.n_segments,
+        "lap_time_s": traj.duration_s,
+        "max_speed_mps": float(max(speed.max(), rep.max_speed_mps if rep else 0.0)),
+        "max_accel_mps2": float(accel.max()),
+        "solve_ms": solve_ms,
+        "feasible": bool(rep.feasible) if rep else None,
+        "violations": [v.to_dict() for v in rep.violations] if rep else [],
+        "gates": len(track.gates),
+        "passages": len(track.passages),
+        "path_length_m": length,
+        "mean_speed_mps": length / traj.duration_s,
+        "cost": result.solution.cost,
+        "method": result.solution.method,
+        "stretch": result.stretch,
+        "start_position": [float(x) for x in traj.evaluate(0.0, POSITION)],
+    }
+    if result.timing is not None:
+        out["timing"] = {"iterations": result.timing.iterations,
+                         "converged": result.timing.converged, "reason": result.timing.reason,
+                         "alpha": result.timing.alpha}
+    return out
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    feas = {True: "yes", False: "NO", None: "not checked"}[s["feasible"]]
+    lines = [
+        f"track          {s['track']}: {s['gates']} gates, {s['passages']} passages, "
+        f"{s['segments']} segments",
+        f"lap time       {s['lap_time_s']:.3f} s over {s['path_length_m']:.1f} m "
+        f"(mean {s['mean_speed_mps']:.2f} m/s)",
+        f"max speed      {s['max_speed_mps']:.2f} m/s",
+        f"max accel      {s['max_accel_mps2']:.2f} m/s^2",
+        f"cost           {s['cost']:.6g} ({s['method']})",
+        f"solve          {s['solve_ms']:.3f} ms",
+        f"feasible       {feas}" + (f" (timing stretched x{s['stretch']:.3f})"
+                                    if s["stretch"] != 1.0 else ""),
+    ]
+    if "timing" in s:
+        tm = s["timing"]
+        lines.append(f"time optimiser {tm['iterations']} iterations, "
+                     f"{'converged' if tm['converged'] else 'NOT converged'}: {tm['reason']}")
+    for v in s["violations"][:20]:
+        lines.append(f"  breaks {v['kind']:<9} t {v['t_start_s']:7.2f}-{v['t_end_s']:7.2f} s "
+                     f"segment {v['segment']:3d}: {v['worst']:.3g} > {v['limit']:.3g} {v['units']}")
+    if len(s["violations"]) > 20:
+        lines.append(f"  ... and {len(s['violations']) - 20} more")
+    if "out" in s:
+        lines.append(f"wrote          {s['out']}")
+    print("\n".join(lines))
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from .files import save_trajectory
+    from .vehicle_files import load_vehicle
+
+    track = load_track_argument(args)
+    options = planner_options(args)
+    timing = timing_spec(args)
+    limits = load_vehicle(args.vehicle).limits
+    times, result = [], None
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        result = plan_trajectory(track, timing=timing, limits=limits, make_feasible=args.feasible,
+                                 planner=MinSnapPlanner(options))
+        times.append((time.perf_counter() - t0) * 1e3)
+    assert result is not None
+    summary = summarize(track, result, statistics.median(times))
+    if args.out:
+        save_trajectory(args.out, result.trajectory)
+        summary["out"] = str(args.out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_summary(summary)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="trackdesigner",
+        description="Design drone-racing tracks, plan minimum-snap trajectories through the "
+                    "gates, and fly them with LQR and MPC.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser(
+        "solve", help="plan the minimum-snap trajectory through a track",
+        description="Plan the minimum-snap trajectory through TRACK and print its summary. "
+                    "Example: trackdesigner solve --optimize-time --speed 10 --out traj.csv")
+    add_track_arguments(p)
+    add_planner_arguments(p)
+    o = p.add_argument_group("output")
+    o.add_argument("--out", metavar="FILE",
+                   help="write the trajectory: .json (trackdesigner/trajectory@1) or .csv "
+                        "(Crazyflie/crazyswarm polynomial CSV, degree <= 7)")
+    o.add_argument("--repeat", type=_count, default=1, metavar="N",
+                   help="solve N times in process and report the median solve_ms")
+    o.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_solve)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    limit_blas_threads()
+    try:
+        return int(args.func(args))
+    except TrackDesignerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        for note in getattr(exc, "__notes__", ()):
+            print(f"  ({note})", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""Segment durations: constant speed (the paper's linear-velocity assumption) and optimised.
+
+The optimised timing minimises ``J(T) + alpha * sum(T)`` (paper eq. 13) over log-durations by
+Newton's method with the exact gradient and Hessian of the optimal cost (see
+:func:`planner.duration_derivatives`), eigenvalues taken in absolute value so every step is a
+descent step, and a backtracking line search. It converges in a handful of iterations on every
+track tried, where the paper's attempt "was slow and often did not converge".
+
+Knobs a user understands: with no bound active the optimal cost is homogeneous,
+``J(c T) = c^(1-2r) J(T)``, so the optimal *distribution* of time does not depend on alpha, and
+alpha only sets the total. A target lap time (or a target mean speed) is therefore met by
+re-scaling alpha, ``alpha' = alpha (sum T / lap)^(2r)``, and a Newton polish.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InvalidOptionError, PlanningError
+from .frames import FloatArray
+from .planner import (
+    MAX_DURATION_S,
+    MIN_DURATION_S,
+    MinSnapPlanner,
+    Solution,
+    check_durations,
+    duration_derivatives,
+)
+from .track import Track
+
+MIN_SEPARATION_M = 1e-3
+
+
+def segment_lengths(track: Track) -> FloatArray:
+    """Straight-line length of every segment, shape (S,), metres; refuses coincident points."""
+    pts = track.waypoint_positions()
+    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    close = np.flatnonzero(d < MIN_SEPARATION_M)
+    if close.size:
+        i = int(close[0])
+        off = int(track.start is not None)
+        what = (f"passages {i - off + 1} and {i - off + 2}" if i >= off
+                else "the start and the first gate")
+        raise PlanningError(f"{what} coincide (closer than {MIN_SEPARATION_M} m); "
+                            "consecutive points of the course must be apart")
+    return d
+
+
+def constant_speed_durations(track: Track, speed_mps: float) -> FloatArray:
+    """Durations at ``speed_mps`` along the straight lines (the paper's assumption); the first
+    segment from a start at rest takes twice as long (the mean speed of a uniform
+    acceleration from rest to ``speed_mps``)."""
+    if not (np.isfinite(speed_mps) and speed_mps > 0):
+        raise InvalidOptionError(f"speed must be positive and finite, got {speed_mps}")
+    T = segment_lengths(track) / speed_mps
+    if track.start is not None:
+        T[0] *= 2.0
+    check_durations(T, T.size)
+    return T
+
+
+@dataclass(frozen=True)
+class TimingResult:
+    """Outcome of the duration optimisation.
+
+    Attributes:
+        durations_s: Optimal durations, shape (S,).
+        alpha: The time weight finally used (cost units per second).
+        iterations: Newton iterations over all stages.
+        converged: Whether the stopping test was met (else ``reason`` says why not).
+        reason: Why it stopped.
+        cost: Snap (or jerk...) cost of the final solution.
+        lap_time_s: Sum of the durations.
+    """
+
+    durations_s: FloatArray
+    alpha: float
+    iterations: int
+    converged: bool
+    reason: str
+    cost: float
+    lap_time_s: float
+
+
+def _objective(sol: Solution, T: FloatArray, alpha: float | None, r2m1: int) -> float:
+    """``J + alpha sum T``, or with ``alpha=None`` the scale-free ``log J + (2r-1) log sum T``
+    whose minimisers are the optimal distributions of time (any total)."""
+    if alpha is None:
+        return float(np.log(max(sol.cost, 1e-300)) + r2m1 * np.log(T.sum()))
+    return sol.cost + alpha * float(T.sum())
+
+
+def _newton(planner: MinSnapPlanner, track: Track, T0: FloatArray, alpha: float | None, *,
+            rel_tol: float, max_iter: int, speed_bounds: bool = True
+            ) -> tuple[FloatArray, Solution, int, bool, str]:
+    """Minimise :func:`_objective` over log-durations within the duration limits.
+
+    A trial point whose QP fails counts as a rejected step (the line search halves it)."""
+    lo, hi = np.log(MIN_DURATION_S), np.log(MAX_DURATION_S)
+    r2m1 = 2 * planner.options.minimize - 1
+    theta = np.clip(np.log(T0), lo, hi)
+
+    def evaluate(th: FloatArray) -> tuple[Solution, float]:
+        sol = planner.solve(track, np.exp(th), yaw=False, speed_bounds=speed_bounds)
+        return sol, _objective(sol, np.exp(th), alpha, r2m1)
+
+    sol, f = evaluate(theta)
+    for it in range(1, max_iter + 1):
+        T = np.exp(theta)
+        grad_T, hess_T = duration_derivatives(planner, track, sol)
+        if alpha is None:  # derivatives of log J + (2r-1) log sum T
+            J, tot = max(sol.cost, 1e-300), T.sum()
+            hess_T = hess_T / J - np.outer(grad_T, grad_T) / J**2 - r2m1 / tot**2
+            grad_T = grad_T / J + r2m1 / tot
+        else:
+            grad_T = grad_T + alpha
+        g = T * grad_T
+        H = T[:, None] * hess_T * T[None, :] + np.diag(g)
+        free = ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+        step = np.zeros_like(theta)
+        w, V = np.linalg.eigh(H[np.ix_(free, free)])
+        scale_free = alpha is None
+        w = np.maximum(np.abs(w), 1e-8 * max(np.abs(w).max(), 1e-300))
+        step[free] = -V @ ((V.T @ g[free]) / w)
+        if scale_free:  # the objective is flat along a common scaling: do not move there
+            step -= step.mean()
+        big = np.abs(step).max()
+        if big > 2.0:
+            step *= 2.0 / big  # at most a factor e^2 per iteration
+        slope = float(g @ step)
+        t = 1.0
+        while True:
+            trial = np.clip(theta + t * step, lo, hi)
+            try:
+                sol_t, f_t = evaluate(trial)
+            except PlanningError:
+                if t < 1e-6:
+                    raise
+                t *= 0.5
+                continue
+            if f_t <= f + 1e-4 * t * slope or t < 1e-6:
+                break
+            t *= 0.5
+        moved = float(np.abs(trial - theta).max())
+        theta, sol, f_prev, f = trial, sol_t, f, f_t
+        if moved < rel_tol:
+            return np.exp(theta), sol, it, True, f"durations changed by < {rel_tol:g} relative"
+        if t < 1e-6 and f >= f_prev:
+            return np.exp(theta), sol, it, False, "line search failed to decrease the objective"
+    return np.exp(theta), sol, max_iter, False, f"no convergence in {max_iter} iterations"
+
+
+def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | None = None,
+                       lap_time_s: float | None = None, initial_s: FloatArray | None = None,
+                       rel_tol: float = 1e-4, max_iter: int = 50) -> TimingResult:
+    """Durations minimising ``cost + alpha * total time``; give ``alpha`` or ``lap_time_s``.
+
+    With ``lap_time_s`` the total is held at that value and the distribution is optimal.
+    ``initial_s`` (default: constant speed) only seeds the iteration. Stage 1 finds the optimal
+    distribution (scale-free objective); stage 2 sets the total (exactly by homogeneity) and,
+    if a bound breaks homogeneity (a minimum gate speed, a duration limit), polishes with the
+    alpha objective, re-scaling alpha until the lap time is met.
+    """
+    if (alpha is None) == (lap_time_s is None):
+        raise InvalidOptionError("give exactly one of alpha and lap_time_s")
+    if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
+        raise InvalidOptionError(f"alpha must be positive and finite, got {alpha}")
+    if lap_time_s is not None and not (np.isfinite(lap_time_s) and lap_time_s > 0):
+        raise InvalidOptionError(f"lap time must be positive and finite, got {lap_time_s}")
+    r2 = 2 * planner.options.minimize
+    T = constant_speed_durations(track, 1.0) if initial_s is None else np.array(initial_s, float)
+    if lap_time_s is not None:
+        T = T * (lap_time_s / T.sum())
+    # The bounds only bind far from the optimum, where they would make every trial point an
+    # inequality-constrained QP: find the distribution without them; stage 2 re-imposes them.
+    T, sol, total_iter, ok, reason = _newton(planner, track, T, None, rel_tol=rel_tol,
+                                             max_iter=max_iter, speed_bounds=False)
+    # Total time: by homogeneity the alpha-optimal scale is ((2r-1) J / (alpha sum T))^(1/2r).
+    if lap_time_s is None:
+        T = T * ((r2 - 1) * sol.cost / (alpha * T.sum())) ** (1.0 / r2)
+    else:
+        T = T * (lap_time_s / T.sum())
+    T = np.clip(T, MIN_DURATION_S, MAX_DURATION_S)
+    sol = planner.solve(track, T, yaw=False)
+    a = alpha if alpha is not None else (r2 - 1) * sol.cost / T.sum()
+    homogeneous = sol.active_bounds.size == 0 and np.all(
+        (T > MIN_DURATION_S) & (T < MAX_DURATION_S))
+    if ok and not homogeneous:
+        for _ in range(10):
+            T, sol, iters, ok, reason = _newton(planner, track, T, a, rel_tol=rel_tol,
+                                                max_iter=max_iter)
+            total_iter += iters
+            if lap_time_s is None or not ok:
+                break
+            ratio = T.sum() / lap_time_s
+            if abs(ratio - 1.0) < rel_tol:
+                break
+            a *= ratio**r2
+            T = T / ratio
+        if lap_time_s is not None:
+            T = np.clip(T * (lap_time_s / T.sum()), MIN_DURATION_S, MAX_DURATION_S)
+            sol = planner.solve(track, T, yaw=False)
+    check_durations(T, T.size)
+    if not np.all(np.isfinite(T)):
+        raise PlanningError("time optimisation produced non-finite durations")
+    return TimingResult(T, float(a), total_iter, ok, reason, sol.cost, float(T.sum()))
