@@ -8,12 +8,14 @@ import statistics
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from . import __version__
 from .core.errors import TrackDesignerError
+from .core.feasibility import check_feasibility
 from .core.plan import DEFAULT_SPEED_MPS, PlanResult, TimingSpec, plan_trajectory
 from .core.planner import SUPPORTED_DEGREES, MinSnapPlanner, PlannerOptions
 from .core.track import Track
@@ -204,11 +206,14 @@ def cmd_solve(args: argparse.Namespace) -> int:
     limits = load_vehicle(args.vehicle).limits
     times, result = [], None
     for _ in range(args.repeat):
+        # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
-        result = plan_trajectory(track, timing=timing, limits=limits, make_feasible=args.feasible,
-                                 planner=MinSnapPlanner(options))
+        result = plan_trajectory(track, timing=timing, limits=limits if args.feasible else None,
+                                 make_feasible=args.feasible, planner=MinSnapPlanner(options))
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None
+    if result.feasibility is None:
+        result = replace(result, feasibility=check_feasibility(result.trajectory, limits))
     summary = summarize(track, result, statistics.median(times))
     if args.out:
         save_trajectory(args.out, result.trajectory)

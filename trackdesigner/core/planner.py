@@ -42,6 +42,11 @@ TIE_BREAK = 1e-9
 MIN_DURATION_S = 0.01
 MAX_DURATION_S = 1000.0
 SUPPORTED_DEGREES = (3, 5, 7, 9)
+# OSQP stops at this tolerance and then polishes on the identified active set, which gives the
+# exact solution; if polishing fails the solve is repeated at OSQP_EPS_FALLBACK.
+OSQP_EPS = 1e-6
+OSQP_EPS_FALLBACK = 1e-10
+SCHUR_MAX_BOUNDED = 400
 
 
 @dataclass(frozen=True)
@@ -181,6 +186,36 @@ class _Layout:
         self.plane_axis = np.tile([0, 1], plane.size)
         self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
         self.osqp_state: list | None = None
+        self._schur: dict | None = None
+
+    def band_position(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Flat index into the band of the entry (i, j) (symmetric); ``u1 * nv`` (a zero
+        appended after the band) where it lies outside the band."""
+        lo, hi = np.minimum(i, j), np.maximum(i, j)
+        inside = hi - lo <= self.u
+        return np.where(inside, (self.u + lo - hi) * self.nv + hi, self.band_rows * self.nv)
+
+    def schur_maps(self) -> dict:
+        """Index maps for eliminating the unbounded variables (computed once)."""
+        if self._schur is None:
+            b = self.bounded
+            f = np.setdiff1d(np.arange(self.nv), b)
+            o, jj = np.meshgrid(np.arange(self.band_rows), np.arange(f.size), indexing="ij")
+            ii = jj - self.u + o
+            ff = np.where(ii >= 0, self.band_position(f[np.clip(ii, 0, None)], f[jj]),
+                          self.band_rows * self.nv)
+            iu, ju = np.triu_indices(b.size)
+            order = np.lexsort((iu, ju))  # CSC order: by column, then row
+            iu, ju = iu[order], ju[order]
+            indptr = np.concatenate(([0], np.cumsum(np.bincount(ju, minlength=b.size))))
+            self._schur = {
+                "free": f, "ff": ff,
+                "fb": self.band_position(f[:, None], b[None, :]),
+                "bb": self.band_position(b[:, None], b[None, :]),
+                "triu": (iu, ju), "pattern": (indptr, iu, (b.size, b.size)),
+                "A": sp.identity(b.size, format="csc"), "state": [None],
+            }
+        return self._schur
 
     def csc_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """CSC pattern (indptr, indices) of the upper triangle and the position of each of its
@@ -305,45 +340,69 @@ class MinSnapPlanner:
         return self._finish(track, lay, sys_, z, method, iters, active, yaw)
 
     def _solve_osqp(self, lay: _Layout, sys_: _System) -> tuple[FloatArray, int, np.ndarray]:
-        """Solve with the bounds, in Jacobi-scaled variables z = d * y (OSQP's own Ruiz
-        scaling is off: on these problems it slowed convergence a hundredfold)."""
+        """Solve with the bounds (gate speeds, in-plane offsets) by OSQP.
+
+        Up to ``SCHUR_MAX_BOUNDED`` bounded variables, the unbounded ones are eliminated first
+        (a banded solve) and OSQP sees only the dense Schur complement with box constraints;
+        on the ill-conditioned degree-5 snap problems this converges in ~100 iterations where
+        the full problem took thousands. Larger problems go to OSQP whole and sparse. Variables
+        are Jacobi-scaled; OSQP's own Ruiz scaling is off (it slowed convergence a hundredfold).
+        """
         diag = sys_.ab[-1]
         if not (np.all(np.isfinite(diag)) and np.all(diag > 0)):
             raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
-        d = 1.0 / np.sqrt(diag)
-        if lay.osqp_state is None:
-            indptr, indices, band_pos = lay.csc_pattern()
-            nb = lay.bounded.size
-            A = sp.csc_matrix((np.ones(nb), (np.arange(nb), lay.bounded)), shape=(nb, lay.nv))
-            lay.osqp_state = [None, indptr, indices, band_pos, A]
-        state = lay.osqp_state
-        solver, indptr, indices, band_pos, A = state
-        rows = band_pos % lay.nv - lay.u + band_pos // lay.nv
-        px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
         ns = lay.speed_vars.size
         lo = np.full(lay.bounded.size, -np.inf)
         hi = np.full(lay.bounded.size, np.inf)
         lo[:ns] = self.options.min_gate_speed_mps
         hp = sys_.half[lay.plane_knot, lay.plane_axis]
         lo[ns:], hi[ns:] = -hp, hp
+        if lay.bounded.size <= SCHUR_MAX_BOUNDED:
+            return self._solve_schur(lay, sys_, lo, hi)
+        d = 1.0 / np.sqrt(diag)
+        if lay.osqp_state is None:
+            indptr, indices, band_pos = lay.csc_pattern()
+            nb = lay.bounded.size
+            A = sp.csc_matrix((np.ones(nb), (np.arange(nb), lay.bounded)), shape=(nb, lay.nv))
+            rows = band_pos % lay.nv - lay.u + band_pos // lay.nv
+            lay.osqp_state = [None, (indptr, indices, (lay.nv, lay.nv)), band_pos, rows, A]
+        state = lay.osqp_state
+        _, pattern, band_pos, rows, A = state
+        px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
         db = d[lay.bounded]
-        lo_s, hi_s, qs = lo / db, hi / db, sys_.q * d
-        if solver is None:
-            P = sp.csc_matrix((px, indices, indptr), shape=(lay.nv, lay.nv))
-            solver = osqp.OSQP()
-            solver.setup(P, qs, A, lo_s, hi_s, verbose=False, eps_abs=1e-8, eps_rel=1e-8,
-                         scaling=0, polishing=True, max_iter=20000, warm_starting=True)
-            state[0] = solver
+        x, y, iters = _run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db)
+        ymax = float(np.abs(y).max(initial=0.0))
+        return x * d, iters, lay.bounded[np.abs(y) > 1e-9 * max(1.0, ymax)]
+
+    def _solve_schur(self, lay: _Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+                     ) -> tuple[FloatArray, int, np.ndarray]:
+        maps = lay.schur_maps()
+        flat = np.append(sys_.ab.ravel(), 0.0)
+        b, f = lay.bounded, maps["free"]
+        p_bb = flat[maps["bb"]]
+        p_fb = flat[maps["fb"]]
+        rhs = np.column_stack([p_fb, sys_.q[f]])
+        if f.size:
+            _, X, info = scipy.linalg.lapack.dpbsv(flat[maps["ff"]], rhs, lower=0)
+            if info != 0:
+                raise PlanningError("the cost matrix is not positive definite")
         else:
-            solver.update(Px=px, q=qs, l=lo_s, u=hi_s)
-        res = solver.solve()
-        status = res.info.status
-        if status not in ("solved", "solved inaccurate") or res.x is None:
-            lay.osqp_state = None
-            raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
-        ymax = float(np.abs(res.y).max(initial=0.0))
-        active = lay.bounded[np.abs(res.y) > 1e-9 * max(1.0, ymax)]
-        return res.x * d, int(res.info.iter), active
+            X = rhs
+        S = p_bb - p_fb.T @ X[:, :-1]
+        q_s = sys_.q[b] - p_fb.T @ X[:, -1]
+        ds = 1.0 / np.sqrt(np.diag(S))
+        if not np.all(np.isfinite(ds)):
+            raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
+        state = maps["state"]
+        px = (S * ds[:, None] * ds[None, :])[maps["triu"]]
+        xb, y, iters = _run_osqp(state, maps["pattern"], px, q_s * ds, maps["A"], lo / ds,
+                                 hi / ds)
+        zb = xb * ds
+        z = np.empty(lay.nv)
+        z[b] = zb
+        z[f] = -(X[:, -1] + X[:, :-1] @ zb)
+        ymax = float(np.abs(y).max(initial=0.0))
+        return z, iters, b[np.abs(y) > 1e-9 * max(1.0, ymax)]
 
     def _finish(self, track: Track, lay: _Layout, sys_: _System, z: FloatArray, method: str,
                 iters: int, active: np.ndarray, yaw: bool) -> Solution:
@@ -364,6 +423,39 @@ class MinSnapPlanner:
         starts = np.concatenate(([0.0], np.cumsum(T)))
         traj = Trajectory(T, coef, starts[off:], yaw_coef, cost)
         return Solution(traj, cost, method, h, z, active, iters, sys_)
+
+
+def _run_osqp(state: list, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
+              lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray, int]:
+    """Set up (first call) or update and warm-start the OSQP workspace kept in ``state[0]``.
+
+    OSQP stops at ``OSQP_EPS`` and polishes on the active set it found, with a tiny
+    regularisation and iterative refinement, which is exact to ~1e-12; if polishing fails the
+    solve is repeated at ``OSQP_EPS_FALLBACK``."""
+    solver = state[0]
+    if solver is None:
+        indptr, indices, shape = pattern
+        solver = osqp.OSQP()
+        solver.setup(sp.csc_matrix((px, indices, indptr), shape=shape), q, A, lo, hi,
+                     verbose=False, eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, scaling=0,
+                     polishing=True, delta=1e-10, polish_refine_iter=20, max_iter=20_000,
+                     warm_starting=True)
+        state[0] = solver
+    else:
+        solver.update(Px=px, q=q, l=lo, u=hi)
+    res = solver.solve(raise_error=False)
+    if res.info.status == "solved" and res.info.status_polish != 1:
+        solver.update_settings(eps_abs=OSQP_EPS_FALLBACK, eps_rel=OSQP_EPS_FALLBACK,
+                               max_iter=200_000)
+        tight = solver.solve(raise_error=False)
+        solver.update_settings(eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, max_iter=20_000)
+        if tight.info.status == "solved":
+            res = tight
+    status = res.info.status
+    if status not in ("solved", "solved inaccurate") or res.x is None:
+        state[0] = None
+        raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
+    return np.asarray(res.x), np.asarray(res.y), int(res.info.iter)
 
 
 def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution

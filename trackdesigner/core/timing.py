@@ -14,7 +14,7 @@ re-scaling alpha, ``alpha' = alpha (sum T / lap)^(2r)``, and a Newton polish.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -170,6 +170,11 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
     if lap_time_s is not None and not (np.isfinite(lap_time_s) and lap_time_s > 0):
         raise InvalidOptionError(f"lap time must be positive and finite, got {lap_time_s}")
     r2 = 2 * planner.options.minimize
+    if initial_s is None and planner.options.within_opening:
+        # Seed with the exact-centre optimum: its QPs are direct solves, not OSQP's.
+        centre = MinSnapPlanner(replace(planner.options, within_opening=False))
+        initial_s = optimize_durations(centre, track, alpha=alpha, lap_time_s=lap_time_s,
+                                       rel_tol=rel_tol, max_iter=max_iter).durations_s
     T = constant_speed_durations(track, 1.0) if initial_s is None else np.array(initial_s, float)
     if lap_time_s is not None:
         T = T * (lap_time_s / T.sum())

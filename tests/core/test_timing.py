@@ -1,0 +1,95 @@
+"""Duration optimisation: exact derivatives, convergence, and the knobs a user sets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trackdesigner.builtin import default_track
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions, duration_derivatives
+from trackdesigner.core.timing import constant_speed_durations, optimize_durations
+
+from .helpers import curve_track, random_track
+
+
+@pytest.mark.parametrize("within", [False, True])
+@pytest.mark.parametrize("degree", [5, 7])
+def test_gradient_and_hessian_match_finite_differences(within: bool, degree: int) -> None:
+    track = curve_track(6, radius=12.0, start=True)
+    planner = MinSnapPlanner(PlannerOptions(degree=degree, within_opening=within, yaw="zero"))
+    T = constant_speed_durations(track, 7.0)
+    sol = planner.solve(track, T)
+    grad, hess = duration_derivatives(planner, track, sol)
+    eps = 1e-6
+    for i in range(T.size):
+        e = np.zeros_like(T)
+        e[i] = eps * T[i]
+        up, down = planner.solve(track, T + e), planner.solve(track, T - e)
+        fd = (up.cost - down.cost) / (2 * e[i])
+        assert fd == pytest.approx(grad[i], rel=1e-5, abs=1e-8 * np.abs(grad).max())
+        fd_h = (duration_derivatives(planner, track, up)[0]
+                - duration_derivatives(planner, track, down)[0]) / (2 * e[i])
+        assert np.allclose(fd_h, hess[i], rtol=1e-4, atol=1e-6 * np.abs(hess).max())
+
+
+def test_constant_speed_durations_follow_the_paper_with_a_standing_start() -> None:
+    track = curve_track(5, start=True)
+    T = constant_speed_durations(track, 4.0)
+    d = np.linalg.norm(np.diff(track.waypoint_positions(), axis=0), axis=1)
+    assert T[0] == pytest.approx(2 * d[0] / 4.0)
+    assert np.allclose(T[1:], d[1:] / 4.0)
+
+
+def test_lap_time_knob_holds_the_total_and_lowers_the_cost() -> None:
+    track = default_track()
+    planner = MinSnapPlanner(PlannerOptions(yaw="zero"))
+    T0 = constant_speed_durations(track, 8.0)
+    res = optimize_durations(planner, track, lap_time_s=float(T0.sum()))
+    assert res.converged
+    assert res.lap_time_s == pytest.approx(T0.sum(), rel=1e-12)
+    assert res.cost < 0.5 * planner.solve(track, T0).cost
+    # Optimal for its total: no redistribution that keeps the sum lowers the cost.
+    grad, _ = duration_derivatives(planner, track, planner.solve(track, res.durations_s))
+    projected = grad - grad.mean()
+    assert np.abs(projected).max() < 1e-3 * np.abs(grad).max()
+
+
+@pytest.mark.parametrize("alpha", [10.0, 1e3, 1e5])
+def test_alpha_optimum_is_stationary(alpha: float) -> None:
+    track = curve_track(8, radius=15.0, start=True)
+    planner = MinSnapPlanner(PlannerOptions(yaw="zero"))
+    res = optimize_durations(planner, track, alpha=alpha)
+    assert res.converged
+    grad, hess = duration_derivatives(planner, track, planner.solve(track, res.durations_s))
+    assert np.abs(grad + alpha).max() < 1e-4 * alpha
+    assert np.all(np.linalg.eigvalsh(hess) > -1e-9 * np.abs(hess).max())
+    # Larger alpha -> faster lap.
+    faster = optimize_durations(planner, track, alpha=alpha * 10)
+    assert faster.lap_time_s < res.lap_time_s
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_converges_on_random_tracks(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    track = random_track(rng, int(rng.integers(3, 14)), start=bool(seed % 2),
+                         step_m=float(rng.uniform(2.0, 25.0)))
+    for within in (False, True):
+        planner = MinSnapPlanner(PlannerOptions(yaw="zero", within_opening=within))
+        T0 = constant_speed_durations(track, 6.0)
+        res = optimize_durations(planner, track, lap_time_s=float(T0.sum()))
+        assert res.converged, res.reason
+        assert res.cost <= planner.solve(track, T0).cost * (1 + 1e-9)
+
+
+def test_knob_errors_name_the_problem() -> None:
+    track = curve_track(4)
+    planner = MinSnapPlanner()
+    with pytest.raises(InvalidOptionError, match="exactly one"):
+        optimize_durations(planner, track)
+    with pytest.raises(InvalidOptionError, match="alpha"):
+        optimize_durations(planner, track, alpha=-1.0)
+    with pytest.raises(InvalidOptionError, match="lap time"):
+        optimize_durations(planner, track, lap_time_s=float("nan"))
+    with pytest.raises(InvalidOptionError, match="speed"):
+        constant_speed_durations(track, 0.0)

@@ -1,0 +1,99 @@
+"""The command line, end to end in process."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from trackdesigner.cli import main
+from trackdesigner.files import load_trajectory
+
+DATA = Path(__file__).resolve().parent / "data"
+SOLVE_KEYS = {"track", "segments", "lap_time_s", "max_speed_mps", "max_accel_mps2", "solve_ms",
+              "feasible", "violations"}
+
+
+def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
+    assert main(["solve", *args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_solve_builtin_json(capsys: pytest.CaptureFixture[str]) -> None:
+    out = run_json(capsys)
+    assert SOLVE_KEYS <= out.keys()
+    assert out["track"] == "Lakeside 15" and out["segments"] == 15
+    assert out["feasible"] is True and out["violations"] == []
+    assert out["solve_ms"] > 0 and out["lap_time_s"] > 0
+
+
+@pytest.mark.parametrize("name", ["challenge_hard.yaml", "level2.toml", "five-gate-loop.json"])
+def test_solve_each_format(capsys: pytest.CaptureFixture[str], name: str) -> None:
+    out = run_json(capsys, str(DATA / name), "--speed", "2")
+    assert out["segments"] >= 3
+
+
+def test_solve_options_and_outputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = run_json(capsys, "--optimize-time", "--lap-time", "40", "--degree", "7",
+                   "--minimize", "jerk", "--within-opening", "--repeat", "3",
+                   "--out", str(tmp_path / "t.json"))
+    assert out["lap_time_s"] == pytest.approx(40.0)
+    traj = load_trajectory(tmp_path / "t.json")
+    assert traj.degree == 7 and traj.n_segments == out["segments"]
+    run_json(capsys, "--out", str(tmp_path / "t.csv"))
+    assert (tmp_path / "t.csv").read_text().startswith("Duration,x^0,")
+
+
+def test_feasible_flag_stretches(capsys: pytest.CaptureFixture[str]) -> None:
+    fast = run_json(capsys, "--speed", "15")
+    assert fast["feasible"] is False and fast["violations"]
+    assert {"kind", "t_start_s", "t_end_s", "segment", "worst", "limit"} <= \
+        fast["violations"][0].keys()
+    fixed = run_json(capsys, "--speed", "15", "--feasible")
+    assert fixed["feasible"] is True and fixed["lap_time_s"] > fast["lap_time_s"]
+
+
+@pytest.mark.parametrize("args,message", [
+    (["/no/such/track.json"], "no such file"),
+    ([str(DATA / "challenge_hard.yaml"), "--gate-library", "/nope.yaml"], "no such file"),
+    (["--vehicle", "zeppelin"], "zeppelin"),
+    (["--out", "/tmp/x.png"], ".png"),
+    (["--degree", "9", "--out", "/tmp/x.csv"], "7"),
+    (["--continuity", "snap"], "continuity"),
+])
+def test_errors_are_one_clear_line(capsys: pytest.CaptureFixture[str], args: list[str],
+                                   message: str) -> None:
+    assert main(["solve", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err
+    assert "Traceback" not in err
+
+
+def test_bad_track_file_names_the_field(capsys: pytest.CaptureFixture[str],
+                                        tmp_path: Path) -> None:
+    doc = json.loads((DATA / "five-gate-loop.json").read_text())
+    doc["gates"][2]["position"] = [0, "x", 0]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["solve", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "gates[2].position[1]" in err and str(bad) in err
+
+
+def test_failed_run_leaves_an_existing_output_untouched(capsys: pytest.CaptureFixture[str],
+                                                        tmp_path: Path) -> None:
+    out = tmp_path / "t.csv"
+    out.write_text("precious")
+    assert main(["solve", "--degree", "9", "--out", str(out)]) == 2
+    assert out.read_text() == "precious"
+    assert [p.name for p in tmp_path.iterdir()] == ["t.csv"]
+
+
+def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["solve", "--speed", "-3"])
+    assert info.value.code == 2
+    with pytest.raises(SystemExit) as info:
+        main(["solve", "--alpha", "5"])
+    assert "--optimize-time" in str(info.value.code) or info.value.code == 2
