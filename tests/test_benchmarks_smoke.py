@@ -46,7 +46,7 @@ def test_methods(report: dict[str, Any]) -> None:
     for key in EXACT_CASES:
         assert cases[key]["method"] == "banded", key
     for key in OPENING_CASES:
-        assert cases[key]["method"] in ("banded", "osqp"), key
+        assert cases[key]["method"] in ("banded", "osqp", "active-set"), key
 
 
 def test_targets_and_extras_are_reported(report: dict[str, Any]) -> None:

@@ -67,10 +67,10 @@ def test_within_opening_stays_in_the_opening_and_costs_less() -> None:
     T = constant_speed_durations(track, 7.0)
     exact = MinSnapPlanner().solve(track, T)
     relaxed_planner = MinSnapPlanner(PlannerOptions(within_opening=True, opening_fraction=0.8))
-    check_constraints(track, relaxed_planner, T)
     relaxed = relaxed_planner.solve(track, T)
     assert relaxed.method == "osqp"
     assert relaxed.cost < exact.cost
+    check_constraints(track, relaxed_planner, T)  # the warm (active-set) re-solve too
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -216,7 +216,18 @@ def test_warm_resolve_after_moving_a_gate_matches_cold() -> None:
     T = constant_speed_durations(moved, 8.0)
     warm = planner.solve(moved, T)
     cold = MinSnapPlanner(opts).solve(moved, T)
-    assert warm.cost == pytest.approx(cold.cost, rel=1e-7)
+    assert warm.method == "active-set" and cold.method == "osqp"
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-9)
+    assert np.allclose(warm.trajectory.coefficients, cold.trajectory.coefficients, atol=1e-6)
+    # A move that changes which bounds are active falls back to OSQP and is still exact.
+    g[4] = dataclasses.replace(g[4], position=(g[4].position[0], g[4].position[1] + 3.0,
+                                               g[4].position[2] - 2.0))
+    far = dataclasses.replace(track, gates=tuple(g))
+    T = constant_speed_durations(far, 8.0)
+    warm = planner.solve(far, T)
+    cold = MinSnapPlanner(opts).solve(far, T)
+    assert warm.method == "osqp"
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-9)
 
 
 @settings(max_examples=25, deadline=None)

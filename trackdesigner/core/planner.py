@@ -107,7 +107,9 @@ class Solution:
     Attributes:
         trajectory: The piecewise polynomial (yaw included).
         cost: Integral of the squared ``minimize``-th derivative over all segments and axes.
-        method: ``"banded"`` (direct solve, no active inequality) or ``"osqp"``.
+        method: ``"banded"`` (direct solve, no active inequality), ``"osqp"``, or
+            ``"active-set"`` (the previous solve's active bounds, verified optimal by the KKT
+            conditions: a warm re-solve without OSQP).
         hermite: End derivatives (real time) per segment, shape (S, 2k+2, 3): index p < k+1 is
             derivative p at the start, k+1+p derivative p at the end.
         active_bounds: Variable slots whose inequality is active at the optimum.
@@ -185,8 +187,12 @@ class _Layout:
         self.plane_knot = np.repeat(plane, 2)
         self.plane_axis = np.tile([0, 1], plane.size)
         self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
+        self.bounded_order = np.argsort(self.bounded)
+        self.bounded_sorted = self.bounded[self.bounded_order]
         self.osqp_state: list | None = None
         self._schur: dict | None = None
+        # The last OSQP solve's active bounds: (positions in ``bounded``, at the upper bound).
+        self.last_active: tuple[np.ndarray, np.ndarray] | None = None
 
     def band_position(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Flat index into the band of the entry (i, j) (symmetric); ``u1 * nv`` (a zero
@@ -334,7 +340,7 @@ class MinSnapPlanner:
                 z = None  # a speed bound is active: the inequality-constrained QP decides
         if z is None:
             z, iters, active = self._solve_osqp(lay, sys_)
-            method = "osqp"
+            method = "osqp" if iters > 0 else "active-set"
         if not np.all(np.isfinite(z)):
             raise PlanningError("the solver returned non-finite values")
         return self._finish(track, lay, sys_, z, method, iters, active, yaw)
@@ -357,9 +363,58 @@ class MinSnapPlanner:
         lo[:ns] = self.options.min_gate_speed_mps
         hp = sys_.half[lay.plane_knot, lay.plane_axis]
         lo[ns:], hi[ns:] = -hp, hp
+        guess = self._solve_active_set(lay, sys_, lo, hi)
+        if guess is not None:
+            return guess
         if lay.bounded.size <= SCHUR_MAX_BOUNDED:
-            return self._solve_schur(lay, sys_, lo, hi)
-        d = 1.0 / np.sqrt(diag)
+            z, iters, active = self._solve_schur(lay, sys_, lo, hi)
+        else:
+            z, iters, active = self._solve_sparse(lay, sys_, lo, hi)
+        self._remember_active(lay, z, active, lo, hi)
+        return z, iters, active
+
+    def _solve_active_set(self, lay: _Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+                          ) -> tuple[FloatArray, int, np.ndarray] | None:
+        """Warm start for a re-solve: the previous solve's active bounds held at their bounds,
+        the rest solved directly (banded). Returned only if it satisfies the KKT conditions
+        (free bounded variables inside their bounds, every active bound's multiplier of the
+        right sign), which makes it the exact optimum of this convex QP; otherwise None."""
+        if lay.last_active is None:
+            return None
+        pos, upper = lay.last_active  # positions in ``bounded`` and which side
+        z_fix = np.where(upper, hi[pos], lo[pos])
+        if not np.all(np.isfinite(z_fix)):
+            return None
+        active = lay.bounded[pos]
+        fixed = np.zeros(lay.nv, dtype=bool)
+        fixed[active] = True
+        full = np.zeros(lay.nv)
+        full[active] = z_fix
+        rhs = -(sys_.q + _band_matvec(lay, sys_.ab, full))  # fixed values moved to the right
+        rhs[active] = z_fix
+        _, z, info = scipy.linalg.lapack.dpbsv(_fix_in_band(lay, sys_.ab, fixed), rhs, lower=0)
+        if info != 0:
+            return None
+        zb = z[lay.bounded]
+        tol = 1e-9 * (1.0 + np.abs(zb))
+        if np.any(zb < lo - tol) or np.any(zb > hi + tol):
+            return None
+        g = (_band_matvec(lay, sys_.ab, z) + sys_.q)[active]  # half the cost's gradient
+        gtol = 1e-9 * (1.0 + float(np.abs(sys_.q).max()))
+        if np.any(np.where(upper, g > gtol, g < -gtol)):
+            return None  # a bound the optimum would leave
+        return z, 0, active
+
+    def _remember_active(self, lay: _Layout, z: FloatArray, active: np.ndarray,
+                         lo: FloatArray, hi: FloatArray) -> None:
+        pos = np.searchsorted(lay.bounded_sorted, active)
+        pos = lay.bounded_order[pos]
+        zb = z[lay.bounded[pos]]
+        lay.last_active = (pos, np.abs(zb - hi[pos]) < np.abs(zb - lo[pos]))
+
+    def _solve_sparse(self, lay: _Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+                      ) -> tuple[FloatArray, int, np.ndarray]:
+        d = 1.0 / np.sqrt(sys_.ab[-1])
         if lay.osqp_state is None:
             indptr, indices, band_pos = lay.csc_pattern()
             nb = lay.bounded.size
@@ -425,6 +480,28 @@ class MinSnapPlanner:
         return Solution(traj, cost, method, h, z, active, iters, sys_)
 
 
+def _band_matvec(lay: _Layout, ab: FloatArray, x: FloatArray) -> FloatArray:
+    """P @ x for the symmetric matrix P in LAPACK upper band storage."""
+    u = lay.u
+    y = ab[-1] * x
+    for k in range(1, u + 1):
+        band = ab[u - k, k:]  # P[i, i + k]
+        y[:-k] += band * x[k:]
+        y[k:] += band * x[:-k]
+    return y
+
+
+def _fix_in_band(lay: _Layout, ab: FloatArray, fixed: np.ndarray) -> FloatArray:
+    """Copy of the band with the ``fixed`` variables (bool mask) decoupled: their rows and
+    columns zero, their diagonal one."""
+    out = ab.copy()
+    cols = np.broadcast_to(np.arange(lay.nv), ab.shape)
+    rows = np.clip(cols - lay.u + np.arange(lay.band_rows)[:, None], 0, None)
+    out[fixed[cols] | fixed[rows]] = 0.0
+    out[-1, fixed] = 1.0
+    return out
+
+
 def _run_osqp(state: list, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
               lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray, int]:
     """Set up (first call) or update and warm-start the OSQP workspace kept in ``state[0]``.
@@ -478,14 +555,11 @@ def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution
     seg = np.broadcast_to(np.arange(lay.S)[:, None, None], lay.var_index.shape)
     ok = lay.var_index >= 0
     G[lay.var_index[ok], seg[ok]] = g_local[ok]
-    ab = sys_.ab.copy()
+    ab = sys_.ab
     if sol.active_bounds.size:
         fixed = np.zeros(lay.nv, dtype=bool)
         fixed[sol.active_bounds] = True
-        o, j = np.meshgrid(np.arange(lay.band_rows), np.arange(lay.nv), indexing="ij")
-        i = np.clip(j - lay.u + o, 0, None)
-        ab[fixed[j] | fixed[i]] = 0.0
-        ab[-1, fixed] = 1.0
+        ab = _fix_in_band(lay, ab, fixed)
         G[fixed] = 0.0
     c, info = scipy.linalg.lapack.dpbtrf(ab, lower=0)
     if info != 0:

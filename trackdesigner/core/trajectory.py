@@ -44,6 +44,7 @@ class Trajectory:
     yaw_coefficients: FloatArray | None = None
     cost: float = float("nan")
     _start_times: FloatArray = field(init=False, repr=False)
+    _derivative_tables: dict[int, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         d = np.ascontiguousarray(self.durations_s, dtype=float)
@@ -67,6 +68,7 @@ class Trajectory:
         starts = np.concatenate(([0.0], np.cumsum(d)[:-1]))
         starts.setflags(write=False)
         object.__setattr__(self, "_start_times", starts)
+        object.__setattr__(self, "_derivative_tables", {})
 
     @property
     def degree(self) -> int:
@@ -101,18 +103,52 @@ class Trajectory:
             out[i, ..., k:] = powers[..., : n - k] * falling_factorials(self.degree, k)[k:]
         return out
 
+    def _table(self, max_order: int) -> FloatArray:
+        """Per segment, the power-basis coefficients of derivatives 0..max_order:
+        shape (S, degree+1, (max_order+1) * 3), column k*3 + axis, row = power of tau."""
+        table = self._derivative_tables.get(max_order)
+        if table is None:
+            n = self.degree + 1
+            table = np.zeros((self.n_segments, n, max_order + 1, 3))
+            for k in range(max_order + 1):
+                ff = falling_factorials(self.degree, k)[k:]  # d^k tau^j -> ff * tau^(j-k)
+                table[:, : n - k, k, :] = np.swapaxes(self.coefficients[:, :, k:] * ff, 1, 2)
+            table = table.reshape(self.n_segments, n, -1)
+            table.setflags(write=False)
+            self._derivative_tables[max_order] = table
+        return table
+
     def evaluate(self, t: ArrayLike, order: int = POSITION) -> FloatArray:
         """The ``order``-th derivative at absolute times ``t`` (any shape): shape (*t.shape, 3)."""
         return self.evaluate_up_to(t, order)[order]
 
     def evaluate_up_to(self, t: ArrayLike, max_order: int) -> FloatArray:
-        """Derivatives 0..max_order at times ``t``: shape (max_order+1, *t.shape, 3)."""
+        """Derivatives 0..max_order at times ``t``: shape (max_order+1, *t.shape, 3).
+
+        Samples are grouped by segment (one small matrix product per segment); with many
+        more segments than samples the coefficients are gathered per sample instead."""
         if not 0 <= max_order <= self.degree:
             raise ValueError(f"order must be 0..{self.degree}, got {max_order}")
-        seg, tau = self._locate(t)
-        basis = self._basis(tau, range(max_order + 1))
-        coef = self.coefficients[seg]  # (..., 3, n)
-        return np.einsum("...aj,k...j->k...a", coef, basis, optimize=True)
+        tt = np.asarray(t, dtype=float)
+        seg, tau = self._locate(tt.ravel())
+        powers = np.vander(tau, self.degree + 1, increasing=True)  # (N, n)
+        table = self._table(max_order)
+        if 4 * self.n_segments > seg.size:
+            out = np.einsum("nj,njc->nc", powers, table[seg])
+        else:
+            out = np.empty((seg.size, table.shape[2]))
+            order = np.argsort(seg, kind="stable") if np.any(seg[1:] < seg[:-1]) else None
+            seg_sorted = seg if order is None else seg[order]
+            bounds = np.searchsorted(seg_sorted, np.arange(self.n_segments + 1))
+            p = powers if order is None else powers[order]
+            res = out if order is None else np.empty_like(out)
+            for s in np.flatnonzero(bounds[1:] > bounds[:-1]):
+                lo, hi = bounds[s], bounds[s + 1]
+                np.matmul(p[lo:hi], table[s], out=res[lo:hi])
+            if order is not None:
+                out[order] = res
+        out = out.reshape(*tt.shape, max_order + 1, 3)
+        return np.moveaxis(out, -2, 0)
 
     def yaw(self, t: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Yaw (rad) and yaw rate (rad/s) at times ``t``, each of shape ``t.shape``."""
