@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -84,6 +84,7 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
     # timing, so iterate (it settles to < 0.1 % in two or three rounds).
     lap = float(segment_lengths(track).sum()) / timing.speed_mps
     res = optimize_durations(planner, track, lap_time_s=lap)
+    iterations = res.iterations
     for _ in range(4):
         length = arc_length_m(planner.solve(track, res.durations_s, yaw=False).trajectory)
         new_lap = length / timing.speed_mps
@@ -91,7 +92,8 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
             break
         lap = new_lap
         res = optimize_durations(planner, track, lap_time_s=lap, initial_s=res.durations_s)
-    return res.durations_s, res
+        iterations += res.iterations
+    return res.durations_s, replace(res, iterations=iterations)
 
 
 def plan_trajectory(track: Track, options: PlannerOptions | None = None,
