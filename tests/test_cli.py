@@ -97,3 +97,19 @@ def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
         main(["solve", "--alpha", "5"])
     assert "--optimize-time" in str(info.value.code) or info.value.code == 2
+
+
+def test_convert_imports_to_track_json(capsys: pytest.CaptureFixture[str],
+                                       tmp_path: Path) -> None:
+    from trackdesigner.files import load_track
+
+    out = tmp_path / "hard.json"
+    assert main(["convert", str(DATA / "challenge_hard.yaml"), str(out)]) == 0
+    assert "4 gates" in capsys.readouterr().out
+    again = load_track(out)
+    original = load_track(DATA / "challenge_hard.yaml")
+    assert again.name == original.name and len(again.gates) == 4
+    for a, b in zip(again.gates, original.gates, strict=True):
+        assert a.position == pytest.approx(b.position)
+        assert a.rotation == pytest.approx(b.rotation, abs=1e-9)
+    assert main(["convert", str(DATA / "level2.toml"), str(tmp_path / "x.yaml")]) == 2

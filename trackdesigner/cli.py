@@ -225,6 +225,16 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_convert(args: argparse.Namespace) -> int:
+    from .files import save_track
+
+    track = load_track_argument(args)
+    save_track(args.out, track)
+    print(f"wrote {args.out}: {track.name}, {len(track.gates)} gates"
+          + (f", {track.laps} laps" if track.laps > 1 else ""))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="trackdesigner",
@@ -246,6 +256,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solve N times in process and report the median solve_ms")
     o.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_solve)
+    c = sub.add_parser(
+        "convert", help="convert a track (FlightGoggles .yaml, lsy .toml, .json) to track JSON",
+        description="Read TRACK in any supported format and write it as trackdesigner/track@1 "
+                    "JSON. Example: trackdesigner convert challenge_hard.yaml hard.json")
+    add_track_arguments(c)
+    c.add_argument("out", metavar="OUT.json", help="where to write the track JSON (atomically)")
+    c.set_defaults(func=cmd_convert)
     return parser
 
 
