@@ -7,8 +7,12 @@ import pytest
 
 from trackdesigner.builtin import default_track
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions, duration_derivatives
-from trackdesigner.core.timing import constant_speed_durations, optimize_durations
+from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions
+from trackdesigner.core.timing import (
+    constant_speed_durations,
+    duration_derivatives,
+    optimize_durations,
+)
 
 from .helpers import curve_track, random_track
 

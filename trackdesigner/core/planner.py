@@ -27,13 +27,13 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import osqp
 import scipy.linalg.lapack
 import scipy.sparse as sp
 
 from .errors import InvalidOptionError, PlanningError
 from .frames import FloatArray
 from .polynomial import hermite_cost_matrix, hermite_order, hermite_to_power
+from .qp import Layout, band_matvec, fix_in_band, run_osqp
 from .track import Track
 from .trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP, Trajectory
 from .yaw import forward_yaw_coefficients
@@ -42,10 +42,6 @@ TIE_BREAK = 1e-9
 MIN_DURATION_S = 0.01
 MAX_DURATION_S = 1000.0
 SUPPORTED_DEGREES = (3, 5, 7, 9)
-# OSQP stops at this tolerance and then polishes on the identified active set, which gives the
-# exact solution; if polishing fails the solve is repeated at OSQP_EPS_FALLBACK.
-OSQP_EPS = 1e-6
-OSQP_EPS_FALLBACK = 1e-10
 SCHUR_MAX_BOUNDED = 400
 
 
@@ -126,114 +122,6 @@ class Solution:
     system: _System | None = field(default=None, repr=False)
 
 
-class _Layout:
-    """Index bookkeeping shared by every solve with the same structure.
-
-    Slots: knot i owns ``B`` consecutive slots: 3 per shared derivative 0..c, then 3 per
-    segment-owned derivative c+1..k at the start and at the end of segment i. A segment touches
-    its start knot's block and the shared slots of its end knot: ``L`` consecutive slots. Each
-    Hermite value group p (end, derivative) of a segment reads 3 consecutive slots.
-    """
-
-    def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions) -> None:
-        k, c = hermite_order(opts.degree), opts.continuity
-        self.k, self.c, self.K, self.S = k, c, n_knots, n_knots - 1
-        self.nh = 2 * (k + 1)
-        self.shared = 3 * (c + 1)
-        self.B = self.shared + 6 * (k - c)
-        self.L = self.B + self.shared
-        self.n = self.K * self.B
-        S, nh, B = self.S, self.nh, self.B
-
-        slot_of = np.zeros(nh, dtype=int)
-        private = np.zeros((nh, 3, 3))
-        for m in range(k + 1):
-            if m <= c:
-                slot_of[m], slot_of[k + 1 + m] = 3 * m, B + 3 * m
-            else:
-                slot_of[m] = self.shared + 3 * (m - c - 1)
-                slot_of[k + 1 + m] = self.shared + 3 * (k - c) + 3 * (m - c - 1)
-                private[m] = private[k + 1 + m] = np.eye(3)
-        self.private = private
-        group_index = (np.arange(S)[:, None, None] * B + slot_of[None, :, None]
-                       + np.arange(3)[None, None, :])  # (S, nh, 3) slots
-
-        used = np.zeros((self.K, B), dtype=bool)
-        first_gate = int(has_start)
-        used[first_gate:, 3] = True  # speed along the gate axis
-        used[first_gate:, 6:self.shared] = True  # free shared derivatives 2..c
-        if opts.within_opening:
-            used[first_gate:, 0:2] = True  # in-plane offsets
-        used[:-1, self.shared:] = True  # segment-owned derivatives
-        # Variables are the used slots, in slot order (which keeps the matrix banded).
-        compact = np.full(self.n, -1)
-        compact[used.ravel()] = np.arange(int(used.sum()))
-        self.nv = int(used.sum())
-        self.var_index = compact[group_index]  # (S, nh, 3); -1 where the slot is a constant
-        # Hessian blocks come ordered (segment, group p, slot b, group q, slot c).
-        rows = np.broadcast_to(self.var_index[:, :, :, None, None], (S, nh, 3, nh, 3)).ravel()
-        cols = np.broadcast_to(self.var_index[:, None, None, :, :], (S, nh, 3, nh, 3)).ravel()
-        keep = (rows >= 0) & (cols >= 0) & (rows <= cols)
-        self.u = u = int((cols[keep] - rows[keep]).max(initial=0))
-        self.band_select = np.flatnonzero(keep)
-        self.band_flat = (u + rows[keep] - cols[keep]) * self.nv + cols[keep]
-        self.band_rows = u + 1
-        self.q_select = np.flatnonzero(self.var_index.ravel() >= 0)
-        self.q_flat = self.var_index.ravel()[self.q_select]
-        self.z_index = np.where(self.var_index >= 0, self.var_index, self.nv)  # nv -> a zero
-        self.speed_vars = compact[np.arange(self.K)[used[:, 3]] * B + 3]
-        plane = np.arange(self.K)[used[:, 0]]
-        self.plane_vars = compact[np.stack([plane * B, plane * B + 1], axis=1).ravel()]
-        self.plane_knot = np.repeat(plane, 2)
-        self.plane_axis = np.tile([0, 1], plane.size)
-        self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
-        self.bounded_order = np.argsort(self.bounded)
-        self.bounded_sorted = self.bounded[self.bounded_order]
-        self.osqp_state: list | None = None
-        self._schur: dict | None = None
-        # The last OSQP solve's active bounds: (positions in ``bounded``, at the upper bound).
-        self.last_active: tuple[np.ndarray, np.ndarray] | None = None
-
-    def band_position(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Flat index into the band of the entry (i, j) (symmetric); ``u1 * nv`` (a zero
-        appended after the band) where it lies outside the band."""
-        lo, hi = np.minimum(i, j), np.maximum(i, j)
-        inside = hi - lo <= self.u
-        return np.where(inside, (self.u + lo - hi) * self.nv + hi, self.band_rows * self.nv)
-
-    def schur_maps(self) -> dict:
-        """Index maps for eliminating the unbounded variables (computed once)."""
-        if self._schur is None:
-            b = self.bounded
-            f = np.setdiff1d(np.arange(self.nv), b)
-            o, jj = np.meshgrid(np.arange(self.band_rows), np.arange(f.size), indexing="ij")
-            ii = jj - self.u + o
-            ff = np.where(ii >= 0, self.band_position(f[np.clip(ii, 0, None)], f[jj]),
-                          self.band_rows * self.nv)
-            iu, ju = np.triu_indices(b.size)
-            order = np.lexsort((iu, ju))  # CSC order: by column, then row
-            iu, ju = iu[order], ju[order]
-            indptr = np.concatenate(([0], np.cumsum(np.bincount(ju, minlength=b.size))))
-            self._schur = {
-                "free": f, "ff": ff,
-                "fb": self.band_position(f[:, None], b[None, :]),
-                "bb": self.band_position(b[:, None], b[None, :]),
-                "triu": (iu, ju), "pattern": (indptr, iu, (b.size, b.size)),
-                "A": sp.identity(b.size, format="csc"), "state": [None],
-            }
-        return self._schur
-
-    def csc_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """CSC pattern (indptr, indices) of the upper triangle and the position of each of its
-        entries in the flattened band."""
-        cols = self.band_flat % self.nv
-        rows = cols - self.u + self.band_flat // self.nv
-        key = np.unique(cols * self.nv + rows)
-        cc, rr = np.divmod(key, self.nv)
-        indptr = np.concatenate(([0], np.cumsum(np.bincount(cc, minlength=self.nv))))
-        return indptr, rr, (self.u + rr - cc) * self.nv + cc
-
-
 @dataclass(frozen=True, eq=False)
 class _System:
     """One assembled problem: Hermite map, weights and the scaled banded system."""
@@ -249,11 +137,12 @@ class _System:
 class MinSnapPlanner:
     """Fixed-time minimum-derivative solver. It keeps its index layouts and OSQP workspaces
     between solves of the same structure, so the designer's drag loop and the time optimiser
-    re-solve through one instance with warm starts."""
+    re-solve through one instance with warm starts. Not thread-safe: one instance per thread
+    (its results, frozen, may be shared freely)."""
 
     def __init__(self, options: PlannerOptions | None = None) -> None:
         self.options = options or PlannerOptions()
-        self._layouts: dict[tuple[int, bool], _Layout] = {}
+        self._layouts: dict[tuple[int, bool], Layout] = {}
         o = self.options
         h = hermite_cost_matrix(o.degree, o.minimize).copy()
         for lower in range(1, o.minimize):
@@ -263,7 +152,7 @@ class MinSnapPlanner:
         k = hermite_order(o.degree)
         self._expo = np.concatenate([np.arange(k + 1), np.arange(k + 1)]).astype(float)
 
-    def layout(self, track: Track) -> _Layout:
+    def layout(self, track: Track) -> Layout:
         n_knots = len(track.passages) + int(track.start is not None)
         if n_knots < 2:
             raise PlanningError(
@@ -273,7 +162,7 @@ class MinSnapPlanner:
         if lay is None:
             if len(self._layouts) > 16:
                 self._layouts.clear()
-            lay = self._layouts[key] = _Layout(n_knots, key[1], self.options)
+            lay = self._layouts[key] = Layout(n_knots, key[1], self.options)
         return lay
 
     def segment_weights(self, durations: FloatArray, deriv: int = 0) -> FloatArray:
@@ -290,7 +179,7 @@ class MinSnapPlanner:
         weight = scale[:, None, None] * tp[:, :, None] * tp[:, None, :]
         return (coef * self._h_solve)[None] * weight
 
-    def _assemble(self, track: Track, lay: _Layout, T: FloatArray) -> _System:
+    def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> _System:
         o, k, c = self.options, lay.k, lay.c
         off = int(track.start is not None)
         rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
@@ -345,7 +234,7 @@ class MinSnapPlanner:
             raise PlanningError("the solver returned non-finite values")
         return self._finish(track, lay, sys_, z, method, iters, active, yaw)
 
-    def _solve_osqp(self, lay: _Layout, sys_: _System) -> tuple[FloatArray, int, np.ndarray]:
+    def _solve_osqp(self, lay: Layout, sys_: _System) -> tuple[FloatArray, int, np.ndarray]:
         """Solve with the bounds (gate speeds, in-plane offsets) by OSQP.
 
         Up to ``SCHUR_MAX_BOUNDED`` bounded variables, the unbounded ones are eliminated first
@@ -373,7 +262,7 @@ class MinSnapPlanner:
         self._remember_active(lay, z, active, lo, hi)
         return z, iters, active
 
-    def _solve_active_set(self, lay: _Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+    def _solve_active_set(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
                           ) -> tuple[FloatArray, int, np.ndarray] | None:
         """Warm start for a re-solve: the previous solve's active bounds held at their bounds,
         the rest solved directly (banded). Returned only if it satisfies the KKT conditions
@@ -390,29 +279,29 @@ class MinSnapPlanner:
         fixed[active] = True
         full = np.zeros(lay.nv)
         full[active] = z_fix
-        rhs = -(sys_.q + _band_matvec(lay, sys_.ab, full))  # fixed values moved to the right
+        rhs = -(sys_.q + band_matvec(lay, sys_.ab, full))  # fixed values moved to the right
         rhs[active] = z_fix
-        _, z, info = scipy.linalg.lapack.dpbsv(_fix_in_band(lay, sys_.ab, fixed), rhs, lower=0)
+        _, z, info = scipy.linalg.lapack.dpbsv(fix_in_band(lay, sys_.ab, fixed), rhs, lower=0)
         if info != 0:
             return None
         zb = z[lay.bounded]
         tol = 1e-9 * (1.0 + np.abs(zb))
         if np.any(zb < lo - tol) or np.any(zb > hi + tol):
             return None
-        g = (_band_matvec(lay, sys_.ab, z) + sys_.q)[active]  # half the cost's gradient
+        g = (band_matvec(lay, sys_.ab, z) + sys_.q)[active]  # half the cost's gradient
         gtol = 1e-9 * (1.0 + float(np.abs(sys_.q).max()))
         if np.any(np.where(upper, g > gtol, g < -gtol)):
             return None  # a bound the optimum would leave
         return z, 0, active
 
-    def _remember_active(self, lay: _Layout, z: FloatArray, active: np.ndarray,
+    def _remember_active(self, lay: Layout, z: FloatArray, active: np.ndarray,
                          lo: FloatArray, hi: FloatArray) -> None:
         pos = np.searchsorted(lay.bounded_sorted, active)
         pos = lay.bounded_order[pos]
         zb = z[lay.bounded[pos]]
         lay.last_active = (pos, np.abs(zb - hi[pos]) < np.abs(zb - lo[pos]))
 
-    def _solve_sparse(self, lay: _Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+    def _solve_sparse(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
                       ) -> tuple[FloatArray, int, np.ndarray]:
         d = 1.0 / np.sqrt(sys_.ab[-1])
         if lay.osqp_state is None:
@@ -425,11 +314,11 @@ class MinSnapPlanner:
         _, pattern, band_pos, rows, A = state
         px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
         db = d[lay.bounded]
-        x, y, iters = _run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db)
+        x, y, iters = run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db)
         ymax = float(np.abs(y).max(initial=0.0))
         return x * d, iters, lay.bounded[np.abs(y) > 1e-9 * max(1.0, ymax)]
 
-    def _solve_schur(self, lay: _Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+    def _solve_schur(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
                      ) -> tuple[FloatArray, int, np.ndarray]:
         maps = lay.schur_maps()
         flat = np.append(sys_.ab.ravel(), 0.0)
@@ -450,7 +339,7 @@ class MinSnapPlanner:
             raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
         state = maps["state"]
         px = (S * ds[:, None] * ds[None, :])[maps["triu"]]
-        xb, y, iters = _run_osqp(state, maps["pattern"], px, q_s * ds, maps["A"], lo / ds,
+        xb, y, iters = run_osqp(state, maps["pattern"], px, q_s * ds, maps["A"], lo / ds,
                                  hi / ds)
         zb = xb * ds
         z = np.empty(lay.nv)
@@ -459,7 +348,7 @@ class MinSnapPlanner:
         ymax = float(np.abs(y).max(initial=0.0))
         return z, iters, b[np.abs(y) > 1e-9 * max(1.0, ymax)]
 
-    def _finish(self, track: Track, lay: _Layout, sys_: _System, z: FloatArray, method: str,
+    def _finish(self, track: Track, lay: Layout, sys_: _System, z: FloatArray, method: str,
                 iters: int, active: np.ndarray, yaw: bool) -> Solution:
         T = sys_.T
         zz = np.append(z, 0.0)[lay.z_index]  # (S, nh, 3) slot values, constants as 0
@@ -478,95 +367,6 @@ class MinSnapPlanner:
         starts = np.concatenate(([0.0], np.cumsum(T)))
         traj = Trajectory(T, coef, starts[off:], yaw_coef, cost)
         return Solution(traj, cost, method, h, z, active, iters, sys_)
-
-
-def _band_matvec(lay: _Layout, ab: FloatArray, x: FloatArray) -> FloatArray:
-    """P @ x for the symmetric matrix P in LAPACK upper band storage."""
-    u = lay.u
-    y = ab[-1] * x
-    for k in range(1, u + 1):
-        band = ab[u - k, k:]  # P[i, i + k]
-        y[:-k] += band * x[k:]
-        y[k:] += band * x[:-k]
-    return y
-
-
-def _fix_in_band(lay: _Layout, ab: FloatArray, fixed: np.ndarray) -> FloatArray:
-    """Copy of the band with the ``fixed`` variables (bool mask) decoupled: their rows and
-    columns zero, their diagonal one."""
-    out = ab.copy()
-    cols = np.broadcast_to(np.arange(lay.nv), ab.shape)
-    rows = np.clip(cols - lay.u + np.arange(lay.band_rows)[:, None], 0, None)
-    out[fixed[cols] | fixed[rows]] = 0.0
-    out[-1, fixed] = 1.0
-    return out
-
-
-def _run_osqp(state: list, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
-              lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray, int]:
-    """Set up (first call) or update and warm-start the OSQP workspace kept in ``state[0]``.
-
-    OSQP stops at ``OSQP_EPS`` and polishes on the active set it found, with a tiny
-    regularisation and iterative refinement, which is exact to ~1e-12; if polishing fails the
-    solve is repeated at ``OSQP_EPS_FALLBACK``."""
-    solver = state[0]
-    if solver is None:
-        indptr, indices, shape = pattern
-        solver = osqp.OSQP()
-        solver.setup(sp.csc_matrix((px, indices, indptr), shape=shape), q, A, lo, hi,
-                     verbose=False, eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, scaling=0,
-                     polishing=True, delta=1e-10, polish_refine_iter=20, max_iter=20_000,
-                     warm_starting=True)
-        state[0] = solver
-    else:
-        solver.update(Px=px, q=q, l=lo, u=hi)
-    res = solver.solve(raise_error=False)
-    if res.info.status == "solved" and res.info.status_polish != 1:
-        solver.update_settings(eps_abs=OSQP_EPS_FALLBACK, eps_rel=OSQP_EPS_FALLBACK,
-                               max_iter=200_000)
-        tight = solver.solve(raise_error=False)
-        solver.update_settings(eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, max_iter=20_000)
-        if tight.info.status == "solved":
-            res = tight
-    status = res.info.status
-    if status not in ("solved", "solved inaccurate") or res.x is None:
-        state[0] = None
-        raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
-    return np.asarray(res.x), np.asarray(res.y), int(res.info.iter)
-
-
-def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution
-                         ) -> tuple[FloatArray, FloatArray]:
-    """Gradient (S,) and Hessian (S, S) of the optimal cost with respect to the durations.
-
-    The constraints do not depend on the durations in the Hermite form, so by the envelope
-    theorem the gradient is the partial derivative at the optimal end derivatives. The Hessian
-    adds the response of the optimum: ``diag(J_TT) - G^T (2 P_ff)^-1 G`` with
-    ``G = d(grad_z J)/dT`` over the free variables (active bounds held fixed).
-    """
-    lay, sys_ = planner.layout(track), sol.system
-    assert sys_ is not None
-    T, h = sys_.T, sol.hermite
-    W1h = np.matmul(planner.segment_weights(T, 1), h)
-    grad = np.sum(h * W1h, axis=(1, 2))
-    j_tt = np.sum(h * np.matmul(planner.segment_weights(T, 2), h), axis=(1, 2))
-    g_local = 2.0 * np.matmul(np.swapaxes(sys_.M, -1, -2), W1h[..., None])[..., 0]  # (S, nh, 3)
-    G = np.zeros((lay.nv, lay.S))
-    seg = np.broadcast_to(np.arange(lay.S)[:, None, None], lay.var_index.shape)
-    ok = lay.var_index >= 0
-    G[lay.var_index[ok], seg[ok]] = g_local[ok]
-    ab = sys_.ab
-    if sol.active_bounds.size:
-        fixed = np.zeros(lay.nv, dtype=bool)
-        fixed[sol.active_bounds] = True
-        ab = _fix_in_band(lay, ab, fixed)
-        G[fixed] = 0.0
-    c, info = scipy.linalg.lapack.dpbtrf(ab, lower=0)
-    if info != 0:
-        raise PlanningError("the cost matrix is not positive definite")
-    X, info = scipy.linalg.lapack.dpbtrs(c, G, lower=0)
-    hess = np.diag(j_tt) - 0.5 * (G.T @ X)
-    return grad, 0.5 * (hess + hess.T)
 
 
 def check_durations(durations_s: FloatArray, n_segments: int) -> None:

@@ -17,20 +17,49 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.linalg.lapack
 
 from .errors import InvalidOptionError, PlanningError
 from .frames import FloatArray
-from .planner import (
-    MAX_DURATION_S,
-    MIN_DURATION_S,
-    MinSnapPlanner,
-    Solution,
-    check_durations,
-    duration_derivatives,
-)
+from .planner import MAX_DURATION_S, MIN_DURATION_S, MinSnapPlanner, Solution, check_durations
+from .qp import fix_in_band
 from .track import Track
 
 MIN_SEPARATION_M = 1e-3
+
+
+def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution
+                         ) -> tuple[FloatArray, FloatArray]:
+    """Gradient (S,) and Hessian (S, S) of the optimal cost with respect to the durations.
+
+    The constraints do not depend on the durations in the Hermite form, so by the envelope
+    theorem the gradient is the partial derivative at the optimal end derivatives. The Hessian
+    adds the response of the optimum: ``diag(J_TT) - G^T (2 P_ff)^-1 G`` with
+    ``G = d(grad_z J)/dT`` over the free variables (active bounds held fixed).
+    """
+    lay, sys_ = planner.layout(track), sol.system
+    assert sys_ is not None
+    T, h = sys_.T, sol.hermite
+    W1h = np.matmul(planner.segment_weights(T, 1), h)
+    grad = np.sum(h * W1h, axis=(1, 2))
+    j_tt = np.sum(h * np.matmul(planner.segment_weights(T, 2), h), axis=(1, 2))
+    g_local = 2.0 * np.matmul(np.swapaxes(sys_.M, -1, -2), W1h[..., None])[..., 0]  # (S, nh, 3)
+    G = np.zeros((lay.nv, lay.S))
+    seg = np.broadcast_to(np.arange(lay.S)[:, None, None], lay.var_index.shape)
+    ok = lay.var_index >= 0
+    G[lay.var_index[ok], seg[ok]] = g_local[ok]
+    ab = sys_.ab
+    if sol.active_bounds.size:
+        fixed = np.zeros(lay.nv, dtype=bool)
+        fixed[sol.active_bounds] = True
+        ab = fix_in_band(lay, ab, fixed)
+        G[fixed] = 0.0
+    c, info = scipy.linalg.lapack.dpbtrf(ab, lower=0)
+    if info != 0:
+        raise PlanningError("the cost matrix is not positive definite")
+    X, info = scipy.linalg.lapack.dpbtrs(c, G, lower=0)
+    hess = np.diag(j_tt) - 0.5 * (G.T @ X)
+    return grad, 0.5 * (hess + hess.T)
 
 
 def segment_lengths(track: Track) -> FloatArray:

@@ -48,9 +48,6 @@ def type_name(value: object) -> str:
 
 def number(path: str, value: object, limit: float, err: ErrorType = InvalidTrackError) -> float:
     """``value`` as a float: a real number (not a boolean or a string), finite, ``|v| <= limit``."""
-    if isinstance(value, int | np.integer) and not isinstance(value, bool) and abs(value) > limit:
-        # Checked before float() so that a 400-digit integer is refused instead of overflowing.
-        raise err(path, f"magnitude exceeds the limit {limit:g}")
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         raise err(path, f"must be a number, got {type_name(value)}")
     try:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core.errors import InvalidOptionError, InvalidTrajectoryError
 from ..core.trajectory import Trajectory
-from ._common import MAX_TRAJECTORY_CHARS
+from ._common import MAX_TRAJECTORY_CHARS, number
 from .trajectory_json import (
     MAX_COEFFICIENT,
     MAX_DURATION_S,
@@ -64,14 +64,11 @@ def trajectory_to_crazyflie_csv(traj: Trajectory) -> str:
 def _cell(row: int, col: int, text: str) -> float:
     path = f"row {row}, column {COLUMNS[col]}"
     try:
-        value = float(text)
+        parsed = float(text)
     except ValueError:
         raise InvalidTrajectoryError(path, f"not a number: {text.strip()[:40]!r}") from None
-    if not np.isfinite(value):
-        raise InvalidTrajectoryError(path, f"must be finite, got {text.strip()[:40]}")
     limit = MAX_DURATION_S if col == 0 else MAX_COEFFICIENT
-    if abs(value) > limit:
-        raise InvalidTrajectoryError(path, f"magnitude {value:g} exceeds the limit {limit:g}")
+    value = number(path, parsed, limit, InvalidTrajectoryError)
     if col == 0 and value <= 0.0:
         raise InvalidTrajectoryError(path, f"segment duration must be positive, got {value:g}")
     return value
