@@ -96,7 +96,8 @@ def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert info.value.code == 2
     with pytest.raises(SystemExit) as info:
         main(["solve", "--alpha", "5"])
-    assert "--optimize-time" in str(info.value.code) or info.value.code == 2
+    assert info.value.code == 2
+    assert "--optimize-time" in capsys.readouterr().err
 
 
 def test_convert_imports_to_track_json(capsys: pytest.CaptureFixture[str],

@@ -128,8 +128,6 @@ def planner_options(args: argparse.Namespace) -> PlannerOptions:
 
 
 def timing_spec(args: argparse.Namespace) -> TimingSpec:
-    if (args.alpha is not None or args.lap_time is not None) and not args.optimize_time:
-        raise SystemExit("error: --alpha and --lap-time need --optimize-time")
     return TimingSpec(speed_mps=args.speed, optimize=args.optimize_time, alpha=args.alpha,
                       lap_time_s=args.lap_time)
 
@@ -269,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "optimize_time", True) is False and (args.alpha or args.lap_time):
+        parser.error("--alpha and --lap-time need --optimize-time")
     limit_blas_threads()
     try:
         return int(args.func(args))
