@@ -223,6 +223,88 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def build_controller(name: str, vehicle: object, args: argparse.Namespace) -> object:
+    """The outer controller named on the command line."""
+    from .core.lqr import LQRController
+
+    if name == "lqr":
+        return LQRController(vehicle, args.rate, drag_compensation=not args.no_drag_compensation)  # type: ignore[arg-type]
+    raise SystemExit(f"error: unknown controller {name!r}")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .core.disturbances import parse_noise, parse_wind
+    from .core.race import RaceConfig
+    from .core.sim import SimConfig, Simulation
+    from .files import save_trajectory
+    from .flightlog import write_flight_csv, write_flight_png
+    from .vehicle_files import load_vehicle
+
+    track = load_track_argument(args)
+    vehicle = load_vehicle(args.vehicle)
+    config = SimConfig(duration_s=args.duration, wind=parse_wind(args.wind),
+                       noise=parse_noise(args.noise),
+                       race=RaceConfig(frame_border_m=args.frame_border,
+                                       drone_radius_m=2.0 * vehicle.arm_length_m))
+    plan = plan_trajectory(track, planner_options(args), timing_spec(args),
+                           limits=vehicle.limits, make_feasible=args.feasible)
+    controller = build_controller(args.controller, vehicle, args)
+    sim = Simulation(track, plan.trajectory, vehicle, controller, config,  # type: ignore[arg-type]
+                     np.random.default_rng(args.seed))
+    result = _run_with_progress(sim, show=not args.json and sys.stderr.isatty())
+    metrics = dict(result.metrics)
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_flight_csv(out / "flight.csv", result)
+        title = (f"{track.name}: {controller.name.upper()}, "  # type: ignore[attr-defined]
+                 f"{metrics['gates_passed']}/{metrics['gates_total']} gates, "
+                 f"RMSE {metrics['rmse_position_m']:.3f} m")
+        write_flight_png(out / "flight.png", result, track, title)
+        save_trajectory(out / "trajectory.json", plan.trajectory)
+        from .files import atomic_write_text
+
+        atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+        metrics["out"] = str(out)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        _print_flight(metrics)
+    return EXIT_OK
+
+
+def _run_with_progress(sim: Any, show: bool) -> Any:
+    if not show:
+        return sim.run()
+    from tqdm import tqdm
+
+    with tqdm(total=100, unit="%", desc="simulating", leave=False) as bar:
+        def progress(fraction: float) -> None:
+            bar.update(int(fraction * 100) - bar.n)
+        return sim.run(progress)
+
+
+def _print_flight(m: dict[str, Any]) -> None:
+    status = ("finished" if m["completed"] else
+              f"CRASHED ({m['crash_reason']})" if m["crashed"] else "time limit")
+    laps = ", ".join(f"{x:.2f}" for x in m["lap_times_s"]) or "-"
+    print("\n".join([
+        f"controller     {m['controller']}: {status}",
+        f"gates          {m['gates_passed']}/{m['gates_total']}, lap times {laps} s",
+        f"position error RMSE {m['rmse_position_m']:.3f} m, max {m['max_position_error_m']:.3f} m",
+        f"velocity error RMSE {m['rmse_velocity_mps']:.3f} m/s",
+        f"speed          mean {m['mean_speed_mps']:.2f} m/s, max {m['max_speed_mps']:.2f} m/s; "
+        f"max tilt {m['max_tilt_deg']:.1f} deg",
+        f"time           {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.3f} s "
+        f"({m['realtime_factor']:.0f}x real time)",
+        f"controller     solve p50 {m['controller_solve_ms_p50']:.3f} ms, "
+        f"p99 {m['controller_solve_ms_p99']:.3f} ms",
+    ] + ([f"wrote          {m['out']}/flight.csv, flight.png, trajectory.json, metrics.json"]
+         if "out" in m else [])))
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     from .files import save_track
 
@@ -254,6 +336,39 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solve N times in process and report the median solve_ms")
     o.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_solve)
+    m = sub.add_parser(
+        "simulate", help="fly a track's trajectory in the quadrotor simulator",
+        description="Plan the trajectory through TRACK and fly it in the simulator (rigid body, "
+                    "rotors with motor lag, drag, 1 kHz body-rate loop, attitude loop) with the "
+                    "outer controller. Example: trackdesigner simulate --speed 6 --out run/")
+    add_track_arguments(m)
+    add_planner_arguments(m)
+    f = m.add_argument_group("flight")
+    f.add_argument("--controller", choices=("lqr",), default="lqr",
+                   help="outer controller on the flat model (default %(default)s)")
+    f.add_argument("--rate", type=_positive, default=50.0, metavar="HZ",
+                   help="outer-loop rate (default %(default)s)")
+    f.add_argument("--no-drag-compensation", action="store_true",
+                   help="do not add the known drag at the reference velocity (paper set-up)")
+    f.add_argument("--wind", default="0,0,0", metavar="VX,VY,VZ[,GUST_STD[,TAU]]",
+                   help="mean wind (m/s, world) and optional gusts: standard deviation (m/s) "
+                        "and time constant (s) (default %(default)s)")
+    f.add_argument("--noise", default="0", metavar="POS[,VEL[,YAW]]",
+                   help="standard deviation of the noise on the state the controller sees: "
+                        "position m, velocity m/s, yaw rad (default %(default)s)")
+    f.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of every random draw (wind gusts, noise) (default %(default)s)")
+    f.add_argument("--duration", type=_positive, metavar="S",
+                   help="time limit (default: the trajectory's duration + 5 s)")
+    f.add_argument("--frame-border", type=_positive, default=0.1, metavar="M",
+                   help="width of each gate's frame around its opening; touching it is a "
+                        "crash (default %(default)s)")
+    o = m.add_argument_group("output")
+    o.add_argument("--out", metavar="DIR",
+                   help="write flight.csv (per physics step), flight.png, trajectory.json, "
+                        "metrics.json")
+    o.add_argument("--json", action="store_true", help="print one JSON object")
+    m.set_defaults(func=cmd_simulate)
     c = sub.add_parser(
         "convert", help="convert a track (FlightGoggles .yaml, lsy .toml, .json) to track JSON",
         description="Read TRACK in any supported format and write it as trackdesigner/track@1 "

@@ -123,16 +123,20 @@ def load_trajectory(path: PathLike, *, gate_times: Any = None) -> Trajectory:
 
 
 def atomic_write_text(path: PathLike, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically.
+    """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
 
-    The text goes to a temporary file in the same directory, which is flushed and fsynced, then
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically.
+
+    The data goes to a temporary file in the same directory, which is flushed and fsynced, then
     renamed over ``path`` (``os.replace``) and the directory fsynced. On any failure the
     temporary file is removed and a previous ``path`` is left untouched. An existing file's
     permission bits are kept; a new file gets 0o644.
     """
     p = Path(path)
     directory = p.parent if str(p.parent) else Path(".")
-    data = text.encode("utf-8")
     try:
         mode = stat.S_IMODE(p.stat().st_mode)
     except FileNotFoundError:

@@ -25,7 +25,8 @@ def curve_track(n: int, *, radius: float = 20.0, closed: bool = False, laps: int
         for i, (p, t) in enumerate(zip(pos, tan, strict=True)))
     st = None
     if start:
-        st = StartPose(tuple(pos[0] - 5.0 * tan[0] / np.linalg.norm(tan[0])), 0.0)
+        back = np.array([tan[0][0], tan[0][1], 0.0])
+        st = StartPose(tuple(pos[0] - 0.25 * radius * back / np.linalg.norm(back)), 0.0)
     return Track(name, gates, closed=closed, laps=laps, start=st)
 
 

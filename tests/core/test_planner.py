@@ -211,14 +211,20 @@ def test_warm_resolve_after_moving_a_gate_matches_cold() -> None:
     planner = MinSnapPlanner(opts)
     planner.solve(track, constant_speed_durations(track, 8.0))
     g = list(track.gates)
-    g[4] = dataclasses.replace(g[4], position=(g[4].position[0] + 0.1, *g[4].position[1:]))
-    moved = dataclasses.replace(track, gates=tuple(g))
-    T = constant_speed_durations(moved, 8.0)
-    warm = planner.solve(moved, T)
-    cold = MinSnapPlanner(opts).solve(moved, T)
-    assert warm.method == "active-set" and cold.method == "osqp"
-    assert warm.cost == pytest.approx(cold.cost, rel=1e-9)
-    assert np.allclose(warm.trajectory.coefficients, cold.trajectory.coefficients, atol=1e-6)
+    methods = []
+    for step in range(6):  # a drag: small moves of one gate
+        g[4] = dataclasses.replace(g[4], position=(g[4].position[0] + 0.02,
+                                                   *g[4].position[1:]))
+        moved = dataclasses.replace(track, gates=tuple(g))
+        T = constant_speed_durations(moved, 8.0)
+        warm = planner.solve(moved, T)
+        cold = MinSnapPlanner(opts).solve(moved, T)
+        assert cold.method == "osqp", step
+        assert warm.cost == pytest.approx(cold.cost, rel=1e-9)
+        assert np.allclose(warm.trajectory.coefficients, cold.trajectory.coefficients,
+                           atol=1e-6)
+        methods.append(warm.method)
+    assert "active-set" in methods
     # A move that changes which bounds are active falls back to OSQP and is still exact.
     g[4] = dataclasses.replace(g[4], position=(g[4].position[0], g[4].position[1] + 3.0,
                                                g[4].position[2] - 2.0))

@@ -1,0 +1,78 @@
+"""Closed-loop simulation speed: how many times faster than real time a whole flight runs.
+
+Usage: ``python benchmarks/bench_sim.py [--quick] [--json]``.
+
+The racer flies the built-in 15-gate track with the LQR at 50 Hz (1 kHz physics and body-rate
+loop, 500 Hz attitude loop), planned at 8 m/s, with and without the per-step flight log. Each
+case runs several whole flights after a warm-up (compilation excluded) and reports the median
+real-time factor (simulated seconds per wall-clock second) on one core (the process is pinned
+to CPU 0 where ``os.sched_setaffinity`` exists). Target: >= 100x real time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from trackdesigner.builtin import default_track
+from trackdesigner.cli import limit_blas_threads
+from trackdesigner.core.lqr import LQRController
+from trackdesigner.core.plan import TimingSpec, plan_trajectory
+from trackdesigner.core.sim import SimConfig, simulate
+from trackdesigner.core.vehicles import get_vehicle
+
+TARGET_REALTIME = 100.0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="one timed run per case")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args()
+    limit_blas_threads()
+    pinned = hasattr(os, "sched_setaffinity")
+    if pinned:
+        os.sched_setaffinity(0, {0})
+    track, racer = default_track(), get_vehicle("racer")
+    traj = plan_trajectory(track, timing=TimingSpec(speed_mps=8.0)).trajectory
+    runs = 1 if args.quick else 5
+    cases = {}
+    for name, log in (("lqr_logged", True), ("lqr_no_log", False)):
+        cfg = SimConfig(log=log)
+        simulate(track, traj, racer, LQRController(racer), cfg)  # warm-up (compiles)
+        factors, walls = [], []
+        for seed in range(runs):
+            t0 = time.perf_counter()
+            res = simulate(track, traj, racer, LQRController(racer), cfg,
+                           np.random.default_rng(seed))
+            wall = time.perf_counter() - t0
+            walls.append(wall)
+            factors.append(res.metrics["sim_time_s"] / wall)
+        cases[name] = {"realtime_factor": statistics.median(factors),
+                       "wall_s": statistics.median(walls),
+                       "sim_time_s": res.metrics["sim_time_s"],
+                       "gates_passed": res.metrics["gates_passed"],
+                       "completed": res.metrics["completed"],
+                       "target": TARGET_REALTIME,
+                       "passed": statistics.median(factors) >= TARGET_REALTIME}
+    if args.json:
+        print(json.dumps({"pinned": pinned, "cases": cases}))
+        return 0
+    print(f"closed-loop simulation, racer on the built-in track at 8 m/s, LQR 50 Hz, 1 kHz "
+          f"physics; medians of {runs} flights{', pinned to CPU 0' if pinned else ''}")
+    print(f"{'case':<14} | {'realtime':>9} | {'wall':>8} | {'sim time':>8} | gates | pass/fail")
+    for name, c in cases.items():
+        print(f"{name:<14} | {c['realtime_factor']:>8.0f}x | {c['wall_s']:>7.3f}s | "
+              f"{c['sim_time_s']:>7.2f}s | {c['gates_passed']:>5} | "
+              f"{'pass' if c['passed'] else 'FAIL'} (target {TARGET_REALTIME:.0f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

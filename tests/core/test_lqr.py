@@ -1,0 +1,83 @@
+"""The flat model and the LQR."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.lqr import (
+    PAPER_Q,
+    PAPER_R,
+    ControlLimits,
+    LQRController,
+    Reference,
+    dlqr,
+    flat_model,
+    limit_input,
+)
+from trackdesigner.core.vehicles import GRAVITY_MPS2, get_vehicle
+
+
+def test_flat_model_matches_the_matrix_exponential() -> None:
+    dt = 0.02
+    A, B = flat_model(dt)
+    Ac = np.zeros((11, 11))
+    Ac[0:3, 3:6] = np.eye(3)
+    Ac[3:6, 7:10] = np.eye(3)
+    Ac[6, 10] = 1.0
+    E = scipy.linalg.expm(Ac * dt)
+    assert np.allclose(A, E[:7, :7]) and np.allclose(B, E[:7, 7:])
+
+
+def test_dlqr_stabilises_and_satisfies_riccati() -> None:
+    A, B = flat_model(0.02)
+    Q, R = np.diag(PAPER_Q), np.diag(PAPER_R)
+    K, P = dlqr(A, B, Q, R)
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0
+    residual = A.T @ P @ A - P - A.T @ P @ B @ K + Q
+    assert np.abs(residual).max() < 1e-8 * np.abs(P).max()
+
+
+def _ref(p: list[float], v: list[float], a: list[float], yaw: float = 0.0) -> Reference:
+    return Reference(np.array(p, float), np.array(v, float), np.array(a, float), yaw, 0.0)
+
+
+def test_on_the_reference_the_command_is_the_feed_forward_plus_drag() -> None:
+    racer = get_vehicle("racer")
+    lqr = LQRController(racer)
+    ref = _ref([1, 2, 3], [5, 0, 0], [0, 1, 0.5], 0.3)
+    out = lqr.control(ref.state, ref)
+    drag = racer.drag_coefficient_kg_m * 5.0 * 5.0 / racer.mass_kg
+    assert np.allclose(out.accel_des_mps2, [drag, 1.0, 0.5])
+    plain = LQRController(racer, drag_compensation=False).control(ref.state, ref)
+    assert np.allclose(plain.accel_des_mps2, [0.0, 1.0, 0.5])
+
+
+def test_errors_pull_back_and_yaw_wraps() -> None:
+    lqr = LQRController(get_vehicle("racer"), drag_compensation=False)
+    ref = _ref([0, 0, 2], [0, 0, 0], [0, 0, 0], np.pi - 0.05)
+    state = ref.state.copy()
+    state[0] += 0.5  # ahead in x -> accelerate back along -x
+    state[6] = -np.pi + 0.05  # 0.1 rad past the reference across the wrap
+    out = lqr.control(state, ref)
+    assert out.accel_des_mps2[0] < 0
+    assert out.yaw_rate_ff_rad_s < 0 and abs(out.yaw_rate_ff_rad_s) < 1.0
+
+
+def test_input_limits_hold_tilt_thrust_and_yaw_rate() -> None:
+    lim = ControlLimits(max_thrust_mps2=30.0, max_tilt_rad=np.radians(45), max_yaw_rate_rad_s=3.0)
+    u = limit_input(np.array([100.0, -50.0, 5.0, 10.0]), lim)
+    f = u[:3] + np.array([0, 0, GRAVITY_MPS2])
+    assert np.arctan2(np.hypot(f[0], f[1]), f[2]) <= np.radians(45) + 1e-12
+    assert np.linalg.norm(f) <= 30.0 + 1e-12 and u[3] == 3.0
+    free_fall = limit_input(np.array([3.0, 0.0, -50.0, 0.0]), lim)
+    assert np.all(np.isfinite(free_fall)) and free_fall[2] == pytest.approx(-GRAVITY_MPS2)
+
+
+def test_bad_settings_are_refused() -> None:
+    with pytest.raises(InvalidOptionError):
+        LQRController(get_vehicle("racer"), rate_hz=0.0)
+    with pytest.raises(InvalidOptionError):
+        LQRController(get_vehicle("racer"), R=(0.1, 0.1, 0.1, 0.0))

@@ -1,0 +1,99 @@
+"""The closed loop: the LQR flies the built-in track; disturbances are seeded; logs line up."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trackdesigner.builtin import default_track
+from trackdesigner.core import dynamics as dyn
+from trackdesigner.core.disturbances import NoiseConfig, WindConfig
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.lqr import LQRController
+from trackdesigner.core.plan import TimingSpec, plan_trajectory
+from trackdesigner.core.sim import SimConfig, Simulation, Termination, simulate
+from trackdesigner.core.vehicles import get_vehicle
+
+from .helpers import curve_track
+
+
+@pytest.fixture(scope="module")
+def builtin_6mps():
+    track = default_track()
+    return track, plan_trajectory(track, timing=TimingSpec(speed_mps=6.0)).trajectory
+
+
+def test_lqr_flies_the_builtin_track_at_6mps(builtin_6mps) -> None:
+    track, traj = builtin_6mps
+    racer = get_vehicle("racer")
+    res = simulate(track, traj, racer, LQRController(racer))
+    m = res.metrics
+    assert res.termination is Termination.FINISHED
+    assert m["gates_passed"] == m["gates_total"] == 15 and not m["crashed"]
+    assert m["rmse_position_m"] < 0.1
+    assert len(m["lap_times_s"]) == 1
+    assert m["lap_times_s"][0] == pytest.approx(res.passage_times_s[-1])
+    # The passage times follow the plan's gate times.
+    assert np.allclose(res.passage_times_s, traj.gate_times_s, atol=0.1)
+
+
+def test_log_shapes_and_reference_line_up(builtin_6mps) -> None:
+    track, traj = builtin_6mps
+    racer = get_vehicle("racer")
+    res = simulate(track, traj, racer, LQRController(racer), SimConfig(duration_s=3.0))
+    m = res.times_s.size
+    assert res.termination is Termination.TIME_LIMIT
+    assert res.states.shape == (m, dyn.STATE_SIZE) and res.reference_position.shape == (m, 3)
+    assert np.allclose(res.reference_position, traj.evaluate(res.times_s))
+    q = res.states[:, dyn.QUAT:dyn.QUAT + 4]
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+    assert res.commands.shape == (res.outer_times_s.size, 5)
+
+
+def test_without_drag_compensation_the_error_grows(builtin_6mps) -> None:
+    track, traj = builtin_6mps
+    racer = get_vehicle("racer")
+    cfg = SimConfig(duration_s=20.0)
+    with_comp = simulate(track, traj, racer, LQRController(racer), cfg).metrics
+    without = simulate(track, traj, racer, LQRController(racer, drag_compensation=False),
+                       cfg).metrics
+    assert without["rmse_position_m"] > 2 * with_comp["rmse_position_m"]
+
+
+def test_disturbances_are_seeded_and_matter(builtin_6mps) -> None:
+    track, traj = builtin_6mps
+    racer = get_vehicle("racer")
+    cfg = SimConfig(duration_s=8.0, wind=WindConfig((2.0, -1.0, 0.0), 1.0, 2.0),
+                    noise=NoiseConfig(0.02, 0.05, 0.01))
+    runs = [simulate(track, traj, racer, LQRController(racer), cfg, np.random.default_rng(s))
+            for s in (7, 7, 8)]
+    assert np.array_equal(runs[0].states, runs[1].states)
+    assert not np.array_equal(runs[0].states, runs[2].states)
+    calm = simulate(track, traj, racer, LQRController(racer), SimConfig(duration_s=8.0))
+    assert runs[0].metrics["rmse_position_m"] > calm.metrics["rmse_position_m"]
+
+
+def test_an_infeasible_reference_ends_in_a_crash_not_an_exception() -> None:
+    track = curve_track(6, radius=4.0)
+    racer = get_vehicle("racer")
+    traj = plan_trajectory(track, timing=TimingSpec(speed_mps=25.0)).trajectory
+    res = simulate(track, traj, racer, LQRController(racer))
+    assert res.termination in (Termination.CRASHED, Termination.TIME_LIMIT)
+    assert np.all(np.isfinite(res.states))
+
+
+def test_crazyflie_flies_a_small_track() -> None:
+    track = curve_track(5, radius=2.0, start=True, closed=True, laps=2)
+    cf = get_vehicle("crazyflie")
+    traj = plan_trajectory(track, timing=TimingSpec(speed_mps=1.0)).trajectory
+    res = simulate(track, traj, cf, LQRController(cf))
+    assert res.termination is Termination.FINISHED, res.metrics
+    assert len(res.lap_times_s) == 2
+
+
+def test_controller_period_must_fit_the_physics_step(builtin_6mps) -> None:
+    track, traj = builtin_6mps
+    racer = get_vehicle("racer")
+    with pytest.raises(InvalidOptionError, match="multiple"):
+        Simulation(track, traj, racer, LQRController(racer, rate_hz=30.0),
+                   SimConfig(physics_dt_s=0.004))

@@ -1,0 +1,34 @@
+"""Smoke tests of the simulator benchmarks: they run and report every case (no timings
+asserted: a busy test machine says nothing about the code's speed)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _run(script: str) -> dict:
+    proc = subprocess.run([sys.executable, str(BENCH / script), "--quick", "--json"],
+                          capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def test_physics_benchmark_reports_every_case() -> None:
+    cases = _run("bench_physics.py")["cases"]
+    assert {"rk4_compiled", "inner_10"} <= cases.keys()
+    for case in cases.values():
+        assert math.isfinite(case["steps_per_s"]) and case["steps_per_s"] > 0
+
+
+def test_closed_loop_benchmark_flies_the_whole_track() -> None:
+    cases = _run("bench_sim.py")["cases"]
+    assert set(cases) == {"lqr_logged", "lqr_no_log"}
+    for case in cases.values():
+        assert case["completed"] and case["gates_passed"] == 15
+        assert case["realtime_factor"] > 0

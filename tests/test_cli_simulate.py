@@ -1,0 +1,63 @@
+"""``trackdesigner simulate`` end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from trackdesigner.cli import main
+
+DATA = Path(__file__).resolve().parent / "data"
+SIM_KEYS = {"controller", "completed", "crashed", "crash_reason", "gates_passed", "gates_total",
+            "lap_times_s", "rmse_position_m", "max_position_error_m", "rmse_velocity_mps",
+            "mean_speed_mps", "max_speed_mps", "max_tilt_deg", "sim_time_s", "wall_time_s",
+            "realtime_factor", "controller_solve_ms_p50", "controller_solve_ms_p99"}
+
+
+def test_simulate_json_and_outputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["simulate", "--speed", "6", "--duration", "10", "--wind", "1,0,0,0.5,2",
+                 "--noise", "0.01,0.02", "--seed", "3", "--out", str(out), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert SIM_KEYS <= m.keys()
+    assert m["controller"] == "lqr" and m["gates_total"] == 15
+    assert m["sim_time_s"] == pytest.approx(10.0, abs=0.021) and not m["crashed"]
+    assert 0 < m["gates_passed"] < 15 and not m["completed"]
+    header = (out / "flight.csv").read_text().split("\n", 1)[0].split(",")
+    assert header[:4] == ["t_s", "x_m", "y_m", "z_m"] and "rotor1_rad_s" in header
+    assert "x_ref_m" in header and "thrust_cmd_n" in header
+    rows = (out / "flight.csv").read_text().strip().split("\n")
+    assert len(rows) == 10001
+    assert (out / "flight.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "metrics.json").read_text())["gates_passed"] == m["gates_passed"]
+    # Same seed, same flight; another seed, another.
+    main(["simulate", "--speed", "6", "--duration", "10", "--wind", "1,0,0,0.5,2",
+          "--noise", "0.01,0.02", "--seed", "3", "--json"])
+    again = json.loads(capsys.readouterr().out)
+    assert again["rmse_position_m"] == m["rmse_position_m"]
+
+
+def test_simulate_summary_and_lsy_track(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", str(DATA / "lsy-2025.json"), "--vehicle", "crazyflie",
+                 "--speed", "1.0", "--yaw", "zero"]) == 0
+    text = capsys.readouterr().out
+    assert "controller     lqr:" in text and "gates" in text
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--wind", "1,2"], "--wind"), (["--wind", "1,x,0"], "--wind"),
+    (["--noise", "-1"], "--noise"), (["--vehicle", "blimp"], "blimp"),
+])
+def test_simulate_bad_options(capsys: pytest.CaptureFixture[str], args: list[str],
+                              message: str) -> None:
+    assert main(["simulate", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and "Traceback" not in err
+
+
+def test_simulate_refuses_unknown_controller(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--controller", "pid"])
+    assert info.value.code == 2
