@@ -70,6 +70,19 @@ class Reference:
 
 
 @dataclass(frozen=True)
+class Horizon:
+    """The reference over a prediction horizon, sampled at the controller's period.
+
+    Attributes:
+        states: Flat reference states at t_k, t_k+1, ..., t_k+N, shape (N+1, 7).
+        inputs: Reference inputs [a (3), psi_rate] at the same times, shape (N+1, 4).
+    """
+
+    states: FloatArray
+    inputs: FloatArray
+
+
+@dataclass(frozen=True)
 class ControlLimits:
     """Bounds on the flat input from the vehicle: tilt of ``a + g e_z``, thrust, yaw rate."""
 
@@ -136,6 +149,7 @@ class LQRController:
     """
 
     name = "lqr"
+    horizon_steps = 0
 
     def __init__(self, vehicle: Vehicle, rate_hz: float = 50.0, *,
                  Q: tuple[float, ...] = PAPER_Q, R: tuple[float, ...] = PAPER_R,
@@ -154,7 +168,7 @@ class LQRController:
     def reset(self) -> None:
         """No internal state."""
 
-    def control(self, state: FloatArray, ref: Reference, horizon: list[Reference] | None = None
+    def control(self, state: FloatArray, ref: Reference, horizon: Horizon | None = None
                 ) -> ControlOutput:
         """Command for the flat ``state`` (7,) tracking ``ref`` (the horizon is unused)."""
         err = state - ref.state

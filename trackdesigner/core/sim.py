@@ -28,7 +28,7 @@ from .inner import (
     pack_gains,
     run_inner,
 )
-from .lqr import ControlOutput, Reference
+from .lqr import ControlOutput, Horizon, Reference
 from .race import CrashReason, RaceConfig, Referee
 from .track import Track
 from .trajectory import Trajectory
@@ -50,11 +50,12 @@ class OuterController(Protocol):
 
     name: str
     dt_s: float
+    horizon_steps: int  # reference samples ahead the controller needs (0: the current only)
 
     def reset(self) -> None: ...
 
     def control(self, state: FloatArray, ref: Reference,
-                horizon: list[Reference] | None = None) -> ControlOutput: ...
+                horizon: Horizon | None = None) -> ControlOutput: ...
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,6 @@ class SimConfig:
         extra_time_s: Slack after the trajectory's end with the default time limit.
         wind, noise: Disturbances (seeded by the generator given to the simulation).
         race: Gate frame size, drone radius, bounds margin.
-        horizon_steps: Reference samples handed to the controller per step (the MPC's N).
         log: Keep the per-step flight log (positions are always kept for the referee).
     """
 
@@ -77,7 +77,6 @@ class SimConfig:
     wind: WindConfig = field(default_factory=WindConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     race: RaceConfig = field(default_factory=RaceConfig)
-    horizon_steps: int = 0
     log: bool = True
 
 
@@ -197,8 +196,11 @@ class Simulation:
         self.k = 0
         n_outer = int(np.ceil(self.duration_s / controller.dt_s - 1e-9))
         self.n_outer_max = n_outer
-        self._outer_t = np.arange(n_outer + cfg.horizon_steps + 1) * controller.dt_s
-        self._ref = self.sampler.sample(self._outer_t)
+        self.horizon_steps = int(getattr(controller, "horizon_steps", 0))
+        self._outer_t = np.arange(n_outer + self.horizon_steps + 1) * controller.dt_s
+        self._ref = p, v, a, psi, rate = self.sampler.sample(self._outer_t)
+        self._ref_states = np.column_stack([p, v, psi])
+        self._ref_inputs = np.column_stack([a, rate])
         m = n_outer * self.n_inner
         self.path = np.empty((m + 1, 3))
         self.path[0] = self.x[:3]
@@ -230,8 +232,9 @@ class Simulation:
         """Advance one outer-loop period (controller, then ``n_inner`` physics steps)."""
         k, n = self.k, self.n_inner
         horizon = None
-        if self.config.horizon_steps:
-            horizon = [self.reference_at(k + 1 + i) for i in range(self.config.horizon_steps)]
+        if self.horizon_steps:
+            end = k + self.horizon_steps + 1
+            horizon = Horizon(self._ref_states[k:end], self._ref_inputs[k:end])
         t0 = time.perf_counter()
         out = self.controller.control(self.flat_state(), self.reference_at(k), horizon)
         self.solve_ms[k] = (time.perf_counter() - t0) * 1e3

@@ -265,9 +265,9 @@ RACER = Vehicle(
     max_rotor_speed_rad_s=2200.0,
     drag_coefficient_kg_m=0.1,
     aero_moment_coefficient_nm_s2=(0.003, 0.003, 0.003),
-    max_tilt_rad=math.radians(60.0),
+    max_tilt_rad=math.radians(67.0),
     max_body_rates_rad_s=(10.0, 10.0, 5.0),
-    max_speed_mps=13.0,
+    max_speed_mps=15.2,
 )
 
 _CF_MASS_KG = 0.027
@@ -307,13 +307,14 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
         "max_rotor_speed_rad_s": f"{_FG}: max_prop_speed (thrust-to-weight 3.77)",
         "drag_coefficient_kg_m": f"{_FG}: drag_coefficient (F = -c |v| v; 1.2 g at 11 m/s)",
         "aero_moment_coefficient_nm_s2": f"{_FG}: aeromoment_coefficient_xx/yy/zz",
-        "max_tilt_rad": "design choice: 60 deg; level flight at the limit needs 2 g, 53% of "
-                        "the 3.77 g max thrust, leaving headroom for attitude control",
+        "max_tilt_rad": "design choice: 67 deg, a racer's; level flight at the limit needs "
+                        "2.56 g, 68% of the 3.77 g max thrust, leaving headroom for attitude "
+                        "control (cruising at 11 m/s already tilts 51 deg against the drag)",
         "max_body_rates_rad_s": "design choice: 10 rad/s roll/pitch, 5 rad/s yaw; the torque "
                                 "authority at hover (160 rad/s^2 roll/pitch) reaches 10 rad/s "
                                 "in 0.06 s, about three motor time constants",
         "max_speed_mps": "derived: level-flight speed where the quadratic drag uses the whole "
-                         "60 deg tilt budget, sqrt(m g tan60 / c) = 13.0 m/s",
+                         "67 deg tilt budget, sqrt(m g tan67 / c) = 15.2 m/s",
         "linear_drag_coefficient_kg_s": f"{_FG}: no linear drag term (0)",
         "min_rotor_speed_rad_s": f"{_FG}: rotor speeds clamped at 0",
     }),
