@@ -73,7 +73,7 @@ class MPCConfig:
     R: tuple[float, ...] = PAPER_R
     terminal_factor: float = 10.0
     drag_compensation: bool = True
-    max_iter: int = 200
+    max_iter: int = 1000
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \

@@ -235,8 +235,9 @@ class Simulation:
         if self.horizon_steps:
             end = k + self.horizon_steps + 1
             horizon = Horizon(self._ref_states[k:end], self._ref_inputs[k:end])
+        state, ref = self.flat_state(), self.reference_at(k)
         t0 = time.perf_counter()
-        out = self.controller.control(self.flat_state(), self.reference_at(k), horizon)
+        out = self.controller.control(state, ref, horizon)
         self.solve_ms[k] = (time.perf_counter() - t0) * 1e3
         self.fallbacks += int(out.fallback)
         self.commands[k] = [*out.accel_des_mps2, out.yaw_des_rad, out.yaw_rate_ff_rad_s]
