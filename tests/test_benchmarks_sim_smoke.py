@@ -32,3 +32,11 @@ def test_closed_loop_benchmark_flies_the_whole_track() -> None:
     for case in cases.values():
         assert case["completed"] and case["gates_passed"] == 15
         assert case["realtime_factor"] > 0
+
+
+def test_mpc_benchmark_reports_both_setups() -> None:
+    report = _run("bench_mpc.py")
+    assert set(report) == {"paper N=10 @ 20 Hz", "N=20 @ 100 Hz"}
+    for r in report.values():
+        assert r["solve_ms_p99"] >= r["solve_ms_p50"] > 0 and r["gates_passed"] == 15
+        assert 0.0 <= r["osqp_share"] <= 1.0

@@ -61,3 +61,14 @@ def test_simulate_refuses_unknown_controller(capsys: pytest.CaptureFixture[str])
     with pytest.raises(SystemExit) as info:
         main(["simulate", "--controller", "pid"])
     assert info.value.code == 2
+
+
+def test_simulate_with_the_mpc(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "--controller", "mpc", "--speed", "6", "--duration", "12",
+                 "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["controller"] == "mpc" and not m["crashed"] and m["gates_passed"] > 0
+    assert m["controller_fallbacks"] == 0
+    assert main(["simulate", "--controller", "mpc", "--paper", "--horizon", "99", "--speed",
+                 "6", "--duration", "3", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["controller"] == "mpc"

@@ -16,6 +16,7 @@ import numpy as np
 from . import __version__
 from .core.errors import TrackDesignerError
 from .core.feasibility import check_feasibility
+from .core.mpc import MPCConfig
 from .core.plan import DEFAULT_SPEED_MPS, PlanResult, TimingSpec, plan_trajectory
 from .core.planner import SUPPORTED_DEGREES, MinSnapPlanner, PlannerOptions
 from .core.track import Track
@@ -223,29 +224,71 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def build_controller(name: str, vehicle: object, args: argparse.Namespace) -> object:
-    """The outer controller named on the command line."""
+def build_controller(name: str, vehicle: Any, args: argparse.Namespace,
+                     drag_compensation: bool | None = None) -> Any:
+    """The outer controller named on the command line (``drag_compensation`` overrides
+    ``--no-drag-compensation``)."""
     from .core.lqr import LQRController
+    from .core.mpc import MPCController
 
+    comp = (not args.no_drag_compensation) if drag_compensation is None else drag_compensation
     if name == "lqr":
-        return LQRController(vehicle, args.rate, drag_compensation=not args.no_drag_compensation)  # type: ignore[arg-type]
+        return LQRController(vehicle, args.rate or 50.0, drag_compensation=comp)
+    if name == "mpc":
+        if args.paper:
+            cfg = MPCConfig(horizon=10, rate_hz=20.0, drag_compensation=comp)
+        else:
+            cfg = MPCConfig(horizon=args.horizon, rate_hz=args.rate or MPCConfig.rate_hz,
+                            drag_compensation=comp)
+        return MPCController(vehicle, cfg)
     raise SystemExit(f"error: unknown controller {name!r}")
 
 
+def add_disturbance_arguments(f: argparse._ArgumentGroup) -> None:
+    """Wind, noise, seed, time limit and the gate frame: shared by simulate and experiment."""
+    f.add_argument("--wind", default="0,0,0", metavar="VX,VY,VZ[,GUST_STD[,TAU]]",
+                   help="mean wind (m/s, world) and optional gusts: standard deviation (m/s) "
+                        "and time constant (s) (default %(default)s)")
+    f.add_argument("--noise", default="0", metavar="POS[,VEL[,YAW]]",
+                   help="standard deviation of the noise on the state the controller sees: "
+                        "position m, velocity m/s, yaw rad (default %(default)s)")
+    f.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of every random draw (wind gusts, noise) (default %(default)s)")
+    f.add_argument("--duration", type=_positive, metavar="S",
+                   help="time limit (default: the trajectory's duration + 5 s)")
+    f.add_argument("--frame-border", type=_positive, default=0.1, metavar="M",
+                   help="width of each gate's frame around its opening; touching it is a "
+                        "crash (default %(default)s)")
+
+
+def add_flight_arguments(f: argparse._ArgumentGroup) -> None:
+    """Controller settings shared by simulate and experiment."""
+    f.add_argument("--rate", type=_positive, metavar="HZ",
+                   help=f"outer-loop rate (default: LQR 50, MPC {MPCConfig.rate_hz:g})")
+    f.add_argument("--horizon", type=_count, default=MPCConfig.horizon, metavar="N",
+                   help="MPC prediction steps (default %(default)s)")
+    f.add_argument("--paper", action="store_true",
+                   help="the paper's MPC set-up: N = 10 at 20 Hz (weights are the paper's "
+                        "by default)")
+    f.add_argument("--no-drag-compensation", action="store_true",
+                   help="do not add the known drag at the reference velocity (paper set-up)")
+
+
+def MPCConfig_default(name: str) -> Any:
+    from .core.mpc import MPCConfig
+
+    return getattr(MPCConfig, name)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .core.disturbances import parse_noise, parse_wind
-    from .core.race import RaceConfig
-    from .core.sim import SimConfig, Simulation
+    from .core.sim import Simulation
     from .files import save_trajectory
     from .flightlog import write_flight_csv, write_flight_png
     from .vehicle_files import load_vehicle
 
     track = load_track_argument(args)
     vehicle = load_vehicle(args.vehicle)
-    config = SimConfig(duration_s=args.duration, wind=parse_wind(args.wind),
-                       noise=parse_noise(args.noise),
-                       race=RaceConfig(frame_border_m=args.frame_border,
-                                       drone_radius_m=2.0 * vehicle.arm_length_m))
+    config = sim_config(args, vehicle)
     plan = plan_trajectory(track, planner_options(args), timing_spec(args),
                            limits=vehicle.limits, make_feasible=args.feasible)
     controller = build_controller(args.controller, vehicle, args)
@@ -305,6 +348,52 @@ def _print_flight(m: dict[str, Any]) -> None:
          if "out" in m else [])))
 
 
+def sim_config(args: argparse.Namespace, vehicle: Any) -> Any:
+    from .core.disturbances import parse_noise, parse_wind
+    from .core.race import RaceConfig
+    from .core.sim import SimConfig
+
+    return SimConfig(duration_s=args.duration, wind=parse_wind(args.wind),
+                     noise=parse_noise(args.noise),
+                     race=RaceConfig(frame_border_m=args.frame_border,
+                                     drone_radius_m=2.0 * vehicle.arm_length_m))
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .experiment import run_experiment, write_report
+    from .files import save_trajectory
+    from .vehicle_files import load_vehicle
+
+    track = load_track_argument(args)
+    vehicle = load_vehicle(args.vehicle)
+    config = sim_config(args, vehicle)
+    plan = plan_trajectory(track, planner_options(args), timing_spec(args),
+                           limits=vehicle.limits, make_feasible=args.feasible)
+    runs = run_experiment(track, plan.trajectory, vehicle,
+                          lambda name, comp: build_controller(name, vehicle, args, comp),
+                          config, args.seed)
+    out = Path(args.out)
+    mpc = build_controller("mpc", vehicle, args, True)
+    settings = {"track": track.name, "vehicle": vehicle.name,
+                "timing": ("optimised" if args.optimize_time else "constant speed")
+                + f" {args.speed:g} m/s", "lap_s": round(plan.trajectory.duration_s, 3),
+                "LQR": f"{args.rate or 50.0:g} Hz", "MPC": f"N = {mpc.horizon_steps} at "
+                f"{1.0 / mpc.dt_s:g} Hz", "wind": args.wind, "noise": args.noise,
+                "seed": args.seed}
+    doc = write_report(out, f"LQR against MPC on {track.name}", settings, runs,
+                       plan.trajectory, track)
+    save_trajectory(out / "trajectory.json", plan.trajectory)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for line in doc["findings"]["text"]:
+            print(line)
+        print(f"wrote {out}/report.md, report.html, metrics.json and the figures")
+    return EXIT_OK
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     from .files import save_track
 
@@ -344,31 +433,31 @@ def build_parser() -> argparse.ArgumentParser:
     add_track_arguments(m)
     add_planner_arguments(m)
     f = m.add_argument_group("flight")
-    f.add_argument("--controller", choices=("lqr",), default="lqr",
+    f.add_argument("--controller", choices=("lqr", "mpc"), default="lqr",
                    help="outer controller on the flat model (default %(default)s)")
-    f.add_argument("--rate", type=_positive, default=50.0, metavar="HZ",
-                   help="outer-loop rate (default %(default)s)")
-    f.add_argument("--no-drag-compensation", action="store_true",
-                   help="do not add the known drag at the reference velocity (paper set-up)")
-    f.add_argument("--wind", default="0,0,0", metavar="VX,VY,VZ[,GUST_STD[,TAU]]",
-                   help="mean wind (m/s, world) and optional gusts: standard deviation (m/s) "
-                        "and time constant (s) (default %(default)s)")
-    f.add_argument("--noise", default="0", metavar="POS[,VEL[,YAW]]",
-                   help="standard deviation of the noise on the state the controller sees: "
-                        "position m, velocity m/s, yaw rad (default %(default)s)")
-    f.add_argument("--seed", type=int, default=0, metavar="N",
-                   help="seed of every random draw (wind gusts, noise) (default %(default)s)")
-    f.add_argument("--duration", type=_positive, metavar="S",
-                   help="time limit (default: the trajectory's duration + 5 s)")
-    f.add_argument("--frame-border", type=_positive, default=0.1, metavar="M",
-                   help="width of each gate's frame around its opening; touching it is a "
-                        "crash (default %(default)s)")
+    add_flight_arguments(f)
+    add_disturbance_arguments(f)
     o = m.add_argument_group("output")
     o.add_argument("--out", metavar="DIR",
                    help="write flight.csv (per physics step), flight.png, trajectory.json, "
                         "metrics.json")
     o.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=cmd_simulate)
+    e = sub.add_parser(
+        "experiment", help="LQR against MPC, with and without drag compensation: a report",
+        description="Plan the trajectory through TRACK and fly it four times (LQR and MPC, "
+                    "each with and without drag compensation) with the same vehicle, "
+                    "disturbances and seed; write report.md, report.html, metrics.json and the "
+                    "paper's figures into DIR. Example: trackdesigner experiment --speed 11 "
+                    "--out exp/")
+    add_track_arguments(e)
+    add_planner_arguments(e)
+    g = e.add_argument_group("flight")
+    add_flight_arguments(g)
+    add_disturbance_arguments(g)
+    e.add_argument("--out", metavar="DIR", required=True, help="where to write the report")
+    e.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    e.set_defaults(func=cmd_experiment)
     c = sub.add_parser(
         "convert", help="convert a track (FlightGoggles .yaml, lsy .toml, .json) to track JSON",
         description="Read TRACK in any supported format and write it as trackdesigner/track@1 "

@@ -116,6 +116,8 @@ class SimResult:
         inner_log: Per-step inner-loop log (M, K), columns ``inner.LOG_COLUMNS``.
         outer_times_s: Outer-loop times (C,); ``commands`` (C, 5): accel_des (3), yaw_des,
             yaw_rate_ff; ``solve_ms`` (C,) the controller's wall time per call.
+        predicted, predicted_reference: The MPC's predicted positions and the reference over
+            its horizon at every outer step, (C, N, 3) ((C, 0, 3) for the LQR).
         metrics: The ``simulate --json`` numbers.
     """
 
@@ -137,6 +139,8 @@ class SimResult:
     fallbacks: int
     wall_time_s: float
     metrics: dict[str, object]
+    predicted: FloatArray
+    predicted_reference: FloatArray
 
 
 def initial_state(track: Track, traj: Trajectory, vehicle: Vehicle) -> FloatArray:
@@ -211,6 +215,9 @@ class Simulation:
         self.solve_ms = np.empty(n_outer)
         self.fallbacks = 0
         self.last_output: ControlOutput | None = None
+        nh = self.horizon_steps if cfg.log else 0
+        self.predicted = np.zeros((n_outer, nh, 3))
+        self.predicted_reference = np.zeros((n_outer, nh, 3))
         controller.reset()
 
     @property
@@ -240,6 +247,9 @@ class Simulation:
         out = self.controller.control(state, ref, horizon)
         self.solve_ms[k] = (time.perf_counter() - t0) * 1e3
         self.fallbacks += int(out.fallback)
+        if self.predicted.shape[1] and out.predicted.shape == self.predicted.shape[1:]:
+            self.predicted[k] = out.predicted
+            self.predicted_reference[k] = out.reference_horizon
         self.commands[k] = [*out.accel_des_mps2, out.yaw_des_rad, out.yaw_rate_ff_rad_s]
         wind = self.wind.sample(n, self.config.physics_dt_s)
         lo = k * n
@@ -283,7 +293,8 @@ class Simulation:
                          p_ref, v_ref, psi_ref,
                          self.inner_log[:m] if self.config.log else self.inner_log,
                          self._outer_t[:self.k], self.commands[:self.k],
-                         self.solve_ms[:self.k], self.fallbacks, wall_time_s, metrics)
+                         self.solve_ms[:self.k], self.fallbacks, wall_time_s, metrics,
+                         self.predicted[:self.k], self.predicted_reference[:self.k])
 
 
 def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref: FloatArray,
