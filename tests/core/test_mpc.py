@@ -120,7 +120,7 @@ def test_far_references_get_bounded_finite_inputs(offset: list[float]) -> None:
     x0[:3] += offset
     x0[6] = math.pi  # and a half-turn of yaw
     out = mpc.control(x0, ref_at(h), h)
-    f = out.accel_des_mps2 + [0.0, 0.0, GRAVITY_MPS2]
+    f = out.accel_des_mps2 + np.array([0.0, 0.0, GRAVITY_MPS2])
     assert np.all(np.isfinite(f)) and np.isfinite(out.yaw_rate_ff_rad_s)
     lim = mpc.limits
     assert math.atan2(math.hypot(f[0], f[1]), f[2]) <= lim.max_tilt_rad + 1e-6
