@@ -6,9 +6,11 @@ Prediction over N steps of the controller period with the flat model of :mod:`lq
 
 with the reference states ``r_k`` sampled over the whole horizon and the reference inputs
 ``u_ref = [a_ref, psi_rate_ref]`` as the inputs' nominal values. The inputs are the only
-variables (condensed form: 4N of them, a dense 4N x 4N Hessian built once); measured against the
-sparse form (states and inputs as variables, 11N of them) the condensed one solved 3-5x faster
-for N <= 30 here, and it makes the unconstrained optimum a matrix-vector product.
+variables (condensed form: 4N of them, a dense 4N x 4N Hessian built once). Chosen by measurement
+(``benchmarks/mpc_forms.py``: OSQP on the same constrained problems from a flight at 11 m/s):
+against the sparse form (states and inputs as variables, 11N of them) it solved about 2.7x
+faster at N = 10 and 1.2x at N = 20, and it makes the unconstrained optimum a matrix-vector
+product.
 
 Bounds on the commanded specific thrust ``f = u_a + d + g e_z`` (``d``: the drag compensation)
 as linear inequalities that are an *inscribed* polyhedron of the true set {tilt <= max tilt,
