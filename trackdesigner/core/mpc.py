@@ -168,7 +168,7 @@ class MPCController:
         self._solver = osqp.OSQP()
         self._solver.setup(sp.triu(sp.csc_matrix(2.0 * H)).tocsc(), np.zeros(N * N_INPUT),
                            sp.csc_matrix(Ac), lower, upper, verbose=False, warm_starting=True,
-                           polishing=True, eps_abs=1e-6, eps_rel=1e-6, max_iter=cfg.max_iter)
+                           polishing=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=cfg.max_iter)
         self._fallback_lqr = LQRController(vehicle, cfg.rate_hz,
                                            drag_compensation=cfg.drag_compensation)
         self.reset()

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from .errors import InvalidOptionError, PlanningError
 from .frames import FloatArray
 from .polynomial import hermite_cost_matrix, hermite_order, hermite_to_power
-from .qp import Layout, band_matvec, fix_in_band, run_osqp
+from .qp import OSQP_EPS, OSQP_EPS_FALLBACK, Layout, band_matvec, fix_in_band, run_osqp
 from .track import Track
 from .trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP, Trajectory
 from .yaw import forward_yaw_coefficients
@@ -255,11 +255,17 @@ class MinSnapPlanner:
         guess = self._solve_active_set(lay, sys_, lo, hi)
         if guess is not None:
             return guess
-        if lay.bounded.size <= SCHUR_MAX_BOUNDED:
-            z, iters, active = self._solve_schur(lay, sys_, lo, hi)
-        else:
-            z, iters, active = self._solve_sparse(lay, sys_, lo, hi)
-        self._remember_active(lay, z, active, lo, hi)
+        for eps in (OSQP_EPS, OSQP_EPS_FALLBACK):
+            if lay.bounded.size <= SCHUR_MAX_BOUNDED:
+                z, iters, active = self._solve_schur(lay, sys_, lo, hi, eps)
+            else:
+                z, iters, active = self._solve_sparse(lay, sys_, lo, hi, eps)
+            # Polish: the active set OSQP found, solved exactly (banded) and verified by the
+            # KKT conditions; if the check fails, try once more at a tighter tolerance.
+            self._remember_active(lay, z, active, lo, hi)
+            exact = self._solve_active_set(lay, sys_, lo, hi)
+            if exact is not None:
+                return exact[0], max(iters, 1), exact[2]
         return z, iters, active
 
     def _solve_active_set(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
@@ -301,25 +307,27 @@ class MinSnapPlanner:
         zb = z[lay.bounded[pos]]
         lay.last_active = (pos, np.abs(zb - hi[pos]) < np.abs(zb - lo[pos]))
 
-    def _solve_sparse(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
-                      ) -> tuple[FloatArray, int, np.ndarray]:
+    def _solve_sparse(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray,
+                      eps: float) -> tuple[FloatArray, int, np.ndarray]:
         d = 1.0 / np.sqrt(sys_.ab[-1])
         if lay.osqp_state is None:
             indptr, indices, band_pos = lay.csc_pattern()
             nb = lay.bounded.size
             A = sp.csc_matrix((np.ones(nb), (np.arange(nb), lay.bounded)), shape=(nb, lay.nv))
             rows = band_pos % lay.nv - lay.u + band_pos // lay.nv
-            lay.osqp_state = [None, (indptr, indices, (lay.nv, lay.nv)), band_pos, rows, A]
+            lay.osqp_state = {"pattern": (indptr, indices, (lay.nv, lay.nv)),
+                              "band_pos": band_pos, "rows": rows, "A": A}
         state = lay.osqp_state
-        _, pattern, band_pos, rows, A = state
+        pattern, band_pos, rows, A = (state["pattern"], state["band_pos"], state["rows"],
+                                      state["A"])
         px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
         db = d[lay.bounded]
-        x, y, iters = run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db)
+        x, y, iters = run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db, eps)
         ymax = float(np.abs(y).max(initial=0.0))
-        return x * d, iters, lay.bounded[np.abs(y) > 1e-9 * max(1.0, ymax)]
+        return x * d, iters, lay.bounded[np.abs(y) > 1e-6 * max(1.0, ymax)]
 
-    def _solve_schur(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
-                     ) -> tuple[FloatArray, int, np.ndarray]:
+    def _solve_schur(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray,
+                     eps: float) -> tuple[FloatArray, int, np.ndarray]:
         maps = lay.schur_maps()
         flat = np.append(sys_.ab.ravel(), 0.0)
         b, f = lay.bounded, maps["free"]
@@ -340,13 +348,13 @@ class MinSnapPlanner:
         state = maps["state"]
         px = (S * ds[:, None] * ds[None, :])[maps["triu"]]
         xb, y, iters = run_osqp(state, maps["pattern"], px, q_s * ds, maps["A"], lo / ds,
-                                 hi / ds)
+                                 hi / ds, eps)
         zb = xb * ds
         z = np.empty(lay.nv)
         z[b] = zb
         z[f] = -(X[:, -1] + X[:, :-1] @ zb)
         ymax = float(np.abs(y).max(initial=0.0))
-        return z, iters, b[np.abs(y) > 1e-9 * max(1.0, ymax)]
+        return z, iters, b[np.abs(y) > 1e-6 * max(1.0, ymax)]
 
     def _finish(self, track: Track, lay: Layout, sys_: _System, z: FloatArray, method: str,
                 iters: int, active: np.ndarray, yaw: bool) -> Solution:

@@ -20,8 +20,8 @@ from .polynomial import hermite_order
 if TYPE_CHECKING:
     from .planner import PlannerOptions
 
-# OSQP stops at this tolerance and then polishes on the identified active set, which gives the
-# exact solution; if polishing fails the solve is repeated at OSQP_EPS_FALLBACK.
+# OSQP stops at this tolerance; the planner then solves the identified active set exactly and
+# verifies it (KKT); if that fails the solve is repeated at OSQP_EPS_FALLBACK.
 OSQP_EPS = 1e-6
 OSQP_EPS_FALLBACK = 1e-10
 
@@ -89,7 +89,7 @@ class Layout:
         self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
         self.bounded_order = np.argsort(self.bounded)
         self.bounded_sorted = self.bounded[self.bounded_order]
-        self.osqp_state: list | None = None
+        self.osqp_state: dict | None = None
         self._schur: dict | None = None
         # The last OSQP solve's active bounds: (positions in ``bounded``, at the upper bound).
         self.last_active: tuple[np.ndarray, np.ndarray] | None = None
@@ -119,7 +119,7 @@ class Layout:
                 "fb": self.band_position(f[:, None], b[None, :]),
                 "bb": self.band_position(b[:, None], b[None, :]),
                 "triu": (iu, ju), "pattern": (indptr, iu, (b.size, b.size)),
-                "A": sp.identity(b.size, format="csc"), "state": [None],
+                "A": sp.identity(b.size, format="csc"), "state": {},
             }
         return self._schur
 
@@ -156,34 +156,30 @@ def fix_in_band(lay: Layout, ab: FloatArray, fixed: np.ndarray) -> FloatArray:
     return out
 
 
-def run_osqp(state: list, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
-              lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray, int]:
-    """Set up (first call) or update and warm-start the OSQP workspace kept in ``state[0]``.
+def run_osqp(state: dict, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
+             lo: FloatArray, hi: FloatArray, eps: float = 1e-6
+             ) -> tuple[FloatArray, FloatArray, int]:
+    """Set up (first call) or update and warm-start the OSQP workspace ``state["solver"]``;
+    return the primal and dual solutions and the iteration count.
 
-    OSQP stops at ``OSQP_EPS`` and polishes on the active set it found, with a tiny
-    regularisation and iterative refinement, which is exact to ~1e-12; if polishing fails the
-    solve is repeated at ``OSQP_EPS_FALLBACK``."""
-    solver = state[0]
+    OSQP's own polishing is off (it prints to stdout when no bound is active, even with
+    ``verbose=False``); the planner polishes exactly itself on the active set found."""
+    solver = state.get("solver")
     if solver is None:
         indptr, indices, shape = pattern
         solver = osqp.OSQP()
         solver.setup(sp.csc_matrix((px, indices, indptr), shape=shape), q, A, lo, hi,
-                     verbose=False, eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, scaling=0,
-                     polishing=True, delta=1e-10, polish_refine_iter=20, max_iter=20_000,
-                     warm_starting=True)
-        state[0] = solver
+                     verbose=False, eps_abs=eps, eps_rel=eps, scaling=0, polishing=False,
+                     max_iter=200_000, warm_starting=True)
+        state["solver"], state["eps"] = solver, eps
     else:
         solver.update(Px=px, q=q, l=lo, u=hi)
+        if state["eps"] != eps:
+            solver.update_settings(eps_abs=eps, eps_rel=eps)
+            state["eps"] = eps
     res = solver.solve(raise_error=False)
-    if res.info.status == "solved" and res.info.status_polish != 1:
-        solver.update_settings(eps_abs=OSQP_EPS_FALLBACK, eps_rel=OSQP_EPS_FALLBACK,
-                               max_iter=200_000)
-        tight = solver.solve(raise_error=False)
-        solver.update_settings(eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, max_iter=20_000)
-        if tight.info.status == "solved":
-            res = tight
     status = res.info.status
     if status not in ("solved", "solved inaccurate") or res.x is None:
-        state[0] = None
+        state["solver"] = None
         raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
     return np.asarray(res.x), np.asarray(res.y), int(res.info.iter)
