@@ -97,3 +97,23 @@ def test_knob_errors_name_the_problem() -> None:
         optimize_durations(planner, track, lap_time_s=float("nan"))
     with pytest.raises(InvalidOptionError, match="speed"):
         constant_speed_durations(track, 0.0)
+
+
+def test_extreme_knobs_end_at_the_duration_limits_or_are_refused() -> None:
+    from trackdesigner.core.planner import MAX_DURATION_S, MIN_DURATION_S
+
+    track = curve_track(6, radius=20.0)
+    planner = MinSnapPlanner(PlannerOptions(yaw="zero"))
+    slow = optimize_durations(planner, track, alpha=5e-324)
+    fast = optimize_durations(planner, track, alpha=1e300)
+    assert np.allclose(slow.durations_s, MAX_DURATION_S)
+    assert np.allclose(fast.durations_s, MIN_DURATION_S)
+    with pytest.raises(InvalidOptionError, match="lap time"):
+        optimize_durations(planner, track, lap_time_s=1e7)
+
+
+def test_a_track_with_zero_optimal_cost_converges() -> None:
+    """Gates tangent to a circle: a C2 cubic spline has no snap, so any timing is optimal."""
+    track = curve_track(100, radius=160.0)
+    res = optimize_durations(MinSnapPlanner(), track, lap_time_s=100.0)
+    assert res.converged and res.lap_time_s == pytest.approx(100.0)

@@ -136,18 +136,26 @@ def _newton(planner: MinSnapPlanner, track: Track, T0: FloatArray, alpha: float 
         return sol, _objective(sol, np.exp(th), alpha, r2m1)
 
     sol, f = evaluate(theta)
+    cost0 = sol.cost
     for it in range(1, max_iter + 1):
         T = np.exp(theta)
+        if alpha is None and not sol.cost > 1e-12 * max(cost0, 1e-300):
+            return T, sol, it, True, "the cost vanishes: every distribution of time is optimal"
         grad_T, hess_T = duration_derivatives(planner, track, sol)
         if alpha is None:  # derivatives of log J + (2r-1) log sum T
-            J, tot = max(sol.cost, 1e-300), T.sum()
-            hess_T = hess_T / J - np.outer(grad_T, grad_T) / J**2 - r2m1 / tot**2
-            grad_T = grad_T / J + r2m1 / tot
+            J, tot = sol.cost, T.sum()
+            g_rel = grad_T / J
+            hess_T = hess_T / J - np.outer(g_rel, g_rel) - r2m1 / tot**2
+            grad_T = g_rel + r2m1 / tot
         else:
             grad_T = grad_T + alpha
         g = T * grad_T
         H = T[:, None] * hess_T * T[None, :] + np.diag(g)
         free = ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+        if not free.any():
+            return T, sol, it, True, "every duration is at its limit"
+        if not np.all(np.isfinite(H)):
+            raise PlanningError("time optimisation: non-finite derivatives (degenerate track?)")
         step = np.zeros_like(theta)
         w, V = np.linalg.eigh(H[np.ix_(free, free)])
         scale_free = alpha is None
@@ -199,6 +207,12 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
     if lap_time_s is not None and not (np.isfinite(lap_time_s) and lap_time_s > 0):
         raise InvalidOptionError(f"lap time must be positive and finite, got {lap_time_s}")
     r2 = 2 * planner.options.minimize
+    n_seg = len(track.passages) - 1 + int(track.start is not None)
+    if lap_time_s is not None and not (n_seg * MIN_DURATION_S <= lap_time_s
+                                       <= n_seg * MAX_DURATION_S):
+        raise InvalidOptionError(
+            f"lap time {lap_time_s:g} s is outside what {n_seg} segments of "
+            f"{MIN_DURATION_S}-{MAX_DURATION_S} s can take")
     if initial_s is None and planner.options.within_opening:
         # Seed with the exact-centre optimum: its QPs are direct solves, not OSQP's.
         centre = MinSnapPlanner(replace(planner.options, within_opening=False))
@@ -213,7 +227,8 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
                                              max_iter=max_iter, speed_bounds=False)
     # Total time: by homogeneity the alpha-optimal scale is ((2r-1) J / (alpha sum T))^(1/2r).
     if lap_time_s is None:
-        T = T * ((r2 - 1) * sol.cost / (alpha * T.sum())) ** (1.0 / r2)
+        with np.errstate(over="ignore", divide="ignore"):
+            T = T * ((r2 - 1) * sol.cost / (alpha * T.sum())) ** (1.0 / r2)
     else:
         T = T * (lap_time_s / T.sum())
     T = np.clip(T, MIN_DURATION_S, MAX_DURATION_S)
