@@ -63,6 +63,16 @@ def _count(text: str) -> int:
     return v
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0-65535, got {v}")
+    return v
+
+
 def add_track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("track", nargs="?", metavar="TRACK",
                    help="track file: .json (trackdesigner/track@1), FlightGoggles .yaml or "
@@ -394,6 +404,19 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .server.serve import serve_headless
+
+    if not args.headless:
+        print("error: the 3D designer is not built yet; run `trackdesigner serve --headless` "
+              "for the REST API and the live flight", file=sys.stderr)
+        return EXIT_USAGE
+    return serve_headless(args.host, args.api_port,
+                          Path(args.data_dir) if args.data_dir else None)
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     from .files import save_track
 
@@ -458,6 +481,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", metavar="DIR", required=True, help="where to write the report")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     e.set_defaults(func=cmd_experiment)
+    v = sub.add_parser(
+        "serve", help="run the REST API and the live flight (--headless)",
+        description="Serve the REST API (OpenAPI at /docs) and the live flight (the MPC "
+                    "flying the live track in real time, streamed on /live/stream). Binds "
+                    "127.0.0.1 by default; --host exposes it on purpose. Ctrl-C stops it.")
+    v.add_argument("--headless", action="store_true",
+                   help="without the 3D designer (for scripts and CI)")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
+    v.add_argument("--api-port", type=_port, default=8000, metavar="PORT",
+                   help="REST API port; 0 picks a free one (default %(default)s)")
+    v.add_argument("--data-dir", metavar="DIR",
+                   help="where tracks are stored (default: the user's data directory)")
+    v.set_defaults(func=cmd_serve)
     c = sub.add_parser(
         "convert", help="convert a track (FlightGoggles .yaml, lsy .toml, .json) to track JSON",
         description="Read TRACK in any supported format and write it as trackdesigner/track@1 "

@@ -1,0 +1,55 @@
+"""The FastAPI application: ``create_app(settings)`` builds it; nothing runs at import time.
+
+Resources (the track store, the simulation worker pool, the live flight) are created in the
+lifespan and reached by the routes through ``request.app.state`` (see ``deps.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from .. import __version__
+from .errors import install_error_handlers
+from .limits import BodySizeLimit
+from .settings import Settings
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The REST API (and, when ``settings.live``, the live flight and its stream)."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        from .jobs import SimulationJobs
+        from .live import LiveSession
+        from .store import TrackStore
+
+        app.state.settings = settings
+        app.state.store = TrackStore(settings.data_dir / "tracks")
+        app.state.jobs = SimulationJobs(settings.simulation_workers, settings.simulation_queue)
+        app.state.live = LiveSession(app.state.store, rate_hz=settings.live_rate_hz,
+                                     run=settings.live)
+        app.state.live.start()
+        try:
+            yield
+        finally:
+            app.state.live.stop()
+            app.state.jobs.shutdown()
+
+    app = FastAPI(title="trackdesigner", version=__version__, lifespan=lifespan,
+                  description="Drone-racing tracks, minimum-snap trajectories, simulated "
+                              "flights with LQR and MPC, and the live flight.")
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
+                           allow_methods=["*"], allow_headers=["*"])
+    install_error_handlers(app)
+    from .routes import live, meta, simulations, tracks
+
+    for module in (meta, tracks, simulations, live):
+        app.include_router(module.router)
+    return app

@@ -1,0 +1,214 @@
+"""Schemas <-> core, in one place: request models to tracks and planner inputs, core results to
+response documents. No HTTP here beyond raising ``RequestValidationError`` for input that is
+wrong only in the API's context (its ``loc`` names the field)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from dataclasses import replace
+from pathlib import PurePosixPath
+from typing import Any
+
+import numpy as np
+from fastapi.exceptions import RequestValidationError
+
+from ..core.errors import InvalidTrackError, PlanningError, TrackDesignerError
+from ..core.feasibility import check_feasibility
+from ..core.plan import PlanResult, TimingSpec, plan_trajectory
+from ..core.planner import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
+from ..core.track import Track
+from ..core.trajectory import ACCELERATION, DERIVATIVE_NAMES, POSITION, VELOCITY, arc_length_m
+from ..core.vehicles import Vehicle, get_vehicle
+from ..formats.flightgoggles import track_from_flightgoggles
+from ..formats.lsy import track_from_lsy_toml
+from ..formats.track_json import parse_json_text, track_from_dict, track_to_dict
+from ..formats.trajectory_json import trajectory_to_dict
+from .schemas import TrackIn, TrajectoryRequest
+
+SUMMARY_DT_S = 0.002  # as ``trackdesigner solve``
+MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
+MAX_PLAN_PASSAGES = 10_000  # gates x laps the API plans in one request
+MAX_OPTIMIZE_PASSAGES = 1_000  # the time optimiser's Newton steps are dense: O(passages^3)
+MAX_UPLOAD_BYTES = 2 * 1024 * 1024
+YAML_SUFFIXES = (".yaml", ".yml")
+log = logging.getLogger(__name__)
+IMPORT_SUFFIXES = (*YAML_SUFFIXES, ".toml", ".json")
+
+
+def invalid(loc: str, msg: str, kind: str = "value_error") -> RequestValidationError:
+    """A 422 naming the request field ``loc`` (the error handler renders it)."""
+    return RequestValidationError([{"loc": ("body", loc), "msg": msg, "type": kind}])
+
+
+# --- tracks ------------------------------------------------------------------------------------
+
+def track_from_body(body: TrackIn) -> Track:
+    """The full track@1 check of a (schema-valid) body: exactly the keys the client sent."""
+    return track_from_dict(body.model_dump(exclude_unset=True))
+
+
+def track_document(ident: str, track: Track) -> dict[str, Any]:
+    """``{"id", ...track@1}`` as ``track_to_dict`` writes it."""
+    return {"id": ident, **track_to_dict(track)}
+
+
+def _upload_name(filename: str | None) -> PurePosixPath:
+    """The last component of a client's file name (a label only: never opened)."""
+    return PurePosixPath(re.split(r"[\\/]", filename or "")[-1])
+
+
+def upload_text(field: str, data: bytes) -> str:
+    """The UTF-8 text of an uploaded file (its size was capped when read)."""
+    if len(data) > MAX_UPLOAD_BYTES:
+        raise invalid(field, f"file is over the limit of {MAX_UPLOAD_BYTES} bytes", "too_large")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise invalid(field, f"not UTF-8 text (byte {exc.start})") from None
+
+
+def _relocate(exc: InvalidTrackError) -> InvalidTrackError:
+    """Whole-document errors name the upload field; inner ones keep the document path."""
+    if exc.path in ("", "challenge"):
+        return InvalidTrackError("file", exc.reason)
+    if exc.path == "gate library":
+        return InvalidTrackError("gates", exc.reason)
+    return exc
+
+
+def track_from_upload(filename: str | None, text: str, library_text: str | None) -> Track:
+    """The track in an uploaded file, by its name's suffix: FlightGoggles challenge (.yaml/.yml,
+    with the gate library ``library_text``), lsy level (.toml) or track@1 (.json)."""
+    name = _upload_name(filename)
+    suffix = name.suffix.lower()
+    if suffix not in IMPORT_SUFFIXES:
+        raise invalid("file", f"unsupported file name suffix {suffix or '(none)'!r}: accepted "
+                              f"are {', '.join(IMPORT_SUFFIXES)}")
+    if suffix in YAML_SUFFIXES and library_text is None:
+        raise invalid("gates", "a FlightGoggles challenge (.yaml) needs its gate library "
+                               "(e.g. nominal_gate_locations.yaml) as the field 'gates'",
+                      "missing")
+    if suffix not in YAML_SUFFIXES and library_text is not None:
+        raise invalid("gates", "the gate library is only for a FlightGoggles .yaml challenge")
+    try:
+        if suffix == ".toml":
+            return track_from_lsy_toml(text, name=name.stem[:200] or None)
+        if suffix == ".json":
+            return track_from_dict(parse_json_text(text))
+        return track_from_flightgoggles(text, library_text or "")
+    except InvalidTrackError as exc:
+        raise _relocate(exc) from None
+
+
+# --- trajectories ------------------------------------------------------------------------------
+
+def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, Vehicle]:
+    """Planner options, timing and vehicle of a (validated) request."""
+    minimize = DERIVATIVE_NAMES[req.minimize] if req.minimize else min(4, req.degree - 1)
+    continuity = (DERIVATIVE_NAMES[req.continuity] if req.continuity
+                  else min(ACCELERATION, (req.degree - 1) // 2))
+    options = PlannerOptions(degree=req.degree, minimize=minimize, continuity=continuity,
+                             within_opening=req.within_opening,
+                             opening_fraction=req.opening_fraction, yaw=req.yaw)
+    if req.optimize_time:
+        timing = TimingSpec(optimize=True, alpha=req.alpha, lap_time_s=req.lap_time)
+    else:
+        assert req.speed is not None  # the schema requires speed without optimize_time
+        timing = TimingSpec(speed_mps=req.speed)
+    return options, timing, get_vehicle(req.vehicle)
+
+
+def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
+    """Plan ``track`` as ``req`` asks; the result (feasibility always checked) and the time
+    the planning took in ms.
+
+    Raises:
+        RequestValidationError: the track has more passages than the API plans (or, for the
+            time optimisation, optimises), or ``lap_time`` is out of reach.
+        PlanningError: the planner cannot solve it (also for a numerical breakdown).
+    """
+    if len(track.passages) > MAX_PLAN_PASSAGES:
+        raise RequestValidationError([{
+            "loc": ("path", "id"), "type": "too_large",
+            "msg": f"the track has {len(track.passages)} passages (gates x laps); the API "
+                   f"plans at most {MAX_PLAN_PASSAGES}"}])
+    if req.optimize_time and len(track.passages) > MAX_OPTIMIZE_PASSAGES:
+        raise invalid("optimize_time", f"the time optimisation takes at most "
+                                       f"{MAX_OPTIMIZE_PASSAGES} passages (gates x laps), the "
+                                       f"track has {len(track.passages)}: give speed instead",
+                      "too_large")
+    if req.lap_time is not None:
+        segments = len(track.waypoint_positions()) - 1
+        low, high = segments * MIN_DURATION_S, segments * MAX_DURATION_S
+        if segments > 0 and not low <= req.lap_time <= high:
+            raise invalid("lap_time", f"must be {low:g}-{high:g} s for this track: {segments} "
+                                      f"segments of {MIN_DURATION_S:g}-{MAX_DURATION_S:g} s")
+    options, timing, vehicle = planner_inputs(req)
+    t0 = time.perf_counter()
+    try:
+        result = plan_trajectory(track, options, timing, limits=vehicle.limits if req.feasible
+                                 else None, make_feasible=req.feasible)
+    except TrackDesignerError:
+        raise
+    except (np.linalg.LinAlgError, ArithmeticError, ValueError) as exc:
+        # A numerical breakdown inside the planner: the client gets its reason (422), the
+        # log the traceback (it may be a planner bug worth fixing).
+        log.exception("planner failed on track %r", track.name)
+        raise PlanningError(f"the planner failed: {type(exc).__name__}: {exc}") from None
+    solve_ms = (time.perf_counter() - t0) * 1e3
+    if result.feasibility is None:
+        result = replace(result, feasibility=check_feasibility(result.trajectory,
+                                                               vehicle.limits))
+    return result, solve_ms
+
+
+def _num(x: float) -> float | None:
+    """JSON has no NaN or infinity: those become null."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result: PlanResult,
+                        solve_ms: float) -> dict[str, Any]:
+    """The trajectory@1 document and the ``solve --json`` summary of a planning result."""
+    traj = result.trajectory
+    rep = result.feasibility
+    assert rep is not None
+    n = min(MAX_SUMMARY_SAMPLES, max(2, int(traj.duration_s / SUMMARY_DT_S) + 1))
+    t = np.linspace(0.0, traj.duration_s, n)
+    derivs = traj.evaluate_up_to(t, ACCELERATION)
+    speed = float(np.linalg.norm(derivs[VELOCITY], axis=-1).max())
+    accel = float(np.linalg.norm(derivs[ACCELERATION], axis=-1).max())
+    length = arc_length_m(traj)
+    out: dict[str, Any] = {
+        "trajectory": trajectory_to_dict(traj),
+        "lap_time_s": traj.duration_s,
+        "solve_ms": solve_ms,
+        "feasible": bool(rep.feasible),
+        "violations": [{k: (_num(v) if isinstance(v, float) else v)
+                        for k, v in viol.to_dict().items()} for viol in rep.violations],
+        "track": track.name,
+        "track_id": ident,
+        "vehicle": req.vehicle,
+        "segments": traj.n_segments,
+        "gates": len(track.gates),
+        "passages": len(track.passages),
+        "path_length_m": _num(length),
+        "mean_speed_mps": _num(length / traj.duration_s),
+        "max_speed_mps": _num(max(speed, rep.max_speed_mps)),
+        "max_accel_mps2": _num(accel),
+        "cost": _num(result.solution.cost),
+        "method": result.solution.method,
+        "stretch": _num(result.stretch),
+        "start_position": [float(x) for x in traj.evaluate(0.0, POSITION)],
+        "timing": None,
+    }
+    if result.timing is not None:
+        out["timing"] = {"iterations": result.timing.iterations,
+                         "converged": result.timing.converged, "reason": result.timing.reason,
+                         "alpha": _num(result.timing.alpha) if result.timing.alpha is not None
+                         else None}
+    return out

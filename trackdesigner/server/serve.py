@@ -1,0 +1,53 @@
+"""``trackdesigner serve``: bind the sockets, print the URLs really bound, run until Ctrl-C."""
+
+from __future__ import annotations
+
+import socket
+import sys
+from pathlib import Path
+
+from .settings import Settings
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on (host, port); port 0 picks a free one."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    sock.listen(128)
+    sock.setblocking(False)
+    return sock
+
+
+def url(host: str, port: int) -> str:
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}/"
+
+
+def serve_headless(host: str, api_port: int, data_dir: Path | None) -> int:
+    """Run the REST API and the live flight (no 3D UI) until interrupted."""
+    import uvicorn
+
+    from .app import create_app
+
+    settings = Settings(data_dir=data_dir) if data_dir is not None else Settings()
+    try:
+        sock = bind(host, api_port)
+    except OSError as exc:
+        print(f"error: cannot listen on {host}:{api_port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
+    port = sock.getsockname()[1]
+    app = create_app(settings)
+    print(f"trackdesigner API   {url(host, port)}  (docs {url(host, port)}docs)", flush=True)
+    print(f"tracks stored in    {settings.data_dir / 'tracks'}", flush=True)
+    print("live flight stream  " + url(host, port).replace("http", "ws") + "live/stream",
+          flush=True)
+    config = uvicorn.Config(app, log_level="warning", lifespan="on", ws="websockets-sansio")
+    try:
+        uvicorn.Server(config).run(sockets=[sock])
+    except KeyboardInterrupt:
+        pass  # uvicorn re-raises Ctrl-C after its graceful shutdown
+    print("stopped", flush=True)
+    return 0
