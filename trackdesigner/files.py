@@ -153,10 +153,10 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp_name)
         raise
-    _fsync_directory(directory)
+    fsync_directory(directory)
 
 
-def _fsync_directory(directory: Path) -> None:
+def fsync_directory(directory: Path) -> None:
     """Make the rename durable; a no-op where directories cannot be opened (Windows)."""
     try:
         dir_fd = os.open(directory, os.O_RDONLY)

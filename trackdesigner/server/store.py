@@ -15,7 +15,6 @@ would each see only their own changes until restarted.
 from __future__ import annotations
 
 import contextlib
-import os
 import re
 import threading
 import uuid
@@ -24,7 +23,7 @@ from typing import Any
 
 from ..core.errors import InvalidTrackError
 from ..core.track import Track
-from ..files import atomic_write_text, read_text_file
+from ..files import atomic_write_text, fsync_directory, read_text_file
 from ..formats.track_json import track_from_json_text, track_to_dict, track_to_json_text
 from .errors import NotFound
 
@@ -37,19 +36,6 @@ _SHOWN_ID_CHARS = 64
 def is_track_id(value: object) -> bool:
     """True for a well-formed track id (32 lower-case hex digits)."""
     return isinstance(value, str) and ID_PATTERN.fullmatch(value) is not None
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Make an unlink durable; a no-op where directories cannot be opened."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        with contextlib.suppress(OSError):
-            os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class TrackStore:
@@ -165,7 +151,7 @@ class TrackStore:
             with contextlib.suppress(FileNotFoundError):
                 self._path(ident).unlink()
             del self._tracks[ident]
-        _fsync_directory(self.directory)
+        fsync_directory(self.directory)
 
     def list(self) -> list[dict[str, Any]]:
         """``{"id", "name", "gate_count"}`` of every track, sorted by name then id."""
