@@ -83,7 +83,8 @@ def constant_speed_durations(track: Track, speed_mps: float) -> FloatArray:
     acceleration from rest to ``speed_mps``)."""
     if not (np.isfinite(speed_mps) and speed_mps > 0):
         raise InvalidOptionError(f"speed must be positive and finite, got {speed_mps}")
-    T = segment_lengths(track) / speed_mps
+    with np.errstate(over="ignore"):  # a tiny speed gives inf, refused just below
+        T = segment_lengths(track) / speed_mps
     if track.start is not None:
         T[0] *= 2.0
     check_durations(T, T.size)
