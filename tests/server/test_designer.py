@@ -1,0 +1,359 @@
+"""The 3D designer on a real viser server (port 0): the scene nodes, gizmo moves re-planning
+(latest wins), a failing solve keeping the last good spline, the flight switching onto a new
+trajectory without a reference jump, and a clean stop."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import viser
+
+from trackdesigner.builtin import default_track
+from trackdesigner.core.plan import TimingSpec, plan_trajectory
+from trackdesigner.core.track import Track
+from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.server.designer import DESIGNER_THREADS, Designer, gizmo_name
+from trackdesigner.server.designer.editor import (
+    BLEND_S,
+    DesignerFlight,
+    closest_time,
+    move_gate,
+    retime_simulation,
+)
+from trackdesigner.server.designer.scene import SPLINE_SAMPLES, spline_geometry
+from trackdesigner.server.jobs import FlightSpec, Plan, build_controller, new_simulation
+
+NODES = {"/ground", "/start", "/spline", "/drone", "/drone/body", "/drone/arms", "/trail",
+         "/mpc/predicted", "/mpc/reference"}
+
+
+def node_names(server: viser.ViserServer) -> set[str]:
+    """The scene's node names (viser 1.x keeps a handle per name)."""
+    return set(server.scene._handle_from_node_name)
+
+
+def drag(designer: Designer, i: int, position: np.ndarray, wxyz: np.ndarray | None = None
+         ) -> None:
+    """What viser does on a browser's gizmo update: set the handle's pose, fire the callbacks."""
+    assert designer.scene is not None
+    handle = designer.scene.gizmos[i]
+    handle.position = np.asarray(position, dtype=float)
+    if wxyz is not None:
+        handle.wxyz = np.asarray(wxyz, dtype=float)
+    event = viser.TransformControlsEvent(client=None, client_id=None, target=handle,
+                                         phase="update")
+    for cb in handle._impl_aux.update_cb:
+        cb(event)
+
+
+def designer_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name in DESIGNER_THREADS and t.is_alive()]
+
+
+def expected_spline(track: Track) -> np.ndarray:
+    """The spline geometry of ``track`` planned from scratch (a fresh planner)."""
+    v = get_vehicle("racer")
+    res = plan_trajectory(track, timing=TimingSpec(8.0), limits=v.limits)
+    return spline_geometry(res.trajectory, res.feasibility)[0]
+
+
+@pytest.fixture
+def designer() -> Iterator[Designer]:
+    """Scene and planner only (no flight thread)."""
+    d = Designer(default_track(), port=0, fly=False)
+    d.start()
+    yield d
+    d.stop()
+
+
+@pytest.fixture
+def flying() -> Iterator[Designer]:
+    d = Designer(default_track(), port=0)
+    d.start()
+    yield d
+    d.stop()
+
+
+def test_scene_has_a_gizmo_per_gate_the_spline_and_the_drone(flying: Designer) -> None:
+    assert flying.server is not None and flying.scene is not None
+    assert flying.port > 0 and flying.port == flying.server.get_port()
+    names = node_names(flying.server)
+    assert NODES <= names
+    n = len(flying.track.gates)
+    assert n == 15
+    for i in range(n):
+        assert gizmo_name(i) in names
+        assert {f"{gizmo_name(i)}/frame", f"{gizmo_name(i)}/arrow",
+                f"{gizmo_name(i)}/label"} <= names
+        handle = flying.server.scene._handle_from_node_name[gizmo_name(i)]
+        assert isinstance(handle, viser.TransformControlsHandle)
+        np.testing.assert_allclose(handle.position, flying.track.gates[i].position, atol=1e-6)
+    assert not any(name.startswith(f"/gates/G{n}/") for name in names)
+    spline = flying.scene.spline.points
+    assert spline.shape == (SPLINE_SAMPLES - 1, 2, 3)
+    np.testing.assert_allclose(spline, expected_spline(flying.track), atol=1e-4)
+    time.sleep(1.0)  # the drone flies and streams
+    assert flying.frames >= 25, flying.frames  # >= 30 Hz nominal (40), slack for slow CI
+    assert flying.horizon_frames >= 5
+    assert flying.scene.predicted.points.shape[0] >= 5
+    start = np.array(flying.track.start.position)
+    assert np.linalg.norm(flying.scene.drone.position - start) > 0.05
+
+
+def test_a_gizmo_move_replans_and_changes_the_spline(designer: Designer) -> None:
+    assert designer.scene is not None and designer.editor is not None
+    before = designer.scene.spline.points.copy()
+    gate = designer.track.gates[7]
+    target = np.array(gate.position) + np.array([0.0, 1.0, 0.8])
+    drag(designer, 7, target)
+    assert designer.editor.wait_idle()
+    snap = designer.editor.latest()
+    assert snap.error is None and snap.version == 2
+    np.testing.assert_allclose(snap.track.gates[7].position, target)
+    after = designer.scene.spline.points
+    assert np.abs(after - before).max() > 0.3
+    np.testing.assert_allclose(after, expected_spline(snap.track), atol=1e-4)
+
+
+def test_fifty_quick_moves_solve_far_fewer_times_and_end_on_the_last_pose(
+        designer: Designer) -> None:
+    assert designer.scene is not None and designer.editor is not None
+    gate = designer.track.gates[5]
+    yaw = np.linspace(0.0, 0.5, 50)
+    poses = [(np.array(gate.position) + np.array([0.0, 0.04 * k, 0.02 * k]),
+              np.array([np.cos(y / 2), 0.0, 0.0, np.sin(y / 2)])) for k, y in enumerate(yaw)]
+    for pos, q in poses:
+        drag(designer, 5, pos, q)
+    assert designer.editor.wait_idle()
+    assert designer.editor.posts == 50
+    assert 1 <= designer.editor.solves <= 10, designer.editor.solves
+    snap = designer.editor.latest()
+    assert snap.error is None
+    last = move_gate(designer.track, 5, *poses[-1])
+    np.testing.assert_allclose(snap.track.gates[5].position, poses[-1][0])
+    np.testing.assert_allclose(designer.scene.spline.points, expected_spline(last), atol=1e-4)
+
+
+def test_a_failing_solve_keeps_the_last_spline_and_says_why(designer: Designer) -> None:
+    assert designer.scene is not None and designer.editor is not None
+    before = designer.scene.spline.points.copy()
+    drag(designer, 3, np.array(designer.track.gates[4].position))  # onto its neighbour
+    assert designer.editor.wait_idle()
+    snap = designer.editor.latest()
+    assert snap.error is not None and "coincide" in snap.error
+    assert designer.errors and "coincide" in designer.errors[-1]
+    assert "Re-plan failed" in designer._status.content
+    np.testing.assert_array_equal(designer.scene.spline.points, before)
+    assert snap.plan.track == designer.track  # the last good plan
+    drag(designer, 3, np.array(designer.track.gates[3].position) + np.array([0.0, 0.0, 0.3]))
+    assert designer.editor.wait_idle()
+    assert designer.editor.latest().error is None
+    assert np.abs(designer.scene.spline.points - before).max() > 1e-3
+
+
+# --- the flight's switch -------------------------------------------------------------------
+
+def _fly(track: Track, seconds: float) -> tuple[Plan, object, object]:
+    spec = FlightSpec()
+    v = get_vehicle(spec.vehicle)
+    res = plan_trajectory(track, timing=TimingSpec(spec.speed_mps), limits=v.limits)
+    plan = Plan(track, v, res.trajectory, spec)
+    ctrl = build_controller(v, spec)
+    sim = new_simulation(plan, log_flight=False, controller=ctrl)
+    while sim.t < seconds:
+        sim.step()
+    return plan, ctrl, sim
+
+
+def _replan(track: Track) -> Plan:
+    spec = FlightSpec()
+    v = get_vehicle(spec.vehicle)
+    res = plan_trajectory(track, timing=TimingSpec(spec.speed_mps), limits=v.limits)
+    return Plan(track, v, res.trajectory, spec)
+
+
+@pytest.mark.parametrize("gate, shift", [(12, (0.0, 2.0, 1.0)), (3, (0.0, 1.5, 0.7))])
+def test_the_reference_stays_continuous_across_a_switch(gate: int, shift: tuple) -> None:
+    """A far gate (12) and the gate just ahead (3, the drone is past gate 1 at 6 s)."""
+    track = default_track()
+    _, ctrl, old = _fly(track, 6.0)
+    moved = move_gate(track, gate, np.array(track.gates[gate].position) + shift,
+                      np.array(track.gates[gate].quaternion_wxyz))
+    plan = _replan(moved)
+    new = retime_simulation(old, plan, ctrl)
+    ref_old = old.reference_at(old.k)  # what the old flight would have used next
+    ref_new = new.reference_at(new.k)
+    jump = float(np.linalg.norm(ref_new.position_m - ref_old.position_m))
+    print(f"gate {gate}: reference jump at the switch {jump * 100:.3f} cm, "
+          f"t {old.t:.2f} -> {new.t:.2f} s")
+    assert jump < 0.03
+    # the re-timing itself (before the blend): the new trajectory's closest point
+    t_new = closest_time(plan.trajectory, ref_old.position_m, 0.0, plan.trajectory.duration_s)
+    residual = float(np.linalg.norm(plan.trajectory.evaluate(t_new) - ref_old.position_m))
+    print(f"  closest point of the new trajectory {residual * 100:.2f} cm away")
+    if gate == 12:  # far from the drone: the new trajectory passes where the old one was
+        assert residual < 0.03
+    nb = round(BLEND_S / ctrl.dt_s)  # after the blend: the new trajectory
+    np.testing.assert_allclose(new._ref[0][new.k + nb],
+                               plan.trajectory.evaluate(new.t + nb * ctrl.dt_s
+                                                        + (t_new - new.t) % ctrl.dt_s),
+                               atol=0.05)
+    assert np.linalg.norm(ref_new.velocity_mps - ref_old.velocity_mps) < 0.1
+    assert new.referee.gates_passed == old.referee.gates_passed > 0
+    np.testing.assert_array_equal(new.x, old.x)
+    # no jump later either: consecutive reference points stay a speed's step apart
+    p = new._ref[0][new.k:new.k + 40]
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert steps.max() < 20.0 * ctrl.dt_s
+    for _ in range(40):  # and it flies on, following the reference
+        new.step()
+    assert not new.referee.crashed
+    err = np.linalg.norm(new.x[:3] - new.reference_at(new.k).position_m)
+    assert err < 1.0, err
+
+
+def test_designer_flight_retarget_without_the_thread() -> None:
+    track = default_track()
+    flight = DesignerFlight(track, run=False)
+    for _ in range(80):
+        flight.current().sim.step()
+    old = flight.current().sim
+    before = old.reference_at(old.k).position_m.copy()
+    moved = move_gate(track, 10, np.array(track.gates[10].position) + np.array([0, 1.0, 0.5]),
+                      np.array(track.gates[10].quaternion_wxyz))
+    flight.retarget(_replan(moved))
+    new = flight.current().sim
+    assert new is not old and flight.retargets == 1
+    assert np.linalg.norm(new.reference_at(new.k).position_m - before) < 0.03
+    assert flight.latest() is not None and flight.latest().data["t"] == pytest.approx(new.t)
+
+
+def test_move_to_spline_latency(designer: Designer) -> None:
+    """Server side of a drag: the callback posts, the planner solves, the spline handle is
+    assigned (the browser round trip is not included). Prints the median."""
+    assert designer.scene is not None and designer.editor is not None
+    gate = np.array(designer.track.gates[6].position)
+    lat = []
+    for k in range(20):
+        version = designer.editor.latest().version
+        t0 = time.perf_counter()
+        drag(designer, 6, gate + np.array([0.0, 0.05 * (k + 1), 0.0]))
+        while designer.editor.latest().version == version:
+            time.sleep(0.0002)
+        assert designer.editor.wait_idle()
+        lat.append((time.perf_counter() - t0) * 1e3)
+    print(f"move -> spline (15 gates): median {np.median(lat):.1f} ms, max {max(lat):.1f} ms")
+    assert designer.editor.latest().error is None
+
+
+def test_the_live_flight_follows_moves_and_stop_leaves_no_threads() -> None:
+    baseline = {t.ident for t in threading.enumerate()}
+    d = Designer(default_track(), port=0)
+    d.start()
+    try:
+        assert set(designer_threads()) == set(DESIGNER_THREADS)
+        time.sleep(0.5)
+        assert d.flight is not None and d.editor is not None
+        for k in range(10):
+            drag(d, 9, np.array(d.track.gates[9].position) + np.array([0.0, 0.1 * k, 0.05 * k]))
+            time.sleep(0.02)
+        assert d.editor.wait_idle()
+        deadline = time.monotonic() + 2.0
+        while d.flight.current().plan.track != d.editor.latest().track:
+            assert time.monotonic() < deadline, "the flight never switched"
+            time.sleep(0.02)
+        assert d.flight.retargets >= 2
+        assert d.flight.stats()["t"] > 0.5 and not d.flight.current().failed
+    finally:
+        d.stop()
+    d.stop()  # idempotent
+    assert designer_threads() == []
+    time.sleep(0.2)
+    left = [t.name for t in threading.enumerate() if t.ident not in baseline and t.is_alive()]
+    assert left == [], left
+
+
+# --- as a browser: the websocket --------------------------------------------------------------
+
+def _frame_text(raw: bytes) -> bytes:
+    """The msgpack part of a server -> client frame (viser 1.x: two little-endian uint64
+    sizes, the zstd-compressed msgpack, then raw buffers); b"" if not decodable."""
+    import zstandard
+
+    if not isinstance(raw, bytes | bytearray) or len(raw) < 16:
+        return b""
+    size = int.from_bytes(raw[8:16], "little")
+    try:
+        return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(raw[16:16 + size]))
+    except zstandard.ZstdError:
+        return b""
+
+
+CAMERA = __import__("msgspec").msgpack.encode({
+    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -20.0, 10.0],
+    "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 720, "image_width": 1280,
+    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+
+
+def test_a_browser_gizmo_update_over_the_websocket(designer: Designer) -> None:
+    """Connect as the viser client does, send TransformControlsUpdateMessages; the planner
+    re-solves, the spline changes, a failing move sends a notification. Prints the latency
+    from the send to the new spline assigned on the server (median)."""
+    import asyncio
+
+    import msgspec
+    from websockets.asyncio.client import connect
+
+    assert designer.scene is not None and designer.editor is not None
+    editor, scene = designer.editor, designer.scene
+    gate = np.array(designer.track.gates[6].position)
+    q = [float(x) for x in designer.track.gates[6].quaternion_wxyz]
+
+    def update(i: int, pos: np.ndarray) -> bytes:
+        return msgspec.msgpack.encode({"type": "TransformControlsUpdateMessage",
+                                       "name": gizmo_name(i), "wxyz": q,
+                                       "position": [float(x) for x in pos], "owner": ""})
+
+    async def run() -> tuple[list[float], bytes]:
+        url = f"ws://127.0.0.1:{designer.port}"
+        async with connect(url, subprotocols=[f"viser-v{viser.__version__}"],
+                           max_size=None) as ws:
+            received: list[bytes] = []
+
+            async def drain() -> None:
+                async for raw in ws:
+                    received.append(_frame_text(raw))
+
+            task = asyncio.create_task(drain())
+            await ws.send(CAMERA)  # the browser's first message: it counts as connected
+            deadline = time.monotonic() + 5.0
+            while not designer.server.get_clients():  # type: ignore[union-attr]
+                assert time.monotonic() < deadline
+                await asyncio.sleep(0.01)
+            lat = []
+            for k in range(15):
+                before = scene.spline.points.copy()
+                t0 = time.perf_counter()
+                await ws.send(update(6, gate + np.array([0.0, 0.1 * (k + 1), 0.0])))
+                while np.array_equal(scene.spline.points, before):
+                    assert time.perf_counter() - t0 < 5.0, "no re-plan"
+                    await asyncio.sleep(0.0005)
+                lat.append((time.perf_counter() - t0) * 1e3)
+            n = len(received)
+            await ws.send(update(6, np.array(designer.track.gates[7].position)))  # fails
+            while not any(b"NotificationShowMessage" in r for r in received[n:]):
+                assert time.monotonic() < deadline + 10.0, "no notification"
+                await asyncio.sleep(0.01)
+            task.cancel()
+            return lat, b"".join(received[n:])
+
+    lat, after = asyncio.run(run())
+    print(f"websocket move -> spline on the server (15 gates): median {np.median(lat):.1f} ms")
+    assert b"NotificationShowMessage" in after and b"coincide" in after
+    assert editor.latest().error is not None
+    np.testing.assert_allclose(editor.latest().plan.track.gates[6].position,
+                               gate + np.array([0.0, 1.5, 0.0]))

@@ -1,0 +1,359 @@
+"""The designer's threads: the planner (re-solves on every gizmo move) and the live flight.
+
+Threading: viser runs gizmo callbacks on its thread pool; they only :meth:`Editor.post_move`
+a command into a latest-wins slot (one pending pose per gate) and return. ONE planner thread
+owns the :class:`MinSnapPlanner` (warm state, not thread-safe): it takes every pending pose
+at once, so 50 quick moves cost a few solves, never a backlog, and the last solve is always on
+the newest poses. It publishes an immutable :class:`DesignSnapshot`; a failed solve keeps the
+last good trajectory and reports the reason (``on_error``).
+
+The flight is a :class:`DesignerFlight`, the REST API's :class:`LiveSession` (one thread,
+real time) that can be re-targeted mid-flight by :func:`retime_simulation` (see there how the
+reference stays continuous). The switch runs in the live thread between two steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...core.errors import InvalidOptionError, TrackDesignerError
+from ...core.feasibility import FeasibilityReport
+from ...core.frames import FloatArray
+from ...core.lqr import ControlOutput
+from ...core.plan import TimingSpec, plan_trajectory
+from ...core.planner import MinSnapPlanner, PlannerOptions
+from ...core.sim import SimConfig, Simulation
+from ...core.track import Gate, Track
+from ...core.trajectory import Trajectory
+from ...core.vehicles import get_vehicle
+from ..jobs import MAX_FLIGHT_S, FlightSpec, Plan, new_simulation
+from ..live import LiveSession, _Flight
+
+log = logging.getLogger(__name__)
+
+PLANNER_THREAD = "trackdesigner-designer-planner"
+BLEND_S = 0.5  # the reference blends from the old to the new trajectory over this time
+SEARCH_SAMPLES = 400
+JOIN_TIMEOUT_S = 5.0
+
+
+# --- re-targeting a flight without a jump -----------------------------------------------------
+
+def closest_time(traj: Trajectory, point: FloatArray, t_lo: float, t_hi: float,
+                 samples: int = SEARCH_SAMPLES) -> float:
+    """The time in [t_lo, t_hi] (s) of ``traj``'s point closest to ``point`` (world m):
+    a dense search, refined by Newton steps on d/dt |p(t) - point|^2 = 0."""
+    t = np.linspace(t_lo, t_hi, samples)
+    d = np.linalg.norm(traj.evaluate(t) - point, axis=1)
+    best = float(t[int(np.argmin(d))])
+    for _ in range(4):
+        p, v, a = traj.evaluate_up_to(best, 2)
+        e = np.ravel(p) - point
+        v, a = np.ravel(v), np.ravel(a)
+        curv = float(v @ v + e @ a)
+        if curv <= 1e-12:
+            break
+        best = float(np.clip(best - float(e @ v) / curv, t_lo, t_hi))
+    return best
+
+
+def _reference_rows(sim: Simulation, k0: int, count: int) -> list[FloatArray]:
+    """The reference sim's controller will see at outer steps k0..k0+count-1: p, v, a (count,
+    3), yaw, yaw rate (count,); past the precomputed arrays, from the sampler."""
+    p, v, a, psi, rate = sim._ref
+    n = p.shape[0]
+    idx = np.arange(k0, k0 + count)
+    inside = idx < n
+    out = [x[np.minimum(idx, n - 1)].copy() for x in (p, v, a, psi, rate)]
+    if not inside.all():
+        extra = sim.sampler.sample(idx[~inside] * sim.controller.dt_s)
+        for o, e in zip(out, extra, strict=True):
+            o[~inside] = e
+    return out
+
+
+def retime_simulation(old: Simulation, plan: Plan, controller: Any,
+                      blend_s: float = BLEND_S) -> Simulation:
+    """A simulation of ``plan`` that continues ``old``'s flight (state, progress) WITHOUT a
+    jump of the reference.
+
+    Choice: keep flying, do not re-plan from the current state. The new trajectory starts at
+    the time ``t_new`` of its point closest to the current reference point, searched within
+    the current segment and its neighbours (the gates passed stay passed, no rewinding to a
+    lap's crossing point). A re-plan from the drone's state would change the designed
+    trajectory itself (what the user edits); the re-timing leaves it as designed. Where the
+    edited gate is close ahead the closest point can still be far, so the reference (position,
+    velocity, acceleration, yaw) is blended smoothly from the old one to the new one over
+    ``blend_s``: at the switch it equals the reference the old flight would have used next
+    (continuous, also across a chain of quick switches), after ``blend_s`` it is the new
+    trajectory. Time on the new simulation's grid is ``k dt``; the new reference is sampled at
+    ``t_new + (j - k) dt``, so no rounding of ``t_new`` to the grid.
+
+    The race state (gates passed, passage times) is carried over; ``old`` is not modified.
+    """
+    dt = controller.dt_s
+    new = new_simulation(plan, log_flight=False, controller=controller)
+    old_traj, new_traj = old.traj, plan.trajectory
+    k_old = old.k
+    q = _reference_rows(old, k_old, 1)[0][0]
+    t_old = old.t
+    if t_old >= old_traj.duration_s:
+        t_new = new_traj.duration_s + (t_old - old_traj.duration_s)
+    else:
+        starts = new_traj.segment_start_times_s
+        ends = np.append(starts[1:], new_traj.duration_s)
+        s = int(np.searchsorted(old_traj.segment_start_times_s, t_old, side="right") - 1)
+        s = min(max(s, 0), new_traj.n_segments - 1)
+        lo, hi = starts[max(s - 1, 0)], ends[min(s + 1, new_traj.n_segments - 1)]
+        t_new = closest_time(new_traj, q, float(lo), float(hi))
+    k_new = min(int(np.floor(t_new / dt + 1e-9)), new.n_outer_max - 1)
+    k_new = max(k_new, 0)
+    offset = t_new - k_new * dt
+    times = new._outer_t + offset
+    p, v, a, psi, rate = (x.copy() for x in new.sampler.sample(times))
+    nb = max(1, round(blend_s / dt))
+    count = min(nb, p.shape[0] - k_new)
+    op, ov, oa, opsi, orate = _reference_rows(old, k_old, count)
+    turn = 2.0 * np.pi * np.round((opsi[0] - psi[k_new]) / (2.0 * np.pi))
+    psi += turn  # the same heading, not one turn apart (unwrapped yaws of two trajectories)
+    u = np.arange(count) / nb
+    w = (u * u * (3.0 - 2.0 * u))[:, None]  # smoothstep: 0 at the switch
+    sl = slice(k_new, k_new + count)
+    for new_arr, old_arr in ((p, op), (v, ov), (a, oa)):
+        new_arr[sl] = (1.0 - w) * old_arr + w * new_arr[sl]
+    psi[sl] = (1.0 - w[:, 0]) * opsi + w[:, 0] * psi[sl]
+    rate[sl] = (1.0 - w[:, 0]) * orate + w[:, 0] * rate[sl]
+    new._ref = (p, v, a, psi, rate)
+    new._ref_states = np.column_stack([p, v, psi])
+    new._ref_inputs = np.column_stack([a, rate])
+    new.x = old.x.copy()
+    new.ctrl = old.ctrl.copy() if hasattr(old.ctrl, "copy") else old.ctrl
+    new.k, new.t = k_new, k_new * dt
+    new.path[k_new * new.n_inner] = new.x[:3]
+    ro, rn = old.referee, new.referee
+    if ro._ptimes.shape == rn._ptimes.shape:
+        rn._istate[:] = ro._istate
+        rn._fstate[:] = ro._fstate
+        rn._ptimes[:] = ro._ptimes
+        rn._params[4:7] = np.minimum(rn._params[4:7], ro._params[4:7])
+        rn._params[7:10] = np.maximum(rn._params[7:10], ro._params[7:10])
+    return new
+
+
+class DesignerFlight(LiveSession):
+    """The live flight of the designed track: a :class:`LiveSession` (its thread, snapshots,
+    restarts) whose flight :meth:`retarget` moves onto a new trajectory mid-flight."""
+
+    def __init__(self, track: Track, spec: FlightSpec | None = None, **kwargs: Any) -> None:
+        self._design_track = track
+        self._design_spec = spec or FlightSpec()
+        self._pending: Plan | None = None
+        self.retargets = 0
+        super().__init__(None, **kwargs)
+
+    def _new_flight(self, track_id: str | None, track: Track, spec: FlightSpec,
+                    number: int) -> _Flight:
+        if track_id is None:  # LiveSession's "built-in track" is the designed one here
+            track, spec = self._design_track, self._design_spec
+        return super()._new_flight(track_id, track, spec, number)
+
+    def current(self) -> _Flight:
+        return self._flight
+
+    def retarget(self, plan: Plan) -> None:
+        """Fly ``plan`` from here on (latest wins). With the thread running the switch is
+        made by it between two steps; without, at once in the caller's thread."""
+        with self._lock:
+            self._pending = plan
+        if not self.running:
+            with self._switch_lock:
+                self._apply_pending()
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            plan, self._pending = self._pending, None
+            flight = self._flight
+        if plan is None:
+            return
+        sim = flight.sim
+        if sim.done or flight.failed or sim.k == 0:
+            new_sim = new_simulation(plan, log_flight=False, controller=flight.controller)
+        else:
+            try:
+                new_sim = retime_simulation(sim, plan, flight.controller)
+            except Exception:  # a bug must not stop the flight: start the new plan over
+                log.exception("re-timing the live flight failed")
+                new_sim = new_simulation(plan, log_flight=False, controller=flight.controller)
+        new = _Flight(flight.track_id, plan, flight.controller, new_sim, flight.number)
+        with self._lock:
+            self._flight = new
+            self._publish_locked(new, None)
+            self.retargets += 1
+
+    def _publish(self, flight: _Flight, out: ControlOutput | None) -> None:
+        super()._publish(flight, out)
+        if self._pending is not None:  # the live thread, between two steps
+            self._apply_pending()
+
+    def _restart(self, flight: _Flight) -> None:
+        if self._pending is not None:
+            with self._lock:
+                self._flight.failed = True  # start the new plan over
+            self._apply_pending()
+            return
+        super()._restart(flight)
+
+
+# --- the planner thread ----------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class DesignSnapshot:
+    """The latest design: the edited ``track`` and, of the last good solve, ``plan`` (its
+    track, trajectory) and ``feasibility``. ``error`` is why the newest edit failed (None:
+    ``plan`` is of ``track``). ``version`` counts published snapshots."""
+
+    version: int
+    track: Track
+    plan: Plan
+    feasibility: FeasibilityReport | None
+    error: str | None
+    solve_ms: float
+
+
+def move_gate(track: Track, i: int, position: FloatArray, wxyz: FloatArray) -> Track:
+    """``track`` with gate ``i`` at ``position`` (world m) and orientation ``wxyz``."""
+    gates = list(track.gates)
+    gates[i] = dataclasses.replace(gates[i], position=tuple(float(x) for x in position),
+                                   quaternion_wxyz=tuple(float(x) for x in wxyz))
+    return dataclasses.replace(track, gates=tuple(gates))
+
+
+class Editor:
+    """The planner thread and the latest-wins slot of gate moves."""
+
+    def __init__(self, track: Track, spec: FlightSpec | None = None, *,
+                 on_plan: Callable[[DesignSnapshot], None] | None = None,
+                 on_error: Callable[[DesignSnapshot], None] | None = None) -> None:
+        self.spec = spec or FlightSpec()
+        self.vehicle = get_vehicle(self.spec.vehicle)
+        self.timing = TimingSpec(speed_mps=self.spec.speed_mps)
+        self.on_plan, self.on_error = on_plan, on_error
+        self._planner = MinSnapPlanner(PlannerOptions())  # the planner thread's, after start
+        self._cond = threading.Condition()
+        self._pending: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._busy = False
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self.posts = 0
+        self.solves = 0
+        t0 = time.perf_counter()
+        plan, report = self._solve(track)  # the initial track must plan (raises otherwise)
+        self._snapshot = DesignSnapshot(1, track, plan, report, None,
+                                        (time.perf_counter() - t0) * 1e3)
+
+    def latest(self) -> DesignSnapshot:
+        return self._snapshot
+
+    # -- from viser's callbacks (any thread) --
+
+    def post_move(self, i: int, position: FloatArray, wxyz: FloatArray) -> None:
+        """Gate ``i`` is now at ``position``/``wxyz``; overwrites an unsolved pose of gate i."""
+        if not 0 <= i < len(self._snapshot.track.gates):
+            raise IndexError(f"no gate {i}")
+        with self._cond:
+            self._pending[i] = (np.array(position, dtype=float), np.array(wxyz, dtype=float))
+            self.posts += 1
+            self._cond.notify()
+
+    def wait_idle(self, timeout_s: float = 10.0) -> bool:
+        """True once nothing is pending or being solved (for tests and scripts)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._pending or self._busy:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+    # -- lifecycle --
+
+    def start(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._stop = False
+        self._thread = threading.Thread(target=self._loop, name=PLANNER_THREAD, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(JOIN_TIMEOUT_S)
+            self._thread = None
+
+    # -- the planner thread --
+
+    def _solve(self, track: Track) -> tuple[Plan, FeasibilityReport | None]:
+        res = plan_trajectory(track, timing=self.timing, limits=self.vehicle.limits,
+                              planner=self._planner)
+        duration = res.trajectory.duration_s + SimConfig.extra_time_s
+        if not duration <= MAX_FLIGHT_S:
+            raise InvalidOptionError(f"the flight would last {duration:.0f} s (at most "
+                                     f"{MAX_FLIGHT_S:.0f} s)")
+        return Plan(track, self.vehicle, res.trajectory, self.spec), res.feasibility
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending and not self._stop:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                moves, self._pending = self._pending, {}
+                self._busy = True
+            try:
+                self._apply(moves)
+            except Exception:  # a bug: keep the thread (and the last good spline) alive
+                log.exception("the designer's planner failed")
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+
+    def _apply(self, moves: dict[int, tuple[FloatArray, FloatArray]]) -> None:
+        old = self._snapshot
+        t0 = time.perf_counter()
+        track = old.track
+        try:
+            for i, (pos, wxyz) in sorted(moves.items()):
+                track = move_gate(track, i, pos, wxyz)
+            plan, report = self._solve(track)
+        except TrackDesignerError as exc:
+            self.solves += 1
+            snap = DesignSnapshot(old.version + 1, track, old.plan, old.feasibility,
+                                  str(exc), (time.perf_counter() - t0) * 1e3)
+            self._snapshot = snap
+            if self.on_error is not None:
+                self.on_error(snap)
+            return
+        self.solves += 1
+        snap = DesignSnapshot(old.version + 1, track, plan, report, None,
+                              (time.perf_counter() - t0) * 1e3)
+        self._snapshot = snap
+        if self.on_plan is not None:
+            self.on_plan(snap)
+
+
+def gate_pose(gate: Gate) -> tuple[FloatArray, FloatArray]:
+    """A gate's (position, wxyz) as arrays (what the gizmo carries)."""
+    return np.array(gate.position), np.array(gate.quaternion_wxyz)

@@ -1,0 +1,179 @@
+"""The designer's 3D scene on a ``viser.ViserServer`` (shared by every connected browser).
+
+Frames: the viser world is the track's world frame (z-up, metres); poses are wxyz quaternions
+(the track's and viser's order). Scene node names (findable with ``server.scene``):
+
+* ``/ground`` the ground grid; ``/start`` the start pose (a frame);
+* ``/gates/G{i}/gizmo`` gate ``i``'s transform gizmo (translate + rotate, its pose IS the gate's
+  pose); its children ``frame`` (the opening, line segments in the gate's y-z plane),
+  ``arrow`` (direction of flight, local +x) and ``label`` (the gate's name) move with it in the
+  browser without a round trip;
+* ``/spline`` the planned trajectory, green, red where it breaks the vehicle's limits;
+* ``/drone`` the quadrotor (children ``body``, ``arms``), ``/trail`` its recent path;
+* ``/mpc/predicted`` (blue) and ``/mpc/reference`` (red): the MPC's horizons.
+
+Every method only assigns to handles; they are called from the designer's threads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from ...core.feasibility import FeasibilityReport
+from ...core.frames import FloatArray, quat_from_euler_zyx
+from ...core.track import Gate, Track
+from ...core.trajectory import Trajectory
+
+SPLINE_SAMPLES = 600  # polyline points of the spline (constant: handles keep their shape)
+TRAIL_POINTS = 90  # 3 s at 30 Hz
+HORIZON_MAX = 200
+GREEN, RED, BLUE = (40, 200, 70), (230, 40, 40), (40, 90, 240)
+GATE_COLOUR, ARROW_COLOUR, TRAIL_COLOUR = (255, 140, 0), (255, 200, 0), (120, 120, 120)
+ARROW_LENGTH_M = 1.0
+ARM_M = 0.15
+
+GateMoved = Callable[[int, FloatArray, FloatArray], None]
+
+
+def gizmo_name(i: int) -> str:
+    """The scene name of gate ``i``'s transform gizmo (0-based index into ``track.gates``)."""
+    return f"/gates/G{i}/gizmo"
+
+
+def gate_outline(gate: Gate) -> FloatArray:
+    """The opening's four edges in the gate frame (y width, z height), shape (4, 2, 3)."""
+    hw, hh = gate.width_m / 2.0, gate.height_m / 2.0
+    c = np.array([[0, -hw, -hh], [0, hw, -hh], [0, hw, hh], [0, -hw, hh]], dtype=float)
+    return np.stack([c, np.roll(c, -1, axis=0)], axis=1)
+
+
+def polyline_segments(points: FloatArray) -> FloatArray:
+    """Consecutive points (N, 3) as N-1 segments, shape (N-1, 2, 3)."""
+    p = np.asarray(points, dtype=float)
+    if p.shape[0] < 2:
+        p = np.vstack([p, p]) if p.shape[0] else np.zeros((2, 3))
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def spline_geometry(traj: Trajectory, report: FeasibilityReport | None,
+                    n: int = SPLINE_SAMPLES) -> tuple[FloatArray, FloatArray]:
+    """Segments (n-1, 2, 3) sampled uniformly in time and their colours (n-1, 2, 3) uint8:
+    red where a segment's start time lies inside a feasibility violation, else green."""
+    t = np.linspace(0.0, traj.duration_s, n)
+    segs = polyline_segments(traj.evaluate(t))
+    bad = np.zeros(n - 1, dtype=bool)
+    if report is not None:
+        t0 = t[:-1]
+        for v in report.violations:
+            bad |= (t0 >= v.t_start_s - 1e-9) & (t0 <= v.t_end_s + 1e-9)
+    colours = np.where(bad[:, None, None], np.array(RED), np.array(GREEN))
+    colours = np.broadcast_to(colours, (n - 1, 2, 3)).astype(np.uint8)
+    return segs, colours
+
+
+def quad_arms() -> FloatArray:
+    """Two crossed arms in the body frame (x forward), shape (2, 2, 3)."""
+    a = ARM_M / np.sqrt(2.0)
+    return np.array([[[a, a, 0], [-a, -a, 0]], [[a, -a, 0], [-a, a, 0]]], dtype=float)
+
+
+class DesignerScene:
+    """The scene nodes and the methods that update them."""
+
+    def __init__(self, server: viser.ViserServer, track: Track,
+                 on_gate_moved: GateMoved) -> None:
+        self.server = server
+        self.on_gate_moved = on_gate_moved
+        scene = server.scene
+        lo, hi = track.bounds(10.0)
+        centre = (lo + hi) / 2.0
+        size = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+        self.ground = scene.add_grid("/ground", size, size, plane="xy", cell_size=1.0,
+                                     section_size=5.0, position=(centre[0], centre[1], 0.0))
+        self.gizmos: list[viser.TransformControlsHandle] = []
+        for i, gate in enumerate(track.gates):
+            self.gizmos.append(self._add_gate(i, gate))
+        start = track.start
+        if start is not None:
+            scene.add_frame("/start", axes_length=0.6, axes_radius=0.03,
+                            position=start.position,
+                            wxyz=quat_from_euler_zyx(start.yaw_rad, 0.0, 0.0))
+        self.spline = scene.add_line_segments("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)),
+                                              GREEN, thickness=0.06)
+        p0 = np.array(start.position) if start is not None else track.gate_centres[0]
+        self.drone = scene.add_frame("/drone", show_axes=True, axes_length=0.25,
+                                     axes_radius=0.012, position=p0)
+        scene.add_box("/drone/body", color=(30, 30, 30), dimensions=(0.12, 0.08, 0.04))
+        scene.add_line_segments("/drone/arms", quad_arms(), (200, 30, 30), thickness=0.02)
+        self._trail = np.repeat(p0[None], TRAIL_POINTS, axis=0)
+        self._trail_len = 0
+        self.trail = scene.add_line_segments("/trail", polyline_segments(self._trail),
+                                             TRAIL_COLOUR, thickness=0.02)
+        self.predicted = scene.add_line_segments("/mpc/predicted", np.zeros((1, 2, 3)), BLUE,
+                                                 thickness=0.04)
+        self.reference = scene.add_line_segments("/mpc/reference", np.zeros((1, 2, 3)), RED,
+                                                 thickness=0.03)
+
+    def _add_gate(self, i: int, gate: Gate) -> viser.TransformControlsHandle:
+        scene = self.server.scene
+        name = gizmo_name(i)
+        gizmo = scene.add_transform_controls(
+            name, scale=max(gate.width_m, gate.height_m) * 0.8, position=gate.position,
+            wxyz=gate.quaternion_wxyz, disable_sliders=True, depth_test=False)
+        scene.add_line_segments(f"{name}/frame", gate_outline(gate), GATE_COLOUR,
+                                thickness=0.08)
+        scene.add_arrows(f"{name}/arrow", np.array([[[0.0, 0, 0], [ARROW_LENGTH_M, 0, 0]]]),
+                         ARROW_COLOUR, shaft_radius=0.03, head_radius=0.08, head_length=0.2)
+        scene.add_label(f"{name}/label", gate.name or f"G{i}",
+                        position=(0.0, 0.0, gate.height_m / 2.0 + 0.3), anchor="bottom-center")
+
+        def moved(event: viser.TransformControlsEvent, index: int = i) -> None:
+            # viser's thread pool: only post the command (never plan here)
+            self.on_gate_moved(index, np.array(event.target.position, dtype=float),
+                               np.array(event.target.wxyz, dtype=float))
+
+        gizmo.on_update(moved)
+        return gizmo
+
+    # -- updates (called from the designer's threads) --
+
+    def set_gate_poses(self, track: Track) -> None:
+        """Move the gizmos to the track's gate poses (not while a browser drags them)."""
+        for gizmo, gate in zip(self.gizmos, track.gates, strict=True):
+            gizmo.position = gate.position
+            gizmo.wxyz = gate.quaternion_wxyz
+
+    def set_spline(self, traj: Trajectory, report: FeasibilityReport | None) -> None:
+        """Replace the spline's geometry (same shape every time)."""
+        segs, colours = spline_geometry(traj, report)
+        with self.server.atomic():
+            self.spline.points = segs
+            self.spline.colors = colours
+
+    def set_drone(self, position: FloatArray, wxyz: FloatArray) -> None:
+        """Move the drone (world pose) and append the position to the trail ring buffer."""
+        p = np.asarray(position, dtype=float)
+        if not np.isfinite(p).all():
+            return
+        self.drone.position = p
+        self.drone.wxyz = np.asarray(wxyz, dtype=float)
+        self._trail = np.roll(self._trail, -1, axis=0)
+        self._trail[-1] = p
+        self._trail_len = min(self._trail_len + 1, TRAIL_POINTS)
+        if self._trail_len < TRAIL_POINTS:  # not yet full: pad with the oldest real point
+            self._trail[: TRAIL_POINTS - self._trail_len] = self._trail[-self._trail_len]
+        self.trail.points = polyline_segments(self._trail)
+
+    def reset_trail(self) -> None:
+        """Forget the trail (a restart from the start pose)."""
+        self._trail_len = 0
+
+    def set_horizons(self, predicted: FloatArray, reference: FloatArray) -> None:
+        """The MPC's predicted positions (blue) and reference (red), each (N, 3) world m."""
+        for handle, pts in ((self.predicted, predicted), (self.reference, reference)):
+            p = np.asarray(pts, dtype=float).reshape(-1, 3)[:HORIZON_MAX]
+            if p.shape[0] >= 2 and np.isfinite(p).all():
+                handle.points = polyline_segments(p)
