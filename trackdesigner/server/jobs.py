@@ -13,6 +13,7 @@ fails the job with the reason, it never escapes as a 5xx.
 from __future__ import annotations
 
 import io
+import itertools
 import logging
 import re
 import threading
@@ -189,12 +190,16 @@ class JobView:
     finished_s: float | None
 
 
+_SUBMISSION_ORDER = itertools.count()
+
+
 @dataclass(eq=False)
 class _Job:
     id: str
     track_id: str | None
     task: Task | None
     created_s: float = field(default_factory=time.time)
+    order: int = field(default_factory=lambda: next(_SUBMISSION_ORDER))  # ties of created_s
     status: str = QUEUED
     progress: float = 0.0
     metrics: dict[str, Any] | None = None
@@ -278,7 +283,7 @@ class SimulationJobs:
     def list(self) -> list[JobView]:
         """All kept jobs, newest first."""
         with self._cond:
-            jobs = sorted(self._jobs.values(), key=lambda j: j.created_s, reverse=True)
+            jobs = sorted(self._jobs.values(), key=lambda j: j.order, reverse=True)
             return [j.view() for j in jobs]
 
     def counts(self) -> dict[str, int]:
