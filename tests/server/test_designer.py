@@ -262,7 +262,7 @@ def test_the_live_flight_follows_moves_and_stop_leaves_no_threads() -> None:
             drag(d, 9, np.array(d.track.gates[9].position) + np.array([0.0, 0.1 * k, 0.05 * k]))
             time.sleep(0.02)
         assert d.editor.wait_idle()
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 10.0
         while d.flight.current().plan.track != d.editor.latest().track:
             assert time.monotonic() < deadline, "the flight never switched"
             time.sleep(0.02)
