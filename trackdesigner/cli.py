@@ -283,23 +283,12 @@ def add_flight_arguments(f: argparse._ArgumentGroup) -> None:
                    help="do not add the known drag at the reference velocity (paper set-up)")
 
 
-def MPCConfig_default(name: str) -> Any:
-    from .core.mpc import MPCConfig
-
-    return getattr(MPCConfig, name)
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .core.sim import Simulation
     from .files import save_trajectory
     from .flightlog import write_flight_csv, write_flight_png
-    from .vehicle_files import load_vehicle
 
-    track = load_track_argument(args)
-    vehicle = load_vehicle(args.vehicle)
-    config = sim_config(args, vehicle)
-    plan = plan_trajectory(track, planner_options(args), timing_spec(args),
-                           limits=vehicle.limits, make_feasible=args.feasible)
+    track, vehicle, config, plan = flight_setup(args)
     controller = build_controller(args.controller, vehicle, args)
     sim = Simulation(track, plan.trajectory, vehicle, controller, config,  # type: ignore[arg-type]
                      np.random.default_rng(args.seed))
@@ -368,18 +357,24 @@ def sim_config(args: argparse.Namespace, vehicle: Any) -> Any:
                                      drone_radius_m=2.0 * vehicle.arm_length_m))
 
 
+def flight_setup(args: argparse.Namespace) -> tuple[Track, Any, Any, PlanResult]:
+    """Track, vehicle, simulation settings and the planned trajectory of simulate/experiment."""
+    from .vehicle_files import load_vehicle
+
+    track = load_track_argument(args)
+    vehicle = load_vehicle(args.vehicle)
+    plan = plan_trajectory(track, planner_options(args), timing_spec(args),
+                           limits=vehicle.limits, make_feasible=args.feasible)
+    return track, vehicle, sim_config(args, vehicle), plan
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .experiment import run_experiment, write_report
     from .files import save_trajectory
-    from .vehicle_files import load_vehicle
 
-    track = load_track_argument(args)
-    vehicle = load_vehicle(args.vehicle)
-    config = sim_config(args, vehicle)
-    plan = plan_trajectory(track, planner_options(args), timing_spec(args),
-                           limits=vehicle.limits, make_feasible=args.feasible)
+    track, vehicle, config, plan = flight_setup(args)
     runs = run_experiment(track, plan.trajectory, vehicle,
                           lambda name, comp: build_controller(name, vehicle, args, comp),
                           config, args.seed)
