@@ -58,7 +58,7 @@ class Designer:
     def __init__(self, track: Track | None = None, *, host: str = "127.0.0.1",
                  port: int = 8080, spec: FlightSpec | None = None, fly: bool = True,
                  live_session_factory: FlightFactory | None = None,
-                 render_hz: float = 40.0, horizon_hz: float = 13.0) -> None:
+                 render_hz: float = 40.0, horizon_hz: float = 20.0) -> None:
         self.track = track or default_track()
         self.host, self.requested_port = host, port
         self.spec = spec or FlightSpec()
