@@ -401,14 +401,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .server.serve import serve_headless
+    from .server.serve import serve_designer, serve_headless
 
-    if not args.headless:
-        print("error: the 3D designer is not built yet; run `trackdesigner serve --headless` "
-              "for the REST API and the live flight", file=sys.stderr)
-        return EXIT_USAGE
-    return serve_headless(args.host, args.api_port,
-                          Path(args.data_dir) if args.data_dir else None)
+    data_dir = Path(args.data_dir) if args.data_dir else None
+    if args.headless:
+        if args.track:
+            print("error: --headless serves the stored tracks and the built-in one; give "
+                  "TRACK to the designer (without --headless)", file=sys.stderr)
+            return EXIT_USAGE
+        return serve_headless(args.host, args.api_port, data_dir)
+    track = load_track_argument(args) if args.track else None
+    return serve_designer(track, args.host, args.port, args.api_port, data_dir)
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
@@ -476,12 +479,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     e.set_defaults(func=cmd_experiment)
     v = sub.add_parser(
-        "serve", help="run the REST API and the live flight (--headless)",
-        description="Serve the REST API (OpenAPI at /docs) and the live flight (the MPC "
-                    "flying the live track in real time, streamed on /live/stream). Binds "
+        "serve", help="run the 3D designer with the REST API (or --headless: the API alone)",
+        description="Serve the 3D designer (viser, in the browser: drag a gate's gizmo and "
+                    "the spline re-solves while the MPC keeps flying it) and the REST API "
+                    "(OpenAPI at /docs) with the live flight streamed on /live/stream. Binds "
                     "127.0.0.1 by default; --host exposes it on purpose. Ctrl-C stops it.")
+    add_track_arguments(v)
     v.add_argument("--headless", action="store_true",
                    help="without the 3D designer (for scripts and CI)")
+    v.add_argument("--port", type=_port, default=8080, metavar="PORT",
+                   help="3D designer port; viser moves to the next free one if it is taken "
+                        "(default %(default)s)")
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
     v.add_argument("--api-port", type=_port, default=8000, metavar="PORT",
                    help="REST API port; 0 picks a free one (default %(default)s)")

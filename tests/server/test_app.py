@@ -70,3 +70,38 @@ def test_serve_headless_prints_the_bound_port_and_stops_on_ctrl_c(tmp_path: Path
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_serve_runs_the_designer_and_the_api_in_one_process(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trackdesigner.cli", "serve", "--port", "0", "--api-port", "0",
+         "--data-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        ports: dict[str, int] = {}
+        deadline = time.monotonic() + 60
+        while len(ports) < 2:
+            assert time.monotonic() < deadline, ports
+            line = proc.stdout.readline() if proc.stdout else ""
+            for key, pattern in (("designer", r"3D designer +http://127\.0\.0\.1:(\d+)/"),
+                                 ("api", r"trackdesigner API +http://127\.0\.0\.1:(\d+)/")):
+                if m := re.search(pattern, line):
+                    ports[key] = int(m.group(1))
+        api = f"http://127.0.0.1:{ports['api']}"
+        while True:
+            try:
+                live = httpx.get(f"{api}/live", timeout=2).json()
+                break
+            except httpx.TransportError:
+                assert time.monotonic() < deadline, "the API did not answer"
+                time.sleep(0.2)
+        assert live["running"] is True and live["track_name"] == "Lakeside 15"
+        # The designer's page is served, linked from the API's index, and owns the flight.
+        assert "<html" in httpx.get(f"http://127.0.0.1:{ports['designer']}/", timeout=5).text
+        assert f"127.0.0.1:{ports['designer']}" in httpx.get(f"{api}/", timeout=5).text
+        assert httpx.put(f"{api}/live", json={"track_id": None}, timeout=5).status_code == 409
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -18,8 +19,11 @@ from .limits import BodySizeLimit
 from .settings import Settings
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The REST API (and, when ``settings.live``, the live flight and its stream)."""
+def create_app(settings: Settings | None = None, live_session: Any | None = None) -> FastAPI:
+    """The REST API (and, when ``settings.live``, the live flight and its stream).
+
+    ``live_session``: a flight owned by someone else (the 3D designer's) to serve on ``/live``
+    instead of creating one; its owner starts and stops it."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -31,13 +35,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.settings = settings
         app.state.store = TrackStore(settings.data_dir / "tracks")
         app.state.jobs = SimulationJobs(settings.simulation_workers, settings.simulation_queue)
-        app.state.live = LiveSession(app.state.store, rate_hz=settings.live_rate_hz,
-                                     run=settings.live)
-        app.state.live.start()
+        own_live = live_session is None
+        app.state.live = (LiveSession(app.state.store, rate_hz=settings.live_rate_hz,
+                                      run=settings.live) if own_live else live_session)
+        if own_live:
+            app.state.live.start()
         try:
             yield
         finally:
-            app.state.live.stop()
+            if own_live:
+                app.state.live.stop()
             app.state.jobs.shutdown()
 
     app = FastAPI(title="trackdesigner", version=__version__, lifespan=lifespan,

@@ -21,6 +21,10 @@ class Busy(Exception):
     """The simulation queue is full (429)."""
 
 
+class Conflict(Exception):
+    """The request conflicts with the server's state (409)."""
+
+
 def _detail(loc: str, msg: str, kind: str) -> dict:
     return {"detail": [{"loc": loc, "msg": msg, "type": kind}]}
 
@@ -56,3 +60,7 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(Busy)
     async def busy(_: Request, exc: Busy) -> JSONResponse:
         return JSONResponse(_detail("", str(exc), "busy"), status_code=429)
+
+    @app.exception_handler(Conflict)
+    async def conflict(_: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse(_detail("", str(exc), "conflict"), status_code=409)

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import socket
 import sys
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
+from ..core.track import Track
 from .settings import Settings
 
 
@@ -27,11 +30,39 @@ def url(host: str, port: int) -> str:
 
 def serve_headless(host: str, api_port: int, data_dir: Path | None) -> int:
     """Run the REST API and the live flight (no 3D UI) until interrupted."""
+    return _serve(host, api_port, data_dir, None)
+
+
+def serve_designer(track: Track | None, host: str, port: int, api_port: int,
+                   data_dir: Path | None) -> int:
+    """Run the 3D designer and the REST API in one process until interrupted; ``/live`` is
+    the designer's flight."""
+    from .designer import Designer
+
+    designer = Designer(track, host=host, port=port)
+    try:
+        bound = designer.start()
+    except OSError as exc:
+        print(f"error: cannot start the designer on {host}:{port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
+    try:
+        if bound != port and port != 0:
+            print(f"port {port} was taken: the designer uses {bound}", flush=True)
+        print(f"3D designer         {url(host, bound)}", flush=True)
+        return _serve(host, api_port, data_dir, designer)
+    finally:
+        designer.stop()
+
+
+def _serve(host: str, api_port: int, data_dir: Path | None, designer: Any) -> int:
     import uvicorn
 
     from .app import create_app
 
     settings = Settings(data_dir=data_dir) if data_dir is not None else Settings()
+    if designer is not None:
+        settings = replace(settings, designer_url=url(host, designer.port))
     try:
         sock = bind(host, api_port)
     except OSError as exc:
@@ -39,7 +70,7 @@ def serve_headless(host: str, api_port: int, data_dir: Path | None) -> int:
               file=sys.stderr)
         return 2
     port = sock.getsockname()[1]
-    app = create_app(settings)
+    app = create_app(settings, live_session=designer.flight if designer is not None else None)
     print(f"trackdesigner API   {url(host, port)}  (docs {url(host, port)}docs)", flush=True)
     print(f"tracks stored in    {settings.data_dir / 'tracks'}", flush=True)
     print("live flight stream  " + url(host, port).replace("http", "ws") + "live/stream",

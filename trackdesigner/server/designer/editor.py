@@ -34,6 +34,7 @@ from ...core.sim import SimConfig, Simulation
 from ...core.track import Gate, Track
 from ...core.trajectory import Trajectory
 from ...core.vehicles import get_vehicle
+from ..errors import Conflict
 from ..jobs import MAX_FLIGHT_S, FlightSpec, Plan, new_simulation
 from ..live import LiveSession, _Flight
 
@@ -164,6 +165,12 @@ class DesignerFlight(LiveSession):
         if track_id is None:  # LiveSession's "built-in track" is the designed one here
             track, spec = self._design_track, self._design_spec
         return super()._new_flight(track_id, track, spec, number)
+
+    def switch(self, track_id: str | None, spec: FlightSpec) -> dict[str, Any]:
+        """``PUT /live`` while the designer runs: its scene and planner own the track, so a
+        switch over REST is refused (409) until the designer's panel can follow it."""
+        raise Conflict("the 3D designer owns the live flight: change the track in the "
+                       "designer (switching it over REST is not supported while it runs)")
 
     def current(self) -> _Flight:
         return self._flight
