@@ -92,6 +92,7 @@ class Designer:
                              on_error=self._on_error)
         self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
         self.server.scene.set_up_direction("+z")
+        self._frame_camera()
         self.scene = DesignerScene(self.server, self.track, self.editor.post_move)
         snap = self.editor.latest()
         self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
@@ -105,6 +106,17 @@ class Designer:
                                             daemon=True)
             self._render.start()
         return self.port
+
+    def _frame_camera(self) -> None:
+        """Start browsers looking at the whole track from above one corner."""
+        assert self.server is not None
+        lo, hi = self.track.bounds(0.0)
+        centre = (lo + hi) / 2.0
+        size = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
+        cam = self.server.initial_camera
+        cam.look_at = tuple(centre)
+        cam.position = (centre[0] - 0.55 * size, centre[1] - 0.75 * size, centre[2] + 0.6 * size)
+        cam.up = (0.0, 0.0, 1.0)
 
     def stop(self) -> None:
         """Stop every designer thread and the viser server (idempotent)."""
