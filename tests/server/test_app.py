@@ -99,7 +99,7 @@ def test_serve_runs_the_designer_and_the_api_in_one_process(tmp_path: Path) -> N
         # The designer's page is served, linked from the API's index, and owns the flight.
         assert "<html" in httpx.get(f"http://127.0.0.1:{ports['designer']}/", timeout=5).text
         assert f"127.0.0.1:{ports['designer']}" in httpx.get(f"{api}/", timeout=5).text
-        assert httpx.put(f"{api}/live", json={"track_id": None}, timeout=5).status_code == 409
+        assert httpx.put(f"{api}/live", json={"track_id": None}, timeout=30).status_code == 200
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0
     finally:

@@ -357,3 +357,46 @@ def test_a_browser_gizmo_update_over_the_websocket(designer: Designer) -> None:
     assert editor.latest().error is not None
     np.testing.assert_allclose(editor.latest().plan.track.gates[6].position,
                                gate + np.array([0.0, 1.5, 0.0]))
+
+
+def test_put_live_switches_the_designer_and_its_flight(flying: Designer, tmp_path) -> None:
+    """The REST API in the same process: PUT /live redraws the scene and restarts the flight
+    on the stored track; a track the planner cannot solve changes nothing (422)."""
+    from fastapi.testclient import TestClient
+
+    from trackdesigner.formats.track_json import track_to_dict
+    from trackdesigner.server.app import create_app
+    from trackdesigner.server.settings import Settings
+
+    from ..core.helpers import curve_track
+
+    assert flying.flight is not None and flying.scene is not None
+    app = create_app(Settings(data_dir=tmp_path / "d", live=False), live_session=flying.flight)
+    short = curve_track(5, radius=12.0, start=True, name="oval")
+    with TestClient(app) as client:
+        ident = client.post("/tracks", json=track_to_dict(short)).json()["id"]
+        old_spline = np.array(flying.scene.spline.points).copy()
+        r = client.put("/live", json={"track_id": ident, "controller": "mpc", "speed": 5.0})
+        assert r.status_code == 200, r.text
+        assert r.json()["track_name"] == "oval" and r.json()["track_id"] == ident
+        assert flying.editor is not None and flying.editor.latest().track.name == "oval"
+        names = node_names(flying.server)
+        assert {gizmo_name(i) for i in range(5)} <= names and gizmo_name(5) not in names
+        assert len(flying.scene.gizmos) == 5
+        spline = np.array(flying.scene.spline.points)
+        assert spline.shape == old_spline.shape and not np.allclose(spline, old_spline)
+        ends = spline.reshape(-1, 3)
+        for gate in short.gates:  # the new spline passes every gate of the oval
+            assert np.min(np.linalg.norm(ends - gate.center, axis=1)) < 1.0
+        # Consecutive coincident gates: the planner refuses; the design stays the oval.
+        doc = track_to_dict(short)
+        doc["gates"][2]["position"] = doc["gates"][1]["position"]
+        bad = client.post("/tracks", json=doc).json()["id"]
+        r = client.put("/live", json={"track_id": bad})
+        assert r.status_code == 422 and "coincide" in r.text
+        assert flying.editor.latest().track.name == "oval" and len(flying.scene.gizmos) == 5
+        # Gizmo moves keep working on the new track.
+        before = np.array(flying.scene.spline.points).copy()
+        drag(flying, 2, np.array(short.gates[2].position) + np.array([0.0, 0.0, 1.0]))
+        assert flying.editor.wait_idle()
+        assert not np.allclose(np.array(flying.scene.spline.points), before)

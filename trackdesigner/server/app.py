@@ -40,6 +40,8 @@ def create_app(settings: Settings | None = None, live_session: Any | None = None
                                       run=settings.live) if own_live else live_session)
         if own_live:
             app.state.live.start()
+        elif getattr(live_session, "store", None) is None:
+            live_session.store = app.state.store  # PUT /live resolves track ids in it
         try:
             yield
         finally:

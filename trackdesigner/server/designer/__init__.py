@@ -100,12 +100,24 @@ class Designer:
         self.editor.start()
         if self.fly:
             self.flight = self.factory(self.track, self.spec)
+            self.flight.on_switch = self._switch_track
             self.flight.retarget(snap.plan)
             self.flight.start()
             self._render = threading.Thread(target=self._render_loop, name=RENDER_THREAD,
                                             daemon=True)
             self._render.start()
         return self.port
+
+    def _switch_track(self, track: Track, spec: FlightSpec) -> None:
+        """``PUT /live``: design ``track`` from now on (the planner's error propagates and
+        nothing changes); redraw the gates and the spline for every browser."""
+        assert self.editor is not None and self.scene is not None
+        snap = self.editor.reset(track, spec)
+        self.track, self.spec = track, spec
+        self.scene.set_track(track)
+        self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
+        if self._status is not None:
+            self._status.content = self._status_text(snap)
 
     def _frame_camera(self) -> None:
         """Start browsers looking at the whole track from above one corner."""

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ...core.errors import InvalidOptionError, TrackDesignerError
+from ...core.errors import InvalidOptionError, PlanningError, TrackDesignerError
 from ...core.feasibility import FeasibilityReport
 from ...core.frames import FloatArray
 from ...core.lqr import ControlOutput
@@ -154,8 +154,9 @@ class DesignerFlight(LiveSession):
     restarts) whose flight :meth:`retarget` moves onto a new trajectory mid-flight."""
 
     def __init__(self, track: Track, spec: FlightSpec | None = None, **kwargs: Any) -> None:
-        self._design_track = track
+        self._design_track = self._initial_track = track
         self._design_spec = spec or FlightSpec()
+        self.on_switch: Callable[[Track, FlightSpec], None] | None = None
         self._pending: Plan | None = None
         self.retargets = 0
         super().__init__(None, **kwargs)
@@ -167,10 +168,17 @@ class DesignerFlight(LiveSession):
         return super()._new_flight(track_id, track, spec, number)
 
     def switch(self, track_id: str | None, spec: FlightSpec) -> dict[str, Any]:
-        """``PUT /live`` while the designer runs: its scene and planner own the track, so a
-        switch over REST is refused (409) until the designer's panel can follow it."""
-        raise Conflict("the 3D designer owns the live flight: change the track in the "
-                       "designer (switching it over REST is not supported while it runs)")
+        """``PUT /live``: the designer (``on_switch``) plans the new track and redraws its
+        scene first (its error keeps everything as it was), then the flight restarts on it.
+        ``track_id`` None is the track the designer started with."""
+        if self.on_switch is None:
+            raise Conflict("no designer follows this flight: it cannot be switched")
+        if track_id is not None and self.store is None:
+            raise Conflict("no track store is attached to the designer's flight")
+        track = self._initial_track if track_id is None else self.store.get(track_id)
+        self.on_switch(track, spec)
+        self._design_track, self._design_spec = track, spec
+        return super().switch(track_id, spec)
 
     def current(self) -> _Flight:
         return self._flight
@@ -258,6 +266,7 @@ class Editor:
         self._pending: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._busy = False
         self._stop = False
+        self._reset: tuple[Track, FlightSpec, threading.Event, dict[str, Any]] | None = None
         self._thread: threading.Thread | None = None
         self.posts = 0
         self.solves = 0
@@ -279,6 +288,49 @@ class Editor:
             self._pending[i] = (np.array(position, dtype=float), np.array(wxyz, dtype=float))
             self.posts += 1
             self._cond.notify()
+
+    def reset(self, track: Track, spec: FlightSpec, timeout_s: float = 30.0) -> DesignSnapshot:
+        """Design ``track`` with ``spec`` from now on (pending moves of the old track are
+        dropped). Planned by the planner thread (which owns the planner); raises the planner's
+        error, the current design staying as it was."""
+        done, box = threading.Event(), {}
+        with self._cond:
+            self._pending = {}
+            self._reset = (track, spec, done, box)
+            self._cond.notify_all()
+        if self._thread is None or not self._thread.is_alive():
+            self._take_reset()  # no thread (tests, a stopped designer): plan here
+        if not done.wait(timeout_s):
+            raise PlanningError("the designer's planner did not answer in time")
+        if "error" in box:
+            raise box["error"]
+        return box["snapshot"]
+
+    def _take_reset(self) -> None:
+        with self._cond:
+            command, self._reset = self._reset, None
+        if command is None:
+            return
+        track, spec, done, box = command
+        t0 = time.perf_counter()
+        try:
+            vehicle = get_vehicle(spec.vehicle)
+            timing = TimingSpec(speed_mps=spec.speed_mps)
+            old = (self.spec, self.vehicle, self.timing)
+            self.spec, self.vehicle, self.timing = spec, vehicle, timing
+            try:
+                plan, report = self._solve(track)
+            except Exception:
+                self.spec, self.vehicle, self.timing = old
+                raise
+            snap = DesignSnapshot(self._snapshot.version + 1, track, plan, report, None,
+                                  (time.perf_counter() - t0) * 1e3)
+            self._snapshot = snap
+            box["snapshot"] = snap
+        except TrackDesignerError as exc:
+            box["error"] = exc
+        finally:
+            done.set()
 
     def wait_idle(self, timeout_s: float = 10.0) -> bool:
         """True once nothing is pending or being solved (for tests and scripts)."""
@@ -322,12 +374,23 @@ class Editor:
     def _loop(self) -> None:
         while True:
             with self._cond:
-                while not self._pending and not self._stop:
+                while not self._pending and not self._stop and self._reset is None:
                     self._cond.wait()
                 if self._stop:
                     return
-                moves, self._pending = self._pending, {}
+                if self._reset is not None:
+                    moves = None
+                else:
+                    moves, self._pending = self._pending, {}
                 self._busy = True
+            if moves is None:
+                try:
+                    self._take_reset()
+                finally:
+                    with self._cond:
+                        self._busy = False
+                        self._cond.notify_all()
+                continue
             try:
                 self._apply(moves)
             except Exception:  # a bug: keep the thread (and the last good spline) alive

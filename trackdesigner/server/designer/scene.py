@@ -18,6 +18,7 @@ Every method only assigns to handles; they are called from the designer's thread
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import viser
@@ -94,13 +95,9 @@ class DesignerScene:
         self.ground = scene.add_grid("/ground", size, size, plane="xy", cell_size=1.0,
                                      section_size=5.0, position=(centre[0], centre[1], 0.0))
         self.gizmos: list[viser.TransformControlsHandle] = []
-        for i, gate in enumerate(track.gates):
-            self.gizmos.append(self._add_gate(i, gate))
+        self._start: Any = None
+        self.set_track(track)
         start = track.start
-        if start is not None:
-            scene.add_frame("/start", axes_length=0.6, axes_radius=0.03,
-                            position=start.position,
-                            wxyz=quat_from_euler_zyx(start.yaw_rad, 0.0, 0.0))
         self.spline = scene.add_line_segments("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)),
                                               GREEN, thickness=0.06)
         p0 = np.array(start.position) if start is not None else track.gate_centres[0]
@@ -139,6 +136,20 @@ class DesignerScene:
         return gizmo
 
     # -- updates (called from the designer's threads) --
+
+    def set_track(self, track: Track) -> None:
+        """(Re)draw every gate with its gizmo, and the start pose, for ``track``."""
+        for gizmo in self.gizmos:
+            gizmo.remove()
+        self.gizmos = [self._add_gate(i, gate) for i, gate in enumerate(track.gates)]
+        if self._start is not None:
+            self._start.remove()
+            self._start = None
+        start = track.start
+        if start is not None:
+            self._start = self.server.scene.add_frame(
+                "/start", axes_length=0.6, axes_radius=0.03, position=start.position,
+                wxyz=quat_from_euler_zyx(start.yaw_rad, 0.0, 0.0))
 
     def set_gate_poses(self, track: Track) -> None:
         """Move the gizmos to the track's gate poses (not while a browser drags them)."""
