@@ -140,6 +140,8 @@ class MPCController:
         self.limits = ControlLimits.of(vehicle)
         A, B = flat_model(self.dt_s)
         self.Phi, self.Gamma = prediction_matrices(A, B, N)
+        pos_rows = (np.arange(N)[:, None] * N_STATE + np.arange(3)[None, :]).ravel()
+        self._Phi_pos, self._Gamma_pos = self.Phi[pos_rows], self.Gamma[pos_rows]
         q = np.tile(np.array(cfg.Q, float), N)
         q[-N_STATE:] *= cfg.terminal_factor
         r = np.tile(np.array(cfg.R, float), N)
@@ -203,16 +205,15 @@ class MPCController:
         f = self._M1 @ state - self._M2 @ rbar.ravel() - self._r * ubar
         U = -(self._Hinv @ f)
         upper = self._upper0.copy()
-        gd = d @ self._G.T  # (N, rows) shift of the thrust rows by the drag term
-        for k in range(N):
-            o = k * self._rows_per
-            upper[o:o + self._G.shape[0]] -= gd[k]
+        # The thrust rows of every step shift by the drag term: (N, rows) view of the bounds.
+        upper.reshape(N, self._rows_per)[:, :self._G.shape[0]] -= d @ self._G.T
         fallback = False
-        if np.any(self._Ac @ U > upper + 1e-9) or np.any(self._Ac @ U < self._lower - 1e-9):
+        AU = self._Ac @ U
+        if np.any(AU > upper + 1e-9) or np.any(AU < self._lower - 1e-9):
             solver = self._solver
             solver.update(q=2.0 * f, u=upper)
             if self._plan is not None:
-                solver.warm_start(x=np.concatenate([self._plan[N_INPUT:], self._plan[-N_INPUT:]]))
+                solver.warm_start(x=self._shifted_plan())
             res = solver.solve(raise_error=False)
             self.solver_calls += 1
             if res.info.status in ("solved", "solved inaccurate") and res.x is not None \
@@ -223,15 +224,20 @@ class MPCController:
                 U = self._fallback_plan(state, ref)
         self._plan = U
         u0 = U[:N_INPUT]
-        X = self.Phi @ state + self.Gamma @ U
-        return ControlOutput(u0[:3] + d[0], float(ref.yaw_rad), float(u0[3]),
-                             X.reshape(N, N_STATE)[:, :3], rbar[:, :3], fallback)
+        pred = (self._Phi_pos @ state + self._Gamma_pos @ U).reshape(N, 3)
+        return ControlOutput(u0[:3] + d[0], float(ref.yaw_rad), float(u0[3]), pred,
+                             rbar[:, :3], fallback)
+
+    def _shifted_plan(self) -> FloatArray:
+        """The previous plan one step on, its last input held."""
+        assert self._plan is not None
+        return np.concatenate([self._plan[N_INPUT:], self._plan[-N_INPUT:]])
 
     def _fallback_plan(self, state: FloatArray, ref: Reference) -> FloatArray:
         """The previous plan shifted by one step, or the LQR's input held over the horizon."""
         N = self.horizon_steps
         if self._plan is not None:
-            return np.concatenate([self._plan[N_INPUT:], self._plan[-N_INPUT:]])
+            return self._shifted_plan()
         out = self._fallback_lqr.control(state, ref)
         d0 = (-drag_accel(self.vehicle, ref.velocity_mps) if self.config.drag_compensation
               else np.zeros(3))
