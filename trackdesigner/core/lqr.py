@@ -113,10 +113,12 @@ def limit_input(u: FloatArray, limits: ControlLimits) -> FloatArray:
 
 
 def drag_accel(vehicle: Vehicle, velocity_mps: FloatArray) -> FloatArray:
-    """The drag acceleration (m/s^2, world) the vehicle model predicts at ``velocity_mps`` in
-    still air; a controller compensates by subtracting it from its commanded acceleration."""
+    """The drag acceleration (m/s^2, world) the vehicle model predicts at ``velocity_mps``
+    (shape (..., 3)) in still air; a controller compensates by subtracting it from its
+    commanded acceleration."""
     v = np.asarray(velocity_mps, dtype=float)
-    return -(vehicle.drag_coefficient_kg_m * np.linalg.norm(v) * v
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    return -(vehicle.drag_coefficient_kg_m * speed * v
              + vehicle.linear_drag_coefficient_kg_s * v) / vehicle.mass_kg
 
 

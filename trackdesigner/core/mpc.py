@@ -185,11 +185,7 @@ class MPCController:
         N = self.horizon_steps
         if not self.config.drag_compensation:
             return np.zeros((N, 3))
-        v = horizon.states[:N, 3:6]
-        m = self.vehicle.mass_kg
-        speed = np.linalg.norm(v, axis=1, keepdims=True)
-        return (self.vehicle.drag_coefficient_kg_m * speed * v
-                + self.vehicle.linear_drag_coefficient_kg_s * v) / m
+        return -drag_accel(self.vehicle, horizon.states[:N, 3:6])
 
     def control(self, state: FloatArray, ref: Reference, horizon: Horizon | None = None
                 ) -> ControlOutput:
