@@ -20,10 +20,10 @@ from .core.mpc import MPCConfig
 from .core.plan import DEFAULT_SPEED_MPS, PlanResult, TimingSpec, plan_trajectory
 from .core.planner import SUPPORTED_DEGREES, MinSnapPlanner, PlannerOptions
 from .core.track import Track
-from .core.trajectory import ACCELERATION, DERIVATIVE_NAMES, POSITION, VELOCITY, arc_length_m
+from .core.trajectory import DERIVATIVE_NAMES
+from .summary import plan_summary
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
-SUMMARY_DT_S = 0.002
 
 
 def limit_blas_threads() -> None:
@@ -142,40 +142,6 @@ def timing_spec(args: argparse.Namespace) -> TimingSpec:
                       lap_time_s=args.lap_time)
 
 
-def summarize(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:
-    """The ``solve --json`` object."""
-    traj = result.trajectory
-    t = np.linspace(0.0, traj.duration_s, max(2, int(traj.duration_s / SUMMARY_DT_S) + 1))
-    derivs = traj.evaluate_up_to(t, ACCELERATION)
-    speed = np.linalg.norm(derivs[VELOCITY], axis=-1)
-    accel = np.linalg.norm(derivs[ACCELERATION], axis=-1)
-    length = arc_length_m(traj)
-    rep = result.feasibility
-    out: dict[str, Any] = {
-        "track": track.name,
-        "segments": traj.n_segments,
-        "lap_time_s": traj.duration_s,
-        "max_speed_mps": float(max(speed.max(), rep.max_speed_mps if rep else 0.0)),
-        "max_accel_mps2": float(accel.max()),
-        "solve_ms": solve_ms,
-        "feasible": bool(rep.feasible) if rep else None,
-        "violations": [v.to_dict() for v in rep.violations] if rep else [],
-        "gates": len(track.gates),
-        "passages": len(track.passages),
-        "path_length_m": length,
-        "mean_speed_mps": length / traj.duration_s,
-        "cost": result.solution.cost,
-        "method": result.solution.method,
-        "stretch": result.stretch,
-        "start_position": [float(x) for x in traj.evaluate(0.0, POSITION)],
-    }
-    if result.timing is not None:
-        out["timing"] = {"iterations": result.timing.iterations,
-                         "converged": result.timing.converged, "reason": result.timing.reason,
-                         "alpha": result.timing.alpha}
-    return out
-
-
 def _print_summary(s: dict[str, Any]) -> None:
     feas = {True: "yes", False: "NO", None: "not checked"}[s["feasible"]]
     lines = [
@@ -222,7 +188,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     assert result is not None
     if result.feasibility is None:
         result = replace(result, feasibility=check_feasibility(result.trajectory, limits))
-    summary = summarize(track, result, statistics.median(times))
+    summary = plan_summary(track, result, statistics.median(times))
     if args.out:
         save_trajectory(args.out, result.trajectory)
         summary["out"] = str(args.out)

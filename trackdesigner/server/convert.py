@@ -20,16 +20,15 @@ from ..core.feasibility import check_feasibility
 from ..core.plan import PlanResult, TimingSpec, plan_trajectory
 from ..core.planner import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
 from ..core.track import Track
-from ..core.trajectory import ACCELERATION, DERIVATIVE_NAMES, POSITION, VELOCITY, arc_length_m
+from ..core.trajectory import ACCELERATION, DERIVATIVE_NAMES
 from ..core.vehicles import Vehicle, get_vehicle
 from ..formats.flightgoggles import track_from_flightgoggles
 from ..formats.lsy import track_from_lsy_toml
 from ..formats.track_json import parse_json_text, track_from_dict, track_to_dict
 from ..formats.trajectory_json import trajectory_to_dict
+from ..summary import plan_summary
 from .schemas import TrackIn, TrajectoryRequest
 
-SUMMARY_DT_S = 0.002  # as ``trackdesigner solve``
-MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
 MAX_PLAN_PASSAGES = 10_000  # gates x laps the API plans in one request
 MAX_OPTIMIZE_PASSAGES = 1_000  # the time optimiser's Newton steps are dense: O(passages^3)
 MAX_UPLOAD_BYTES = 2 * 1024 * 1024
@@ -165,50 +164,22 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
     return result, solve_ms
 
 
-def _num(x: float) -> float | None:
-    """JSON has no NaN or infinity: those become null."""
-    x = float(x)
-    return x if math.isfinite(x) else None
+def _json_safe(value: Any) -> Any:
+    """JSON has no NaN or infinity: those become null (recursively)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result: PlanResult,
                         solve_ms: float) -> dict[str, Any]:
     """The trajectory@1 document and the ``solve --json`` summary of a planning result."""
-    traj = result.trajectory
-    rep = result.feasibility
-    assert rep is not None
-    n = min(MAX_SUMMARY_SAMPLES, max(2, int(traj.duration_s / SUMMARY_DT_S) + 1))
-    t = np.linspace(0.0, traj.duration_s, n)
-    derivs = traj.evaluate_up_to(t, ACCELERATION)
-    speed = float(np.linalg.norm(derivs[VELOCITY], axis=-1).max())
-    accel = float(np.linalg.norm(derivs[ACCELERATION], axis=-1).max())
-    length = arc_length_m(traj)
-    out: dict[str, Any] = {
-        "trajectory": trajectory_to_dict(traj),
-        "lap_time_s": traj.duration_s,
-        "solve_ms": solve_ms,
-        "feasible": bool(rep.feasible),
-        "violations": [{k: (_num(v) if isinstance(v, float) else v)
-                        for k, v in viol.to_dict().items()} for viol in rep.violations],
-        "track": track.name,
-        "track_id": ident,
-        "vehicle": req.vehicle,
-        "segments": traj.n_segments,
-        "gates": len(track.gates),
-        "passages": len(track.passages),
-        "path_length_m": _num(length),
-        "mean_speed_mps": _num(length / traj.duration_s),
-        "max_speed_mps": _num(max(speed, rep.max_speed_mps)),
-        "max_accel_mps2": _num(accel),
-        "cost": _num(result.solution.cost),
-        "method": result.solution.method,
-        "stretch": _num(result.stretch),
-        "start_position": [float(x) for x in traj.evaluate(0.0, POSITION)],
-        "timing": None,
-    }
-    if result.timing is not None:
-        out["timing"] = {"iterations": result.timing.iterations,
-                         "converged": result.timing.converged, "reason": result.timing.reason,
-                         "alpha": _num(result.timing.alpha) if result.timing.alpha is not None
-                         else None}
-    return out
+    assert result.feasibility is not None
+    summary = _json_safe(plan_summary(track, result, solve_ms))
+    summary.setdefault("timing", None)
+    return {"trajectory": trajectory_to_dict(result.trajectory), **summary,
+            "track_id": ident, "vehicle": req.vehicle}
