@@ -114,3 +114,11 @@ def test_convert_imports_to_track_json(capsys: pytest.CaptureFixture[str],
         assert a.position == pytest.approx(b.position)
         assert a.rotation == pytest.approx(b.rotation, abs=1e-9)
     assert main(["convert", str(DATA / "level2.toml"), str(tmp_path / "x.yaml")]) == 2
+
+
+def test_unwritable_output_names_the_file(capsys: pytest.CaptureFixture[str],
+                                          tmp_path: Path) -> None:
+    target = tmp_path / "missing" / "t.json"
+    assert main(["solve", "--out", str(target)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {target}: ") and ".tmp" not in err

@@ -141,7 +141,10 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> None:
         mode = stat.S_IMODE(p.stat().st_mode)
     except FileNotFoundError:
         mode = NEW_FILE_MODE
-    fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{p.name}.", suffix=".tmp")
+    except OSError as exc:  # name the file asked for, not the temporary one
+        raise OSError(exc.errno, exc.strerror, str(p)) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
