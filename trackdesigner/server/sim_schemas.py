@@ -24,6 +24,7 @@ from ..core.disturbances import MAX_GUST_TIME_CONSTANT_S, MAX_WIND_MPS, WindConf
 from ..core.errors import InvalidOptionError
 from ..core.vehicles import PRESETS
 from .jobs import FlightSpec
+from .live import MAX_TIME_SCALE, MIN_TIME_SCALE
 
 MAX_SPEED_MPS = 50.0
 MAX_SEED = 2**32 - 1
@@ -135,6 +136,19 @@ class LiveRequest(FlightRequest):
         None, description="a stored track's id, or null for the built-in track")
 
 
+class LiveControls(BaseModel):
+    """``PATCH /live``: the live flight's clock (omitted or null: unchanged). The time scale is
+    applied first, then the pause."""
+
+    model_config = _STRICT
+
+    time_scale: Annotated[float, Field(ge=MIN_TIME_SCALE, le=MAX_TIME_SCALE,
+                                       allow_inf_nan=False)] | None = Field(
+        None, description=f"simulated seconds per wall-clock second, {MIN_TIME_SCALE}-"
+                          f"{MAX_TIME_SCALE}")
+    paused: bool | None = Field(None, description="true: freeze the flight; false: resume it")
+
+
 class SimulationCreated(BaseModel):
     id: str
     status: str
@@ -171,4 +185,6 @@ class LiveStatus(BaseModel):
     running: bool = Field(description="the live flight thread is flying")
     rate_hz: float = Field(description="messages per second on /live/stream")
     flight: int = Field(description="how many times the flight (re)started")
+    paused: bool = Field(description="simulated time is frozen (POST /live/pause)")
+    time_scale: float = Field(description="simulated seconds per wall-clock second")
     state: dict[str, Any] | None = Field(description="the latest /live/stream message")

@@ -1,5 +1,6 @@
-"""The live flight: ``GET /live``, ``PUT /live`` (switch track and controller) and the
-``/live/stream`` websocket (the latest state at ``settings.live_rate_hz``).
+"""The live flight: ``GET /live``, ``PUT /live`` (switch track and controller), its clock
+(``POST /live/pause``, ``/live/resume``, ``/live/reset``, ``PATCH /live`` with ``time_scale``,
+``paused``) and the ``/live/stream`` websocket (the latest state at ``settings.live_rate_hz``).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import anyio
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from ..deps import LiveDep
-from ..sim_schemas import LiveRequest, LiveStatus
+from ..sim_schemas import LiveControls, LiveRequest, LiveStatus
 
 router = APIRouter(prefix="/live", tags=["live"])
 
@@ -30,6 +31,42 @@ def get_live(live: LiveDep) -> dict[str, Any]:
 def put_live(body: LiveRequest, live: LiveDep) -> dict[str, Any]:
     """Fly another track (``track_id`` null: the built-in one) or controller, from the start."""
     return live.switch(body.track_id, body.to_spec())
+
+
+@router.patch("", response_model=LiveStatus,
+              responses={422: {"description": "invalid request (time_scale out of range, not a "
+                                              "number; paused not a boolean)"}})
+def patch_live(body: LiveControls, live: LiveDep) -> dict[str, Any]:
+    """Set the live flight's time scale (simulated / wall time) and/or pause or resume it."""
+    if body.time_scale is not None:
+        live.set_time_scale(body.time_scale)
+    if body.paused is not None:
+        if body.paused:
+            live.pause()
+        else:
+            live.resume()
+    return live.status()
+
+
+@router.post("/pause", response_model=LiveStatus)
+def pause_live(live: LiveDep) -> dict[str, Any]:
+    """Freeze the live flight (the stream keeps sending the frozen state, ``"paused": true``)."""
+    live.pause()
+    return live.status()
+
+
+@router.post("/resume", response_model=LiveStatus)
+def resume_live(live: LiveDep) -> dict[str, Any]:
+    """Continue the paused live flight from where it stopped (no jump)."""
+    live.resume()
+    return live.status()
+
+
+@router.post("/reset", response_model=LiveStatus)
+def reset_live(live: LiveDep) -> dict[str, Any]:
+    """Fly the live flight again from the start (same track and controller; ``flight`` + 1)."""
+    live.reset()
+    return live.status()
 
 
 async def _send_latest(websocket: WebSocket, live: Any) -> None:
@@ -59,7 +96,8 @@ async def _until_closed(websocket: WebSocket) -> None:
 @router.websocket("/stream")
 async def stream(websocket: WebSocket) -> None:
     """JSON messages ``{"t", "position", "velocity", "attitude_wxyz", "reference_position",
-    "predicted", "reference_horizon", "gates_passed", "lap", "crashed", ...}``."""
+    "predicted", "reference_horizon", "gates_passed", "lap", "crashed", ..., "paused",
+    "time_scale", "speed_mps", "position_error_m", "thrust_n"}``."""
     live = websocket.app.state.live
     await websocket.accept()
     live.subscribe()
