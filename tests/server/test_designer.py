@@ -112,7 +112,8 @@ def test_a_gizmo_move_replans_and_changes_the_spline(designer: Designer) -> None
     drag(designer, 7, target)
     assert designer.editor.wait_idle()
     snap = designer.editor.latest()
-    assert snap.error is None and snap.version == 2
+    assert snap.error is None and snap.version == 3  # the geometry, then its limits check
+    assert snap.feasibility is not None
     np.testing.assert_allclose(snap.track.gates[7].position, target)
     after = designer.scene.spline.points
     assert np.abs(after - before).max() > 0.3

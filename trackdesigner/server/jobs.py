@@ -21,17 +21,18 @@ import time
 import uuid
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from ..core.disturbances import WindConfig
 from ..core.errors import InvalidOptionError, TrackDesignerError
+from ..core.feasibility import FeasibilityReport, check_feasibility
 from ..core.lqr import LQRController
 from ..core.mpc import MPCConfig, MPCController
 from ..core.plan import TimingSpec, plan_trajectory
-from ..core.planner import PlannerOptions
+from ..core.planner import MinSnapPlanner, PlannerOptions
 from ..core.race import RaceConfig
 from ..core.sim import SimConfig, Simulation
 from ..core.track import Track
@@ -57,7 +58,12 @@ QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 
 @dataclass(frozen=True)
 class FlightSpec:
-    """What to fly: the REST options, validated, as plain values (no pydantic past the routes)."""
+    """What to fly: the REST options, validated, as plain values (no pydantic past the routes).
+
+    The REST API sets the first seven; the designer's panel also sets the planner options,
+    the timing (``optimize`` with at most one of ``alpha`` / ``lap_time_s``; with neither,
+    ``speed_mps`` is the target mean speed) and the MPC's horizon (steps) and rate (Hz).
+    """
 
     controller: str = "mpc"
     speed_mps: float = 8.0
@@ -66,46 +72,82 @@ class FlightSpec:
     seed: int = 0
     drag_compensation: bool = True
     feasible: bool = False
+    planner: PlannerOptions = field(default_factory=PlannerOptions)
+    optimize: bool = False
+    alpha: float | None = None
+    lap_time_s: float | None = None
+    mpc_horizon: int = MPCConfig.horizon
+    mpc_rate_hz: float = MPCConfig.rate_hz
+
+    def timing(self) -> TimingSpec:
+        """The planner's timing (raises InvalidOptionError naming a bad combination)."""
+        return TimingSpec(speed_mps=self.speed_mps, optimize=self.optimize, alpha=self.alpha,
+                          lap_time_s=self.lap_time_s)
+
+    def flight_key(self) -> tuple[Any, ...]:
+        """What the flight depends on beyond the trajectory: a change restarts the flight."""
+        return (self.controller, self.vehicle, self.wind, self.seed, self.drag_compensation,
+                self.mpc_horizon, self.mpc_rate_hz)
 
     def to_dict(self) -> dict[str, Any]:
-        w = self.wind
+        w, o = self.wind, self.planner
         return {"controller": self.controller, "speed": self.speed_mps, "vehicle": self.vehicle,
                 "wind": {"mean": list(w.mean_mps), "gust_std": w.gust_std_mps,
                          "tau": w.gust_time_constant_s},
                 "seed": self.seed, "drag_compensation": self.drag_compensation,
-                "feasible": self.feasible}
+                "feasible": self.feasible,
+                "planner": {"degree": o.degree, "minimize": o.minimize,
+                            "within_opening": o.within_opening},
+                "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
+                "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz}
 
 
 @dataclass(frozen=True, eq=False)
 class Plan:
-    """A planned flight: the track, the vehicle and the trajectory to follow."""
+    """A planned flight: the track, the vehicle, the trajectory to follow and its check
+    against the vehicle's limits."""
 
     track: Track
     vehicle: Vehicle
     trajectory: Trajectory
     spec: FlightSpec
+    feasibility: FeasibilityReport | None = None
 
 
-def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float = MAX_FLIGHT_S) -> Plan:
-    """Plan the trajectory as ``trackdesigner simulate`` does (default planner options,
-    constant speed); raises TrackDesignerError (planning, options) with the reason."""
+def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float = MAX_FLIGHT_S,
+                planner: MinSnapPlanner | None = None, check: bool = True) -> Plan:
+    """Plan the trajectory as ``trackdesigner simulate`` does (by default: default planner
+    options, constant speed); raises TrackDesignerError (planning, options) with the reason.
+    ``planner``: a kept planner to warm-start (its options must be ``spec.planner``);
+    ``check=False`` leaves the feasibility check to :func:`checked` (unless ``spec.feasible``
+    needs it to stretch the timing)."""
     vehicle = get_vehicle(spec.vehicle)
-    result = plan_trajectory(track, PlannerOptions(), TimingSpec(speed_mps=spec.speed_mps),
-                             limits=vehicle.limits, make_feasible=spec.feasible)
+    limits = vehicle.limits if check or spec.feasible else None
+    result = plan_trajectory(track, spec.planner, spec.timing(), limits=limits,
+                             make_feasible=spec.feasible, planner=planner)
     duration = result.trajectory.duration_s + SimConfig.extra_time_s
     if not duration <= max_flight_s:
         raise InvalidOptionError(
             f"the flight would last {duration:.0f} s; the server simulates at most "
             f"{max_flight_s:.0f} s (fly faster or fewer laps)")
-    return Plan(track, vehicle, result.trajectory, spec)
+    return Plan(track, vehicle, result.trajectory, spec, result.feasibility)
+
+
+def checked(plan: Plan) -> Plan:
+    """``plan`` with its feasibility report (itself if it has one)."""
+    if plan.feasibility is not None:
+        return plan
+    return replace(plan, feasibility=check_feasibility(plan.trajectory, plan.vehicle.limits))
 
 
 def build_controller(vehicle: Vehicle, spec: FlightSpec) -> LQRController | MPCController:
-    """The CLI's controllers at their default settings."""
+    """The CLI's controllers (the MPC at ``spec``'s horizon and rate)."""
     if spec.controller == "lqr":
         return LQRController(vehicle, LQR_RATE_HZ, drag_compensation=spec.drag_compensation)
     if spec.controller == "mpc":
-        return MPCController(vehicle, MPCConfig(drag_compensation=spec.drag_compensation))
+        return MPCController(vehicle, MPCConfig(horizon=spec.mpc_horizon,
+                                                rate_hz=spec.mpc_rate_hz,
+                                                drag_compensation=spec.drag_compensation))
     raise InvalidOptionError(f"unknown controller {spec.controller!r} (lqr, mpc)")
 
 

@@ -28,9 +28,13 @@ import numpy as np
 import viser
 
 from ...builtin import default_track
+from ...core.frames import FloatArray
 from ...core.track import Track
+from ...core.trajectory import Trajectory
 from ..jobs import FlightSpec
 from .editor import DesignerFlight, DesignSnapshot, Editor
+from .files import FilesPanel
+from .panel import Panel
 from .scene import DesignerScene, gizmo_name
 
 __all__ = ["DesignSnapshot", "Designer", "DesignerFlight", "Editor", "gizmo_name"]
@@ -38,6 +42,7 @@ __all__ = ["DesignSnapshot", "Designer", "DesignerFlight", "Editor", "gizmo_name
 log = logging.getLogger(__name__)
 
 RENDER_THREAD = "trackdesigner-designer-render"
+PANEL_HZ = 10.0  # status and plots
 DESIGNER_THREADS = ("trackdesigner-designer-planner", RENDER_THREAD, "trackdesigner-live")
 
 FlightFactory = Callable[[Track, FlightSpec], DesignerFlight]
@@ -73,6 +78,12 @@ class Designer:
         self._stop = threading.Event()
         self._render: threading.Thread | None = None
         self._status: Any = None
+        self.panel: Panel | None = None
+        self.files: FilesPanel | None = None
+        self.store: Any = None  # a TrackStore for the Files panel (default: the flight's)
+        self._layout = 0
+        self._flown: Trajectory | None = None
+        self._draw_lock = threading.Lock()
         self.frames = 0  # drone poses sent
         self.horizon_frames = 0
 
@@ -84,23 +95,33 @@ class Designer:
         return self.server.get_port()
 
     def start(self) -> int:
-        """Plan the track, open the viser server, start the threads; the bound port."""
+        """Plan the track, open the viser server, build the scene and the panel, start the
+        threads; the bound port."""
         if self.server is not None:
             return self.port
         self._stop.clear()
         self.editor = Editor(self.track, self.spec, on_plan=self._on_plan,
                              on_error=self._on_error)
         self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+        self.server.gui.configure_theme(control_width="large")
         self.server.scene.set_up_direction("+z")
         self._frame_camera()
-        self.scene = DesignerScene(self.server, self.track, self.editor.post_move)
+        self.scene = DesignerScene(self.server, self.track, self._gate_moved)
         snap = self.editor.latest()
+        self._layout = snap.layout
         self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
-        self._status = self.server.gui.add_markdown(self._status_text(snap))
-        self.editor.start()
+        self._status = self.server.gui.add_markdown(self._status_text(snap), order=-1)
         if self.fly:
             self.flight = self.factory(self.track, self.spec)
             self.flight.on_switch = self._switch_track
+        self.panel = Panel(self.server, self.editor, flight=self.flight, notify=self.notify)
+        self.files = FilesPanel(self.server.gui, current=self._current,
+                                open_track=self.open_track, store=self._store,
+                                notify=self.notify, order=4)
+        if self.flight is not None:
+            self.flight.on_store = self._store_attached
+        self.editor.start()
+        if self.flight is not None:
             self.flight.retarget(snap.plan)
             self.flight.start()
             self._render = threading.Thread(target=self._render_loop, name=RENDER_THREAD,
@@ -108,16 +129,75 @@ class Designer:
             self._render.start()
         return self.port
 
+    # -- what the panel and the files call --
+
+    def notify(self, client: viser.ClientHandle | None, title: str, message: str,
+               error: bool) -> None:
+        """A notification to ``client`` (None: every browser)."""
+        server = self.server
+        if server is None:
+            return
+        clients = [client] if client is not None else list(server.get_clients().values())
+        for c in clients:
+            try:
+                c.add_notification(title, message, auto_close_seconds=8.0 if error else 4.0,
+                                   color="red" if error else "green")
+            except Exception:  # a client that just left
+                log.debug("notification to a client failed", exc_info=True)
+
+    def _current(self) -> tuple[Track, Trajectory]:
+        assert self.editor is not None
+        snap = self.editor.latest()
+        return snap.track, snap.plan.trajectory
+
+    def _store(self) -> Any:
+        return self.store if self.store is not None else getattr(self.flight, "store", None)
+
+    def _store_attached(self) -> None:
+        if self.files is not None:
+            self.files.set_store_id(self.files.store_id)  # "available" now
+            self.files.refresh_store()
+
+    def open_track(self, track: Track, store_id: str | None = None) -> None:
+        """Design ``track`` from now on (the current spec); the flight starts over on it.
+        Raises the planner's TrackDesignerError, everything staying as it was."""
+        assert self.editor is not None
+        snap = self.editor.reset(track, self.editor.spec)
+        self.track = track
+        self._flown = snap.plan.trajectory
+        self._show(snap)
+        if self.flight is not None:
+            self.flight.retarget(snap.plan, restart=True)
+
+    def _gate_moved(self, i: int, position: FloatArray, wxyz: FloatArray) -> None:
+        assert self.editor is not None
+        self.editor.post_move(i, position, wxyz)
+        if self.panel is not None:
+            self.panel.select(i)
+
     def _switch_track(self, track: Track, spec: FlightSpec) -> None:
         """``PUT /live``: design ``track`` from now on (the planner's error propagates and
         nothing changes); redraw the gates and the spline for every browser."""
         assert self.editor is not None and self.scene is not None
         snap = self.editor.reset(track, spec)
         self.track, self.spec = track, spec
-        self.scene.set_track(track)
-        self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
-        if self._status is not None:
-            self._status.content = self._status_text(snap)
+        self._flown = snap.plan.trajectory  # the flight restarts on it (LiveSession.switch)
+        self._show(snap)
+        if self.files is not None:
+            self.files.set_store_id(None)
+
+    def _show(self, snap: DesignSnapshot) -> None:
+        """Draw ``snap``: the gates (if their layout changed), the spline, status, panel."""
+        assert self.scene is not None
+        with self._draw_lock:
+            if snap.layout != self._layout:
+                self._layout = snap.layout
+                self.scene.set_track(snap.track)
+            self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
+            if self._status is not None:
+                self._status.content = self._status_text(snap)
+            if self.panel is not None:
+                self.panel.sync(snap)
 
     def _frame_camera(self) -> None:
         """Start browsers looking at the whole track from above one corner."""
@@ -149,8 +229,8 @@ class Designer:
     def _status_text(self, snap: DesignSnapshot) -> str:
         traj = snap.plan.trajectory
         feas = snap.feasibility
-        ok = "feasible" if feas is None or feas.feasible else \
-            f"{len(feas.violations)} limit violation(s) (red)"
+        ok = ("checking the limits" if feas is None else "feasible" if feas.feasible else
+              f"{len(feas.violations)} limit violation(s) (red)")
         text = (f"**{snap.track.name}**: {len(snap.track.gates)} gates, "
                 f"{traj.duration_s:.2f} s, {ok}; solve {snap.solve_ms:.1f} ms")
         if snap.error is not None:
@@ -158,27 +238,17 @@ class Designer:
         return text
 
     def _on_plan(self, snap: DesignSnapshot) -> None:
-        assert self.scene is not None
-        self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
-        if self._status is not None:
-            self._status.content = self._status_text(snap)
-        if self.flight is not None:
+        self._show(snap)
+        if self.flight is not None and snap.plan.trajectory is not self._flown:
+            self._flown = snap.plan.trajectory  # not again for its limits check
             self.flight.retarget(snap.plan)
 
     def _on_error(self, snap: DesignSnapshot) -> None:
         msg = snap.error or "unknown error"
         self.errors.append(msg)
-        if self._status is not None:
-            self._status.content = self._status_text(snap)
-        server = self.server
-        if server is None:
-            return
-        for client in server.get_clients().values():
-            try:
-                client.add_notification("Re-plan failed", msg, auto_close_seconds=6.0,
-                                        color="red")
-            except Exception:  # a client that just left
-                log.debug("notification to client %s failed", client.client_id, exc_info=True)
+        self._show(snap)
+        self.notify(None, "Change refused" if snap.layout == self._layout else
+                    "Re-plan failed", f"{msg} (keeping the last good spline)", True)
 
     # -- the render thread --
 
@@ -186,7 +256,7 @@ class Designer:
         assert self.scene is not None and self.flight is not None
         period = 1.0 / self.render_hz
         horizon_every = 1.0 / self.horizon_hz
-        last_horizon, last_flight, last_seq = 0.0, None, -1
+        last_horizon, last_flight, last_seq, last_panel = 0.0, None, -1, 0.0
         received = time.monotonic()
         while not self._stop.is_set():
             t0 = time.monotonic()
@@ -204,6 +274,12 @@ class Designer:
                     log.debug("render failed", exc_info=True)
                 if t0 - last_horizon >= horizon_every:
                     last_horizon = t0
+                if self.panel is not None and t0 - last_panel >= 1.0 / PANEL_HZ:
+                    last_panel = t0
+                    try:
+                        self.panel.update_live(data)
+                    except Exception:
+                        log.debug("panel update failed", exc_info=True)
             self._stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
     def _draw(self, data: Any, age_s: float, horizons: bool) -> None:
@@ -211,8 +287,9 @@ class Designer:
         pos = np.array(data["position"], dtype=float)
         if pos.shape != (3,):
             return
-        if not data["done"]:
-            pos = pos + np.array(data["velocity"], dtype=float) * age_s
+        if not data["done"] and not data.get("paused", False):
+            scale = float(data.get("time_scale", 1.0) or 1.0)
+            pos = pos + np.array(data["velocity"], dtype=float) * age_s * scale
         self.scene.set_drone(pos, np.array(data["attitude_wxyz"], dtype=float))
         self.frames += 1
         if horizons and data["predicted"]:

@@ -24,18 +24,16 @@ from typing import Any
 
 import numpy as np
 
-from ...core.errors import InvalidOptionError, PlanningError, TrackDesignerError
+from ...core.errors import PlanningError, TrackDesignerError
 from ...core.feasibility import FeasibilityReport
 from ...core.frames import FloatArray
 from ...core.lqr import ControlOutput
-from ...core.plan import TimingSpec, plan_trajectory
-from ...core.planner import MinSnapPlanner, PlannerOptions
-from ...core.sim import SimConfig, Simulation
+from ...core.planner import MinSnapPlanner
+from ...core.sim import Simulation
 from ...core.track import Gate, Track
 from ...core.trajectory import Trajectory
-from ...core.vehicles import get_vehicle
 from ..errors import Conflict
-from ..jobs import MAX_FLIGHT_S, FlightSpec, Plan, new_simulation
+from ..jobs import FlightSpec, Plan, build_controller, checked, new_simulation, plan_flight
 from ..live import LiveSession, _Flight
 
 log = logging.getLogger(__name__)
@@ -149,6 +147,13 @@ def retime_simulation(old: Simulation, plan: Plan, controller: Any,
     return new
 
 
+def needs_restart(old: Track, new: Track) -> bool:
+    """True if a flight of ``old`` cannot continue on ``new`` (another course: gate count,
+    laps, open/closed), only start over."""
+    return (len(old.gates) != len(new.gates) or old.laps != new.laps
+            or old.closed != new.closed)
+
+
 class DesignerFlight(LiveSession):
     """The live flight of the designed track: a :class:`LiveSession` (its thread, snapshots,
     restarts) whose flight :meth:`retarget` moves onto a new trajectory mid-flight."""
@@ -157,9 +162,22 @@ class DesignerFlight(LiveSession):
         self._design_track = self._initial_track = track
         self._design_spec = spec or FlightSpec()
         self.on_switch: Callable[[Track, FlightSpec], None] | None = None
-        self._pending: Plan | None = None
+        self.on_store: Callable[[], None] | None = None  # the store was attached
+        self._pending: tuple[Plan, bool] | None = None
         self.retargets = 0
         super().__init__(None, **kwargs)
+
+    @property
+    def store(self) -> Any:
+        """The REST API's track store (attached by ``create_app``; None before)."""
+        return self._store
+
+    @store.setter
+    def store(self, value: Any) -> None:
+        self._store = value
+        hook = getattr(self, "on_store", None)
+        if hook is not None and value is not None:
+            hook()
 
     def _new_flight(self, track_id: str | None, track: Track, spec: FlightSpec,
                     number: int) -> _Flight:
@@ -183,35 +201,47 @@ class DesignerFlight(LiveSession):
     def current(self) -> _Flight:
         return self._flight
 
-    def retarget(self, plan: Plan) -> None:
+    def retarget(self, plan: Plan, *, restart: bool = False) -> None:
         """Fly ``plan`` from here on (latest wins). With the thread running the switch is
-        made by it between two steps; without, at once in the caller's thread."""
+        made by it between two steps; without, at once in the caller's thread. The flight
+        continues (re-timed, no jump) unless ``restart``, the course or the controller's
+        settings changed (:meth:`FlightSpec.flight_key`): then it starts over (flight
+        number + 1)."""
         with self._lock:
-            self._pending = plan
+            self._pending = (plan, restart)
         if not self.running:
             with self._switch_lock:
                 self._apply_pending()
 
     def _apply_pending(self) -> None:
         with self._lock:
-            plan, self._pending = self._pending, None
+            pending, self._pending = self._pending, None
             flight = self._flight
-        if plan is None:
+        if pending is None:
             return
-        sim = flight.sim
-        if sim.done or flight.failed or sim.k == 0:
-            new_sim = new_simulation(plan, log_flight=False, controller=flight.controller)
+        plan, restart = pending
+        self._design_track, self._design_spec = plan.track, plan.spec
+        sim, old = flight.sim, flight.plan
+        new_controller = plan.spec.flight_key() != old.spec.flight_key()
+        restart = restart or new_controller or needs_restart(old.track, plan.track)
+        controller = (build_controller(plan.vehicle, plan.spec) if new_controller
+                      else flight.controller)
+        if restart or sim.done or flight.failed or sim.k == 0:
+            new_sim = new_simulation(plan, log_flight=False, controller=controller)
         else:
             try:
-                new_sim = retime_simulation(sim, plan, flight.controller)
+                new_sim = retime_simulation(sim, plan, controller)
             except Exception:  # a bug must not stop the flight: start the new plan over
                 log.exception("re-timing the live flight failed")
-                new_sim = new_simulation(plan, log_flight=False, controller=flight.controller)
-        new = _Flight(flight.track_id, plan, flight.controller, new_sim, flight.number)
+                new_sim = new_simulation(plan, log_flight=False, controller=controller)
+                restart = True
+        number = flight.number + 1 if restart else flight.number
+        new = _Flight(flight.track_id, plan, controller, new_sim, number)
         with self._lock:
             self._flight = new
             self._publish_locked(new, None)
             self.retargets += 1
+        self._wake.set()
 
     def _publish(self, flight: _Flight, out: ControlOutput | None) -> None:
         super()._publish(flight, out)
@@ -231,16 +261,30 @@ class DesignerFlight(LiveSession):
 
 @dataclass(frozen=True, eq=False)
 class DesignSnapshot:
-    """The latest design: the edited ``track`` and, of the last good solve, ``plan`` (its
-    track, trajectory) and ``feasibility``. ``error`` is why the newest edit failed (None:
-    ``plan`` is of ``track``). ``version`` counts published snapshots."""
+    """The latest design: the edited ``track`` with ``spec`` and, of the last good solve,
+    ``plan`` (its track, spec, trajectory, feasibility). ``error`` is why the newest change
+    failed (None: ``plan`` is of ``track``). ``version`` counts published snapshots;
+    ``layout`` counts changes other than gizmo moves (gates added, removed, reordered,
+    resized, renamed, edited numerically, a new track): the scene redraws its gates when it
+    changes."""
 
     version: int
     track: Track
     plan: Plan
-    feasibility: FeasibilityReport | None
     error: str | None
     solve_ms: float
+    layout: int = 0
+
+    @property
+    def spec(self) -> FlightSpec:
+        return self.plan.spec
+
+    @property
+    def feasibility(self) -> FeasibilityReport | None:
+        return self.plan.feasibility
+
+
+TrackEdit = Callable[[Track], Track]
 
 
 def move_gate(track: Track, i: int, position: FloatArray, wxyz: FloatArray) -> Track:
@@ -252,18 +296,19 @@ def move_gate(track: Track, i: int, position: FloatArray, wxyz: FloatArray) -> T
 
 
 class Editor:
-    """The planner thread and the latest-wins slot of gate moves."""
+    """The planner thread and its inbox: gizmo moves (latest wins per gate), panel edits of
+    the track (in order) and a new spec (latest wins); one solve takes all that is pending."""
 
     def __init__(self, track: Track, spec: FlightSpec | None = None, *,
                  on_plan: Callable[[DesignSnapshot], None] | None = None,
                  on_error: Callable[[DesignSnapshot], None] | None = None) -> None:
-        self.spec = spec or FlightSpec()
-        self.vehicle = get_vehicle(self.spec.vehicle)
-        self.timing = TimingSpec(speed_mps=self.spec.speed_mps)
+        spec = spec or FlightSpec()
         self.on_plan, self.on_error = on_plan, on_error
-        self._planner = MinSnapPlanner(PlannerOptions())  # the planner thread's, after start
+        self._planner = MinSnapPlanner(spec.planner)  # the planner thread's, after start
         self._cond = threading.Condition()
         self._pending: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._edits: list[tuple[str, TrackEdit]] = []
+        self._spec: FlightSpec | None = None
         self._busy = False
         self._stop = False
         self._reset: tuple[Track, FlightSpec, threading.Event, dict[str, Any]] | None = None
@@ -271,12 +316,16 @@ class Editor:
         self.posts = 0
         self.solves = 0
         t0 = time.perf_counter()
-        plan, report = self._solve(track)  # the initial track must plan (raises otherwise)
-        self._snapshot = DesignSnapshot(1, track, plan, report, None,
-                                        (time.perf_counter() - t0) * 1e3)
+        plan = self._solve(track, spec)  # the initial track must plan (raises otherwise)
+        self._snapshot = DesignSnapshot(1, track, plan, None, (time.perf_counter() - t0) * 1e3)
 
     def latest(self) -> DesignSnapshot:
         return self._snapshot
+
+    @property
+    def spec(self) -> FlightSpec:
+        """The spec of the last good solve."""
+        return self._snapshot.plan.spec
 
     # -- from viser's callbacks (any thread) --
 
@@ -289,13 +338,29 @@ class Editor:
             self.posts += 1
             self._cond.notify()
 
+    def post_edit(self, what: str, edit: TrackEdit) -> None:
+        """Apply ``edit`` (Track -> Track; raises TrackDesignerError to refuse) to the newest
+        track, after the pending moves; ``what`` names it in an error message. Edits are
+        applied in the order posted (each is one user action, not a stream)."""
+        with self._cond:
+            self._edits.append((what, edit))
+            self.posts += 1
+            self._cond.notify()
+
+    def post_spec(self, spec: FlightSpec) -> None:
+        """Plan (and fly) with ``spec`` from now on; overwrites an unsolved spec."""
+        with self._cond:
+            self._spec = spec
+            self.posts += 1
+            self._cond.notify()
+
     def reset(self, track: Track, spec: FlightSpec, timeout_s: float = 30.0) -> DesignSnapshot:
-        """Design ``track`` with ``spec`` from now on (pending moves of the old track are
+        """Design ``track`` with ``spec`` from now on (pending changes of the old track are
         dropped). Planned by the planner thread (which owns the planner); raises the planner's
         error, the current design staying as it was."""
         done, box = threading.Event(), {}
         with self._cond:
-            self._pending = {}
+            self._pending, self._edits, self._spec = {}, [], None
             self._reset = (track, spec, done, box)
             self._cond.notify_all()
         if self._thread is None or not self._thread.is_alive():
@@ -314,17 +379,10 @@ class Editor:
         track, spec, done, box = command
         t0 = time.perf_counter()
         try:
-            vehicle = get_vehicle(spec.vehicle)
-            timing = TimingSpec(speed_mps=spec.speed_mps)
-            old = (self.spec, self.vehicle, self.timing)
-            self.spec, self.vehicle, self.timing = spec, vehicle, timing
-            try:
-                plan, report = self._solve(track)
-            except Exception:
-                self.spec, self.vehicle, self.timing = old
-                raise
-            snap = DesignSnapshot(self._snapshot.version + 1, track, plan, report, None,
-                                  (time.perf_counter() - t0) * 1e3)
+            plan = self._solve(track, spec)
+            old = self._snapshot
+            snap = DesignSnapshot(old.version + 1, track, plan, None,
+                                  (time.perf_counter() - t0) * 1e3, old.layout + 1)
             self._snapshot = snap
             box["snapshot"] = snap
         except TrackDesignerError as exc:
@@ -336,7 +394,7 @@ class Editor:
         """True once nothing is pending or being solved (for tests and scripts)."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self._pending or self._busy:
+            while self._pending or self._edits or self._spec is not None or self._busy:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
@@ -362,37 +420,29 @@ class Editor:
 
     # -- the planner thread --
 
-    def _solve(self, track: Track) -> tuple[Plan, FeasibilityReport | None]:
-        res = plan_trajectory(track, timing=self.timing, limits=self.vehicle.limits,
-                              planner=self._planner)
-        duration = res.trajectory.duration_s + SimConfig.extra_time_s
-        if not duration <= MAX_FLIGHT_S:
-            raise InvalidOptionError(f"the flight would last {duration:.0f} s (at most "
-                                     f"{MAX_FLIGHT_S:.0f} s)")
-        return Plan(track, self.vehicle, res.trajectory, self.spec), res.feasibility
+    def _solve(self, track: Track, spec: FlightSpec, check: bool = True) -> Plan:
+        if spec.planner != self._planner.options:
+            self._planner = MinSnapPlanner(spec.planner)
+        return plan_flight(track, spec, planner=self._planner, check=check)
 
     def _loop(self) -> None:
         while True:
             with self._cond:
-                while not self._pending and not self._stop and self._reset is None:
+                while (not self._pending and not self._edits and self._spec is None
+                       and not self._stop and self._reset is None):
                     self._cond.wait()
                 if self._stop:
                     return
-                if self._reset is not None:
-                    moves = None
-                else:
-                    moves, self._pending = self._pending, {}
+                batch = None
+                if self._reset is None:
+                    batch = (self._pending, self._edits, self._spec)
+                    self._pending, self._edits, self._spec = {}, [], None
                 self._busy = True
-            if moves is None:
-                try:
-                    self._take_reset()
-                finally:
-                    with self._cond:
-                        self._busy = False
-                        self._cond.notify_all()
-                continue
             try:
-                self._apply(moves)
+                if batch is None:
+                    self._take_reset()
+                else:
+                    self._apply(*batch)
             except Exception:  # a bug: keep the thread (and the last good spline) alive
                 log.exception("the designer's planner failed")
             finally:
@@ -400,25 +450,57 @@ class Editor:
                     self._busy = False
                     self._cond.notify_all()
 
-    def _apply(self, moves: dict[int, tuple[FloatArray, FloatArray]]) -> None:
+    def _apply(self, moves: dict[int, tuple[FloatArray, FloatArray]],
+               edits: list[tuple[str, TrackEdit]], spec: FlightSpec | None) -> None:
+        """Moves, then edits, then the spec; one solve. A failed solve keeps the last good
+        plan; the moves stay in the track (the next drag goes on from there), refused or
+        failing edits and spec are dropped."""
         old = self._snapshot
         t0 = time.perf_counter()
         track = old.track
-        try:
-            for i, (pos, wxyz) in sorted(moves.items()):
+        layout = old.layout
+        error: str | None = None
+        for i, (pos, wxyz) in sorted(moves.items()):
+            if i < len(track.gates):
                 track = move_gate(track, i, pos, wxyz)
-            plan, report = self._solve(track)
-        except TrackDesignerError as exc:
-            self.solves += 1
-            snap = DesignSnapshot(old.version + 1, track, old.plan, old.feasibility,
-                                  str(exc), (time.perf_counter() - t0) * 1e3)
+        moved = track
+        for what, edit in edits:
+            try:
+                track = edit(track)
+                layout += 1
+            except TrackDesignerError as exc:
+                error = f"{what}: {exc}"
+                break
+        new_spec = spec if spec is not None else old.plan.spec
+        if error is None:
+            try:
+                plan = self._solve(track, new_spec, check=False)
+            except TrackDesignerError as exc:
+                error = str(exc)
+        self.solves += 1
+        ms = (time.perf_counter() - t0) * 1e3
+        if error is not None:
+            if edits or spec is not None:  # the panel's change is refused: undo it
+                track, layout = moved, old.layout
+            snap = DesignSnapshot(old.version + 1, track, old.plan, error, ms, layout)
             self._snapshot = snap
             if self.on_error is not None:
                 self.on_error(snap)
             return
-        self.solves += 1
-        snap = DesignSnapshot(old.version + 1, track, plan, report, None,
-                              (time.perf_counter() - t0) * 1e3)
+        self._publish(DesignSnapshot(old.version + 1, track, plan, None, ms, layout))
+        if plan.feasibility is None and not self._has_work():
+            # The geometry went out first; the limits check (a few ms on 15 gates) follows,
+            # unless a newer change is already waiting (its own solve will be checked).
+            snap = self._snapshot
+            self._publish(dataclasses.replace(snap, version=snap.version + 1,
+                                              plan=checked(plan)))
+
+    def _has_work(self) -> bool:
+        with self._cond:
+            return bool(self._pending or self._edits or self._spec is not None
+                        or self._reset is not None or self._stop)
+
+    def _publish(self, snap: DesignSnapshot) -> None:
         self._snapshot = snap
         if self.on_plan is not None:
             self.on_plan(snap)

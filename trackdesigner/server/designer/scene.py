@@ -95,6 +95,7 @@ class DesignerScene:
         self.ground = scene.add_grid("/ground", size, size, plane="xy", cell_size=1.0,
                                      section_size=5.0, position=(centre[0], centre[1], 0.0))
         self.gizmos: list[viser.TransformControlsHandle] = []
+        self._drawn: Trajectory | None = None
         self._start: Any = None
         self.set_track(track)
         start = track.start
@@ -161,8 +162,11 @@ class DesignerScene:
         """Replace the spline's geometry (same shape every time)."""
         segs, colours = spline_geometry(traj, report)
         with self.server.atomic():
-            self.spline.points = segs
+            if traj is not self._drawn:  # the same trajectory, checked: colours only
+                self.spline.points = segs
             self.spline.colors = colours
+        self.server.flush()  # send now, not at the end of viser's 1/60 s batching window
+        self._drawn = traj
 
     def set_drone(self, position: FloatArray, wxyz: FloatArray) -> None:
         """Move the drone (world pose) and append the position to the trail ring buffer."""

@@ -1,0 +1,269 @@
+"""The designer's panel on a real viser server (port 0): every control posts what it says
+(flight settings restart the flight, timing and planner options re-plan, gate edits change
+the course and the scene), a refused value is named and reverted, and the live status and
+plots are bounded ring buffers."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from trackdesigner.builtin import default_track
+from trackdesigner.server.designer import Designer
+from trackdesigner.server.designer.panel import PLOT_POINTS, TIMING_MODES, Panel, status_text
+
+from .test_designer import drag
+
+
+class Notes:
+    """Records the panel's notifications."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, str, bool]] = []
+
+    def __call__(self, client: object, title: str, message: str, error: bool) -> None:
+        self.items.append((title, message, error))
+
+
+def settle(d: Designer) -> None:
+    assert d.editor is not None and d.editor.wait_idle(20.0)
+
+
+@pytest.fixture
+def designer() -> Iterator[tuple[Designer, Panel, Notes]]:
+    d = Designer(default_track(), port=0, fly=False)
+    d.start()
+    assert d.panel is not None
+    notes = Notes()
+    d.panel.notify = notes
+    yield d, d.panel, notes
+    d.stop()
+
+
+@pytest.fixture
+def flying() -> Iterator[tuple[Designer, Panel, Notes]]:
+    d = Designer(default_track(), port=0)
+    d.start()
+    assert d.panel is not None
+    notes = Notes()
+    d.panel.notify = notes
+    yield d, d.panel, notes
+    d.stop()
+
+
+def wait_for(cond, timeout_s: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_the_panel_shows_the_design_spec(designer) -> None:
+    d, p, _ = designer
+    spec = d.editor.spec
+    assert p.controller.value == "MPC" and p.mpc_horizon.value == spec.mpc_horizon == 10
+    assert p.speed.value == spec.speed_mps and p.degree.value == "5"
+    assert p.minimize.value == "snap" and p.timing.value == TIMING_MODES[0]
+    assert p.track_name.value == d.track.name
+    assert len(p.gate.options) == len(d.track.gates)
+    assert p.gate_position.value == pytest.approx(d.track.gates[0].position)
+
+
+def test_flight_settings_restart_the_flight_with_them(flying) -> None:
+    d, p, _ = flying
+    before = d.flight.current().number
+    p.controller.value = "LQR"
+    settle(d)
+    assert d.editor.spec.controller == "lqr"
+    assert wait_for(lambda: d.flight.current().controller.name == "lqr")
+    assert d.flight.current().number > before
+    assert p.mpc_horizon.disabled  # the MPC's settings do not apply to the LQR
+    p.controller.value = "MPC"
+    p.mpc_horizon.value = 20
+    p.mpc_rate.value = 50.0
+    settle(d)
+    assert wait_for(lambda: d.flight.current().controller.name == "mpc"
+                    and d.flight.current().controller.horizon_steps == 20)
+    assert d.flight.current().controller.dt_s == pytest.approx(0.02)
+
+
+def test_wind_drag_and_vehicle_reach_the_spec(designer) -> None:
+    d, p, _ = designer
+    p.wind.value = (2.0, -1.0, 0.0)
+    p.gusts.value = 0.5
+    p.drag.value = False
+    p.vehicle.value = "crazyflie"
+    p.speed.value = 1.5
+    settle(d)
+    spec = d.editor.spec
+    assert spec.wind.mean_mps == (2.0, -1.0, 0.0) and spec.wind.gust_std_mps == 0.5
+    assert not spec.drag_compensation and spec.vehicle == "crazyflie"
+    assert d.editor.latest().plan.vehicle.name.lower().startswith("crazyflie")
+
+
+def test_optimised_timing_meets_the_lap_time_knob(designer) -> None:
+    d, p, _ = designer
+    p.lap_time.value = 33.0
+    p.timing.value = TIMING_MODES[2]
+    settle(d)
+    assert d.editor.spec.optimize and d.editor.spec.lap_time_s == 33.0
+    assert d.editor.latest().plan.trajectory.duration_s == pytest.approx(33.0, rel=1e-6)
+    assert p.lap_time.visible and not p.speed.visible
+    p.timing.value = TIMING_MODES[0]
+    p.speed.value = 6.0
+    settle(d)
+    assert not d.editor.spec.optimize
+    assert d.editor.latest().plan.trajectory.duration_s > 33.0  # slower than 8 m/s
+
+
+def test_planner_options_replan(designer) -> None:
+    d, p, _ = designer
+    cost_snap = d.editor.latest().plan.trajectory
+    p.degree.value = "7"
+    p.within.value = True
+    settle(d)
+    o = d.editor.spec.planner
+    assert o.degree == 7 and o.within_opening
+    traj = d.editor.latest().plan.trajectory
+    assert traj.degree == 7 and traj is not cost_snap
+    p.degree.value = "3"  # snap is not a derivative of a cubic: the highest one is taken
+    settle(d)
+    assert d.editor.spec.planner.degree == 3 and d.editor.spec.planner.minimize == 2
+    assert p.minimize.value == "acceleration"
+
+
+def test_a_refused_setting_is_named_and_reverted(designer) -> None:
+    d, p, notes = designer
+    p.mpc_horizon.value = 0  # the browser's min is 1, a script could still send 0
+    settle(d)
+    assert notes.items and "horizon" in notes.items[-1][1]
+    assert p.mpc_horizon.value == 10 and d.editor.spec.mpc_horizon == 10
+    p.speed.value = 0.6  # plans, but the flight would be far too long for the server
+    settle(d)
+    assert d.errors and "would last" in d.errors[-1]
+    assert d.editor.spec.speed_mps == 8.0 and p.speed.value == 8.0
+
+
+def test_gate_buttons_edit_the_course_and_the_scene(designer) -> None:
+    d, p, _ = designer
+    n = len(d.track.gates)
+    p.select(3)
+    p.order_buttons.value = "Add after"
+    settle(d)
+    track = d.editor.latest().track
+    assert len(track.gates) == n + 1 and len(d.scene.gizmos) == n + 1
+    assert len(p.gate.options) == n + 1 and p.gate.value == p.gate.options[4]
+    new_name = track.gates[4].name
+    p.order_buttons.value = "Up"
+    settle(d)
+    assert d.editor.latest().track.gates[3].name == new_name
+    p.order_buttons.value = "Delete"
+    settle(d)
+    names = [g.name for g in d.editor.latest().track.gates]
+    assert new_name not in names and len(names) == n
+    assert names == [g.name for g in d.track.gates]
+
+
+def test_numeric_gate_edits_move_the_gizmo(designer) -> None:
+    d, p, _ = designer
+    p.select(2)
+    p.gate_position.value = (1.0, 2.0, 4.0)
+    p.gate_angles.value = (45.0, 10.0, 0.0)
+    p.gate_size.value = (2.0, 1.2)
+    settle(d)
+    g = d.editor.latest().track.gates[2]
+    assert g.position == (1.0, 2.0, 4.0) and (g.width_m, g.height_m) == (2.0, 1.2)
+    np.testing.assert_allclose(g.yaw_pitch_roll_deg, (45.0, 10.0, 0.0), atol=1e-9)
+    np.testing.assert_allclose(d.scene.gizmos[2].position, (1.0, 2.0, 4.0))
+    np.testing.assert_allclose(d.scene.gizmos[2].wxyz, g.quaternion_wxyz, atol=1e-9)
+
+
+def test_a_refused_gate_edit_is_named_and_reverted(designer) -> None:
+    d, p, notes = designer
+    p.select(1)
+    old = d.editor.latest().track.gates[1]
+    p.gate_size.value = (0.0, 1.0)
+    settle(d)
+    assert notes.items == [] and d.errors and "width" in d.errors[-1]
+    assert d.editor.latest().track.gates[1] == old
+    assert p.gate_size.value == (old.width_m, old.height_m)
+
+
+def test_dragging_a_gate_selects_it_and_updates_its_fields(designer) -> None:
+    d, p, _ = designer
+    target = np.array(d.track.gates[5].position) + np.array([0.0, 0.0, 1.0])
+    drag(d, 5, target)
+    settle(d)
+    assert p.selected == 5 and p.gate.value == p.gate.options[5]
+    assert p.gate_position.value == pytest.approx(tuple(target), abs=1e-4)
+
+
+def test_track_name_edit(designer) -> None:
+    d, p, _ = designer
+    p.track_name.value = "Renamed"
+    settle(d)
+    assert d.editor.latest().track.name == "Renamed"
+    assert "Renamed" in d._status.content
+
+
+def test_play_pause_speed_up_and_reset(flying) -> None:
+    d, p, _ = flying
+    assert wait_for(lambda: d.flight.latest().data["t"] > 0.3)
+    p.play.value = True  # a click
+    assert d.flight.paused and p.play.label == "Play"
+    t = d.flight.latest().data["t"]
+    time.sleep(0.4)
+    assert d.flight.latest().data["t"] == t
+    p.play.value = True
+    assert not d.flight.paused and p.play.label == "Pause"
+    p.time_scale.value = "4x"
+    assert d.flight.time_scale == 4.0
+    number = d.flight.current().number
+    p.reset.value = True
+    assert wait_for(lambda: d.flight.current().number > number)
+    assert d.flight.latest().data["t"] < 1.0
+
+
+def _message(t: float, flight: int = 1, **extra) -> dict:
+    base = {"t": t, "flight": flight, "position_error_m": 0.01, "speed_mps": 5.0,
+            "thrust_n": 10.0, "crashed": False, "crash_reason": None, "finished": False,
+            "gates_passed": 2, "gates_total": 15, "lap_times_s": (), "track_name": "x",
+            "controller": "mpc", "lap": 1, "laps": 1, "paused": False, "time_scale": 1.0}
+    return {**base, **extra}
+
+
+def test_plots_are_ring_buffers_and_crashes_are_notified_once(designer) -> None:
+    _, p, notes = designer
+    for k in range(3 * PLOT_POINTS):
+        p.update_live(_message(0.05 * k))
+    assert len(p._plot) == PLOT_POINTS
+    t, err = p.plot_error.data
+    assert len(t) <= PLOT_POINTS and t[-1] == pytest.approx(0.05 * (3 * PLOT_POINTS - 1))
+    assert np.all(np.diff(t) > 0) and np.allclose(err, 0.01)
+    assert p.plot_speed.data[1][-1] == 5.0 and p.plot_thrust.data[1][-1] == 10.0
+    for _ in range(3):
+        p.update_live(_message(80.0, crashed=True, crash_reason="gate_frame"))
+    crashes = [n for n in notes.items if n[0] == "Crash"]
+    assert len(crashes) == 1 and "gate_frame" in crashes[0][1] and crashes[0][2]
+    p.update_live(_message(0.1, flight=2))  # a new flight: the plots start over
+    assert len(p._plot) == 1
+
+
+def test_status_text_shows_lap_timer_and_gates() -> None:
+    text = status_text(_message(25.0, gates_passed=15, lap_times_s=(20.0,), lap=2, laps=2))
+    assert "Gates 15/15" in text and "lap time **  5.00 s**" in text and "Lap 2/2" in text
+    assert "20.00 s" in text
+    assert "paused" in status_text(_message(1.0, paused=True))
+
+
+def test_the_live_flight_feeds_the_plots(flying) -> None:
+    _, p, _ = flying
+    assert wait_for(lambda: len(p._plot) >= 5)
+    t, thrust = p.plot_thrust.data
+    assert np.all(thrust > 0) and np.all(np.diff(t) > 0)
+    assert "Gates" in p.status.content

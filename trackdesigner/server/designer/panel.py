@@ -1,0 +1,440 @@
+"""The designer's control panel (viser GUI, shared by every browser).
+
+Sections: *Live* (status, lap timer, gates passed, crash notices, uPlot plots of position
+error, speed and thrust), *Flight* (play / pause / reset, speed-up, controller, MPC horizon
+and rate, drag compensation, wind, vehicle), *Timing & planner* (constant speed or optimised
+with its knob, degree, minimised derivative, within the opening, stretch to the limits),
+*Gates* (select, add after, delete, reorder, numeric pose and size, names) and *Files*
+(:mod:`.files`).
+
+Threading: viser calls the controls' callbacks on its thread pool; they only post commands
+(:meth:`Editor.post_spec`, :meth:`Editor.post_edit`, the flight's pause / speed-up / reset)
+and return. :meth:`Panel.sync` sets the controls from a :class:`DesignSnapshot` (the planner
+thread calls it after every solve: a refused change shows the last good values again); a
+value assigned from Python fires the callbacks synchronously in the assigning thread, so a
+thread-local flag tells those apart from the user's changes. Plots and the status are ring
+buffers fed by :meth:`Panel.update_live` (the render thread).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from ...core import edits
+from ...core.disturbances import WindConfig
+from ...core.errors import TrackDesignerError
+from ...core.mpc import MPCConfig
+from ...core.planner import ACCELERATION, PlannerOptions
+from ...core.polynomial import hermite_order
+from ...core.track import Track
+from ...core.trajectory import DERIVATIVE_NAMES
+from ...core.vehicles import PRESETS
+from ..jobs import FlightSpec
+from .editor import DesignSnapshot, Editor
+
+Notify = Callable[[viser.ClientHandle | None, str, str, bool], None]
+
+TIME_SCALES = ("0.25x", "0.5x", "1x", "2x", "4x", "8x")
+CONTROLLERS = {"MPC": "mpc", "LQR": "lqr"}
+TIMING_MODES = ("Constant speed", "Optimised: mean speed", "Optimised: lap time",
+                "Optimised: time weight")
+DEGREES = ("3", "5", "7", "9")
+MINIMIZE = {v: k for k, v in DERIVATIVE_NAMES.items() if v >= 1}  # order -> name
+PLOT_WINDOW_S = 20.0
+PLOT_POINTS = 400  # ring buffer length per series (20 s at 20 Hz)
+
+
+def gate_label(i: int, name: str | None) -> str:
+    """The gate dropdown's entry of gate ``i``."""
+    return f"{i}: {name}" if name else f"{i}: G{i}"
+
+
+def continuity_for(degree: int) -> int:
+    """The paper's acceleration continuity where the degree allows it, else the highest."""
+    return min(ACCELERATION, hermite_order(degree))
+
+
+class Panel:
+    """The panel's controls and their callbacks."""
+
+    def __init__(self, server: viser.ViserServer, editor: Editor, *, flight: Any | None,
+                 notify: Notify, on_select: Callable[[int], None] | None = None) -> None:
+        self.server, self.editor, self.flight = server, editor, flight
+        self.notify = notify
+        self.on_select = on_select
+        self._local = threading.local()
+        self._lock = threading.Lock()
+        self.selected = 0
+        self._plot: deque[tuple[float, float, float, float]] = deque(maxlen=PLOT_POINTS)
+        self._plot_flight = -1
+        self._crash_flight = -1
+        self._finish_flight = -1
+        snap = editor.latest()
+        gui = server.gui
+        self._build_live(gui)
+        self._build_flight(gui, snap.spec)
+        self._build_planner(gui, snap.spec)
+        self._build_gates(gui, snap.track)
+        self.sync(snap)
+
+    # -- the guard: is this callback the user's change or our own sync? --
+
+    @property
+    def _syncing(self) -> bool:
+        return getattr(self._local, "syncing", False)
+
+    def _set(self, handle: Any, attr: str, value: Any) -> None:
+        """Assign ``handle.attr = value`` without posting it back (our own sync)."""
+        self._local.syncing = True
+        try:
+            setattr(handle, attr, value)
+        finally:
+            self._local.syncing = False
+
+    # -- building --
+
+    def _build_live(self, gui: viser.GuiApi) -> None:
+        with gui.add_folder("Live", order=0):
+            self.status = gui.add_markdown("starting ...")
+            empty = np.zeros(0)
+            self.plot_error = gui.add_uplot(
+                (empty, empty), (uplot.Series(label="t (s)"),
+                                 uplot.Series(label="position error (m)", stroke="#d03030",
+                                              width=2)),
+                title="Position error (m)", aspect=2.2)
+            self.plot_speed = gui.add_uplot(
+                (empty, empty), (uplot.Series(label="t (s)"),
+                                 uplot.Series(label="speed (m/s)", stroke="#2060d0",
+                                              width=2)),
+                title="Speed (m/s)", aspect=2.2)
+            self.plot_thrust = gui.add_uplot(
+                (empty, empty), (uplot.Series(label="t (s)"),
+                                 uplot.Series(label="thrust (N)", stroke="#208040",
+                                              width=2)),
+                title="Thrust (N)", aspect=2.2)
+
+    def _build_flight(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
+        with gui.add_folder("Flight", order=1):
+            self.play = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE,
+                                       hint="Pause or resume the simulated flight")
+            self.reset = gui.add_button("Reset flight", icon=viser.Icon.REFRESH,
+                                        hint="Start the flight over from the start pose")
+            self.time_scale = gui.add_dropdown("Speed-up", TIME_SCALES, initial_value="1x",
+                                               hint="Simulated seconds per wall-clock second")
+            self.controller = gui.add_dropdown("Controller", tuple(CONTROLLERS),
+                                               initial_value="MPC")
+            self.mpc_horizon = gui.add_number("MPC horizon (steps)", spec.mpc_horizon,
+                                              min=1, max=60, step=1)
+            self.mpc_rate = gui.add_number("MPC rate (Hz)", spec.mpc_rate_hz, min=5.0,
+                                           max=200.0, step=1.0)
+            self.drag = gui.add_checkbox("Drag compensation", spec.drag_compensation)
+            self.wind = gui.add_vector3("Wind mean (m/s)", spec.wind.mean_mps, step=0.5)
+            self.gusts = gui.add_number("Gust std (m/s)", spec.wind.gust_std_mps, min=0.0,
+                                        max=10.0, step=0.1)
+            self.vehicle = gui.add_dropdown("Vehicle", tuple(sorted(PRESETS)),
+                                            initial_value=spec.vehicle)
+        self.play.on_click(self._on_play)
+        self.reset.on_click(self._on_reset)
+        self.time_scale.on_update(self._on_time_scale)
+        for h in (self.controller, self.mpc_horizon, self.mpc_rate, self.drag, self.wind,
+                  self.gusts, self.vehicle):
+            h.on_update(self._on_spec)
+
+    def _build_planner(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
+        with gui.add_folder("Timing & planner", order=2):
+            self.timing = gui.add_dropdown("Timing", TIMING_MODES, initial_value=TIMING_MODES[0])
+            self.speed = gui.add_number("Speed (m/s)", spec.speed_mps, min=0.5, max=40.0,
+                                        step=0.5, hint="Constant speed, or the mean speed "
+                                                       "the optimised timing aims for")
+            self.lap_time = gui.add_number("Lap time (s)", 30.0, min=0.5, max=290.0, step=0.5,
+                                           visible=False)
+            self.alpha = gui.add_number("Time weight (alpha)", 100.0, min=1e-3, max=1e7,
+                                        step=1.0, visible=False,
+                                        hint="Cost per second of flight time")
+            self.feasible = gui.add_checkbox("Stretch to the limits", spec.feasible,
+                                             hint="Slow the timing down until the vehicle's "
+                                                  "limits hold")
+            self.degree = gui.add_dropdown("Degree", DEGREES,
+                                           initial_value=str(spec.planner.degree))
+            self.minimize = gui.add_dropdown("Minimise", tuple(MINIMIZE.values()),
+                                             initial_value=MINIMIZE[int(spec.planner.minimize)])
+            self.within = gui.add_checkbox("Within the opening", spec.planner.within_opening,
+                                           hint="Pass anywhere in the central part of each "
+                                                "opening instead of its centre")
+        for h in (self.timing, self.speed, self.lap_time, self.alpha, self.feasible,
+                  self.degree, self.minimize, self.within):
+            h.on_update(self._on_spec)
+
+    def _build_gates(self, gui: viser.GuiApi, track: Track) -> None:
+        with gui.add_folder("Gates", order=3):
+            self.track_name = gui.add_text("Track name", track.name)
+            self.gate = gui.add_dropdown("Gate", self._gate_options(track),
+                                         initial_value=self._gate_options(track)[0],
+                                         hint="Dragging a gate also selects it")
+            self.order_buttons = gui.add_button_group(
+                "Edit", ("Add after", "Delete", "Up", "Down"))
+            self.gate_name = gui.add_text("Gate name", track.gates[0].name or "")
+            self.gate_position = gui.add_vector3("Position (m)", track.gates[0].position,
+                                                 step=0.1)
+            self.gate_angles = gui.add_vector3("Yaw / pitch / roll (°)",
+                                               track.gates[0].yaw_pitch_roll_deg, step=1.0)
+            self.gate_size = gui.add_vector2(
+                "Width / height (m)", (track.gates[0].width_m, track.gates[0].height_m),
+                min=(0.05, 0.05), step=0.05)
+        self.track_name.on_update(self._on_track_name)
+        self.gate.on_update(self._on_gate_selected)
+        self.order_buttons.on_click(self._on_order)
+        for h in (self.gate_name, self.gate_position, self.gate_angles, self.gate_size):
+            h.on_update(self._on_gate_fields)
+
+    @staticmethod
+    def _gate_options(track: Track) -> tuple[str, ...]:
+        return tuple(gate_label(i, g.name) for i, g in enumerate(track.gates))
+
+    # -- sync from the design (planner thread) --
+
+    def sync(self, snap: DesignSnapshot) -> None:
+        """Show ``snap``'s spec and track in the controls (no command is posted)."""
+        spec, track = snap.spec, snap.track
+        s = self._set
+        s(self.controller, "value", next(k for k, v in CONTROLLERS.items()
+                                         if v == spec.controller))
+        s(self.mpc_horizon, "value", spec.mpc_horizon)
+        s(self.mpc_rate, "value", spec.mpc_rate_hz)
+        mpc = spec.controller == "mpc"
+        s(self.mpc_horizon, "disabled", not mpc)
+        s(self.mpc_rate, "disabled", not mpc)
+        s(self.drag, "value", spec.drag_compensation)
+        s(self.wind, "value", tuple(spec.wind.mean_mps))
+        s(self.gusts, "value", spec.wind.gust_std_mps)
+        s(self.vehicle, "value", spec.vehicle)
+        if not spec.optimize:
+            mode = TIMING_MODES[0]
+        elif spec.lap_time_s is not None:
+            mode = TIMING_MODES[2]
+            s(self.lap_time, "value", spec.lap_time_s)
+        elif spec.alpha is not None:
+            mode = TIMING_MODES[3]
+            s(self.alpha, "value", spec.alpha)
+        else:
+            mode = TIMING_MODES[1]
+        s(self.timing, "value", mode)
+        s(self.speed, "visible", mode in TIMING_MODES[:2])
+        s(self.lap_time, "visible", mode == TIMING_MODES[2])
+        s(self.alpha, "visible", mode == TIMING_MODES[3])
+        s(self.speed, "value", spec.speed_mps)
+        s(self.feasible, "value", spec.feasible)
+        s(self.degree, "value", str(spec.planner.degree))
+        s(self.minimize, "value", MINIMIZE[int(spec.planner.minimize)])
+        s(self.within, "value", spec.planner.within_opening)
+        s(self.track_name, "value", track.name)
+        options = self._gate_options(track)
+        with self._lock:
+            self.selected = min(self.selected, len(track.gates) - 1)
+            selected = self.selected
+        if tuple(self.gate.options) != options:
+            s(self.gate, "options", options)
+        s(self.gate, "value", options[selected])
+        self._show_gate(track, selected)
+
+    def _show_gate(self, track: Track, i: int) -> None:
+        g = track.gates[i]
+        s = self._set
+        s(self.gate_name, "value", g.name or "")
+        s(self.gate_position, "value", tuple(round(x, 4) for x in g.position))
+        s(self.gate_angles, "value", tuple(round(a, 3) for a in g.yaw_pitch_roll_deg))
+        s(self.gate_size, "value", (g.width_m, g.height_m))
+
+    def select(self, i: int) -> None:
+        """Select gate ``i`` (a gizmo drag selects its gate)."""
+        track = self.editor.latest().track
+        if not 0 <= i < len(track.gates):
+            return
+        with self._lock:
+            changed, self.selected = self.selected != i, i
+        if changed:
+            self._set(self.gate, "value", self._gate_options(track)[i])
+            self._show_gate(track, i)
+
+    # -- the user's changes (viser's thread pool) --
+
+    def _on_play(self, event: viser.GuiEvent) -> None:
+        flight = self.flight
+        if flight is None:
+            return
+        if flight.paused:
+            flight.resume()
+            self.play.label, self.play.icon = "Pause", viser.Icon.PLAYER_PAUSE
+        else:
+            flight.pause()
+            self.play.label, self.play.icon = "Play", viser.Icon.PLAYER_PLAY
+
+    def _on_reset(self, event: viser.GuiEvent) -> None:
+        if self.flight is not None:
+            self.flight.reset()
+
+    def _on_time_scale(self, event: viser.GuiEvent) -> None:
+        if self._syncing or self.flight is None:
+            return
+        self.flight.set_time_scale(float(self.time_scale.value.rstrip("x")))
+
+    def spec_from_controls(self) -> FlightSpec:
+        """The spec the controls show (raises TrackDesignerError naming a bad value)."""
+        base = self.editor.spec
+        degree = int(self.degree.value)
+        minimize = DERIVATIVE_NAMES[self.minimize.value]
+        if minimize >= degree:  # e.g. snap on cubics: the highest derivative they have
+            minimize = degree - 1
+            self._set(self.minimize, "value", MINIMIZE[minimize])
+        planner = PlannerOptions(degree=degree, minimize=minimize,
+                                 continuity=continuity_for(degree),
+                                 within_opening=bool(self.within.value),
+                                 opening_fraction=base.planner.opening_fraction,
+                                 min_gate_speed_mps=base.planner.min_gate_speed_mps,
+                                 yaw=base.planner.yaw)
+        mode = self.timing.value
+        wind = WindConfig(tuple(float(x) for x in self.wind.value),  # type: ignore[arg-type]
+                          float(self.gusts.value), base.wind.gust_time_constant_s)
+        horizon = self.mpc_horizon.value
+        spec = replace(
+            base, controller=CONTROLLERS[self.controller.value],
+            speed_mps=float(self.speed.value), vehicle=self.vehicle.value, wind=wind,
+            drag_compensation=bool(self.drag.value), feasible=bool(self.feasible.value),
+            planner=planner, optimize=mode != TIMING_MODES[0],
+            lap_time_s=float(self.lap_time.value) if mode == TIMING_MODES[2] else None,
+            alpha=float(self.alpha.value) if mode == TIMING_MODES[3] else None,
+            mpc_horizon=round(horizon) if math.isfinite(horizon) else horizon,
+            mpc_rate_hz=float(self.mpc_rate.value))
+        spec.timing()  # the timing's own checks, before it reaches the planner
+        MPCConfig(horizon=spec.mpc_horizon, rate_hz=spec.mpc_rate_hz)
+        return spec
+
+    def _on_spec(self, event: viser.GuiEvent) -> None:
+        if self._syncing:
+            return
+        try:
+            spec = self.spec_from_controls()
+        except TrackDesignerError as exc:
+            self.notify(event.client, "Setting refused", str(exc), True)
+            self.sync(self.editor.latest())
+            return
+        self.editor.post_spec(spec)
+
+    def _on_track_name(self, event: viser.GuiEvent) -> None:
+        if self._syncing:
+            return
+        name = self.track_name.value
+        self.editor.post_edit("track name", lambda t: edits.rename_track(t, name))
+
+    def _on_gate_selected(self, event: viser.GuiEvent) -> None:
+        if self._syncing:
+            return
+        options = tuple(self.gate.options)
+        value = self.gate.value
+        if value not in options:
+            return
+        i = options.index(value)
+        with self._lock:
+            self.selected = i
+        self._show_gate(self.editor.latest().track, i)
+        if self.on_select is not None:
+            self.on_select(i)
+
+    def _on_order(self, event: viser.GuiEvent) -> None:
+        with self._lock:
+            i = self.selected
+        action = self.order_buttons.value
+        if action == "Add after":
+            self.editor.post_edit(f"add a gate after gate {i}",
+                                  lambda t: edits.add_gate_after(t, i))
+            new_selected = i + 1
+        elif action == "Delete":
+            self.editor.post_edit(f"delete gate {i}", lambda t: edits.delete_gate(t, i))
+            new_selected = max(i - 1, 0)
+        else:
+            delta = -1 if action == "Up" else 1
+            self.editor.post_edit(f"move gate {i} {action.lower()}",
+                                  lambda t: edits.move_gate_in_order(t, i, delta))
+            new_selected = i + delta
+        with self._lock:
+            self.selected = max(new_selected, 0)
+
+    def _on_gate_fields(self, event: viser.GuiEvent) -> None:
+        if self._syncing:
+            return
+        with self._lock:
+            i = self.selected
+        name = self.gate_name.value.strip() or None
+        position = tuple(float(x) for x in self.gate_position.value)
+        angles = tuple(float(x) for x in self.gate_angles.value)
+        width, height = (float(x) for x in self.gate_size.value)
+
+        def edit(track: Track) -> Track:
+            return edits.set_gate(track, i, position=position,  # type: ignore[arg-type]
+                                  yaw_pitch_roll_deg=angles,  # type: ignore[arg-type]
+                                  width_m=width, height_m=height, name=name)
+
+        self.editor.post_edit(f"gate {i}", edit)
+
+    # -- live status (the render thread) --
+
+    def update_live(self, data: Any) -> None:
+        """Show the flight snapshot ``data`` (a /live/stream message) in the status and the
+        plots; notify every browser of a crash or a finish (once per flight)."""
+        number = int(data["flight"])
+        if number != self._plot_flight:
+            self._plot_flight = number
+            self._plot.clear()
+        t = data["t"]
+        values = (data.get("position_error_m"), data.get("speed_mps"), data.get("thrust_n"))
+        if t is not None and all(v is not None for v in values):
+            if not self._plot or t > self._plot[-1][0]:
+                self._plot.append((float(t), *(float(v) for v in values)))
+        if self._plot:
+            arr = np.array(self._plot)
+            arr = arr[arr[:, 0] >= arr[-1, 0] - PLOT_WINDOW_S]
+            tt = arr[:, 0]
+            self.plot_error.data = (tt, arr[:, 1])
+            self.plot_speed.data = (tt, arr[:, 2])
+            self.plot_thrust.data = (tt, arr[:, 3])
+        self.status.content = status_text(data)
+        if data["crashed"] and self._crash_flight != number:
+            self._crash_flight = number
+            self.notify(None, "Crash", f"{data['crash_reason'] or 'crashed'} at t = "
+                        f"{(t or 0.0):.2f} s after {data['gates_passed']} gates", True)
+        elif data["finished"] and self._finish_flight != number:
+            self._finish_flight = number
+            laps = ", ".join(f"{v:.2f}" for v in data["lap_times_s"] if v is not None)
+            self.notify(None, "Finished", f"all {data['gates_total']} gates; lap times "
+                        f"{laps} s", False)
+
+
+def status_text(data: Any) -> str:
+    """The Live section's markdown of a /live/stream message."""
+    t = data["t"] or 0.0
+    laps = [v for v in data["lap_times_s"] if v is not None]
+    lap_t = t - sum(laps) if not data["finished"] else (laps[-1] if laps else t)
+    state = "paused" if data.get("paused") else (
+        "crashed: " + (data["crash_reason"] or "?") if data["crashed"] else
+        "finished" if data["finished"] else "flying")
+    lines = [
+        f"**{data['track_name']}** · {data['controller'].upper()} · flight {data['flight']}"
+        f" · {state}",
+        f"Lap {data['lap']}/{data['laps']} · lap time **{lap_t:6.2f} s** · total {t:.2f} s",
+        f"Gates {data['gates_passed']}/{data['gates_total']}",
+    ]
+    if laps:
+        lines.append("Laps: " + ", ".join(f"{v:.2f} s" for v in laps))
+    scale = data.get("time_scale")
+    if scale not in (None, 1.0):
+        lines.append(f"Speed-up {scale:g}x")
+    return "\n\n".join(lines)
