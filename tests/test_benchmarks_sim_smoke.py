@@ -40,3 +40,11 @@ def test_mpc_benchmark_reports_both_setups() -> None:
     for r in report.values():
         assert r["solve_ms_p99"] >= r["solve_ms_p50"] > 0 and r["gates_passed"] == 15
         assert 0.0 <= r["osqp_share"] <= 1.0
+
+
+def test_designer_benchmark_sees_every_drag_reach_the_client() -> None:
+    cases = _run("bench_designer.py")["cases"]
+    assert set(cases) == {"scene + planner", "with the live MPC flight"}
+    for case in cases.values():
+        assert case["moves"] == 15 and 1 <= case["solves"] <= case["moves"]
+        assert math.isfinite(case["median_ms"]) and 0 < case["median_ms"] <= case["max_ms"]
