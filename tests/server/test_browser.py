@@ -1,0 +1,323 @@
+"""The 3D designer in a real browser: headless Chromium (Debian's, driven by Playwright) opens
+the viser page, the test drags a gate's transform gizmo WITH THE MOUSE, and the server sees the
+gate move, re-plans, and redraws the spline.
+
+Locating the gizmo on screen: viser reports every browser's camera to the server
+(``client.camera``); its pose ``wxyz``/``position`` is T_world_camera in the OpenCV convention
+(+z forward, +y down, +x right), ``fov`` is the vertical field of view in radians. A world point
+``p`` is at ``p_c = R.T @ (p - position)`` in the camera frame and at the canvas pixel
+``(W/2 + f x_c/z_c, H/2 + f y_c/z_c)`` with ``f = (H/2) / tan(fov/2)``. The whole track is ~110 m
+across and a gizmo ~1 m, so the test first points the camera (server side, as any viser app may)
+at one gate from a few metres, then presses on that gizmo's local-z translate arrow part-way
+along its shaft and drags it upwards on screen.
+
+Needs ``playwright`` (Python) and a Chromium at /usr/bin/chromium (``apt-get install
+chromium``); ``playwright install`` is not used. Without them the test is skipped, unless
+``TRACKDESIGNER_REQUIRE_BROWSER`` is set (CI sets it): then it fails.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import viser
+import viser.transforms as tf
+
+from trackdesigner.builtin import default_track
+from trackdesigner.server.designer import DESIGNER_THREADS, Designer
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+VIEWPORT = {"width": 1280, "height": 800}
+REQUIRE_ENV = "TRACKDESIGNER_REQUIRE_BROWSER"
+GATE = 7  # G8: mid-track, its neighbours far away
+CAMERA_OFFSET = np.array([-3.0, -3.5, 1.5])  # camera position in the gate's frame, m (~4.8 m)
+GRAB_FRACTIONS = (0.45, 0.35, 0.55)  # along the z arrow's shaft (one per attempt; the
+# rotation arcs meet the axes near 0.65, the cone starts at 0.8)
+DRAG_PX = 80.0
+DRAG_STEPS = 5
+TIMEOUT_S = 20.0  # generous: 2 cores, software WebGL, other test runs in parallel
+
+
+def require_browser() -> bool:
+    return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
+
+
+def unavailable(reason: str) -> None:
+    """Skip, or fail when the environment demands the browser test (CI)."""
+    if require_browser():
+        pytest.fail(f"{reason}, but {REQUIRE_ENV} is set: the browser test must run here "
+                    f"(install it: apt-get install chromium; pip install -e '.[test]')",
+                    pytrace=False)
+    pytest.skip(f"{reason} (set {REQUIRE_ENV}=1 to make this a failure)")
+
+
+def wait_for(cond: Callable[[], Any], what: str, timeout_s: float = TIMEOUT_S) -> Any:
+    """Poll ``cond`` until it returns something truthy or an array (returned); fail after
+    ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = cond()
+        if isinstance(value, np.ndarray) or value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(0.05)
+
+
+@pytest.fixture
+def chromium() -> str:
+    """The Chromium executable, once playwright is known to be importable (else skip/fail)."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        unavailable("the playwright Python package is not installed")
+    exe = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
+    if exe is None:
+        unavailable(f"no Chromium at {CHROMIUM} (nor `chromium` on PATH)")
+    return exe
+
+
+@pytest.fixture
+def page(chromium: str) -> Iterator[Any]:
+    """A headless Chromium page (1280x800), closed afterwards."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS,
+                                     headless=True, timeout=60_000)
+        try:
+            pg = browser.new_page(viewport=VIEWPORT)
+            pg.set_default_timeout(TIMEOUT_S * 1000)
+            yield pg
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def designer() -> Iterator[Designer]:
+    """The designer with its live flight (the default), stopped afterwards, no thread left."""
+    d = Designer(default_track(), port=0)
+    d.start()
+    try:
+        yield d
+    finally:
+        d.stop()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(
+                t.name in DESIGNER_THREADS and t.is_alive() for t in threading.enumerate()):
+            time.sleep(0.05)
+        left = [t.name for t in threading.enumerate() if t.name in DESIGNER_THREADS]
+        assert not left, f"designer threads still alive after stop(): {left}"
+
+
+class CameraLog:
+    """The camera states a browser reports (viser's ``camera.on_update``: only messages from
+    the browser, never the server's own assignments)."""
+
+    def __init__(self, client: viser.ClientHandle) -> None:
+        self._lock = threading.Lock()
+        self.states: list[dict[str, Any]] = []
+        client.camera.on_update(self._record)
+
+    def _record(self, cam: viser.CameraHandle) -> None:
+        state = {"position": np.array(cam.position, dtype=float),
+                 "wxyz": np.array(cam.wxyz, dtype=float), "fov": float(cam.fov),
+                 "aspect": float(cam.aspect), "look_at": np.array(cam.look_at, dtype=float)}
+        with self._lock:
+            self.states.append(state)
+
+    def latest(self) -> dict[str, Any] | None:
+        with self._lock:
+            return self.states[-1] if self.states else None
+
+
+def project(cam: dict[str, Any], box: dict[str, float], points: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Page pixels (N, 2) of world points (N, 3) and their depths (N,) in front of ``cam``
+    (viser's OpenCV-style camera: +z forward, +y down, +x right) on the canvas ``box``."""
+    r_world_cam = tf.SO3(cam["wxyz"]).as_matrix()
+    pc = (np.atleast_2d(points) - cam["position"]) @ r_world_cam  # rows: R.T @ (p - t)
+    f = (box["height"] / 2.0) / np.tan(cam["fov"] / 2.0)
+    uv = np.stack([box["x"] + box["width"] / 2.0 + f * pc[:, 0] / pc[:, 2],
+                   box["y"] + box["height"] / 2.0 + f * pc[:, 1] / pc[:, 2]], axis=1)
+    return uv, pc[:, 2]
+
+
+def inside(uv: np.ndarray, box: dict[str, float], margin: float = 0.0) -> bool:
+    return bool(np.all((uv[:, 0] >= box["x"] + margin)
+                       & (uv[:, 0] <= box["x"] + box["width"] - margin)
+                       & (uv[:, 1] >= box["y"] + margin)
+                       & (uv[:, 1] <= box["y"] + box["height"] - margin)))
+
+
+def next_frames(page: Any, n: int = 3) -> None:
+    """Let the page render ``n`` more animation frames."""
+    for _ in range(n):
+        page.evaluate("() => new Promise(r => requestAnimationFrame(() => r(null)))")
+
+
+def blue_at(page: Any, uv: np.ndarray, radius: float = 6.0) -> bool:
+    """Whether a blue-dominant pixel (the gizmo's z axis is drei's #2080ff) is near ``uv``."""
+    from PIL import Image
+
+    png = page.screenshot(clip={"x": float(uv[0]) - radius, "y": float(uv[1]) - radius,
+                                "width": 2 * radius + 1, "height": 2 * radius + 1})
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return bool(np.any((b - r > 100) & (b - g > 40)))
+
+
+def point_camera_at_gate(client: viser.ClientHandle, log: CameraLog, gate_pos: np.ndarray,
+                         cam_pos: np.ndarray, page: Any) -> dict[str, Any]:
+    """Move the browser's camera (server side) and return the pose the browser then reports."""
+    client.camera.position = cam_pos
+    client.camera.look_at = gate_pos
+
+    def echoed() -> dict[str, Any] | None:
+        s = log.latest()
+        if s is not None and np.allclose(s["position"], cam_pos, atol=0.02) \
+                and np.allclose(s["look_at"], gate_pos, atol=0.02):
+            return s
+        return None
+
+    wait_for(echoed, "the browser to report the camera pointed at the gate")
+    next_frames(page)
+    return wait_for(echoed, "the camera to stay on the gate")
+
+
+def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
+        chromium: str, designer: Designer, page: Any, tmp_path: Path) -> None:
+    # (fixture order: skip before starting anything; the browser closes before the designer)
+    assert designer.server is not None and designer.scene is not None
+    assert designer.editor is not None
+    server, scene, editor = designer.server, designer.scene, designer.editor
+
+    # -- the scene: the browser connects (first camera message) and draws the canvas --
+    page.goto(f"http://127.0.0.1:{designer.port}/")
+    clients = wait_for(server.get_clients, "the browser to connect to the viser server")
+    assert len(clients) == 1
+    client = next(iter(clients.values()))
+    log = CameraLog(client)
+    page.wait_for_selector("canvas", state="visible")
+    box = page.locator("canvas").first.bounding_box()
+    assert box is not None and box["width"] > 600 and box["height"] > 400, box
+    next_frames(page, 2)
+
+    # the projection convention, on the initial view (the whole track framed from a corner):
+    # every gate is in front of the camera and inside the canvas
+    # (nothing was assigned to this client's camera yet: this is what the browser reported)
+    wait_for(lambda: abs(client.camera.aspect - box["width"] / box["height"]) < 0.02,
+             "the browser to report its camera for the whole canvas")
+    cam0 = {"position": np.array(client.camera.position), "wxyz": np.array(client.camera.wxyz),
+            "fov": float(client.camera.fov)}
+    uv0, depth0 = project(cam0, box, designer.track.gate_centres)
+    assert np.all(depth0 > 1.0), depth0
+    assert inside(uv0, box, margin=20.0), uv0
+
+    # -- drag gate GATE's local z arrow upwards on screen --
+    gizmo = scene.gizmos[GATE]
+    gate = designer.track.gates[GATE]
+    arrow_m = max(gate.width_m, gate.height_m) * 0.8  # the gizmo's scale (scene.py)
+    before_pos = np.array(gizmo.position, dtype=float)
+    before_spline = np.array(scene.spline.points, dtype=float)
+    before_solves = editor.solves
+    np.testing.assert_allclose(before_pos, gate.position, atol=1e-6)
+
+    phases: list[str] = []  # the gizmo's drag events from the browser, in order
+
+    @gizmo.on_update
+    async def record(event: viser.TransformControlsEvent) -> None:  # on viser's event loop
+        phases.append(event.phase)
+
+    def wait_for_phase(phase: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while phase not in phases and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return phase in phases
+
+    attempts: list[str] = []
+    moved, e_z = None, np.zeros(3)
+    for frac in GRAB_FRACTIONS:
+        # (re)point the camera: a drag that missed the arrow would have orbited it
+        gate_pos = np.array(gizmo.position, dtype=float)
+        r_gate = tf.SO3(np.array(gizmo.wxyz, dtype=float)).as_matrix()
+        e_z = r_gate[:, 2]
+        cam_pos = gate_pos + r_gate @ CAMERA_OFFSET
+        cam = point_camera_at_gate(client, log, gate_pos, cam_pos, page)
+        uv, depth = project(cam, box, np.array([gate_pos, gate_pos + e_z * frac * arrow_m,
+                                                gate_pos + e_z * arrow_m]))
+        assert np.all(depth > 1.0) and inside(uv, box, margin=100.0), (uv, depth)
+        centre, grab, tip = uv
+        # the arrow must point up on screen (so the drag below pulls along it)
+        assert tip[1] < centre[1] - 60.0, (centre, tip)
+        hit = page.evaluate("([x, y]) => document.elementFromPoint(x, y)?.tagName ?? null",
+                            [float(grab[0]), float(grab[1])])
+        assert hit == "CANVAS", f"something covers the gizmo at {grab}: {hit}"
+        direction = (tip - centre) / np.linalg.norm(tip - centre)
+
+        # hover (r3f raycasts on pointer moves), press, pull along the arrow, release
+        page.mouse.move(float(grab[0]) - 10.0, float(grab[1]) + 5.0)
+        page.mouse.move(float(grab[0]), float(grab[1]))
+        next_frames(page, 1)
+        page.mouse.down()
+        for k in range(1, DRAG_STEPS + 1):
+            target = grab + direction * DRAG_PX * k / DRAG_STEPS
+            page.mouse.move(float(target[0]), float(target[1]))
+        next_frames(page, 1)
+        page.mouse.up()
+
+        ended = wait_for_phase("end", 5.0)
+        shift = np.array(gizmo.position, dtype=float) - gate_pos
+        if ended and np.linalg.norm(shift) > 0.05:
+            moved = np.array(gizmo.position, dtype=float) - before_pos
+            break
+        # diagnose: is the (blue) z arrow drawn where the projection put it?
+        point_camera_at_gate(client, log, gate_pos, cam_pos, page)
+        attempts.append(f"grab at {frac:.2f} of the shaft, pixel {grab.round(1)}: drag events "
+                        f"{phases}, shift {shift.round(3)}, wxyz {np.round(gizmo.wxyz, 3)}, "
+                        f"z arrow drawn there: {blue_at(page, grab)}")
+        phases.clear()
+    assert moved is not None, "the mouse drag never moved the gizmo: " + "; ".join(attempts)
+
+    assert phases[0] == "start" and "update" in phases, phases
+    # the gate moved along its local z (up), by a few decimetres
+    along = float(moved @ e_z)
+    assert along > 0.15, moved
+    assert abs(along) > 0.8 * np.linalg.norm(moved), moved
+
+    # the planner re-solved on the final pose and the spline changed
+    final = np.array(gizmo.position, dtype=float)
+    wait_for(lambda: np.allclose(editor.latest().track.gates[GATE].position, final, atol=1e-6),
+             "the planner to solve on the dragged pose")
+    assert editor.wait_idle(TIMEOUT_S)
+    assert editor.solves > before_solves
+    snap = editor.latest()
+    assert snap.error is None, snap.error
+    np.testing.assert_allclose(snap.track.gates[GATE].position, gizmo.position, atol=1e-6)
+    after_spline = np.array(scene.spline.points, dtype=float)
+    assert after_spline.shape == before_spline.shape
+    assert np.abs(after_spline - before_spline).max() > 0.05
+
+    # the drone flew meanwhile (the render thread streamed its pose)
+    assert designer.flight is not None and designer.frames > 0
+
+    # the status panel (lenient: another panel may surround it)
+    name = designer.track.name
+    wait_for(lambda: name in page.inner_text("body"), f"the status text naming {name!r}")
+
+    shot = tmp_path / "designer.png"
+    next_frames(page, 1)
+    page.screenshot(path=str(shot))
+    assert shot.is_file() and shot.stat().st_size > 10_000, shot
