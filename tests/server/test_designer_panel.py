@@ -5,6 +5,7 @@ plots are bounded ring buffers."""
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Iterator
 
@@ -256,7 +257,7 @@ def test_plots_are_ring_buffers_and_crashes_are_notified_once(designer) -> None:
 
 def test_status_text_shows_lap_timer_and_gates() -> None:
     text = status_text(_message(25.0, gates_passed=15, lap_times_s=(20.0,), lap=2, laps=2))
-    assert "Gates 15/15" in text and "lap time **  5.00 s**" in text and "Lap 2/2" in text
+    assert "Gates 15/15" in text and "lap time **5.00 s**" in text and "Lap 2/2" in text
     assert "20.00 s" in text
     assert "paused" in status_text(_message(1.0, paused=True))
 
@@ -267,3 +268,135 @@ def test_the_live_flight_feeds_the_plots(flying) -> None:
     t, thrust = p.plot_thrust.data
     assert np.all(thrust > 0) and np.all(np.diff(t) > 0)
     assert "Gates" in p.status.content
+
+
+def test_the_replay_buffer_for_new_browsers_stays_bounded(flying) -> None:
+    """What viser keeps to replay to a browser that connects (the whole scene, once) does not
+    grow with the session: a node's newer update replaces the older one."""
+    d, _, _ = flying
+    buffer = d.server._websock_server.get_message_buffer()
+    assert wait_for(lambda: d.frames > 20)
+    target = np.array(d.track.gates[4].position)
+    for k in range(30):
+        drag(d, 4, target + np.array([0.0, 0.02 * k, 0.0]))
+    settle(d)
+    first = len(buffer.message_from_id)
+    frames = d.frames
+    for k in range(60):
+        drag(d, 4, target + np.array([0.0, 0.02 * k, 0.1]))
+        time.sleep(0.01)
+    settle(d)
+    assert wait_for(lambda: d.frames > frames + 40)
+    assert len(buffer.message_from_id) <= first + 5
+
+
+def test_two_browsers_share_the_design_and_a_late_one_gets_the_whole_scene(designer) -> None:
+    """An edit sent by one websocket client reaches the other; a client connecting later
+    receives the moved gizmo and the new spline in its first frames."""
+    import asyncio
+
+    import msgspec
+    import viser
+    from websockets.asyncio.client import connect
+
+    from trackdesigner.server.designer import gizmo_name
+
+    from .test_designer import CAMERA, _frame_text
+
+    d, _, _ = designer
+    gate = d.track.gates[6]
+    q = [float(x) for x in gate.quaternion_wxyz]
+    moved = np.array(gate.position) + np.array([0.0, 0.0, 1.234])
+    url = f"ws://127.0.0.1:{d.port}"
+    proto = [f"viser-v{viser.__version__}"]
+
+    async def client(received: list[bytes], ready: asyncio.Event) -> asyncio.Task:
+        ws = await connect(url, subprotocols=proto, max_size=None)
+
+        async def drain() -> None:
+            async for raw in ws:
+                received.append(_frame_text(raw))
+                ready.set()
+
+        task = asyncio.create_task(drain())
+        await ws.send(CAMERA)
+        return ws, task
+
+    async def run() -> tuple[bytes, bytes]:
+        a_rx: list[bytes] = []
+        b_rx: list[bytes] = []
+        a_ready, b_ready = asyncio.Event(), asyncio.Event()
+        a, a_task = await client(a_rx, a_ready)
+        b, b_task = await client(b_rx, b_ready)
+        await asyncio.wait_for(a_ready.wait(), 10)
+        await asyncio.wait_for(b_ready.wait(), 10)
+        await asyncio.sleep(0.5)
+        n_b = len(b_rx)
+        before = d.scene.spline.points.copy()
+        await a.send(msgspec.msgpack.encode({
+            "type": "TransformControlsUpdateMessage", "name": gizmo_name(6), "wxyz": q,
+            "position": [float(x) for x in moved], "owner": ""}))
+        deadline = time.monotonic() + 10
+        while np.array_equal(d.scene.spline.points, before) or not d.editor.wait_idle(0.01):
+            assert time.monotonic() < deadline, "no re-plan"
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.5)
+        to_b = b"".join(b_rx[n_b:])
+        late_rx: list[bytes] = []
+        late_ready = asyncio.Event()
+        late, late_task = await client(late_rx, late_ready)
+        await asyncio.wait_for(late_ready.wait(), 10)
+        await asyncio.sleep(1.0)
+        for ws, task in ((a, a_task), (b, b_task), (late, late_task)):
+            task.cancel()
+            await ws.close()
+        return to_b, b"".join(late_rx)
+
+    to_b, late = asyncio.run(run())
+    assert b"/spline" in to_b  # the other browser got the new spline (arrays travel as
+    assert b"/spline" in late  # raw buffers after the msgpack part, not compared here)
+    assert gizmo_name(6).encode() in late
+    # msgpack floats are big-endian float64: the late browser's gizmo is at the moved pose
+    assert struct.pack(">d", float(moved[2])) in late
+
+
+def test_colour_by_speed_keeps_the_red_parts(designer) -> None:
+    from trackdesigner.server.designer.scene import GREEN, RED
+
+    d, p, _ = designer
+    p.speed.value = 14.0  # breaks the racer's limits somewhere
+    settle(d)
+    snap = d.editor.latest()
+    assert snap.feasibility is not None and not snap.feasibility.feasible
+    colours = np.asarray(d.scene.spline.colors)[:, 0]
+    red = np.all(colours == RED, axis=1)
+    assert red.any() and np.all(colours[~red] == GREEN)
+    p.by_speed.value = True
+    coloured = np.asarray(d.scene.spline.colors)[:, 0]
+    assert np.array_equal(np.all(coloured == RED, axis=1), red)  # still red where it was
+    others = coloured[~red]
+    assert len({tuple(c) for c in others}) > 20  # a gradient, not one colour
+    p.by_speed.value = False
+    assert np.array_equal(np.asarray(d.scene.spline.colors)[:, 0], colours)
+
+
+def test_the_files_panel_uses_the_rest_apis_store_once_attached(flying, tmp_path) -> None:
+    """``trackdesigner serve`` builds the app after the designer: the store arrives later,
+    the Files panel's server part comes alive, and a track saved there is a REST track."""
+    from fastapi.testclient import TestClient
+
+    from trackdesigner.server.app import create_app
+    from trackdesigner.server.settings import Settings
+
+    d, p, _ = flying
+    assert d.files is not None and "not available" in d.files.store_status.content
+    app = create_app(Settings(data_dir=tmp_path / "d", live=False), live_session=d.flight)
+    with TestClient(app) as client:
+        assert "not available" not in d.files.store_status.content
+        p.track_name.value = "Saved from the panel"
+        settle(d)
+        ident = d.files.save_to_store(None)
+        assert ident is not None and d.files.store_id == ident
+        body = client.get(f"/tracks/{ident}").json()
+        assert body["name"] == "Saved from the panel"
+        assert len(body["gates"]) == len(d.track.gates)

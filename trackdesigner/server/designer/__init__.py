@@ -114,7 +114,8 @@ class Designer:
         if self.fly:
             self.flight = self.factory(self.track, self.spec)
             self.flight.on_switch = self._switch_track
-        self.panel = Panel(self.server, self.editor, flight=self.flight, notify=self.notify)
+        self.panel = Panel(self.server, self.editor, flight=self.flight, notify=self.notify,
+                           on_colour_by_speed=self._colour_by_speed)
         self.files = FilesPanel(self.server.gui, current=self._current,
                                 open_track=self.open_track, store=self._store,
                                 notify=self.notify, order=4)
@@ -152,6 +153,13 @@ class Designer:
 
     def _store(self) -> Any:
         return self.store if self.store is not None else getattr(self.flight, "store", None)
+
+    def _colour_by_speed(self, on: bool) -> None:
+        assert self.scene is not None and self.editor is not None
+        with self._draw_lock:
+            self.scene.colour_by_speed = on
+            snap = self.editor.latest()
+            self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
 
     def _store_attached(self) -> None:
         if self.files is not None:

@@ -54,8 +54,9 @@ PLOT_POINTS = 400  # ring buffer length per series (20 s at 20 Hz)
 
 
 def gate_label(i: int, name: str | None) -> str:
-    """The gate dropdown's entry of gate ``i``."""
-    return f"{i}: {name}" if name else f"{i}: G{i}"
+    """The gate dropdown's entry of gate ``i`` (0-based): its place in the course, 1-based,
+    and its name."""
+    return f"{i + 1}. {name}" if name else f"{i + 1}. (unnamed)"
 
 
 def continuity_for(degree: int) -> int:
@@ -67,10 +68,12 @@ class Panel:
     """The panel's controls and their callbacks."""
 
     def __init__(self, server: viser.ViserServer, editor: Editor, *, flight: Any | None,
-                 notify: Notify, on_select: Callable[[int], None] | None = None) -> None:
+                 notify: Notify, on_select: Callable[[int], None] | None = None,
+                 on_colour_by_speed: Callable[[bool], None] | None = None) -> None:
         self.server, self.editor, self.flight = server, editor, flight
         self.notify = notify
         self.on_select = on_select
+        self.on_colour_by_speed = on_colour_by_speed
         self._local = threading.local()
         self._lock = threading.Lock()
         self.selected = 0
@@ -105,22 +108,20 @@ class Panel:
     def _build_live(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Live", order=0):
             self.status = gui.add_markdown("starting ...")
-            empty = np.zeros(0)
-            self.plot_error = gui.add_uplot(
-                (empty, empty), (uplot.Series(label="t (s)"),
-                                 uplot.Series(label="position error (m)", stroke="#d03030",
-                                              width=2)),
-                title="Position error (m)", aspect=2.2)
-            self.plot_speed = gui.add_uplot(
-                (empty, empty), (uplot.Series(label="t (s)"),
-                                 uplot.Series(label="speed (m/s)", stroke="#2060d0",
-                                              width=2)),
-                title="Speed (m/s)", aspect=2.2)
-            self.plot_thrust = gui.add_uplot(
-                (empty, empty), (uplot.Series(label="t (s)"),
-                                 uplot.Series(label="thrust (N)", stroke="#208040",
-                                              width=2)),
-                title="Thrust (N)", aspect=2.2)
+            self.plot_error = self._plot_handle(gui, "Position error (m)", "#d03030")
+            self.plot_speed = self._plot_handle(gui, "Speed (m/s)", "#2060d0")
+            self.plot_thrust = self._plot_handle(gui, "Thrust (N)", "#208040")
+
+    @staticmethod
+    def _plot_handle(gui: viser.GuiApi, title: str, colour: str) -> Any:
+        """A uPlot line of one series against the flight time in seconds (not a date)."""
+        empty = np.zeros(0)
+        return gui.add_uplot(
+            (empty, empty),
+            (uplot.Series(label="t (s)"),
+             uplot.Series(label=title, stroke=colour, width=2)),
+            title=title, aspect=3.0, scales={"x": uplot.Scale(time=False)},
+            legend=uplot.Legend(show=False))
 
     def _build_flight(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
         with gui.add_folder("Flight", order=1):
@@ -170,6 +171,10 @@ class Panel:
             self.within = gui.add_checkbox("Within the opening", spec.planner.within_opening,
                                            hint="Pass anywhere in the central part of each "
                                                 "opening instead of its centre")
+            self.by_speed = gui.add_checkbox("Colour by speed", False,
+                                             hint="The spline on viridis by speed (red where "
+                                                  "it breaks the limits)")
+        self.by_speed.on_update(self._on_by_speed)
         for h in (self.timing, self.speed, self.lap_time, self.alpha, self.feasible,
                   self.degree, self.minimize, self.within):
             h.on_update(self._on_spec)
@@ -329,6 +334,10 @@ class Panel:
             return
         self.editor.post_spec(spec)
 
+    def _on_by_speed(self, event: viser.GuiEvent) -> None:
+        if self.on_colour_by_speed is not None:
+            self.on_colour_by_speed(bool(self.by_speed.value))
+
     def _on_track_name(self, event: viser.GuiEvent) -> None:
         if self._syncing:
             return
@@ -429,7 +438,7 @@ def status_text(data: Any) -> str:
     lines = [
         f"**{data['track_name']}** · {data['controller'].upper()} · flight {data['flight']}"
         f" · {state}",
-        f"Lap {data['lap']}/{data['laps']} · lap time **{lap_t:6.2f} s** · total {t:.2f} s",
+        f"Lap {data['lap']}/{data['laps']} · lap time **{lap_t:.2f} s** · total {t:.2f} s",
         f"Gates {data['gates_passed']}/{data['gates_total']}",
     ]
     if laps:

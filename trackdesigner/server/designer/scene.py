@@ -8,7 +8,8 @@ Frames: the viser world is the track's world frame (z-up, metres); poses are wxy
   pose); its children ``frame`` (the opening, line segments in the gate's y-z plane),
   ``arrow`` (direction of flight, local +x) and ``label`` (the gate's name) move with it in the
   browser without a round trip;
-* ``/spline`` the planned trajectory, green, red where it breaks the vehicle's limits;
+* ``/spline`` the planned trajectory, green (or coloured by speed), red where it breaks
+  the vehicle's limits;
 * ``/drone`` the quadrotor (children ``body``, ``arms``), ``/trail`` its recent path;
 * ``/mpc/predicted`` (blue) and ``/mpc/reference`` (red): the MPC's horizons.
 
@@ -59,19 +60,33 @@ def polyline_segments(points: FloatArray) -> FloatArray:
     return np.stack([p[:-1], p[1:]], axis=1)
 
 
+def speed_colours(speed_mps: FloatArray) -> FloatArray:
+    """Colours (N, 3) uint8 of speeds (N,) m/s on matplotlib's viridis, 0 to the maximum."""
+    import matplotlib
+
+    top = max(float(np.max(speed_mps)), 1e-9) if speed_mps.size else 1.0
+    rgba = matplotlib.colormaps["viridis"](np.clip(speed_mps / top, 0.0, 1.0))
+    return (np.asarray(rgba)[:, :3] * 255.0).round().astype(np.uint8)
+
+
 def spline_geometry(traj: Trajectory, report: FeasibilityReport | None,
-                    n: int = SPLINE_SAMPLES) -> tuple[FloatArray, FloatArray]:
+                    n: int = SPLINE_SAMPLES, by_speed: bool = False
+                    ) -> tuple[FloatArray, FloatArray]:
     """Segments (n-1, 2, 3) sampled uniformly in time and their colours (n-1, 2, 3) uint8:
-    red where a segment's start time lies inside a feasibility violation, else green."""
+    red where a segment's start time lies inside a feasibility violation, else green (or,
+    ``by_speed``, the speed at the segment's start on viridis)."""
     t = np.linspace(0.0, traj.duration_s, n)
-    segs = polyline_segments(traj.evaluate(t))
+    pos, vel = traj.evaluate_up_to(t, 1)
+    segs = polyline_segments(pos)
     bad = np.zeros(n - 1, dtype=bool)
     if report is not None:
         t0 = t[:-1]
         for v in report.violations:
             bad |= (t0 >= v.t_start_s - 1e-9) & (t0 <= v.t_end_s + 1e-9)
-    colours = np.where(bad[:, None, None], np.array(RED), np.array(GREEN))
-    colours = np.broadcast_to(colours, (n - 1, 2, 3)).astype(np.uint8)
+    base = (speed_colours(np.linalg.norm(vel[:-1], axis=1)) if by_speed
+            else np.broadcast_to(np.array(GREEN, dtype=np.uint8), (n - 1, 3)))
+    colours = np.where(bad[:, None], np.array(RED, dtype=np.uint8), base)
+    colours = np.broadcast_to(colours[:, None, :], (n - 1, 2, 3)).astype(np.uint8)
     return segs, colours
 
 
@@ -96,6 +111,7 @@ class DesignerScene:
                                      section_size=5.0, position=(centre[0], centre[1], 0.0))
         self.gizmos: list[viser.TransformControlsHandle] = []
         self._drawn: Trajectory | None = None
+        self.colour_by_speed = False  # the panel's choice: green, or viridis by speed
         self._start: Any = None
         self.set_track(track)
         start = track.start
@@ -160,7 +176,7 @@ class DesignerScene:
 
     def set_spline(self, traj: Trajectory, report: FeasibilityReport | None) -> None:
         """Replace the spline's geometry (same shape every time)."""
-        segs, colours = spline_geometry(traj, report)
+        segs, colours = spline_geometry(traj, report, by_speed=self.colour_by_speed)
         with self.server.atomic():
             if traj is not self._drawn:  # the same trajectory, checked: colours only
                 self.spline.points = segs
