@@ -400,3 +400,19 @@ def test_the_files_panel_uses_the_rest_apis_store_once_attached(flying, tmp_path
         body = client.get(f"/tracks/{ident}").json()
         assert body["name"] == "Saved from the panel"
         assert len(body["gates"]) == len(d.track.gates)
+
+
+def test_a_drag_while_paused_reaches_the_paused_flight_at_once(flying) -> None:
+    d, p, _ = flying
+    assert wait_for(lambda: d.flight.latest().data["t"] > 0.5)
+    p.play.value = True
+    assert d.flight.paused
+    t = d.flight.latest().data["t"]
+    retargets = d.flight.retargets
+    target = np.array(d.track.gates[9].position) + np.array([0.0, 1.0, 0.5])
+    drag(d, 9, target)
+    settle(d)
+    assert wait_for(lambda: d.flight.retargets > retargets)
+    flown = d.flight.current().plan.track.gates[9].position
+    np.testing.assert_allclose(flown, target)
+    assert d.flight.paused and abs(d.flight.latest().data["t"] - t) < 0.06  # still paused

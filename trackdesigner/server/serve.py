@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import socket
 import sys
 from dataclasses import replace
@@ -41,7 +43,8 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
 
     designer = Designer(track, host=host, port=port)
     try:
-        bound = designer.start()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print our own
+            bound = designer.start()
     except OSError as exc:
         print(f"error: cannot start the designer on {host}:{port}: {exc.strerror or exc}",
               file=sys.stderr)
@@ -52,7 +55,8 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
         print(f"3D designer         {url(host, bound)}", flush=True)
         return _serve(host, api_port, data_dir, designer)
     finally:
-        designer.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # "(viser) Server stopped"
+            designer.stop()
 
 
 def _serve(host: str, api_port: int, data_dir: Path | None, designer: Any) -> int:

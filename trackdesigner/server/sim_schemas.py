@@ -182,6 +182,13 @@ class LiveStatus(BaseModel):
     seed: int
     drag_compensation: bool
     feasible: bool
+    planner: dict[str, Any] = Field(description="degree, minimize, within_opening (the "
+                                                "designer's panel sets them)")
+    optimize: bool = Field(description="durations optimised (else constant speed)")
+    alpha: float | None = Field(description="the optimisation's time weight, if set")
+    lap_time_s: float | None = Field(description="the optimisation's target lap time, if set")
+    mpc_horizon: int = Field(description="MPC prediction steps")
+    mpc_rate_hz: float = Field(description="MPC control rate")
     running: bool = Field(description="the live flight thread is flying")
     rate_hz: float = Field(description="messages per second on /live/stream")
     flight: int = Field(description="how many times the flight (re)started")

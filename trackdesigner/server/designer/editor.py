@@ -203,14 +203,14 @@ class DesignerFlight(LiveSession):
 
     def retarget(self, plan: Plan, *, restart: bool = False) -> None:
         """Fly ``plan`` from here on (latest wins). With the thread running the switch is
-        made by it between two steps; without, at once in the caller's thread. The flight
-        continues (re-timed, no jump) unless ``restart``, the course or the controller's
+        made by it between two steps; without (or paused), at once in the caller's thread.
+        The flight continues (re-timed, no jump) unless ``restart``, the course or the controller's
         settings changed (:meth:`FlightSpec.flight_key`): then it starts over (flight
         number + 1)."""
         with self._lock:
             self._pending = (plan, restart)
-        if not self.running:
-            with self._switch_lock:
+        if not self.running or self.paused:  # nobody steps: switch now (a paused flight
+            with self._switch_lock, self._controlling():  # shows the new reference at once)
                 self._apply_pending()
 
     def _apply_pending(self) -> None:
