@@ -8,8 +8,9 @@ exactly as the browser does, and sends the gizmo updates a drag sends
 wall time from the send to the arrival of the frame that carries the new ``/spline``
 geometry. Two set-ups: the scene and planner alone, and with the live MPC flight and its
 render thread streaming at the same time (what a user has). Reported: median, 90th
-percentile and max per set-up, and the solves per update. The issue's target: median
-<= 20 ms on the built-in track.
+percentile and max per set-up, the solves per update, and (with the flight) the rates at
+which the drone's pose and the MPC horizons were sent meanwhile. The issue's targets: median
+<= 20 ms on the built-in track, pose >= 30 Hz, horizons >= 10 Hz.
 """
 
 from __future__ import annotations
@@ -22,32 +23,17 @@ import statistics
 import sys
 import time
 
-import msgspec
 import numpy as np
 import viser
-import zstandard
 from websockets.asyncio.client import connect
 
 from trackdesigner.builtin import default_track
 from trackdesigner.cli import limit_blas_threads
 from trackdesigner.server.designer import Designer, gizmo_name
+from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 
-CAMERA = msgspec.msgpack.encode({
-    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -20.0, 10.0],
-    "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 720, "image_width": 1280,
-    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+CAMERA = camera_message()
 GATE = 6
-
-
-def frame_payload(raw: bytes) -> bytes:
-    """The decompressed msgpack part of a viser 1.x server frame (b"" if not one)."""
-    if not isinstance(raw, bytes | bytearray) or len(raw) < 16:
-        return b""
-    size = int.from_bytes(raw[8:16], "little")
-    try:
-        return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(raw[16:16 + size]))
-    except zstandard.ZstdError:
-        return b""
 
 
 async def measure(designer: Designer, moves: int) -> list[float]:
@@ -75,9 +61,7 @@ async def measure(designer: Designer, moves: int) -> list[float]:
         await asyncio.sleep(1.0)  # the initial scene has arrived
         for k in range(moves):
             pos = gate + np.array([0.0, 0.05 * ((k % 20) + 1), 0.0])
-            msg = msgspec.msgpack.encode({
-                "type": "TransformControlsUpdateMessage", "name": gizmo_name(GATE),
-                "wxyz": q, "position": [float(x) for x in pos], "owner": ""})
+            msg = gizmo_update(gizmo_name(GATE), pos, q)
             arrived.clear()
             t0 = time.perf_counter()
             await ws.send(msg)
@@ -94,14 +78,20 @@ def run(fly: bool, moves: int) -> dict[str, float]:
         designer.start()
     try:
         assert designer.editor is not None
-        solves0 = designer.editor.solves
+        solves0, frames0, horizons0 = (designer.editor.solves, designer.frames,
+                                       designer.horizon_frames)
+        t0 = time.perf_counter()
         lat = asyncio.run(measure(designer, moves))
+        wall = time.perf_counter() - t0
         solves = designer.editor.solves - solves0
+        pose_hz = (designer.frames - frames0) / wall
+        horizon_hz = (designer.horizon_frames - horizons0) / wall
     finally:
         with contextlib.redirect_stdout(sys.stderr):
             designer.stop()
     return {"median_ms": statistics.median(lat), "p90_ms": float(np.percentile(lat, 90)),
-            "max_ms": max(lat), "moves": moves, "solves": solves}
+            "max_ms": max(lat), "moves": moves, "solves": solves, "pose_hz": pose_hz,
+            "horizon_hz": horizon_hz}
 
 
 def main() -> int:
@@ -119,7 +109,10 @@ def main() -> int:
     for name, c in cases.items():
         print(f"  {name:26s} median {c['median_ms']:6.2f} ms   p90 {c['p90_ms']:6.2f} ms   "
               f"max {c['max_ms']:6.2f} ms   ({c['solves']} solves / {c['moves']} moves)")
-    print("target: median <= 20 ms")
+    flight = cases["with the live MPC flight"]
+    print(f"  drone pose sent at {flight['pose_hz']:.1f} Hz, MPC horizons at "
+          f"{flight['horizon_hz']:.1f} Hz (during the drag)")
+    print("targets: median <= 20 ms; pose >= 30 Hz, horizons >= 10 Hz")
     return 0
 
 

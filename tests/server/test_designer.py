@@ -24,6 +24,7 @@ from trackdesigner.server.designer.editor import (
     move_gate,
     retime_simulation,
 )
+from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 from trackdesigner.server.designer.scene import SPLINE_SAMPLES, spline_geometry
 from trackdesigner.server.jobs import FlightSpec, Plan, build_controller, new_simulation
 
@@ -96,9 +97,10 @@ def test_scene_has_a_gizmo_per_gate_the_spline_and_the_drone(flying: Designer) -
     spline = flying.scene.spline.points
     assert spline.shape == (SPLINE_SAMPLES - 1, 2, 3)
     np.testing.assert_allclose(spline, expected_spline(flying.track), atol=1e-4)
-    time.sleep(1.0)  # the drone flies and streams
-    assert flying.frames >= 25, flying.frames  # >= 30 Hz nominal (40), slack for slow CI
-    assert flying.horizon_frames >= 5
+    deadline = time.monotonic() + 20.0  # the drone flies and streams (the rates are shown
+    while flying.frames < 25 or flying.horizon_frames < 5:  # by bench_designer.py)
+        assert time.monotonic() < deadline, (flying.frames, flying.horizon_frames)
+        time.sleep(0.05)
     assert flying.scene.predicted.points.shape[0] >= 5
     start = np.array(flying.track.start.position)
     assert np.linalg.norm(flying.scene.drone.position - start) > 0.05
@@ -280,24 +282,8 @@ def test_the_live_flight_follows_moves_and_stop_leaves_no_threads() -> None:
 
 # --- as a browser: the websocket --------------------------------------------------------------
 
-def _frame_text(raw: bytes) -> bytes:
-    """The msgpack part of a server -> client frame (viser 1.x: two little-endian uint64
-    sizes, the zstd-compressed msgpack, then raw buffers); b"" if not decodable."""
-    import zstandard
-
-    if not isinstance(raw, bytes | bytearray) or len(raw) < 16:
-        return b""
-    size = int.from_bytes(raw[8:16], "little")
-    try:
-        return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(raw[16:16 + size]))
-    except zstandard.ZstdError:
-        return b""
-
-
-CAMERA = __import__("msgspec").msgpack.encode({
-    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -20.0, 10.0],
-    "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 720, "image_width": 1280,
-    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+_frame_text = frame_payload
+CAMERA = camera_message()
 
 
 def test_a_browser_gizmo_update_over_the_websocket(designer: Designer) -> None:
@@ -306,7 +292,6 @@ def test_a_browser_gizmo_update_over_the_websocket(designer: Designer) -> None:
     from the send to the new spline assigned on the server (median)."""
     import asyncio
 
-    import msgspec
     from websockets.asyncio.client import connect
 
     assert designer.scene is not None and designer.editor is not None
@@ -315,9 +300,7 @@ def test_a_browser_gizmo_update_over_the_websocket(designer: Designer) -> None:
     q = [float(x) for x in designer.track.gates[6].quaternion_wxyz]
 
     def update(i: int, pos: np.ndarray) -> bytes:
-        return msgspec.msgpack.encode({"type": "TransformControlsUpdateMessage",
-                                       "name": gizmo_name(i), "wxyz": q,
-                                       "position": [float(x) for x in pos], "owner": ""})
+        return gizmo_update(gizmo_name(i), pos, q)
 
     async def run() -> tuple[list[float], bytes]:
         url = f"ws://127.0.0.1:{designer.port}"

@@ -33,26 +33,25 @@ def settle(d: Designer) -> None:
     assert d.editor is not None and d.editor.wait_idle(20.0)
 
 
-@pytest.fixture
-def designer() -> Iterator[tuple[Designer, Panel, Notes]]:
-    d = Designer(default_track(), port=0, fly=False)
+def _started(fly: bool) -> Iterator[tuple[Designer, Panel, Notes]]:
+    d = Designer(default_track(), port=0, fly=fly)
     d.start()
     assert d.panel is not None
     notes = Notes()
     d.panel.notify = notes
     yield d, d.panel, notes
     d.stop()
+
+
+@pytest.fixture
+def designer() -> Iterator[tuple[Designer, Panel, Notes]]:
+    """Scene, planner and panel (no flight)."""
+    yield from _started(False)
 
 
 @pytest.fixture
 def flying() -> Iterator[tuple[Designer, Panel, Notes]]:
-    d = Designer(default_track(), port=0)
-    d.start()
-    assert d.panel is not None
-    notes = Notes()
-    d.panel.notify = notes
-    yield d, d.panel, notes
-    d.stop()
+    yield from _started(True)
 
 
 def wait_for(cond, timeout_s: float = 20.0) -> bool:
@@ -295,11 +294,11 @@ def test_two_browsers_share_the_design_and_a_late_one_gets_the_whole_scene(desig
     receives the moved gizmo and the new spline in its first frames."""
     import asyncio
 
-    import msgspec
     import viser
     from websockets.asyncio.client import connect
 
     from trackdesigner.server.designer import gizmo_name
+    from trackdesigner.server.designer.protocol import gizmo_update
 
     from .test_designer import CAMERA, _frame_text
 
@@ -333,9 +332,7 @@ def test_two_browsers_share_the_design_and_a_late_one_gets_the_whole_scene(desig
         await asyncio.sleep(0.5)
         n_b = len(b_rx)
         before = d.scene.spline.points.copy()
-        await a.send(msgspec.msgpack.encode({
-            "type": "TransformControlsUpdateMessage", "name": gizmo_name(6), "wxyz": q,
-            "position": [float(x) for x in moved], "owner": ""}))
+        await a.send(gizmo_update(gizmo_name(6), moved, q))
         deadline = time.monotonic() + 10
         while np.array_equal(d.scene.spline.points, before) or not d.editor.wait_idle(0.01):
             assert time.monotonic() < deadline, "no re-plan"

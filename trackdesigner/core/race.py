@@ -287,6 +287,18 @@ class Referee:
     def track(self) -> Track:
         return self._track
 
+    def carry_over(self, other: Referee) -> None:
+        """Continue ``other``'s race (passages, crash, the bounds seen) on this referee's
+        track, if it has the same passages (an edited course of the same length); else keep
+        this race as it is."""
+        if other._ptimes.shape != self._ptimes.shape:
+            return
+        self._istate[:] = other._istate
+        self._fstate[:] = other._fstate
+        self._ptimes[:] = other._ptimes
+        self._params[4:7] = np.minimum(self._params[4:7], other._params[4:7])
+        self._params[7:10] = np.maximum(self._params[7:10], other._params[7:10])
+
     @property
     def config(self) -> RaceConfig:
         return self._config

@@ -229,6 +229,49 @@ class Simulation:
         p, v, a, psi, rate = self._ref
         return Reference(p[j], v[j], a[j], float(psi[j]), float(rate[j]))
 
+    @property
+    def outer_times_s(self) -> FloatArray:
+        """Times (s) of the outer steps the reference is precomputed for, shape (K,)."""
+        return self._outer_t
+
+    def reference_rows(self, k0: int, count: int) -> tuple[FloatArray, ...]:
+        """The reference the controller sees at outer steps k0..k0+count-1: position,
+        velocity, acceleration (count, 3) world m, m/s, m/s^2; yaw, yaw rate (count,) rad,
+        rad/s. Past the precomputed steps, sampled from the trajectory (its end held)."""
+        n = self._ref[0].shape[0]
+        idx = np.arange(k0, k0 + count)
+        inside = idx < n
+        out = tuple(x[np.minimum(idx, n - 1)].copy() for x in self._ref)
+        if not inside.all():
+            extra = self.sampler.sample(idx[~inside] * self.controller.dt_s)
+            for o, e in zip(out, extra, strict=True):
+                o[~inside] = e
+        return out
+
+    def set_reference(self, p: FloatArray, v: FloatArray, a: FloatArray, psi: FloatArray,
+                      rate: FloatArray) -> None:
+        """Replace the precomputed reference (shapes as :meth:`reference_rows`, one row per
+        outer step of :attr:`outer_times_s`): e.g. a blend from another trajectory."""
+        rows = self._outer_t.shape[0]
+        ref = tuple(np.array(x, dtype=float) for x in (p, v, a, psi, rate))
+        shapes = ((rows, 3), (rows, 3), (rows, 3), (rows,), (rows,))
+        if any(x.shape != shape for x, shape in zip(ref, shapes, strict=True)):
+            raise ValueError(f"reference shapes must be {shapes}, got {[x.shape for x in ref]}")
+        self._ref = ref
+        self._ref_states = np.column_stack([ref[0], ref[1], ref[3]])
+        self._ref_inputs = np.column_stack([ref[2], ref[4]])
+
+    def continue_from(self, other: Simulation, k: int) -> None:
+        """Take over ``other``'s flight (rigid body and inner-loop state, the race so far) at
+        this simulation's outer step ``k``: the same vehicle flying on, another reference."""
+        if not 0 <= k < self.n_outer_max:
+            raise ValueError(f"step {k} is outside 0..{self.n_outer_max - 1}")
+        self.x = other.x.copy()
+        self.ctrl = other.ctrl.copy() if hasattr(other.ctrl, "copy") else other.ctrl
+        self.k, self.t = k, k * self.controller.dt_s
+        self.path[k * self.n_inner] = self.x[:3]
+        self.referee.carry_over(other.referee)
+
     def flat_state(self) -> FloatArray:
         """What the controller sees: position, velocity, yaw (with the configured noise)."""
         yaw = euler_zyx_from_quat(self.x[dyn.QUAT:dyn.QUAT + 4])[0]

@@ -64,21 +64,6 @@ def closest_time(traj: Trajectory, point: FloatArray, t_lo: float, t_hi: float,
     return best
 
 
-def _reference_rows(sim: Simulation, k0: int, count: int) -> list[FloatArray]:
-    """The reference sim's controller will see at outer steps k0..k0+count-1: p, v, a (count,
-    3), yaw, yaw rate (count,); past the precomputed arrays, from the sampler."""
-    p, v, a, psi, rate = sim._ref
-    n = p.shape[0]
-    idx = np.arange(k0, k0 + count)
-    inside = idx < n
-    out = [x[np.minimum(idx, n - 1)].copy() for x in (p, v, a, psi, rate)]
-    if not inside.all():
-        extra = sim.sampler.sample(idx[~inside] * sim.controller.dt_s)
-        for o, e in zip(out, extra, strict=True):
-            o[~inside] = e
-    return out
-
-
 def retime_simulation(old: Simulation, plan: Plan, controller: Any,
                       blend_s: float = BLEND_S) -> Simulation:
     """A simulation of ``plan`` that continues ``old``'s flight (state, progress) WITHOUT a
@@ -102,7 +87,7 @@ def retime_simulation(old: Simulation, plan: Plan, controller: Any,
     new = new_simulation(plan, log_flight=False, controller=controller)
     old_traj, new_traj = old.traj, plan.trajectory
     k_old = old.k
-    q = _reference_rows(old, k_old, 1)[0][0]
+    q = old.reference_rows(k_old, 1)[0][0]
     t_old = old.t
     if t_old >= old_traj.duration_s:
         t_new = new_traj.duration_s + (t_old - old_traj.duration_s)
@@ -116,11 +101,11 @@ def retime_simulation(old: Simulation, plan: Plan, controller: Any,
     k_new = min(int(np.floor(t_new / dt + 1e-9)), new.n_outer_max - 1)
     k_new = max(k_new, 0)
     offset = t_new - k_new * dt
-    times = new._outer_t + offset
+    times = new.outer_times_s + offset
     p, v, a, psi, rate = (x.copy() for x in new.sampler.sample(times))
     nb = max(1, round(blend_s / dt))
     count = min(nb, p.shape[0] - k_new)
-    op, ov, oa, opsi, orate = _reference_rows(old, k_old, count)
+    op, ov, oa, opsi, orate = old.reference_rows(k_old, count)
     turn = 2.0 * np.pi * np.round((opsi[0] - psi[k_new]) / (2.0 * np.pi))
     psi += turn  # the same heading, not one turn apart (unwrapped yaws of two trajectories)
     u = np.arange(count) / nb
@@ -130,20 +115,8 @@ def retime_simulation(old: Simulation, plan: Plan, controller: Any,
         new_arr[sl] = (1.0 - w) * old_arr + w * new_arr[sl]
     psi[sl] = (1.0 - w[:, 0]) * opsi + w[:, 0] * psi[sl]
     rate[sl] = (1.0 - w[:, 0]) * orate + w[:, 0] * rate[sl]
-    new._ref = (p, v, a, psi, rate)
-    new._ref_states = np.column_stack([p, v, psi])
-    new._ref_inputs = np.column_stack([a, rate])
-    new.x = old.x.copy()
-    new.ctrl = old.ctrl.copy() if hasattr(old.ctrl, "copy") else old.ctrl
-    new.k, new.t = k_new, k_new * dt
-    new.path[k_new * new.n_inner] = new.x[:3]
-    ro, rn = old.referee, new.referee
-    if ro._ptimes.shape == rn._ptimes.shape:
-        rn._istate[:] = ro._istate
-        rn._fstate[:] = ro._fstate
-        rn._ptimes[:] = ro._ptimes
-        rn._params[4:7] = np.minimum(rn._params[4:7], ro._params[4:7])
-        rn._params[7:10] = np.maximum(rn._params[7:10], ro._params[7:10])
+    new.set_reference(p, v, a, psi, rate)
+    new.continue_from(old, k_new)
     return new
 
 

@@ -513,29 +513,25 @@ class FilesPanel:
 
     def export_trajectory_json(self, client: viser.ClientHandle | None) -> None:
         """Send the last good trajectory as trajectory@1 JSON to ``client``."""
-        design = self._design(client, "Cannot export the trajectory")
-        if design is None:
-            return
-        track, traj = design
-        try:
-            data = trajectory_json_bytes(traj)
-        except TrackDesignerError as exc:
-            self._tell(client, "Cannot export the trajectory", str(exc), True)
-            return
-        self._send(client, download_name(track.name, ".trajectory.json"), data)
+        self._export(client, "Cannot export the trajectory", trajectory_json_bytes,
+                     ".trajectory.json")
 
     def export_crazyflie_csv(self, client: viser.ClientHandle | None) -> None:
         """Send the last good trajectory as Crazyflie CSV to ``client`` (degree <= 7)."""
-        design = self._design(client, "Cannot export the Crazyflie CSV")
+        self._export(client, "Cannot export the Crazyflie CSV", crazyflie_csv_bytes, ".csv")
+
+    def _export(self, client: viser.ClientHandle | None, title: str,
+                encode: Callable[[Trajectory], bytes], suffix: str) -> None:
+        design = self._design(client, title)
         if design is None:
             return
         track, traj = design
         try:
-            data = crazyflie_csv_bytes(traj)
+            data = encode(traj)
         except TrackDesignerError as exc:
-            self._tell(client, "Cannot export the Crazyflie CSV", str(exc), True)
+            self._tell(client, title, str(exc), True)
             return
-        self._send(client, download_name(track.name, ".csv"), data)
+        self._send(client, download_name(track.name, suffix), data)
 
     # -- the server store -----------------------------------------------------------------------
 
