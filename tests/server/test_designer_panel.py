@@ -413,3 +413,19 @@ def test_a_drag_while_paused_reaches_the_paused_flight_at_once(flying) -> None:
     flown = d.flight.current().plan.track.gates[9].position
     np.testing.assert_allclose(flown, target)
     assert d.flight.paused and abs(d.flight.latest().data["t"] - t) < 0.06  # still paused
+
+
+def test_the_drone_keeps_flying_through_a_continuous_drag(flying) -> None:
+    """A drag sends updates faster than the MPC steps (20 Hz); each re-timing keeps the
+    clock's phase, so the flight goes on instead of waiting a step after every update."""
+    d, _, _ = flying
+    assert wait_for(lambda: d.flight.latest().data["t"] > 1.0)
+    target = np.array(d.track.gates[8].position)
+    t0, wall0, retargets = d.flight.current().sim.t, time.monotonic(), d.flight.retargets
+    for k in range(60):
+        drag(d, 8, target + np.array([0.0, 0.01 * k, 0.0]))
+        time.sleep(0.03)
+    settle(d)
+    flown, wall = d.flight.current().sim.t - t0, time.monotonic() - wall0
+    assert d.flight.retargets - retargets >= 10
+    assert flown > 0.3 * wall, (flown, wall)

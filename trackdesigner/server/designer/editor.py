@@ -211,8 +211,15 @@ class DesignerFlight(LiveSession):
         number = flight.number + 1 if restart else flight.number
         new = _Flight(flight.track_id, plan, controller, new_sim, number)
         with self._lock:
+            if not restart and self._anchor_flight is flight and self._flight is flight:
+                # Keep the clock's phase: the next step is due when the old flight's was
+                # (re-anchoring at "now" would push it a step later on every drag update,
+                # and a drag sends them faster than the MPC steps).
+                self._anchor_sim += new_sim.t - sim.t
+                self._anchor_flight = new
             self._flight = new
-            self._publish_locked(new, None)
+            # Continuing: the MPC's last prediction stays on show until its next step.
+            self._publish_locked(new, None if restart else getattr(sim, "last_output", None))
             self.retargets += 1
         self._wake.set()
 
