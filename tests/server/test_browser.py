@@ -317,6 +317,20 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     name = designer.track.name
     wait_for(lambda: name in page.inner_text("body"), f"the status text naming {name!r}")
 
+    # the panel, clicked in the browser: pause and play the flight, add a gate after the
+    # dragged (so selected) one; the scene gets its gizmo
+    flight = designer.flight
+    page.get_by_role("button", name="Pause").click()
+    wait_for(lambda: flight.paused, "the Pause button to pause the flight")
+    page.get_by_role("button", name="Play").click()
+    wait_for(lambda: not flight.paused, "the Play button to resume the flight")
+    n_gates = len(editor.latest().track.gates)
+    assert designer.panel is not None and designer.panel.selected == GATE
+    page.get_by_role("button", name="Add after").click()
+    wait_for(lambda: len(scene.gizmos) == n_gates + 1, "Add after to add a gate and its gizmo")
+    assert editor.wait_idle(TIMEOUT_S) and editor.latest().error is None
+    assert len(editor.latest().track.gates) == n_gates + 1
+
     shot = tmp_path / "designer.png"
     next_frames(page, 1)
     page.screenshot(path=str(shot))

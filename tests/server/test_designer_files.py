@@ -468,7 +468,7 @@ def fire(handle: Any, client: FakeClient) -> None:
 def test_callbacks_are_wired_and_nothing_escapes(server: viser.ViserServer, design: Design,
                                                  client: FakeClient) -> None:
     panel = design.panel(server)
-    assert panel.open_button.mime_type == "*/*"
+    assert panel.open_button.mime_type == ".json,.yaml,.yml,.toml"  # the picker filter
     store_folder = panel.store_folder._impl
     assert store_folder.parent_container_id == panel.folder._impl.uuid
     assert panel.store_save_button._impl.parent_container_id == store_folder.uuid

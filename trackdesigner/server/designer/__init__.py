@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -74,7 +75,7 @@ class Designer:
         self.scene: DesignerScene | None = None
         self.editor: Editor | None = None
         self.flight: DesignerFlight | None = None
-        self.errors: list[str] = []  # failed re-plans, newest last (also notified)
+        self.errors: deque[str] = deque(maxlen=100)  # failed re-plans, newest last
         self._stop = threading.Event()
         self._render: threading.Thread | None = None
         self._status: Any = None

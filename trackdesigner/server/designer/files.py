@@ -67,6 +67,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DEFAULT_GATE_LIBRARY = "nominal_gate_locations.yaml"
+# The file picker's filter (the HTML accept attribute): the suffixes the importer reads
+ACCEPT = ".json,.yaml,.yml,.toml"
 MAX_SHOWN_NAME_CHARS = 100  # of an uploaded file's name, in messages
 MAX_STEM_CHARS = 100  # of a download's file name, before the suffix
 MAX_LABEL_NAME_CHARS = 40  # of a track name in the store dropdown
@@ -365,7 +367,7 @@ class FilesPanel:
         self.folder = gui.add_folder("Files", order=order)
         with self.folder:
             self.open_button = gui.add_upload_button(
-                "Open file", icon=viser.Icon.FOLDER_OPEN, mime_type="*/*",
+                "Open file", icon=viser.Icon.FOLDER_OPEN, mime_type=ACCEPT,
                 hint="A track: track@1 (.json), lsy_drone_racing level (.toml) or FlightGoggles "
                      "(.yaml/.yml: the challenge and its gate library "
                      f"{DEFAULT_GATE_LIBRARY}, one after the other, in either order)")
