@@ -429,3 +429,19 @@ def test_the_drone_keeps_flying_through_a_continuous_drag(flying) -> None:
     flown, wall = d.flight.current().sim.t - t0, time.monotonic() - wall0
     assert d.flight.retargets - retargets >= 10
     assert flown > 0.3 * wall, (flown, wall)
+
+
+def test_reordering_gates_starts_the_flight_over_moving_one_does_not(flying) -> None:
+    d, p, _ = flying
+    assert wait_for(lambda: d.flight.latest().data["t"] > 0.5)
+    number = d.flight.current().number
+    p.select(4)
+    p.gate_position.value = tuple(np.array(d.track.gates[4].position) + np.array([0, 0.5, 0]))
+    settle(d)
+    assert wait_for(lambda: d.flight.current().plan.track.gates[4].position
+                    == d.editor.latest().track.gates[4].position)
+    assert d.flight.current().number == number  # re-timed, flying on
+    p.order_buttons.value = "Down"
+    settle(d)
+    assert wait_for(lambda: d.flight.current().number > number)
+    assert d.flight.current().plan.track.gates[5].name == d.track.gates[4].name

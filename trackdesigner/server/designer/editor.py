@@ -122,9 +122,10 @@ def retime_simulation(old: Simulation, plan: Plan, controller: Any,
 
 def needs_restart(old: Track, new: Track) -> bool:
     """True if a flight of ``old`` cannot continue on ``new`` (another course: gate count,
-    laps, open/closed), only start over."""
+    order (by name), laps, open/closed), only start over."""
     return (len(old.gates) != len(new.gates) or old.laps != new.laps
-            or old.closed != new.closed)
+            or old.closed != new.closed
+            or [g.name for g in old.gates] != [g.name for g in new.gates])
 
 
 class DesignerFlight(LiveSession):
