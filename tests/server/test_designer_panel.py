@@ -445,3 +445,65 @@ def test_reordering_gates_starts_the_flight_over_moving_one_does_not(flying) -> 
     settle(d)
     assert wait_for(lambda: d.flight.current().number > number)
     assert d.flight.current().plan.track.gates[5].name == d.track.gates[4].name
+
+
+def _drag_from_start(d: Designer, i: int, position: np.ndarray) -> None:
+    """A browser's whole drag: a "start" event, then the update with the new pose."""
+    import viser
+
+    handle = d.scene.gizmos[i]
+    for phase in ("start", "update"):
+        if phase == "update":
+            handle.position = np.asarray(position, dtype=float)
+        event = viser.TransformControlsEvent(client=None, client_id=None, target=handle,
+                                             phase=phase)
+        for cb in handle._impl_aux.update_cb:
+            cb(event)
+
+
+def test_undo_and_redo_walk_the_tracks_history(designer) -> None:
+    d, p, notes = designer
+    original = d.editor.latest().track
+    p.history.value = "Undo"
+    assert notes.items[-1][0] == "Nothing to undo"
+    moved = np.array(original.gates[3].position) + np.array([0.0, 0.0, 1.0])
+    _drag_from_start(d, 3, moved)
+    settle(d)
+    p.select(3)
+    p.order_buttons.value = "Add after"
+    settle(d)
+    added = d.editor.latest().track
+    assert len(added.gates) == len(original.gates) + 1
+    p.history.value = "Undo"  # the gate added
+    settle(d)
+    after_drag = d.editor.latest().track
+    assert len(after_drag.gates) == len(original.gates) and len(d.scene.gizmos) == 15
+    np.testing.assert_allclose(after_drag.gates[3].position, moved)
+    p.history.value = "Undo"  # the drag
+    settle(d)
+    assert d.editor.latest().track == original
+    np.testing.assert_allclose(d.scene.gizmos[3].position, original.gates[3].position)
+    assert not d.editor.can_undo
+    p.history.value = "Redo"
+    p.history.value = "Redo"
+    settle(d)
+    assert d.editor.latest().track == added
+    p.history.value = "Undo"
+    settle(d)
+    p.track_name.value = "A new change"  # clears what could be redone
+    settle(d)
+    assert not d.editor.can_redo and d.editor.can_undo
+
+
+def test_undo_after_opening_a_file_returns_to_the_previous_track(designer) -> None:
+    from trackdesigner.core.track import Gate, Track
+
+    d, _, _ = designer
+    original = d.editor.latest().track
+    other = Track(name="line", gates=tuple(Gate(position=(8.0 * i, 0.0, 2.0), name=f"L{i}")
+                                         for i in range(4)))
+    d.open_track(other)
+    assert d.editor.latest().track.name == "line" and len(d.scene.gizmos) == 4
+    assert d.editor.undo()
+    settle(d)
+    assert d.editor.latest().track == original and len(d.scene.gizmos) == 15

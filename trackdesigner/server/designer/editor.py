@@ -18,6 +18,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -42,6 +43,7 @@ PLANNER_THREAD = "trackdesigner-designer-planner"
 BLEND_S = 0.5  # the reference blends from the old to the new trajectory over this time
 SEARCH_SAMPLES = 400
 JOIN_TIMEOUT_S = 5.0
+UNDO_DEPTH = 100  # tracks kept for undo (and as many for redo)
 
 
 # --- re-targeting a flight without a jump -----------------------------------------------------
@@ -288,7 +290,9 @@ class Editor:
         self._planner = MinSnapPlanner(spec.planner)  # the planner thread's, after start
         self._cond = threading.Condition()
         self._pending: dict[int, tuple[FloatArray, FloatArray]] = {}
-        self._edits: list[tuple[str, TrackEdit]] = []
+        self._edits: list[tuple[str, TrackEdit, bool]] = []  # (what, edit, undoable)
+        self._history: deque[Track] = deque(maxlen=UNDO_DEPTH)  # tracks before each change
+        self._future: deque[Track] = deque(maxlen=UNDO_DEPTH)  # undone tracks, for redo
         self._spec: FlightSpec | None = None
         self._busy = False
         self._stop = False
@@ -324,9 +328,48 @@ class Editor:
         track, after the pending moves; ``what`` names it in an error message. Edits are
         applied in the order posted (each is one user action, not a stream)."""
         with self._cond:
-            self._edits.append((what, edit))
+            self._edits.append((what, edit, True))
             self.posts += 1
             self._cond.notify()
+
+    # -- undo / redo: the track's history (the spec is a setting, not history) --
+
+    def mark_undo_point(self) -> None:
+        """A change starts (a drag): the design as it is now is what :meth:`undo` restores."""
+        with self._cond:
+            self._remember_locked(self._snapshot.track)
+
+    def _remember_locked(self, track: Track) -> None:
+        if not self._history or self._history[-1] != track:
+            self._history.append(track)
+        self._future.clear()
+
+    def undo(self) -> bool:
+        """Back to the track before the last change (False: nothing to undo)."""
+        return self._travel(self._history, self._future, "undo")
+
+    def redo(self) -> bool:
+        """Forward to the track the last undo left (False: nothing to redo)."""
+        return self._travel(self._future, self._history, "redo")
+
+    def _travel(self, source: deque[Track], sink: deque[Track], what: str) -> bool:
+        with self._cond:
+            if not source:
+                return False
+            target = source.pop()
+            sink.append(self._snapshot.track)
+            self._edits.append((what, lambda _track: target, False))
+            self.posts += 1
+            self._cond.notify()
+        return True
+
+    @property
+    def can_undo(self) -> bool:
+        return bool(self._history)
+
+    @property
+    def can_redo(self) -> bool:
+        return bool(self._future)
 
     def post_spec(self, spec: FlightSpec) -> None:
         """Plan (and fly) with ``spec`` from now on; overwrites an unsolved spec."""
@@ -342,6 +385,7 @@ class Editor:
         done, box = threading.Event(), {}
         with self._cond:
             self._pending, self._edits, self._spec = {}, [], None
+            self._remember_locked(self._snapshot.track)  # undo goes back to the old track
             self._reset = (track, spec, done, box)
             self._cond.notify_all()
         if self._thread is None or not self._thread.is_alive():
@@ -432,7 +476,7 @@ class Editor:
                     self._cond.notify_all()
 
     def _apply(self, moves: dict[int, tuple[FloatArray, FloatArray]],
-               edits: list[tuple[str, TrackEdit]], spec: FlightSpec | None) -> None:
+               edits: list[tuple[str, TrackEdit, bool]], spec: FlightSpec | None) -> None:
         """Moves, then edits, then the spec; one solve. A failed solve keeps the last good
         plan; the moves stay in the track (the next drag goes on from there), refused or
         failing edits and spec are dropped."""
@@ -445,10 +489,12 @@ class Editor:
             if i < len(track.gates):
                 track = move_gate(track, i, pos, wxyz)
         moved = track
-        for what, edit in edits:
+        undoable = False
+        for what, edit, record in edits:
             try:
                 track = edit(track)
                 layout += 1
+                undoable |= record
             except TrackDesignerError as exc:
                 error = f"{what}: {exc}"
                 break
@@ -468,6 +514,9 @@ class Editor:
             if self.on_error is not None:
                 self.on_error(snap)
             return
+        if undoable:
+            with self._cond:
+                self._remember_locked(moved)
         self._publish(DesignSnapshot(old.version + 1, track, plan, None, ms, layout))
         if plan.feasibility is None and not self._has_work():
             # The geometry went out first; the limits check (a few ms on 15 gates) follows,

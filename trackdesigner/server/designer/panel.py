@@ -187,6 +187,9 @@ class Panel:
                                          hint="Dragging a gate also selects it")
             self.order_buttons = gui.add_button_group(
                 "Edit", ("Add after", "Delete", "Up", "Down"))
+            self.history = gui.add_button_group("History", ("Undo", "Redo"),
+                                                hint="Undo or redo a change of the track "
+                                                     "(a drag, an edit, a file opened)")
             self.gate_name = gui.add_text("Gate name", track.gates[0].name or "")
             self.gate_position = gui.add_vector3("Position (m)", track.gates[0].position,
                                                  step=0.1)
@@ -198,6 +201,7 @@ class Panel:
         self.track_name.on_update(self._on_track_name)
         self.gate.on_update(self._on_gate_selected)
         self.order_buttons.on_click(self._on_order)
+        self.history.on_click(self._on_history)
         for h in (self.gate_name, self.gate_position, self.gate_angles, self.gate_size):
             h.on_update(self._on_gate_fields)
 
@@ -376,6 +380,12 @@ class Panel:
             new_selected = i + delta
         with self._lock:
             self.selected = max(new_selected, 0)
+
+    def _on_history(self, event: viser.GuiEvent) -> None:
+        undo = self.history.value == "Undo"
+        done = self.editor.undo() if undo else self.editor.redo()
+        if not done:
+            self.notify(event.client, "Nothing to " + ("undo" if undo else "redo"), "", False)
 
     def _on_gate_fields(self, event: viser.GuiEvent) -> None:
         if self._syncing:

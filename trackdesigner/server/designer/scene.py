@@ -100,9 +100,11 @@ class DesignerScene:
     """The scene nodes and the methods that update them."""
 
     def __init__(self, server: viser.ViserServer, track: Track,
-                 on_gate_moved: GateMoved) -> None:
+                 on_gate_moved: GateMoved,
+                 on_drag_start: Callable[[int], None] | None = None) -> None:
         self.server = server
         self.on_gate_moved = on_gate_moved
+        self.on_drag_start = on_drag_start  # a browser starts dragging gate i
         scene = server.scene
         lo, hi = track.bounds(10.0)
         centre = (lo + hi) / 2.0
@@ -146,6 +148,8 @@ class DesignerScene:
 
         def moved(event: viser.TransformControlsEvent, index: int = i) -> None:
             # viser's thread pool: only post the command (never plan here)
+            if event.phase == "start" and self.on_drag_start is not None:
+                self.on_drag_start(index)
             self.on_gate_moved(index, np.array(event.target.position, dtype=float),
                                np.array(event.target.wxyz, dtype=float))
 
