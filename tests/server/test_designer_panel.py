@@ -507,3 +507,13 @@ def test_undo_after_opening_a_file_returns_to_the_previous_track(designer) -> No
     assert d.editor.undo()
     settle(d)
     assert d.editor.latest().track == original and len(d.scene.gizmos) == 15
+
+
+def test_the_panel_follows_a_pause_and_speed_up_from_the_rest_api(flying) -> None:
+    d, p, _ = flying
+    d.flight.pause()
+    d.flight.set_time_scale(2.0)
+    assert wait_for(lambda: p.play.label == "Play" and p.time_scale.value == "2x")
+    assert d.flight.time_scale == 2.0  # showing it did not post it back as a change
+    d.flight.resume()
+    assert wait_for(lambda: p.play.label == "Pause")

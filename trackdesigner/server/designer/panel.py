@@ -282,10 +282,20 @@ class Panel:
             return
         if flight.paused:
             flight.resume()
-            self.play.label, self.play.icon = "Pause", viser.Icon.PLAYER_PAUSE
         else:
             flight.pause()
-            self.play.label, self.play.icon = "Play", viser.Icon.PLAYER_PLAY
+        self._show_run_state(flight.paused, flight.time_scale)
+
+    def _show_run_state(self, paused: bool, time_scale: float) -> None:
+        """The Pause/Play button and the speed-up as the flight is (also when the REST API
+        paused it or changed its time scale)."""
+        label, icon = ("Play", viser.Icon.PLAYER_PLAY) if paused else \
+            ("Pause", viser.Icon.PLAYER_PAUSE)
+        if self.play.label != label:
+            self.play.label, self.play.icon = label, icon
+        shown = f"{time_scale:g}x"
+        if shown in TIME_SCALES:
+            self._set(self.time_scale, "value", shown)
 
     def _on_reset(self, event: viser.GuiEvent) -> None:
         if self.flight is not None:
@@ -426,6 +436,8 @@ class Panel:
             self.plot_speed.data = (tt, arr[:, 2])
             self.plot_thrust.data = (tt, arr[:, 3])
         self.status.content = status_text(data)
+        if "paused" in data and "time_scale" in data:
+            self._show_run_state(bool(data["paused"]), float(data["time_scale"]))
         if data["crashed"] and self._crash_flight != number:
             self._crash_flight = number
             self.notify(None, "Crash", f"{data['crash_reason'] or 'crashed'} at t = "
