@@ -81,3 +81,16 @@ def test_rename_track_validates_the_name() -> None:
     assert edits.rename_track(open_track(), "new").name == "new"
     with pytest.raises(InvalidTrackError):
         edits.rename_track(open_track(), "")
+
+
+def test_set_course_and_start() -> None:
+    t = open_track()
+    loop = edits.set_course(t, closed=True, laps=3)
+    assert loop.closed and loop.laps == 3 and loop.gates == t.gates
+    with pytest.raises(InvalidTrackError) as info:
+        edits.set_course(t, closed=False, laps=2)
+    assert info.value.path == "laps"
+    started = edits.set_start(t, (1.0, -2.0, 0.0), 0.5)
+    assert started.start is not None and started.start.position == (1.0, -2.0, 0.0)
+    assert started.start.yaw_rad == pytest.approx(0.5)
+    assert edits.set_start(started, None).start is None

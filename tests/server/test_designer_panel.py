@@ -517,3 +517,34 @@ def test_the_panel_follows_a_pause_and_speed_up_from_the_rest_api(flying) -> Non
     assert d.flight.time_scale == 2.0  # showing it did not post it back as a change
     d.flight.resume()
     assert wait_for(lambda: p.play.label == "Pause")
+
+
+def test_laps_closed_loop_and_start_pose(designer) -> None:
+    d, p, notes = designer
+    p.laps.value = 2
+    settle(d)
+    assert d.editor.latest().track.laps == 2
+    lap1 = d.editor.latest().plan.trajectory.duration_s
+    p.closed.value = False  # two laps need a closed loop: refused, named, shown again
+    settle(d)
+    assert d.errors and "laps" in d.errors[-1]
+    assert d.editor.latest().track.closed and p.closed.value
+    p.laps.value = 1
+    p.closed.value = False
+    settle(d)
+    track = d.editor.latest().track
+    assert not track.closed and track.laps == 1
+    assert d.editor.latest().plan.trajectory.duration_s < lap1
+    p.has_start.value = False
+    settle(d)
+    assert d.editor.latest().track.start is None and p.start_position.disabled
+    p.has_start.value = True  # the offered start: under the trajectory's first point
+    settle(d)
+    start = d.editor.latest().track.start
+    assert start is not None and start.position[2] == 0.0
+    p.start_yaw.value = 90.0
+    settle(d)
+    assert d.editor.latest().track.start.yaw_rad == pytest.approx(np.pi / 2)
+    p.start_position.value = (0.0, 0.0, -1.0)
+    assert notes.items[-1][2] and "z must be >= 0" in notes.items[-1][1]
+    assert p.start_position.value[2] == 0.0

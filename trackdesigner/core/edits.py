@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import InvalidTrackError
 from .frames import quat_from_euler_zyx
-from .track import MAX_GATES, Gate, Track
+from .track import MAX_GATES, Gate, StartPose, Track
 
 NEW_GATE_SPACING_M = 8.0  # a gate added after the last one of an open track: this far ahead
 
@@ -114,6 +114,19 @@ def set_gate(track: Track, i: int, *, position: tuple[float, float, float] | Non
     gates[i] = Gate(**{**{f.name: getattr(g, f.name) for f in dataclasses.fields(Gate)
                           if f.init}, **changes})
     return _with_gates(track, gates)
+
+
+def set_course(track: Track, *, closed: bool, laps: int) -> Track:
+    """``track`` flown as a closed loop (``laps`` times) or open (one lap)."""
+    return dataclasses.replace(track, closed=closed, laps=laps)
+
+
+def set_start(track: Track, position: tuple[float, float, float] | None,
+              yaw_rad: float = 0.0) -> Track:
+    """``track`` taking off at rest from ``position`` (world m) with heading ``yaw_rad``
+    (None: no start pose, the flight starts on the trajectory)."""
+    start = StartPose(position=position, yaw_rad=yaw_rad) if position is not None else None
+    return dataclasses.replace(track, start=start)
 
 
 def rename_track(track: Track, name: str) -> Track:

@@ -35,7 +35,7 @@ from ...core.errors import TrackDesignerError
 from ...core.mpc import MPCConfig
 from ...core.planner import ACCELERATION, PlannerOptions
 from ...core.polynomial import hermite_order
-from ...core.track import Track
+from ...core.track import MAX_LAPS, Track
 from ...core.trajectory import DERIVATIVE_NAMES
 from ...core.vehicles import PRESETS
 from ..jobs import FlightSpec
@@ -182,6 +182,16 @@ class Panel:
     def _build_gates(self, gui: viser.GuiApi, track: Track) -> None:
         with gui.add_folder("Gates", order=3):
             self.track_name = gui.add_text("Track name", track.name)
+            self.closed = gui.add_checkbox("Closed loop", track.closed,
+                                           hint="Fly from the last gate back to the first")
+            self.laps = gui.add_number("Laps", track.laps, min=1, max=MAX_LAPS, step=1)
+            start = track.start
+            self.has_start = gui.add_checkbox("Take off from a start pose", start is not None,
+                                              hint="Off: the flight starts on the trajectory")
+            self.start_position = gui.add_vector3(
+                "Start position (m)", start.position if start else (0.0, 0.0, 0.0), step=0.1)
+            self.start_yaw = gui.add_number(
+                "Start yaw (°)", math.degrees(start.yaw_rad) if start else 0.0, step=1.0)
             self.gate = gui.add_dropdown("Gate", self._gate_options(track),
                                          initial_value=self._gate_options(track)[0],
                                          hint="Dragging a gate also selects it")
@@ -199,6 +209,10 @@ class Panel:
                 "Width / height (m)", (track.gates[0].width_m, track.gates[0].height_m),
                 min=(0.05, 0.05), step=0.05)
         self.track_name.on_update(self._on_track_name)
+        for h in (self.closed, self.laps):
+            h.on_update(self._on_course)
+        for h in (self.has_start, self.start_position, self.start_yaw):
+            h.on_update(self._on_start)
         self.gate.on_update(self._on_gate_selected)
         self.order_buttons.on_click(self._on_order)
         self.history.on_click(self._on_history)
@@ -246,6 +260,17 @@ class Panel:
         s(self.minimize, "value", MINIMIZE[int(spec.planner.minimize)])
         s(self.within, "value", spec.planner.within_opening)
         s(self.track_name, "value", track.name)
+        s(self.closed, "value", track.closed)
+        s(self.laps, "value", track.laps)
+        s(self.has_start, "value", track.start is not None)
+        s(self.start_position, "disabled", track.start is None)
+        s(self.start_yaw, "disabled", track.start is None)
+        if track.start is not None:
+            s(self.start_position, "value", tuple(round(x, 4) for x in track.start.position))
+            s(self.start_yaw, "value", round(math.degrees(track.start.yaw_rad), 3))
+        else:  # what switching the start on offers: under the trajectory's first point
+            p0 = np.ravel(snap.plan.trajectory.evaluate(0.0))
+            s(self.start_position, "value", (round(float(p0[0]), 3), round(float(p0[1]), 3), 0.0))
         options = self._gate_options(track)
         with self._lock:
             self.selected = min(self.selected, len(track.gates) - 1)
@@ -357,6 +382,29 @@ class Panel:
             return
         name = self.track_name.value
         self.editor.post_edit("track name", lambda t: edits.rename_track(t, name))
+
+    def _on_course(self, event: viser.GuiEvent) -> None:
+        if self._syncing:
+            return
+        closed, laps = bool(self.closed.value), self.laps.value
+        laps = round(laps) if math.isfinite(laps) else laps
+        self.editor.post_edit("laps", lambda t: edits.set_course(t, closed=closed, laps=laps))
+
+    def _on_start(self, event: viser.GuiEvent) -> None:
+        if self._syncing:
+            return
+        position = tuple(float(x) for x in self.start_position.value)
+        if not self.has_start.value:
+            self.editor.post_edit("start pose", lambda t: edits.set_start(t, None))
+            return
+        if position[2] < 0.0:
+            self.notify(event.client, "Setting refused",
+                        f"start position: z must be >= 0 (the ground), got {position[2]:g}", True)
+            self.sync(self.editor.latest())
+            return
+        yaw = math.radians(float(self.start_yaw.value))
+        self.editor.post_edit("start pose",
+                              lambda t: edits.set_start(t, position, yaw))  # type: ignore[arg-type]
 
     def _on_gate_selected(self, event: viser.GuiEvent) -> None:
         if self._syncing:
