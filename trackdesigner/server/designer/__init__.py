@@ -217,7 +217,7 @@ class Designer:
         size = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
-        cam.position = (centre[0] - 0.55 * size, centre[1] - 0.75 * size, centre[2] + 0.6 * size)
+        cam.position = (centre[0] - 0.38 * size, centre[1] - 0.55 * size, centre[2] + 0.42 * size)
         cam.up = (0.0, 0.0, 1.0)
 
     def stop(self) -> None:

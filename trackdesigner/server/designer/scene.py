@@ -10,7 +10,8 @@ Frames: the viser world is the track's world frame (z-up, metres); poses are wxy
   browser without a round trip;
 * ``/spline`` the planned trajectory, green (or coloured by speed), red where it breaks
   the vehicle's limits;
-* ``/drone`` the quadrotor (children ``body``, ``arms``), ``/trail`` its recent path;
+* ``/drone`` the quadrotor (children ``body``, ``arms``, ``label``), ``/trail`` its recent
+  path;
 * ``/mpc/predicted`` (blue) and ``/mpc/reference`` (red): the MPC's horizons.
 
 Every method only assigns to handles; they are called from the designer's threads.
@@ -35,6 +36,7 @@ HORIZON_MAX = 200
 GREEN, RED, BLUE = (40, 200, 70), (230, 40, 40), (40, 90, 240)
 GATE_COLOUR, ARROW_COLOUR, TRAIL_COLOUR = (255, 140, 0), (255, 200, 0), (120, 120, 120)
 ARROW_LENGTH_M = 1.0
+SPLINE_PX, GATE_PX = 3.0, 3.0  # line widths in screen pixels: visible from across the track
 ARM_M = 0.15
 
 GateMoved = Callable[[int, FloatArray, FloatArray], None]
@@ -118,20 +120,22 @@ class DesignerScene:
         self.set_track(track)
         start = track.start
         self.spline = scene.add_line_segments("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)),
-                                              GREEN, thickness=0.06)
+                                              GREEN, thickness=SPLINE_PX, thickness_units="screen")
         p0 = np.array(start.position) if start is not None else track.gate_centres[0]
         self.drone = scene.add_frame("/drone", show_axes=True, axes_length=0.25,
                                      axes_radius=0.012, position=p0)
         scene.add_box("/drone/body", color=(30, 30, 30), dimensions=(0.12, 0.08, 0.04))
         scene.add_line_segments("/drone/arms", quad_arms(), (200, 30, 30), thickness=0.02)
+        scene.add_label("/drone/label", "drone", position=(0.0, 0.0, 0.25),
+                        anchor="bottom-center")  # findable from across the track
         self._trail = np.repeat(p0[None], TRAIL_POINTS, axis=0)
         self._trail_len = 0
         self.trail = scene.add_line_segments("/trail", polyline_segments(self._trail),
-                                             TRAIL_COLOUR, thickness=0.02)
+                                             TRAIL_COLOUR, thickness=2.0, thickness_units="screen")
         self.predicted = scene.add_line_segments("/mpc/predicted", np.zeros((1, 2, 3)), BLUE,
-                                                 thickness=0.04)
+                                                 thickness=4.0, thickness_units="screen")
         self.reference = scene.add_line_segments("/mpc/reference", np.zeros((1, 2, 3)), RED,
-                                                 thickness=0.03)
+                                                 thickness=3.0, thickness_units="screen")
 
     def _add_gate(self, i: int, gate: Gate) -> viser.TransformControlsHandle:
         scene = self.server.scene
@@ -140,7 +144,7 @@ class DesignerScene:
             name, scale=max(gate.width_m, gate.height_m) * 0.8, position=gate.position,
             wxyz=gate.quaternion_wxyz, disable_sliders=True, depth_test=False)
         scene.add_line_segments(f"{name}/frame", gate_outline(gate), GATE_COLOUR,
-                                thickness=0.08)
+                                thickness=GATE_PX, thickness_units="screen")
         scene.add_arrows(f"{name}/arrow", np.array([[[0.0, 0, 0], [ARROW_LENGTH_M, 0, 0]]]),
                          ARROW_COLOUR, shaft_radius=0.03, head_radius=0.08, head_length=0.2)
         scene.add_label(f"{name}/label", gate.name or f"G{i}",
