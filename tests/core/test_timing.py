@@ -117,3 +117,14 @@ def test_a_track_with_zero_optimal_cost_converges() -> None:
     track = curve_track(100, radius=160.0)
     res = optimize_durations(MinSnapPlanner(), track, lap_time_s=100.0)
     assert res.converged and res.lap_time_s == pytest.approx(100.0)
+
+
+def test_a_time_weight_on_a_straight_course_is_refused_by_name() -> None:
+    """No snap at any timing: alpha would make it infinitely fast (was a NaN duration)."""
+    from trackdesigner.core.track import Gate, Track
+
+    line = Track(name="line", gates=tuple(Gate(position=(10.0 * i, 0.0, 2.0)) for i in range(3)))
+    with pytest.raises(InvalidOptionError, match="straight line"):
+        optimize_durations(MinSnapPlanner(), line, alpha=1.0)
+    res = optimize_durations(MinSnapPlanner(), line, lap_time_s=4.0)  # a lap time is fine
+    assert res.lap_time_s == pytest.approx(4.0)

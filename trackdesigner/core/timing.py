@@ -228,6 +228,10 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
                                              max_iter=max_iter, speed_bounds=False)
     # Total time: by homogeneity the alpha-optimal scale is ((2r-1) J / (alpha sum T))^(1/2r).
     if lap_time_s is None:
+        if not sol.cost > 1e-12:  # a straight course: no snap (or jerk...) at any timing
+            raise InvalidOptionError(
+                "this course is a straight line: it costs nothing at any speed, so a time "
+                "weight (alpha) makes it infinitely fast; give a lap time or a speed instead")
         with np.errstate(over="ignore", divide="ignore"):
             T = T * ((r2 - 1) * sol.cost / (alpha * T.sum())) ** (1.0 / r2)
     else:
