@@ -12,7 +12,7 @@ Frames: the viser world is the track's world frame (z-up, metres); poses are wxy
   the vehicle's limits;
 * ``/drone`` the quadrotor (children ``body``, ``arms``, ``label``), ``/trail`` its recent
   path;
-* ``/mpc/predicted`` (blue) and ``/mpc/reference`` (red): the MPC's horizons.
+* ``/mpc/predicted`` (blue arrows) and ``/mpc/reference`` (red): the MPC's horizons.
 
 Every method only assigns to handles; they are called from the designer's threads.
 """
@@ -132,8 +132,11 @@ class DesignerScene:
         self._trail_len = 0
         self.trail = scene.add_line_segments("/trail", polyline_segments(self._trail),
                                              TRAIL_COLOUR, thickness=2.0, thickness_units="screen")
-        self.predicted = scene.add_line_segments("/mpc/predicted", np.zeros((1, 2, 3)), BLUE,
-                                                 thickness=4.0, thickness_units="screen")
+        # The prediction as arrows from each predicted point to the next (the paper's Fig. 5),
+        # the reference as a line.
+        self.predicted = scene.add_arrows("/mpc/predicted", np.zeros((1, 2, 3)), BLUE,
+                                          shaft_radius=0.025, head_radius=0.07,
+                                          head_length=0.15)
         self.reference = scene.add_line_segments("/mpc/reference", np.zeros((1, 2, 3)), RED,
                                                  thickness=3.0, thickness_units="screen")
 
