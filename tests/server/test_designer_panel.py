@@ -548,3 +548,40 @@ def test_laps_closed_loop_and_start_pose(designer) -> None:
     p.start_position.value = (0.0, 0.0, -1.0)
     assert notes.items[-1][2] and "z must be >= 0" in notes.items[-1][1]
     assert p.start_position.value[2] == 0.0
+
+
+def test_follow_the_drone_moves_every_browsers_camera_behind_it(flying) -> None:
+    import asyncio
+
+    import viser
+    from websockets.asyncio.client import connect
+
+    from trackdesigner.server.designer.protocol import camera_message
+
+    d, p, _ = flying
+
+    async def run() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        async with connect(f"ws://127.0.0.1:{d.port}",
+                           subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+            async def drain() -> None:
+                async for _ in ws:
+                    pass
+
+            task = asyncio.create_task(drain())
+            await ws.send(camera_message())
+            deadline = time.monotonic() + 10
+            while not d.server.get_clients():
+                assert time.monotonic() < deadline
+                await asyncio.sleep(0.02)
+            client = next(iter(d.server.get_clients().values()))
+            p.follow.value = True
+            await asyncio.sleep(2.0)
+            cam = np.array(client.camera.position), np.array(client.camera.look_at)
+            drone = np.array(d.scene.drone.position)
+            p.follow.value = False
+            task.cancel()
+            return cam[0], cam[1], drone
+
+    eye, target, drone = asyncio.run(run())
+    assert np.linalg.norm(target - drone) < 8.0  # looking at the drone (a little ahead)
+    assert 3.0 < np.linalg.norm(eye - drone) < 12.0 and eye[2] > drone[2] + 1.0  # behind, above

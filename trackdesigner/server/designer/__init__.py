@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 
 RENDER_THREAD = "trackdesigner-designer-render"
 PANEL_HZ = 10.0  # status and plots
+FOLLOW_BEHIND_M, FOLLOW_ABOVE_M, FOLLOW_AHEAD_S = 6.0, 2.5, 0.4  # the chase camera
+FOLLOW_SMOOTHING = 0.25  # of the way to the new camera pose per rendered frame
 DESIGNER_THREADS = ("trackdesigner-designer-planner", RENDER_THREAD, "trackdesigner-live")
 
 FlightFactory = Callable[[Track, FlightSpec], DesignerFlight]
@@ -84,6 +86,8 @@ class Designer:
         self.store: Any = None  # a TrackStore for the Files panel (default: the flight's)
         self._layout = 0
         self._flown: Trajectory | None = None
+        self._chase: tuple[FloatArray, FloatArray] | None = None  # chase camera (eye, target)
+        self._chase_heading = np.array([1.0, 0.0, 0.0])
         self._draw_lock = threading.Lock()
         self.frames = 0  # drone poses sent
         self.horizon_frames = 0
@@ -292,6 +296,26 @@ class Designer:
                         log.debug("panel update failed", exc_info=True)
             self._stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
+    def _follow(self, pos: FloatArray, vel: FloatArray) -> None:
+        """Chase camera for every browser: behind the drone along its horizontal velocity,
+        above it, looking a little ahead; smoothed so the view does not shake."""
+        assert self.server is not None
+        v_h = np.array([vel[0], vel[1], 0.0])
+        speed = float(np.linalg.norm(v_h))
+        heading = v_h / speed if speed > 0.5 else self._chase_heading
+        self._chase_heading = heading
+        eye = pos - FOLLOW_BEHIND_M * heading + np.array([0.0, 0.0, FOLLOW_ABOVE_M])
+        target = pos + FOLLOW_AHEAD_S * vel
+        if self._chase is not None:
+            eye = self._chase[0] + FOLLOW_SMOOTHING * (eye - self._chase[0])
+            target = self._chase[1] + FOLLOW_SMOOTHING * (target - self._chase[1])
+        self._chase = (eye, target)
+        for client in self.server.get_clients().values():
+            with client.atomic():
+                client.camera.up_direction = (0.0, 0.0, 1.0)
+                client.camera.position = tuple(eye)
+                client.camera.look_at = tuple(target)
+
     def _draw(self, data: Any, age_s: float, horizons: bool) -> None:
         assert self.scene is not None
         pos = np.array(data["position"], dtype=float)
@@ -302,6 +326,10 @@ class Designer:
             pos = pos + np.array(data["velocity"], dtype=float) * age_s * scale
         self.scene.set_drone(pos, np.array(data["attitude_wxyz"], dtype=float))
         self.frames += 1
+        if self.panel is not None and self.panel.follow.value:
+            self._follow(pos, np.array(data["velocity"], dtype=float))
+        else:
+            self._chase = None  # start afresh next time
         if horizons and data["predicted"]:
             self.scene.set_horizons(np.array(data["predicted"], dtype=float),
                                     np.array(data["reference_horizon"], dtype=float))

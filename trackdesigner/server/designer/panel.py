@@ -108,6 +108,8 @@ class Panel:
     def _build_live(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Live", order=0):
             self.status = gui.add_markdown("starting ...")
+            self.follow = gui.add_checkbox("Follow the drone", False,
+                                           hint="Chase camera for every browser (off: free)")
             self.plot_error = self._plot_handle(gui, "Position error (m)", "#d03030")
             self.plot_speed = self._plot_handle(gui, "Speed (m/s)", "#2060d0")
             self.plot_thrust = self._plot_handle(gui, "Thrust (N)", "#208040")
