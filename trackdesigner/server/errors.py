@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -45,22 +47,23 @@ def install_error_handlers(app: FastAPI) -> None:
     async def invalid_track(_: Request, exc: InvalidTrackError) -> JSONResponse:
         return JSONResponse(_detail(exc.path, exc.reason, "invalid_track"), status_code=422)
 
-    @app.exception_handler(PlanningError)
-    async def planning(_: Request, exc: PlanningError) -> JSONResponse:
-        return JSONResponse(_detail("trajectory", str(exc), "planning_failed"), status_code=422)
+    for exc_type, (loc, kind, status) in _PLAIN.items():
+        app.add_exception_handler(exc_type, _plain_handler(loc, kind, status))
 
-    @app.exception_handler(TrackDesignerError)
-    async def domain(_: Request, exc: TrackDesignerError) -> JSONResponse:
-        return JSONResponse(_detail("", str(exc), "invalid"), status_code=422)
 
-    @app.exception_handler(NotFound)
-    async def not_found(_: Request, exc: NotFound) -> JSONResponse:
-        return JSONResponse(_detail("id", str(exc), "not_found"), status_code=404)
+# The other errors: the message as it is, at this location, with this type and status code.
+_PLAIN: dict[type[Exception], tuple[str, str, int]] = {
+    PlanningError: ("trajectory", "planning_failed", 422),
+    TrackDesignerError: ("", "invalid", 422),
+    NotFound: ("id", "not_found", 404),
+    Busy: ("", "busy", 429),
+    Conflict: ("", "conflict", 409),
+}
 
-    @app.exception_handler(Busy)
-    async def busy(_: Request, exc: Busy) -> JSONResponse:
-        return JSONResponse(_detail("", str(exc), "busy"), status_code=429)
 
-    @app.exception_handler(Conflict)
-    async def conflict(_: Request, exc: Conflict) -> JSONResponse:
-        return JSONResponse(_detail("", str(exc), "conflict"), status_code=409)
+def _plain_handler(loc: str, kind: str, status: int
+                   ) -> Callable[[Request, Exception], Awaitable[JSONResponse]]:
+    """A handler answering ``status`` with the exception's message at ``loc``."""
+    async def handler(_: Request, exc: Exception) -> JSONResponse:
+        return JSONResponse(_detail(loc, str(exc), kind), status_code=status)
+    return handler
