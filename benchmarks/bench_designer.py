@@ -7,7 +7,8 @@ exactly as the browser does, and sends the gizmo updates a drag sends
 (``TransformControlsUpdateMessage``: gate 6 moved 5 cm at a time). For each it measures the
 wall time from the send to the arrival of the frame that carries the new ``/spline``
 geometry. Two set-ups: the scene and planner alone, and with the live MPC flight and its
-render thread streaming at the same time (what a user has). Reported: median, 90th
+render thread streaming at the same time (what a user has). The process (server and client)
+is pinned to one core. Reported: median, 90th
 percentile and max per set-up, the solves per update, and (with the flight) the rates at
 which the drone's pose and the MPC horizons were sent meanwhile. The issue's targets: median
 <= 20 ms on the built-in track, pose >= 30 Hz, horizons >= 10 Hz.
@@ -15,7 +16,6 @@ which the drone's pose and the MPC horizons were sent meanwhile. The issue's tar
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import json
@@ -25,10 +25,10 @@ import time
 
 import numpy as np
 import viser
+from common import start  # benchmarks/common.py
 from websockets.asyncio.client import connect
 
 from trackdesigner.builtin import default_track
-from trackdesigner.cli import limit_blas_threads
 from trackdesigner.server.designer import Designer, gizmo_name
 from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 
@@ -95,11 +95,7 @@ def run(fly: bool, moves: int) -> dict[str, float]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="15 moves per set-up")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args()
-    limit_blas_threads()
+    args, _ = start(__doc__, "15 moves per set-up")
     moves = 15 if args.quick else 100
     cases = {"scene + planner": run(False, moves), "with the live MPC flight": run(True, moves)}
     if args.json:

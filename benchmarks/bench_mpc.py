@@ -14,17 +14,15 @@ Targets for the paper's set-up (the default of ``--controller mpc``): p50 <= 0.1
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import statistics
 import sys
 import time
 
 import numpy as np
+from common import start  # benchmarks/common.py
 
 from trackdesigner.builtin import default_track
-from trackdesigner.cli import limit_blas_threads
 from trackdesigner.core.mpc import MPCConfig, MPCController
 from trackdesigner.core.plan import TimingSpec, plan_trajectory
 from trackdesigner.core.sim import Simulation
@@ -35,13 +33,7 @@ SETUPS = {"paper N=10 @ 20 Hz": MPCConfig(horizon=10, rate_hz=20.0),
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="one flight per set-up")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args()
-    limit_blas_threads()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {0})
+    args, _ = start(__doc__, "one flight per set-up")
     track, racer = default_track(), get_vehicle("racer")
     traj = plan_trajectory(track, timing=TimingSpec(speed_mps=11.0)).trajectory
     flights = 1 if args.quick else 4

@@ -19,10 +19,8 @@ The flown manoeuvre is a slow circle-like acceleration command so the loops do r
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import os
 import platform
 import statistics
 import sys
@@ -32,6 +30,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from common import start  # benchmarks/common.py
 from numba import njit
 
 from trackdesigner.core.dynamics import ROTOR, hover_state, pack_vehicle, rk4_step
@@ -124,14 +123,8 @@ def run(vehicle_name: str, quick: bool) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="racer", choices=("racer", "crazyflie"))
-    ap.add_argument("--quick", action="store_true", help="few repetitions (smoke test)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    args = ap.parse_args(argv)
-    pinned = hasattr(os, "sched_setaffinity")
-    if pinned:
-        os.sched_setaffinity(0, {0})
+    args, pinned = start(__doc__, "few repetitions (smoke test)", argv, lambda ap: ap.add_argument(
+        "--vehicle", default="racer", choices=("racer", "crazyflie")))
     cases = run(args.vehicle, args.quick)
     env = {"python": platform.python_version(), "numpy": np.__version__,
            "numba": numba.__version__, "pinned_cpu": 0 if pinned else None,

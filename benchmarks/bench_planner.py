@@ -21,10 +21,8 @@ one JSON object instead of the table.
 
 from __future__ import annotations
 
-import argparse
 import gc
 import json
-import os
 import platform
 import sys
 import time
@@ -33,9 +31,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from common import start  # benchmarks/common.py
 
 from trackdesigner.builtin import default_track
-from trackdesigner.cli import limit_blas_threads
 from trackdesigner.core.frames import quat_from_euler_zyx
 from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions, Solution
 from trackdesigner.core.timing import constant_speed_durations, optimize_durations
@@ -200,14 +198,7 @@ def run(quick: bool) -> tuple[list[Case], Solution]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="few repetitions (smoke test)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    args = ap.parse_args(argv)
-    limit_blas_threads()
-    pinned = hasattr(os, "sched_setaffinity")
-    if pinned:
-        os.sched_setaffinity(0, {0})
+    args, pinned = start(__doc__, "few repetitions (smoke test)", argv)
     cases, _ = run(args.quick)
     env = {"python": platform.python_version(), "numpy": np.__version__,
            "pinned_cpu": 0 if pinned else None, "blas_threads": 1, "quick": args.quick}

@@ -11,17 +11,15 @@ to CPU 0 where ``os.sched_setaffinity`` exists). Target: >= 100x real time.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import statistics
 import sys
 import time
 
 import numpy as np
+from common import start  # benchmarks/common.py
 
 from trackdesigner.builtin import default_track
-from trackdesigner.cli import limit_blas_threads
 from trackdesigner.core.lqr import LQRController
 from trackdesigner.core.plan import TimingSpec, plan_trajectory
 from trackdesigner.core.sim import SimConfig, simulate
@@ -31,14 +29,7 @@ TARGET_REALTIME = 100.0
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="one timed run per case")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args()
-    limit_blas_threads()
-    pinned = hasattr(os, "sched_setaffinity")
-    if pinned:
-        os.sched_setaffinity(0, {0})
+    args, pinned = start(__doc__, "one timed run per case")
     track, racer = default_track(), get_vehicle("racer")
     traj = plan_trajectory(track, timing=TimingSpec(speed_mps=8.0)).trajectory
     runs = 1 if args.quick else 5

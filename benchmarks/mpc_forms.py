@@ -19,16 +19,14 @@ same QP).
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from common import start  # benchmarks/common.py
 
 from trackdesigner.builtin import default_track
-from trackdesigner.cli import limit_blas_threads
 from trackdesigner.core.lqr import flat_model
 from trackdesigner.core.mpc import MPCConfig, MPCController, thrust_polyhedron
 from trackdesigner.core.plan import TimingSpec, plan_trajectory
@@ -73,12 +71,7 @@ def sparse_problem(mpc: MPCController) -> tuple:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true")
-    args = parser.parse_args()
-    limit_blas_threads()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {0})
+    args, _ = start(__doc__, "every fifth recorded step", json_output=False)
     track, racer = default_track(), get_vehicle("racer")
     traj = plan_trajectory(track, timing=TimingSpec(speed_mps=11.0)).trajectory
     print(f"{'set-up':<16} | {'condensed p50/p99 us':>21} | {'sparse p50/p99 us':>18} | "
