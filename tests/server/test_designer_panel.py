@@ -585,3 +585,12 @@ def test_follow_the_drone_moves_every_browsers_camera_behind_it(flying) -> None:
     eye, target, drone = asyncio.run(run())
     assert np.linalg.norm(target - drone) < 8.0  # looking at the drone (a little ahead)
     assert 3.0 < np.linalg.norm(eye - drone) < 12.0 and eye[2] > drone[2] + 1.0  # behind, above
+
+
+def test_a_non_finite_gizmo_pose_is_refused_by_name(designer) -> None:
+    d, _, _ = designer
+    before = d.editor.latest().track
+    drag(d, 2, np.array([np.nan, 0.0, 1.0]))
+    settle(d)
+    assert d.errors and d.errors[-1].startswith("gate 2: position")
+    assert d.editor.latest().track.gates[2] == before.gates[2]

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from .errors import InvalidTrackError
-from .frames import quat_from_euler_zyx
+from .frames import FloatArray, quat_from_euler_zyx
 from .track import MAX_GATES, Gate, StartPose, Track
 
 NEW_GATE_SPACING_M = 8.0  # a gate added after the last one of an open track: this far ahead
@@ -90,6 +90,16 @@ def move_gate_in_order(track: Track, i: int, delta: int) -> Track:
     return _with_gates(track, gates)
 
 
+def move_gate(track: Track, i: int, position: FloatArray, wxyz: FloatArray) -> Track:
+    """``track`` with gate ``i`` at ``position`` (world m, (3,)) turned to ``wxyz`` (what a
+    gizmo carries)."""
+    _check_index(track, i)
+    gates = list(track.gates)
+    gates[i] = dataclasses.replace(gates[i], position=tuple(float(x) for x in position),
+                                   quaternion_wxyz=tuple(float(x) for x in wxyz))
+    return _with_gates(track, gates)
+
+
 def set_gate(track: Track, i: int, *, position: tuple[float, float, float] | None = None,
              yaw_pitch_roll_deg: tuple[float, float, float] | None = None,
              width_m: float | None = None, height_m: float | None = None,
@@ -111,8 +121,7 @@ def set_gate(track: Track, i: int, *, position: tuple[float, float, float] | Non
     if name is not None:
         changes["name"] = name
     gates = list(track.gates)
-    gates[i] = Gate(**{**{f.name: getattr(g, f.name) for f in dataclasses.fields(Gate)
-                          if f.init}, **changes})
+    gates[i] = dataclasses.replace(g, **changes)  # validated by Gate again
     return _with_gates(track, gates)
 
 

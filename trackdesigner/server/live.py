@@ -329,6 +329,14 @@ class LiveSession:
         finally:
             self._step_lock.release()
 
+    def _continue_anchor_locked(self, old: _Flight, new: _Flight) -> None:
+        """``new`` takes over ``old``'s flight on another time axis: keep the clock's phase,
+        so its next step is due when ``old``'s was (``_lock`` held; no-op unless the clock
+        runs on ``old``). Re-anchoring at "now" instead would delay a step per take-over."""
+        if self._anchor_flight is old:
+            self._anchor_sim += new.sim.t - old.sim.t
+            self._anchor_flight = new
+
     def _anchor_locked(self, flight: _Flight) -> None:
         """Simulated time follows the clock from ``flight``'s t, now (``_lock`` held)."""
         self._anchor_flight = flight

@@ -176,10 +176,7 @@ class Designer:
         """Design ``track`` from now on (the current spec); the flight starts over on it.
         Raises the planner's TrackDesignerError, everything staying as it was."""
         assert self.editor is not None
-        snap = self.editor.reset(track, self.editor.spec)
-        self.track = track
-        self._flown = snap.plan.trajectory
-        self._show(snap)
+        snap = self._redesign(track, self.editor.spec)
         if self.flight is not None:
             self.flight.retarget(snap.plan, restart=True)
 
@@ -192,13 +189,19 @@ class Designer:
     def _switch_track(self, track: Track, spec: FlightSpec) -> None:
         """``PUT /live``: design ``track`` from now on (the planner's error propagates and
         nothing changes); redraw the gates and the spline for every browser."""
-        assert self.editor is not None and self.scene is not None
-        snap = self.editor.reset(track, spec)
-        self.track, self.spec = track, spec
-        self._flown = snap.plan.trajectory  # the flight restarts on it (LiveSession.switch)
-        self._show(snap)
+        self._redesign(track, spec)  # the flight restarts on it in LiveSession.switch
         if self.files is not None:
             self.files.set_store_id(None)
+
+    def _redesign(self, track: Track, spec: FlightSpec) -> DesignSnapshot:
+        """Design ``track`` with ``spec`` from now on and draw it (the flight is the caller's
+        to restart); the planner's error propagates, nothing changing."""
+        assert self.editor is not None
+        snap = self.editor.reset(track, spec)
+        self.track, self.spec = track, spec
+        self._flown = snap.plan.trajectory
+        self._show(snap)
+        return snap
 
     def _show(self, snap: DesignSnapshot) -> None:
         """Draw ``snap``: the gates (if their layout changed), the spline, status, panel."""

@@ -25,13 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from ...core.edits import move_gate
 from ...core.errors import PlanningError, TrackDesignerError
 from ...core.feasibility import FeasibilityReport
 from ...core.frames import FloatArray
 from ...core.lqr import ControlOutput
 from ...core.planner import MinSnapPlanner
 from ...core.sim import Simulation
-from ...core.track import Gate, Track
+from ...core.track import Track
 from ...core.trajectory import Trajectory
 from ..errors import Conflict
 from ..jobs import FlightSpec, Plan, build_controller, checked, new_simulation, plan_flight
@@ -214,12 +215,8 @@ class DesignerFlight(LiveSession):
         number = flight.number + 1 if restart else flight.number
         new = _Flight(flight.track_id, plan, controller, new_sim, number)
         with self._lock:
-            if not restart and self._anchor_flight is flight and self._flight is flight:
-                # Keep the clock's phase: the next step is due when the old flight's was
-                # (re-anchoring at "now" would push it a step later on every drag update,
-                # and a drag sends them faster than the MPC steps).
-                self._anchor_sim += new_sim.t - sim.t
-                self._anchor_flight = new
+            if not restart and self._flight is flight:
+                self._continue_anchor_locked(flight, new)
             self._flight = new
             # Continuing: the MPC's last prediction stays on show until its next step.
             self._publish_locked(new, None if restart else getattr(sim, "last_output", None))
@@ -268,14 +265,6 @@ class DesignSnapshot:
 
 
 TrackEdit = Callable[[Track], Track]
-
-
-def move_gate(track: Track, i: int, position: FloatArray, wxyz: FloatArray) -> Track:
-    """``track`` with gate ``i`` at ``position`` (world m) and orientation ``wxyz``."""
-    gates = list(track.gates)
-    gates[i] = dataclasses.replace(gates[i], position=tuple(float(x) for x in position),
-                                   quaternion_wxyz=tuple(float(x) for x in wxyz))
-    return dataclasses.replace(track, gates=tuple(gates))
 
 
 class Editor:
@@ -486,8 +475,10 @@ class Editor:
         layout = old.layout
         error: str | None = None
         for i, (pos, wxyz) in sorted(moves.items()):
-            if i < len(track.gates):
+            try:
                 track = move_gate(track, i, pos, wxyz)
+            except TrackDesignerError as exc:  # a gate deleted meanwhile, a non-finite pose
+                error = f"gate {i}: {exc}"
         moved = track
         undoable = False
         for what, edit, record in edits:
@@ -535,7 +526,3 @@ class Editor:
         if self.on_plan is not None:
             self.on_plan(snap)
 
-
-def gate_pose(gate: Gate) -> tuple[FloatArray, FloatArray]:
-    """A gate's (position, wxyz) as arrays (what the gizmo carries)."""
-    return np.array(gate.position), np.array(gate.quaternion_wxyz)
