@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .errors import InvalidOptionError
 from .frames import FloatArray
@@ -116,6 +115,8 @@ class Wind:
         b = math.sqrt(max(0.0, 1.0 - a * a)) * self._std
         e = self._rng.standard_normal((n, 3))
         # y[k] = a y[k-1] + b e[k], y[-1] = current gust; rows: current gust, then y[0..n-2]
+        from scipy.signal import lfilter  # here: scipy.signal takes ~1 s to import
+
         y, _ = lfilter([b], [1.0, -a], e, axis=0, zi=(a * self._gust)[None, :])
         out = np.empty((n, 3))
         out[0] = self._gust

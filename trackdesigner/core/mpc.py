@@ -32,8 +32,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from .errors import InvalidOptionError
 from .frames import FloatArray
@@ -167,6 +165,9 @@ class MPCController:
             lower[o + G.shape[0]], upper[o + G.shape[0]] = -ymax, ymax
         self._G, self._rows_per = G, rows_per
         self._Ac, self._lower, self._upper0 = Ac, lower, upper
+        import osqp  # here, not at the top: MPCConfig is read without loading OSQP and SciPy
+        import scipy.sparse as sp
+
         self._solver = osqp.OSQP()
         self._solver.setup(sp.triu(sp.csc_matrix(2.0 * H)).tocsc(), np.zeros(N * N_INPUT),
                            sp.csc_matrix(Ac), lower, upper, verbose=False, warm_starting=True,

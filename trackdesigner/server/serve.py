@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.track import Track
+from ..warmup import notice_if_compiling
 from .settings import Settings
 
 
@@ -32,6 +33,7 @@ def url(host: str, port: int) -> str:
 
 def serve_headless(host: str, api_port: int, data_dir: Path | None) -> int:
     """Run the REST API and the live flight (no 3D UI) until interrupted."""
+    notice_if_compiling(stream=sys.stdout)
     return _serve(host, api_port, data_dir, None)
 
 
@@ -41,6 +43,7 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
     the designer's flight."""
     from .designer import Designer
 
+    notice_if_compiling(stream=sys.stdout)
     designer = Designer(track, host=host, port=port)
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print our own
