@@ -66,8 +66,8 @@ def test_errors_are_one_clear_line(capsys: pytest.CaptureFixture[str], args: lis
                                    message: str) -> None:
     assert main(["solve", *args]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and message in err
-    assert "Traceback" not in err
+    assert err.startswith(("error: ", "trackdesigner solve: error: ")) and message in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) <= 2
 
 
 def test_bad_track_file_names_the_field(capsys: pytest.CaptureFixture[str],
@@ -119,6 +119,7 @@ def test_convert_imports_to_track_json(capsys: pytest.CaptureFixture[str],
 def test_unwritable_output_names_the_file(capsys: pytest.CaptureFixture[str],
                                           tmp_path: Path) -> None:
     target = tmp_path / "missing" / "t.json"
-    assert main(["solve", "--out", str(target)]) == 1
+    assert main(["solve", "--out", str(target)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"error: {target}: ") and ".tmp" not in err
+    assert f"--out {target}: the directory {target.parent} does not exist" in err
+    assert ".tmp" not in err

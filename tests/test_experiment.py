@@ -17,10 +17,15 @@ FILES = {"report.md", "report.html", "metrics.json", "trajectory.json",
 
 def test_experiment_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "exp"
-    assert main(["experiment", str(DATA / "five-gate-loop.json"), "--speed", "4",
-                 "--out", str(out), "--json"]) == 0
+    code = main(["experiment", str(DATA / "five-gate-loop.json"), "--speed", "4",
+                 "--out", str(out), "--json"])
     assert {p.name for p in out.iterdir()} == FILES
     doc = json.loads((out / "metrics.json").read_text())
+    # Exit 3 exactly when a flight crashed or fell short of its gates (no --duration: every
+    # gate was due before the flight ended).
+    failed = any(r["crashed"] or r["gates_passed"] < r["gates_total"]
+                 for r in doc["runs"].values())
+    assert code == (3 if failed else 0)
     assert set(doc["runs"]) == {"lqr_drag", "mpc_drag", "lqr_nodrag", "mpc_nodrag"}
     for key, run in doc["runs"].items():
         assert run["controller"] == key.split("_")[0]

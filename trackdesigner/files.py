@@ -152,9 +152,11 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> None:
             os.fsync(fh.fileno())
         os.chmod(tmp_name, mode)
         os.replace(tmp_name, p)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp_name)
+        if isinstance(exc, OSError):  # name the file asked for, not the temporary one
+            raise OSError(exc.errno, exc.strerror, str(p)) from None
         raise
     fsync_directory(directory)
 

@@ -19,6 +19,8 @@ from .frames import FloatArray
 from .vehicles import GRAVITY_MPS2, Vehicle
 
 N_STATE, N_INPUT = 7, 4
+LQR_RATE_HZ = 50.0
+"""The LQR's default control rate (the paper's), Hz."""
 PAPER_Q = (20.0, 20.0, 20.0, 0.1, 0.1, 0.1, 1.0)
 PAPER_R = (0.1, 0.1, 0.1, 10.0)
 
@@ -153,7 +155,7 @@ class LQRController:
     name = "lqr"
     horizon_steps = 0
 
-    def __init__(self, vehicle: Vehicle, rate_hz: float = 50.0, *,
+    def __init__(self, vehicle: Vehicle, rate_hz: float = LQR_RATE_HZ, *,
                  Q: tuple[float, ...] = PAPER_Q, R: tuple[float, ...] = PAPER_R,
                  drag_compensation: bool = True) -> None:
         if not (np.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):

@@ -10,6 +10,7 @@ thread; randomness comes only from the ``numpy.random.Generator`` passed in.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
@@ -340,6 +341,22 @@ class Simulation:
                          self.predicted[:self.k], self.predicted_reference[:self.k])
 
 
+MISS_SLACK_S = 0.5  # a passage counts as missed once the flight went on this long after it
+
+
+def flight_outcome(term: Termination, gates_passed: int, gate_times_s: Sequence[float],
+                   sim_time_s: float) -> str:
+    """``finished``, ``crashed``, ``missed_gate`` (a passage due ``MISS_SLACK_S`` before the
+    flight ended was not made) or ``time_limit`` (the time limit came before the remaining
+    passages were due)."""
+    if term is Termination.FINISHED:
+        return "finished"
+    if term is Termination.CRASHED:
+        return "crashed"
+    due = sum(1 for t in gate_times_s if t <= sim_time_s - MISS_SLACK_S)
+    return "missed_gate" if gates_passed < due else "time_limit"
+
+
 def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref: FloatArray,
                    v_ref: FloatArray, term: Termination, wall_time_s: float
                    ) -> dict[str, object]:
@@ -380,6 +397,7 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         "controller_solve_ms_p99": float(np.percentile(solve, 99)),
         "controller_fallbacks": sim.fallbacks,
         "termination": term.value,
+        "outcome": flight_outcome(term, r.gates_passed, sim.traj.gate_times_s, sim_time),
     }
 
 

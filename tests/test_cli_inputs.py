@@ -1,0 +1,173 @@
+"""Every bad command-line input ends cleanly (exit 2, the option or path named, nothing
+written), a failed flight is told by its exit code, and the small output fixes of issue 10."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from trackdesigner.cli import EXIT_FLIGHT_FAILED, main
+from trackdesigner.core.sim import Termination, flight_outcome
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def usage_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    """Run ``argv``; it must exit 2 (returned or raised by argparse) without a traceback."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2, argv
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("command", ["simulate", "experiment"])
+def test_a_negative_seed_is_refused_by_name(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                            command: str) -> None:
+    extra = ["--out", str(tmp_path / "exp")] if command == "experiment" else []
+    err = usage_error(capsys, [command, "--seed", "-1", *extra])
+    assert "--seed" in err and "-1" in err
+    assert not (tmp_path / "exp").exists()
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["simulate", "--wind", "3"], "--wind"),
+    (["simulate", "--wind", "1,0,0,-1"], "gust_std"),
+    (["simulate", "--noise", "a"], "--noise"),
+    (["simulate", "--horizon", "500", "--controller", "mpc"], "--horizon"),
+    (["simulate", "--rate", "0.5"], "--rate"),
+    (["simulate", "--duration", "1e9"], "--duration"),
+    (["simulate", "--speed", "0.05"], "--duration"),  # a 6,500 s flight: refused before it runs
+    (["solve", "--opening-fraction", "2"], "--opening-fraction"),
+    (["solve", "--speed", "1e9"], "--speed"),
+    (["solve", "--gate-library", "lib.yaml"], "--gate-library"),
+    (["solve", "--lap-time", "30"], "--optimize-time"),
+    (["serve", "--host", "no.such.host.invalid"], "--host"),
+])
+def test_bad_options_are_named(capsys: pytest.CaptureFixture[str], argv: list[str],
+                               needle: str) -> None:
+    assert needle in usage_error(capsys, argv)
+
+
+def test_lap_time_without_optimize_names_the_command(capsys: pytest.CaptureFixture[str]) -> None:
+    err = usage_error(capsys, ["solve", "--lap-time", "30"])
+    assert "trackdesigner solve: error: --alpha and --lap-time need --optimize-time" in err
+
+
+def test_output_onto_a_directory_names_the_users_path(capsys: pytest.CaptureFixture[str],
+                                                      tmp_path: Path) -> None:
+    adir = tmp_path / "adir.json"
+    adir.mkdir()
+    err = usage_error(capsys, ["solve", "--out", str(adir)])
+    assert f"--out {adir}: is a directory" in err and ".tmp" not in err
+    err = usage_error(capsys, ["solve", "--out", str(tmp_path / "no" / "dir" / "x.json")])
+    assert "does not exist" in err
+    err = usage_error(capsys, ["convert", str(DATA / "five-gate-loop.json"), str(adir)])
+    assert f"OUT {adir}: is a directory" in err
+    afile = tmp_path / "afile"
+    afile.write_text("precious")
+    for argv in (["simulate", "--out", str(afile)], ["experiment", "--out", str(afile / "x")],
+                 ["serve", "--data-dir", str(afile)]):
+        assert str(afile) in usage_error(capsys, argv)
+    assert afile.read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.json", "afile"]
+    assert list(adir.iterdir()) == []
+
+
+def test_the_atomic_writer_names_the_target_not_its_temporary(tmp_path: Path) -> None:
+    from trackdesigner.files import atomic_write_text
+
+    adir = tmp_path / "adir.json"
+    adir.mkdir()
+    with pytest.raises(OSError) as info:
+        atomic_write_text(adir, "x")
+    assert info.value.filename == str(adir)
+    assert list(tmp_path.iterdir()) == [adir] and list(adir.iterdir()) == []
+
+
+def test_degree_3_alone_takes_the_highest_derivatives_it_has(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["solve", "--degree", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["segments"] == 15 and out["lap_time_s"] > 0
+    err = usage_error(capsys, ["solve", "--degree", "3", "--minimize", "snap"])
+    assert "--minimize snap" in err and "--minimize acceleration" in err
+    err = usage_error(capsys, ["solve", "--degree", "3", "--continuity", "acceleration"])
+    assert "--continuity velocity" in err
+
+
+def test_one_gate_is_not_gates(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps({"name": "one", "start": {"position": [0, 0, 1]},
+                               "gates": [{"position": [5, 0, 1]}]}))
+    assert main(["solve", str(one)]) == 0
+    out = capsys.readouterr().out
+    assert "1 gate, 1 passage, 1 segment\n" in out
+    assert main(["convert", str(one), str(tmp_path / "copy.json")]) == 0
+    assert capsys.readouterr().out.strip().endswith("one, 1 gate")
+
+
+def test_convert_writes_the_angles_as_read(capsys: pytest.CaptureFixture[str],
+                                          tmp_path: Path) -> None:
+    src = tmp_path / "t.json"
+    src.write_text(json.dumps({"name": "t", "start": {"position": [0, 0, 0.1], "yaw_deg": 23.1},
+                               "gates": [{"position": [1, 2, 3], "yaw_deg": 23.1,
+                                          "pitch_deg": -5.3, "roll_deg": 1.7}]}))
+    out = tmp_path / "out.json"
+    assert main(["convert", str(src), str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["start"]["yaw_deg"] == 23.1
+    g = doc["gates"][0]
+    assert (g["yaw_deg"], g["pitch_deg"], g["roll_deg"]) == (23.1, -5.3, 1.7)
+    assert "23.099999" not in out.read_text()
+
+
+def test_flight_outcome_tells_a_missed_gate_from_a_time_limit() -> None:
+    limit = Termination.TIME_LIMIT
+    assert flight_outcome(limit, 2, [3.0, 6.0, 12.0], 10.0) == "time_limit"  # third not due
+    assert flight_outcome(limit, 2, [3.0, 6.0, 9.0], 10.0) == "missed_gate"
+    assert flight_outcome(limit, 2, [3.0, 6.0, 9.8], 10.0) == "time_limit"  # just due: slack
+    assert flight_outcome(Termination.CRASHED, 0, [3.0], 1.0) == "crashed"
+    assert flight_outcome(Termination.FINISHED, 1, [3.0], 4.0) == "finished"
+
+
+def test_a_crashed_flight_exits_3_and_still_prints_json(capsys: pytest.CaptureFixture[str],
+                                                        tmp_path: Path) -> None:
+    # A 30 m/s cross wind the controller does not know blows the drone off the course.
+    code = main(["simulate", "--wind", "0,30,0", "--duration", "8", "--json"])
+    m = json.loads(capsys.readouterr().out)
+    assert m["crashed"] and m["outcome"] == "crashed"
+    assert code == EXIT_FLIGHT_FAILED == 3
+    # Far beyond the racer's thrust at 25 m/s: it falls behind and misses the gates.
+    code = main(["simulate", "--speed", "25", "--duration", "10", "--json"])
+    m = json.loads(capsys.readouterr().out)
+    assert m["outcome"] == "missed_gate" and code == 3
+    assert main(["simulate", "--duration", "2", "--json"]) == 0  # cut short, nothing missed
+    assert json.loads(capsys.readouterr().out)["outcome"] == "time_limit"
+
+
+def test_the_live_status_names_the_derivative_and_separates_the_verdict() -> None:
+    from trackdesigner.builtin import default_track
+    from trackdesigner.server.jobs import FlightSpec, plan_flight
+
+    spec = FlightSpec()
+    d = spec.to_dict()
+    assert d["planner"]["minimize"] == "snap" and d["stretch_to_limits"] is False
+    assert "feasible" not in d  # the verdict comes from the plan, not the request
+    plan = plan_flight(default_track(), spec)
+    assert plan.feasibility is not None and plan.feasibility.feasible is True
+
+
+def test_the_test_client_imports_without_a_deprecation_warning() -> None:
+    proc = subprocess.run([sys.executable, "-W", "error", "-c", "import fastapi.testclient"],
+                          capture_output=True, text=True, check=False,
+                          env={**os.environ, "PYTHONWARNINGS": "error"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
