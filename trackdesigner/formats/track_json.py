@@ -45,6 +45,45 @@ def euler_zyx_deg_from_quat(q_wxyz: Any) -> tuple[float, float, float]:
     return tuple(math.degrees(a) for a in euler_zyx_from_quat(q_wxyz))  # type: ignore[return-value]
 
 
+ROTATION_TOLERANCE = 1.0e-15  # written angles reproduce the stored quaternion to this
+
+
+def _quat_of_degrees(yaw: float, pitch: float, roll: float) -> tuple[float, ...]:
+    """``quat_from_euler_zyx`` in plain floats (the candidates of :func:`short_angles_deg`)."""
+    y, p, r = (math.radians(a) / 2 for a in (yaw, pitch, roll))
+    cy, sy, cp, sp, cr, sr = (math.cos(y), math.sin(y), math.cos(p), math.sin(p),
+                              math.cos(r), math.sin(r))
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    n = math.sqrt(sum(c * c for c in q))
+    return tuple(c / n for c in q)
+
+
+def short_angles_deg(q_wxyz: Any) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) in degrees with the fewest significant digits that still give the
+    gate's rotation to ``ROTATION_TOLERANCE``: a gate read as ``yaw_deg: 23.1`` is written as
+    23.1, not 23.099999999999998; a rotation that needs every digit keeps them."""
+    exact = euler_zyx_deg_from_quat(q_wxyz)
+    q = tuple(float(c) for c in q_wxyz)
+    for digits in range(1, 17):
+        angles = tuple(float(f"{a:.{digits}g}") for a in exact)
+        c = _quat_of_degrees(*angles)
+        if (max(abs(a - b) for a, b in zip(c, q, strict=True)) <= ROTATION_TOLERANCE
+                or max(abs(a + b) for a, b in zip(c, q, strict=True)) <= ROTATION_TOLERANCE):
+            return angles  # type: ignore[return-value]
+    return exact
+
+
+def short_degrees(angle_rad: float) -> float:
+    """``math.degrees(angle_rad)`` with the fewest digits whose radians are ``angle_rad``."""
+    exact = math.degrees(angle_rad)
+    for digits in range(1, 17):
+        candidate = float(f"{exact:.{digits}g}")
+        if math.radians(candidate) == angle_rad:
+            return candidate
+    return exact
+
+
 def _gate_from_dict(path: str, doc: object) -> Gate:
     g = mapping(path, doc)
     check_keys(path, g, GATE_KEYS, required=("position",))
@@ -116,7 +155,7 @@ def track_from_dict(doc: object) -> Track:
 
 def gate_to_dict(gate: Gate) -> dict[str, Any]:
     """One gate as written in track@1: orientation as yaw/pitch/roll in degrees."""
-    yaw, pitch, roll = euler_zyx_deg_from_quat(gate.quaternion_wxyz)
+    yaw, pitch, roll = short_angles_deg(gate.quaternion_wxyz)
     out: dict[str, Any] = {}
     if gate.name is not None:
         out["name"] = gate.name
@@ -132,7 +171,7 @@ def track_to_dict(track: Track) -> dict[str, Any]:
                            "laps": track.laps}
     if track.start is not None:
         out["start"] = {"position": [float(x) for x in track.start.position],
-                        "yaw_deg": math.degrees(track.start.yaw_rad)}
+                        "yaw_deg": short_degrees(track.start.yaw_rad)}
     out["gates"] = [gate_to_dict(g) for g in track.gates]
     return out
 

@@ -29,14 +29,14 @@ import numpy as np
 from ..core.disturbances import WindConfig
 from ..core.errors import InvalidOptionError, TrackDesignerError
 from ..core.feasibility import FeasibilityReport, check_feasibility
-from ..core.lqr import LQRController
+from ..core.lqr import LQR_RATE_HZ, LQRController
 from ..core.mpc import MPCConfig, MPCController
 from ..core.plan import TimingSpec, plan_trajectory
 from ..core.planner import MinSnapPlanner, PlannerOptions
 from ..core.race import RaceConfig
 from ..core.sim import SimConfig, Simulation
 from ..core.track import Track
-from ..core.trajectory import Trajectory
+from ..core.trajectory import DERIVATIVE_NAMES, Trajectory
 from ..core.vehicles import Vehicle, get_vehicle
 from ..flightlog import flight_table
 from .errors import Busy, NotFound
@@ -44,8 +44,8 @@ from .errors import Busy, NotFound
 log = logging.getLogger(__name__)
 
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+DERIVATIVE_LABELS = {order: name for name, order in DERIVATIVE_NAMES.items()}
 MAX_FLIGHT_S = 300.0  # longest flight the server simulates (memory of the log)
-LQR_RATE_HZ = 50.0
 KEEP_FINISHED = 100
 LOG_BUDGET_BYTES = 256 * 1024 * 1024
 CSV_CHUNK_ROWS = 4096
@@ -95,8 +95,8 @@ class FlightSpec:
                 "wind": {"mean": list(w.mean_mps), "gust_std": w.gust_std_mps,
                          "tau": w.gust_time_constant_s},
                 "seed": self.seed, "drag_compensation": self.drag_compensation,
-                "feasible": self.feasible,
-                "planner": {"degree": o.degree, "minimize": o.minimize,
+                "stretch_to_limits": self.feasible,
+                "planner": {"degree": o.degree, "minimize": DERIVATIVE_LABELS[o.minimize],
                             "within_opening": o.within_opening},
                 "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
                 "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz}

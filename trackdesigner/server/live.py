@@ -228,7 +228,9 @@ class LiveSession:
         with self._lock:
             flight, snap = self._flight, self._snapshot
         spec = flight.plan.spec.to_dict()
+        report = flight.plan.feasibility
         return {"track_id": flight.track_id, "track_name": flight.plan.track.name, **spec,
+                "feasible": None if report is None else report.feasible,
                 "running": self.running, "rate_hz": self.rate_hz, "flight": flight.number,
                 "paused": self._paused, "time_scale": self._time_scale,
                 "state": json.loads(snap.text) if snap is not None else None}

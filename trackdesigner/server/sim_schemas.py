@@ -181,9 +181,12 @@ class LiveStatus(BaseModel):
     wind: dict[str, Any]
     seed: int
     drag_compensation: bool
-    feasible: bool
-    planner: dict[str, Any] = Field(description="degree, minimize, within_opening (the "
-                                                "designer's panel sets them)")
+    stretch_to_limits: bool = Field(description="the timing is stretched until the vehicle's "
+                                                "limits hold (the request's feasible option)")
+    feasible: bool | None = Field(description="the plan's verdict: within the vehicle's limits "
+                                              "(null while it is being checked)")
+    planner: dict[str, Any] = Field(description="degree, minimize (a derivative's name), "
+                                                "within_opening (the designer's panel sets them)")
     optimize: bool = Field(description="durations optimised (else constant speed)")
     alpha: float | None = Field(description="the optimisation's time weight, if set")
     lap_time_s: float | None = Field(description="the optimisation's target lap time, if set")
