@@ -87,9 +87,10 @@ def test_flight_settings_restart_the_flight_with_them(flying) -> None:
     p.mpc_horizon.value = 20
     p.mpc_rate.value = 50.0
     settle(d)
+    # Each field's change is its own spec (latest wins): wait for the flight with all three.
     assert wait_for(lambda: d.flight.current().controller.name == "mpc"
-                    and d.flight.current().controller.horizon_steps == 20)
-    assert d.flight.current().controller.dt_s == pytest.approx(0.02)
+                    and d.flight.current().controller.horizon_steps == 20
+                    and abs(d.flight.current().controller.dt_s - 0.02) < 1e-9)
 
 
 def test_wind_drag_and_vehicle_reach_the_spec(designer) -> None:

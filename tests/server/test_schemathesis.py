@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
 
 from trackdesigner.server.app import create_app
@@ -52,18 +52,29 @@ def seeded(api: schemathesis.schemas.BaseSchema) -> dict[str, str]:
     return ids
 
 
-schema = schemathesis.pytest.from_fixture("api").include(path_regex=OWN_PATHS)
+def test_no_server_errors(api: schemathesis.schemas.BaseSchema, seeded: dict[str, str]) -> None:
+    """Each of our operations, 30 generated requests each. Hypothesis drives each operation's
+    strategy directly (not schemathesis's pytest plugin, whose collection hook breaks with
+    pytest >= 9.2), so the test runs on every pytest the extras resolve."""
+    operations = [result.ok() for result in api.include(path_regex=OWN_PATHS)
+                  .get_all_operations()]
+    assert len(operations) >= 8, [op.label for op in operations]  # the routes are all there
+    for operation in operations:
 
+        @given(case=operation.as_strategy())
+        @settings(max_examples=30, deadline=None, database=None,
+                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+        def check(case: schemathesis.Case) -> None:
+            params = case.path_parameters
+            method = case.method.upper()
+            # Deterministic per generated case (so Hypothesis can replay and shrink a failure).
+            if params and isinstance(params.get("id"), str) and method != "DELETE" \
+                    and zlib.crc32(f"{params['id']}{case.body!r}".encode()) % 2 == 0:
+                params["id"] = seeded["PUT" if method == "PUT" else "other"]
+            case.call_and_validate(checks=[not_a_server_error])
 
-@schema.parametrize()
-@settings(max_examples=30, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                 HealthCheck.function_scoped_fixture])
-def test_no_server_errors(case: schemathesis.Case, seeded: dict[str, str]) -> None:
-    params = case.path_parameters
-    method = case.method.upper()
-    # Deterministic per generated case (so Hypothesis can replay and shrink a failure).
-    if params and isinstance(params.get("id"), str) and method != "DELETE" \
-            and zlib.crc32(f"{params['id']}{case.body!r}".encode()) % 2 == 0:
-        params["id"] = seeded["PUT" if method == "PUT" else "other"]
-    case.call_and_validate(checks=[not_a_server_error])
+        try:
+            check()
+        except Exception as exc:
+            exc.add_note(f"operation {operation.label}")
+            raise
