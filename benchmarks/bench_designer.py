@@ -28,7 +28,7 @@ import viser
 from common import start  # benchmarks/common.py
 from websockets.asyncio.client import connect
 
-from trackdesigner.builtin import default_track
+from trackdesigner.io.builtin import default_track
 from trackdesigner.server.designer import Designer, gizmo_name
 from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 

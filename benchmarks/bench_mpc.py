@@ -22,11 +22,11 @@ import time
 import numpy as np
 from common import start  # benchmarks/common.py
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core.mpc import MPCConfig, MPCController
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.sim import Simulation
-from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.core.control.mpc import MPCConfig, MPCController
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.sim.simulation import Simulation
+from trackdesigner.core.vehicle.params import get_vehicle
+from trackdesigner.io.builtin import default_track
 
 SETUPS = {"paper N=10 @ 20 Hz": MPCConfig(horizon=10, rate_hz=20.0),
           "N=20 @ 100 Hz": MPCConfig(horizon=20, rate_hz=100.0)}

@@ -33,15 +33,15 @@ import numpy as np
 from common import start  # benchmarks/common.py
 from numba import njit
 
-from trackdesigner.core.dynamics import ROTOR, hover_state, pack_vehicle, rk4_step
-from trackdesigner.core.inner import (
+from trackdesigner.core.vehicle.dynamics import ROTOR, hover_state, pack_vehicle, rk4_step
+from trackdesigner.core.vehicle.inner import (
     LOG_SIZE,
     default_gains,
     new_inner_state,
     pack_gains,
     run_inner,
 )
-from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.core.vehicle.params import get_vehicle
 
 DT_S = 1e-3
 TARGETS = {"rk4_compiled": 200_000.0, "inner_10": 100_000.0}

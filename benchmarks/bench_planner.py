@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 from common import start  # benchmarks/common.py
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core.frames import quat_from_euler_zyx
-from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions, Solution
-from trackdesigner.core.timing import constant_speed_durations, optimize_durations
-from trackdesigner.core.track import Gate, Track
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions, Solution
+from trackdesigner.core.planning.timing import constant_speed_durations, optimize_durations
+from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.io.builtin import default_track
 
 SPEED_MPS = 8.0
 GATE_SPACING_M = 10.0

@@ -19,11 +19,11 @@ import time
 import numpy as np
 from common import start  # benchmarks/common.py
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core.lqr import LQRController
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.sim import SimConfig, simulate
-from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.core.control.lqr import LQRController
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.sim.simulation import SimConfig, simulate
+from trackdesigner.core.vehicle.params import get_vehicle
+from trackdesigner.io.builtin import default_track
 
 TARGET_REALTIME = 100.0
 

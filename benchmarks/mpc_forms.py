@@ -26,12 +26,12 @@ import osqp
 import scipy.sparse as sp
 from common import start  # benchmarks/common.py
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core.lqr import flat_model
-from trackdesigner.core.mpc import MPCConfig, MPCController, thrust_polyhedron
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.sim import Simulation
-from trackdesigner.core.vehicles import GRAVITY_MPS2, get_vehicle
+from trackdesigner.core.control.lqr import flat_model
+from trackdesigner.core.control.mpc import MPCConfig, MPCController, thrust_polyhedron
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.sim.simulation import Simulation
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, get_vehicle
+from trackdesigner.io.builtin import default_track
 
 
 class Recorder(MPCController):

@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from trackdesigner.core.dynamics import QUAT, RATE, hover_state, pack_vehicle
-from trackdesigner.core.inner import (
+from trackdesigner.core.vehicle.dynamics import QUAT, RATE, hover_state, pack_vehicle
+from trackdesigner.core.vehicle.inner import (
     LOG_SIZE,
     InnerLoopGains,
     default_gains,
@@ -42,7 +42,7 @@ from trackdesigner.core.inner import (
     run_attitude,
     run_rates,
 )
-from trackdesigner.core.vehicles import Vehicle, get_vehicle
+from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 
 DT_S = 1e-3
 DURATION_S = 1.0

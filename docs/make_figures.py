@@ -21,10 +21,10 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 
-from trackdesigner.builtin import default_track
 from trackdesigner.cli import limit_blas_threads
-from trackdesigner.core.plan import plan_trajectory
-from trackdesigner.core.trajectory import VELOCITY, arc_length_m
+from trackdesigner.core.planning.pipeline import plan_trajectory
+from trackdesigner.core.planning.trajectory import VELOCITY, arc_length_m
+from trackdesigner.io.builtin import default_track
 
 DPI = 120
 SIZE_PX = (1400, 600)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from trackdesigner.cli import main
-from trackdesigner.files import load_trajectory
+from trackdesigner.io.files import load_trajectory
 
 DATA = Path(__file__).resolve().parent / "data"
 SOLVE_KEYS = {"track", "segments", "lap_time_s", "max_speed_mps", "max_accel_mps2", "solve_ms",
@@ -102,7 +102,7 @@ def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_convert_imports_to_track_json(capsys: pytest.CaptureFixture[str],
                                        tmp_path: Path) -> None:
-    from trackdesigner.files import load_track
+    from trackdesigner.io.files import load_track
 
     out = tmp_path / "hard.json"
     assert main(["convert", str(DATA / "challenge_hard.yaml"), str(out)]) == 0

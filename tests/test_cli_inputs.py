@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from trackdesigner.cli import EXIT_FLIGHT_FAILED, main
-from trackdesigner.core.sim import Termination, flight_outcome
+from trackdesigner.core.sim.simulation import Termination, flight_outcome
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -83,7 +83,7 @@ def test_output_onto_a_directory_names_the_users_path(capsys: pytest.CaptureFixt
 
 
 def test_the_atomic_writer_names_the_target_not_its_temporary(tmp_path: Path) -> None:
-    from trackdesigner.files import atomic_write_text
+    from trackdesigner.io.files import atomic_write_text
 
     adir = tmp_path / "adir.json"
     adir.mkdir()
@@ -155,8 +155,8 @@ def test_a_crashed_flight_exits_3_and_still_prints_json(capsys: pytest.CaptureFi
 
 
 def test_the_live_status_names_the_derivative_and_separates_the_verdict() -> None:
-    from trackdesigner.builtin import default_track
-    from trackdesigner.server.jobs import FlightSpec, plan_flight
+    from trackdesigner.io.builtin import default_track
+    from trackdesigner.server.api.jobs import FlightSpec, plan_flight
 
     spec = FlightSpec()
     d = spec.to_dict()

@@ -12,10 +12,10 @@ import jsonschema
 import numpy as np
 import pytest
 
-from trackdesigner import files
 from trackdesigner.core.errors import InvalidOptionError, InvalidTrackError, InvalidTrajectoryError
-from trackdesigner.core.trajectory import Trajectory
-from trackdesigner.files import (
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.io import files
+from trackdesigner.io.files import (
     MAX_FILE_BYTES,
     atomic_write_text,
     load_track,

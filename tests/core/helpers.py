@@ -6,8 +6,8 @@ from math import factorial
 
 import numpy as np
 
-from trackdesigner.core.frames import null_space_basis, quat_from_euler_zyx
-from trackdesigner.core.track import Gate, StartPose, Track
+from trackdesigner.core.geometry.frames import null_space_basis, quat_from_euler_zyx
+from trackdesigner.core.track.model import Gate, StartPose, Track
 
 
 def curve_track(n: int, *, radius: float = 20.0, closed: bool = False, laps: int = 1,

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from trackdesigner.core.disturbances import (
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.sim.disturbances import (
     NoiseConfig,
     StateNoise,
     Wind,
@@ -15,7 +16,6 @@ from trackdesigner.core.disturbances import (
     parse_noise,
     parse_wind,
 )
-from trackdesigner.core.errors import InvalidOptionError
 
 GUSTY = WindConfig((2.0, -1.0, 0.5), gust_std_mps=1.5, gust_time_constant_s=2.0)
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from trackdesigner.core.dynamics import (
+from trackdesigner.core.geometry.frames import euler_zyx_from_quat, rotmat_from_quat
+from trackdesigner.core.vehicle.dynamics import (
     P_ALLOCATION,
     P_MIXER,
     POS,
@@ -24,8 +25,7 @@ from trackdesigner.core.dynamics import (
     resting_state,
     rk4_step,
 )
-from trackdesigner.core.frames import euler_zyx_from_quat, rotmat_from_quat
-from trackdesigner.core.inner import (
+from trackdesigner.core.vehicle.inner import (
     LOG_ROTOR_CMD,
     LOG_SIZE,
     InnerLoopGains,
@@ -33,7 +33,13 @@ from trackdesigner.core.inner import (
     pack_gains,
     run_inner,
 )
-from trackdesigner.core.vehicles import CRAZYFLIE, GRAVITY_MPS2, RACER, ROTOR_YAW_SIGNS, Vehicle
+from trackdesigner.core.vehicle.params import (
+    CRAZYFLIE,
+    GRAVITY_MPS2,
+    RACER,
+    ROTOR_YAW_SIGNS,
+    Vehicle,
+)
 
 DT = 1e-3
 NO_WIND = np.zeros(3)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core import edits
 from trackdesigner.core.errors import InvalidTrackError
-from trackdesigner.core.track import Gate, Track
+from trackdesigner.core.track import edits
+from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.io.builtin import default_track
 
 
 def open_track(n: int = 3) -> Track:

@@ -14,14 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.feasibility import (
+from trackdesigner.core.planning.feasibility import (
     FeasibilityReport,
     ViolationKind,
     check_feasibility,
     stretch_factor_estimate,
 )
-from trackdesigner.core.trajectory import Trajectory
-from trackdesigner.core.vehicles import GRAVITY_MPS2, VehicleLimits, get_vehicle
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits, get_vehicle
 
 G = GRAVITY_MPS2
 LOOSE = VehicleLimits(max_thrust_mps2=1e3, max_tilt_rad=math.pi / 2, max_body_rate_rad_s=1e3,

@@ -7,15 +7,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from trackdesigner.core.flatness import (
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
+from trackdesigner.core.vehicle.flatness import (
     acceleration_from_attitude,
     collective_thrust,
     desired_roll_pitch,
     flat_to_attitude,
     rotation_zyx,
 )
-from trackdesigner.core.frames import quat_from_euler_zyx, rotmat_from_quat
-from trackdesigner.core.vehicles import GRAVITY_MPS2
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2
 
 accel = st.floats(-30.0, 30.0, allow_nan=False)
 

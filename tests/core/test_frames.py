@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from trackdesigner.core.frames import (
+from trackdesigner.core.geometry.frames import (
     euler_zyx_from_quat,
     null_space_basis,
     quat_from_euler_zyx,

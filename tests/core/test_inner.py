@@ -8,7 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from trackdesigner.core.dynamics import (
+from trackdesigner.core.geometry.frames import euler_zyx_from_quat, quat_from_euler_zyx
+from trackdesigner.core.vehicle.dynamics import (
     QUAT,
     RATE,
     ROTOR,
@@ -17,8 +18,7 @@ from trackdesigner.core.dynamics import (
     hover_state,
     pack_vehicle,
 )
-from trackdesigner.core.frames import euler_zyx_from_quat, quat_from_euler_zyx
-from trackdesigner.core.inner import (
+from trackdesigner.core.vehicle.inner import (
     C_STEP,
     LOG_COLUMNS,
     LOG_PITCH_SP,
@@ -37,7 +37,7 @@ from trackdesigner.core.inner import (
     run_inner,
     run_rates,
 )
-from trackdesigner.core.vehicles import CRAZYFLIE, GRAVITY_MPS2, RACER, Vehicle
+from trackdesigner.core.vehicle.params import CRAZYFLIE, GRAVITY_MPS2, RACER, Vehicle
 
 DT = 1e-3
 PRESETS = (RACER, CRAZYFLIE)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.lqr import (
+from trackdesigner.core.control.lqr import (
     PAPER_Q,
     PAPER_R,
     ControlLimits,
@@ -17,7 +16,8 @@ from trackdesigner.core.lqr import (
     flat_model,
     limit_input,
 )
-from trackdesigner.core.vehicles import GRAVITY_MPS2, get_vehicle
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, get_vehicle
 
 
 def test_flat_model_matches_the_matrix_exponential() -> None:

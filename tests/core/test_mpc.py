@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from trackdesigner.core.control.lqr import Horizon, LQRController, Reference, flat_model
+from trackdesigner.core.control.mpc import MPCConfig, MPCController, thrust_polyhedron
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.lqr import Horizon, LQRController, Reference, flat_model
-from trackdesigner.core.mpc import MPCConfig, MPCController, thrust_polyhedron
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.sim import Termination, simulate
-from trackdesigner.core.vehicles import GRAVITY_MPS2, get_vehicle
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.sim.simulation import Termination, simulate
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, get_vehicle
 
 from .helpers import curve_track
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdesigner.builtin import default_track
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.planner import PlannerOptions
-from trackdesigner.core.trajectory import arc_length_m
-from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.core.planning.minsnap import PlannerOptions
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.planning.trajectory import arc_length_m
+from trackdesigner.core.vehicle.params import get_vehicle
+from trackdesigner.io.builtin import default_track
 
 from .helpers import curve_track
 
@@ -66,8 +66,8 @@ def test_zero_yaw_is_zero() -> None:
 
 def test_vertical_climb_does_not_spin_the_yaw() -> None:
     """Through a gate facing up the horizontal velocity vanishes: yaw is interpolated."""
-    from trackdesigner.core.frames import quat_from_euler_zyx
-    from trackdesigner.core.track import Gate, StartPose, Track
+    from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+    from trackdesigner.core.track.model import Gate, StartPose, Track
 
     up = tuple(quat_from_euler_zyx(0.0, -np.pi / 2, 0.0))  # local x along world +z
     track = Track("climb", (Gate((5.0, 0.0, 3.0), up), Gate((10.0, 0.0, 3.0))),
@@ -79,7 +79,7 @@ def test_vertical_climb_does_not_spin_the_yaw() -> None:
 
 
 def test_options_must_match_a_given_planner() -> None:
-    from trackdesigner.core.planner import MinSnapPlanner
+    from trackdesigner.core.planning.minsnap import MinSnapPlanner
 
     with pytest.raises(InvalidOptionError):
         plan_trajectory(curve_track(4), PlannerOptions(degree=7),

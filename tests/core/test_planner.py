@@ -13,9 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
-from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions
-from trackdesigner.core.timing import constant_speed_durations
-from trackdesigner.core.track import Gate, Track
+from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
+from trackdesigner.core.planning.timing import constant_speed_durations
+from trackdesigner.core.track.model import Gate, Track
 
 from .helpers import curve_track, dense_kkt_cost, random_track, reference_qp
 
@@ -245,3 +245,17 @@ def test_random_tracks_meet_every_constraint(seed: int, n: int, start: bool,
     track = random_track(rng, n, start=start, step_m=float(rng.uniform(1.0, 30.0)))
     planner = MinSnapPlanner(PlannerOptions(within_opening=within))
     check_constraints(track, planner, constant_speed_durations(track, float(rng.uniform(2, 12))))
+
+
+def test_an_unverified_osqp_answer_still_meets_every_bound() -> None:
+    """A case Hypothesis found: no active set passes the KKT check, and OSQP's answer crossed
+    the opening's bound by 4e-6 m; the polish holds the overstepped bound and re-solves."""
+    gates = (Gate((-9.361591942109815, -32.76972592623358, 9.068056945214293),
+                  (0.590584649147578, -0.14622552097051955, 0.23905631744567307,
+                   0.7567562000389862), 1.5534663234187518, 1.7026345196746788),
+             Gate((-6.7388021970832455, -10.73446757196724, 0.11974544144015731),
+                  (0.7136806914821071, 0.07409450029810388, 0.19322298139637253,
+                   0.6692045689409875), 1.1009120834768393, 1.0450068386469311))
+    track = Track(name="found", gates=gates)
+    planner = MinSnapPlanner(PlannerOptions(within_opening=True))
+    check_constraints(track, planner, np.array([6.406050792777296]))

@@ -10,9 +10,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.frames import quat_from_euler_zyx
-from trackdesigner.core.race import CrashReason, RaceConfig, Referee
-from trackdesigner.core.track import Gate, Track
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.sim.referee import CrashReason, RaceConfig, Referee
+from trackdesigner.core.track.model import Gate, Track
 
 SPEED = 10.0  # m/s along every test path
 # default config: opening half width 1.0, frame ring to 1.25, slab |x| <= 0.025 + 0.15

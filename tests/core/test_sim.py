@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core import dynamics as dyn
-from trackdesigner.core.disturbances import NoiseConfig, WindConfig
+from trackdesigner.core.control.lqr import LQRController
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.lqr import LQRController
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.sim import SimConfig, Simulation, Termination, simulate
-from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.sim.disturbances import NoiseConfig, WindConfig
+from trackdesigner.core.sim.simulation import SimConfig, Simulation, Termination, simulate
+from trackdesigner.core.vehicle import dynamics as dyn
+from trackdesigner.core.vehicle.params import get_vehicle
+from trackdesigner.io.builtin import default_track
 
 from .helpers import curve_track
 

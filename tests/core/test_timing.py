@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdesigner.builtin import default_track
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.planner import MinSnapPlanner, PlannerOptions
-from trackdesigner.core.timing import (
+from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
+from trackdesigner.core.planning.timing import (
     constant_speed_durations,
     duration_derivatives,
     optimize_durations,
 )
+from trackdesigner.io.builtin import default_track
 
 from .helpers import curve_track, random_track
 
@@ -100,7 +100,7 @@ def test_knob_errors_name_the_problem() -> None:
 
 
 def test_extreme_knobs_end_at_the_duration_limits_or_are_refused() -> None:
-    from trackdesigner.core.planner import MAX_DURATION_S, MIN_DURATION_S
+    from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S
 
     track = curve_track(6, radius=20.0)
     planner = MinSnapPlanner(PlannerOptions(yaw="zero"))
@@ -121,7 +121,7 @@ def test_a_track_with_zero_optimal_cost_converges() -> None:
 
 def test_a_time_weight_on_a_straight_course_is_refused_by_name() -> None:
     """No snap at any timing: alpha would make it infinitely fast (was a NaN duration)."""
-    from trackdesigner.core.track import Gate, Track
+    from trackdesigner.core.track.model import Gate, Track
 
     line = Track(name="line", gates=tuple(Gate(position=(10.0 * i, 0.0, 2.0)) for i in range(3)))
     with pytest.raises(InvalidOptionError, match="straight line"):

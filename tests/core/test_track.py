@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from trackdesigner.builtin import default_track
 from trackdesigner.core.errors import InvalidTrackError
-from trackdesigner.core.track import MAX_GATES, Gate, Track
+from trackdesigner.core.track.model import MAX_GATES, Gate, Track
+from trackdesigner.io.builtin import default_track
 
 
 def test_passages_repeat_the_gates_for_each_lap() -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdesigner.core.trajectory import SNAP, Trajectory, arc_length_m
+from trackdesigner.core.planning.trajectory import SNAP, Trajectory, arc_length_m
 
 
 def random_trajectory(seed: int = 0, degree: int = 7, segments: int = 4) -> Trajectory:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from trackdesigner.core.errors import InvalidVehicleError
-from trackdesigner.core.vehicles import (
+from trackdesigner.core.vehicle.params import (
     GRAVITY_MPS2,
     PRESET_SOURCES,
     PRESETS,
@@ -20,7 +20,7 @@ from trackdesigner.core.vehicles import (
     vehicle_from_dict,
     vehicle_to_dict,
 )
-from trackdesigner.vehicle_files import load_vehicle
+from trackdesigner.io.vehicle_files import load_vehicle
 
 
 def test_racer_thrust_to_weight_from_parameters() -> None:

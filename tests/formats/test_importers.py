@@ -16,11 +16,11 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from trackdesigner.core.errors import InvalidTrackError
-from trackdesigner.core.frames import quat_from_euler_zyx, rotmat_from_quat
-from trackdesigner.core.track import Track
-from trackdesigner.formats.flightgoggles import track_from_flightgoggles
-from trackdesigner.formats.lsy import track_from_lsy_toml
-from trackdesigner.formats.track_json import track_from_json_text
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
+from trackdesigner.core.track.model import Track
+from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
+from trackdesigner.io.formats.lsy import track_from_lsy_toml
+from trackdesigner.io.formats.track_json import track_from_json_text
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "tracks"

@@ -18,10 +18,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidTrackError
-from trackdesigner.core.frames import quat_from_euler_zyx, rotmat_from_quat
-from trackdesigner.core.track import Gate, StartPose, Track
-from trackdesigner.files import track_schema
-from trackdesigner.formats.track_json import (
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
+from trackdesigner.core.track.model import Gate, StartPose, Track
+from trackdesigner.io.files import track_schema
+from trackdesigner.io.formats.track_json import (
     TRACK_FORMAT,
     euler_zyx_deg_from_quat,
     track_from_dict,

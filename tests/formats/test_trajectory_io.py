@@ -14,13 +14,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidOptionError, InvalidTrajectoryError
-from trackdesigner.core.trajectory import Trajectory
-from trackdesigner.formats.crazyflie_csv import (
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.io.formats.crazyflie_csv import (
     HEADER,
     trajectory_from_crazyflie_csv,
     trajectory_to_crazyflie_csv,
 )
-from trackdesigner.formats.trajectory_json import (
+from trackdesigner.io.formats.trajectory_json import (
     TRAJECTORY_FORMAT,
     trajectory_from_dict,
     trajectory_from_json_text,

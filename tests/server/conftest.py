@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from trackdesigner.server.app import create_app
-from trackdesigner.server.settings import Settings
+from trackdesigner.server.api.app import create_app
+from trackdesigner.server.api.settings import Settings
 
 
 @pytest.fixture

@@ -32,7 +32,7 @@ import pytest
 import viser
 import viser.transforms as tf
 
-from trackdesigner.builtin import default_track
+from trackdesigner.io.builtin import default_track
 from trackdesigner.server.designer import DESIGNER_THREADS, Designer
 
 CHROMIUM = "/usr/bin/chromium"

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 import viser
 
-from trackdesigner.builtin import default_track
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.track import Track
-from trackdesigner.core.vehicles import get_vehicle
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.params import get_vehicle
+from trackdesigner.io.builtin import default_track
+from trackdesigner.server.api.jobs import FlightSpec, Plan, build_controller, new_simulation
 from trackdesigner.server.designer import DESIGNER_THREADS, Designer, gizmo_name
 from trackdesigner.server.designer.editor import (
     BLEND_S,
@@ -26,7 +27,6 @@ from trackdesigner.server.designer.editor import (
 )
 from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 from trackdesigner.server.designer.scene import SPLINE_SAMPLES, spline_geometry
-from trackdesigner.server.jobs import FlightSpec, Plan, build_controller, new_simulation
 
 NODES = {"/ground", "/start", "/spline", "/drone", "/drone/body", "/drone/arms", "/trail",
          "/mpc/predicted", "/mpc/reference"}
@@ -348,9 +348,9 @@ def test_put_live_switches_the_designer_and_its_flight(flying: Designer, tmp_pat
     on the stored track; a track the planner cannot solve changes nothing (422)."""
     from fastapi.testclient import TestClient
 
-    from trackdesigner.formats.track_json import track_to_dict
-    from trackdesigner.server.app import create_app
-    from trackdesigner.server.settings import Settings
+    from trackdesigner.io.formats.track_json import track_to_dict
+    from trackdesigner.server.api.app import create_app
+    from trackdesigner.server.api.settings import Settings
 
     from ..core.helpers import curve_track
 

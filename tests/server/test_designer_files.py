@@ -16,17 +16,18 @@ import viser
 from viser import GuiEvent, UploadedFile
 
 from trackdesigner.core.errors import InvalidTrackError, PlanningError, TrackDesignerError
-from trackdesigner.core.plan import TimingSpec, plan_trajectory
-from trackdesigner.core.planner import PlannerOptions
-from trackdesigner.core.track import Track
-from trackdesigner.core.trajectory import Trajectory
-from trackdesigner.files import save_track, save_trajectory
-from trackdesigner.formats.crazyflie_csv import trajectory_to_crazyflie_csv
-from trackdesigner.formats.flightgoggles import track_from_flightgoggles
-from trackdesigner.formats.lsy import track_from_lsy_toml
-from trackdesigner.formats.track_json import track_from_json_text, track_to_json_text
-from trackdesigner.formats.trajectory_json import trajectory_to_json_text
-from trackdesigner.server.convert import MAX_UPLOAD_BYTES
+from trackdesigner.core.planning.minsnap import PlannerOptions
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import Track
+from trackdesigner.io.files import save_track, save_trajectory
+from trackdesigner.io.formats.crazyflie_csv import trajectory_to_crazyflie_csv
+from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
+from trackdesigner.io.formats.lsy import track_from_lsy_toml
+from trackdesigner.io.formats.track_json import track_from_json_text, track_to_json_text
+from trackdesigner.io.formats.trajectory_json import trajectory_to_json_text
+from trackdesigner.server.api.convert import MAX_UPLOAD_BYTES
+from trackdesigner.server.api.store import TrackStore
 from trackdesigner.server.designer.files import (
     NO_STORE_HINT,
     FilesPanel,
@@ -38,7 +39,6 @@ from trackdesigner.server.designer.files import (
     exports,
     import_upload,
 )
-from trackdesigner.server.store import TrackStore
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "tracks"

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from trackdesigner.builtin import default_track
+from trackdesigner.io.builtin import default_track
 from trackdesigner.server.designer import Designer
 from trackdesigner.server.designer.panel import PLOT_POINTS, TIMING_MODES, Panel, status_text
 
@@ -383,8 +383,8 @@ def test_the_files_panel_uses_the_rest_apis_store_once_attached(flying, tmp_path
     the Files panel's server part comes alive, and a track saved there is a REST track."""
     from fastapi.testclient import TestClient
 
-    from trackdesigner.server.app import create_app
-    from trackdesigner.server.settings import Settings
+    from trackdesigner.server.api.app import create_app
+    from trackdesigner.server.api.settings import Settings
 
     d, p, _ = flying
     assert d.files is not None and "not available" in d.files.store_status.content
@@ -497,7 +497,7 @@ def test_undo_and_redo_walk_the_tracks_history(designer) -> None:
 
 
 def test_undo_after_opening_a_file_returns_to_the_previous_track(designer) -> None:
-    from trackdesigner.core.track import Gate, Track
+    from trackdesigner.core.track.model import Gate, Track
 
     d, _, _ = designer
     original = d.editor.latest().track

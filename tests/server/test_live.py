@@ -16,10 +16,10 @@ import uvicorn
 from fastapi.testclient import TestClient
 from websockets.asyncio.client import connect
 
-from trackdesigner.server.app import create_app
-from trackdesigner.server.jobs import FlightSpec
-from trackdesigner.server.live import LiveSession
-from trackdesigner.server.settings import Settings
+from trackdesigner.server.api.app import create_app
+from trackdesigner.server.api.jobs import FlightSpec
+from trackdesigner.server.api.live import LiveSession
+from trackdesigner.server.api.settings import Settings
 
 from .test_simulations import ONE_GATE, SHORT_TRACK, leaked_threads, post_track
 

@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from trackdesigner.core.vehicles import GRAVITY_MPS2
-from trackdesigner.server.designer.editor import DesignerFlight
-from trackdesigner.server.live import (
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2
+from trackdesigner.server.api.live import (
     MAX_TIME_SCALE,
     MIN_TIME_SCALE,
     LiveSession,
     flight_message,
 )
+from trackdesigner.server.designer.editor import DesignerFlight
 
 from .test_live import STREAM_KEYS, _NoStore, live_threads
 

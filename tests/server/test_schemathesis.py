@@ -18,8 +18,8 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
 
-from trackdesigner.server.app import create_app
-from trackdesigner.server.settings import Settings
+from trackdesigner.server.api.app import create_app
+from trackdesigner.server.api.settings import Settings
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 # Our routes and /health (the simulation and live routes are tested by their own suites).

@@ -16,10 +16,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from trackdesigner import cli
-from trackdesigner.server.app import create_app
-from trackdesigner.server.errors import Busy, NotFound
-from trackdesigner.server.jobs import FlightLog, JobContext, JobOutput, SimulationJobs
-from trackdesigner.server.settings import Settings
+from trackdesigner.server.api.app import create_app
+from trackdesigner.server.api.errors import Busy, NotFound
+from trackdesigner.server.api.jobs import FlightLog, JobContext, JobOutput, SimulationJobs
+from trackdesigner.server.api.settings import Settings
 
 # A short open course (flown at 4 m/s in about 6 s of simulated time, well under 1 s of CPU).
 SHORT_TRACK: dict[str, Any] = {
@@ -70,7 +70,7 @@ def blocking_task(release: threading.Event, started: threading.Event | None = No
             started.set()
         while not release.wait(0.01):
             if ctx.stop.is_set():
-                from trackdesigner.server.jobs import Cancelled
+                from trackdesigner.server.api.jobs import Cancelled
 
                 raise Cancelled("cancelled: the server shut down")
         return JobOutput({"ok": True}, None)

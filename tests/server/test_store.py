@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from trackdesigner.core.track import Gate, Track
-from trackdesigner.formats.track_json import track_from_json_text, track_to_dict
-from trackdesigner.server.errors import NotFound
-from trackdesigner.server.store import TrackStore, is_track_id
+from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.io.formats.track_json import track_from_json_text, track_to_dict
+from trackdesigner.server.api.errors import NotFound
+from trackdesigner.server.api.store import TrackStore, is_track_id
 
 
 def make_track(name: str = "t", n: int = 2) -> Track:
@@ -161,8 +161,8 @@ def test_concurrent_mixed_operations_keep_index_and_files_in_step(store: TrackSt
 WRITER = textwrap.dedent("""
     import os, sys, time
     from pathlib import Path
-    from trackdesigner.core.track import Gate, Track
-    from trackdesigner.server.store import TrackStore
+    from trackdesigner.core.track.model import Gate, Track
+    from trackdesigner.server.api.store import TrackStore
 
     _fsync = os.fsync
     os.fsync = lambda fd: (time.sleep(0.01), _fsync(fd))[1]

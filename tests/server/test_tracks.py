@@ -13,11 +13,11 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from trackdesigner.files import load_track
-from trackdesigner.formats.track_json import track_from_dict, track_to_dict
-from trackdesigner.formats.trajectory_json import trajectory_from_dict
-from trackdesigner.server.app import create_app
-from trackdesigner.server.settings import Settings
+from trackdesigner.io.files import load_track
+from trackdesigner.io.formats.track_json import track_from_dict, track_to_dict
+from trackdesigner.io.formats.trajectory_json import trajectory_from_dict
+from trackdesigner.server.api.app import create_app
+from trackdesigner.server.api.settings import Settings
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 LOOP: dict[str, Any] = json.loads((DATA / "five-gate-loop.json").read_text())

@@ -10,9 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ..core.track import Track
-from ..warmup import notice_if_compiling
-from .settings import Settings
+from trackdesigner.app.warmup import notice_if_compiling
+from trackdesigner.core.track.model import Track
+from trackdesigner.server.api.settings import Settings
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -41,7 +41,7 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
                    data_dir: Path | None) -> int:
     """Run the 3D designer and the REST API in one process until interrupted; ``/live`` is
     the designer's flight."""
-    from .designer import Designer
+    from trackdesigner.server.designer import Designer
 
     notice_if_compiling(stream=sys.stdout)
     designer = Designer(track, host=host, port=port)
@@ -65,7 +65,7 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
 def _serve(host: str, api_port: int, data_dir: Path | None, designer: Any) -> int:
     import uvicorn
 
-    from .app import create_app
+    from trackdesigner.server.api.app import create_app
 
     settings = Settings(data_dir=data_dir) if data_dir is not None else Settings()
     if designer is not None:

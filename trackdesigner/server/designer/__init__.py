@@ -28,15 +28,15 @@ from typing import Any
 import numpy as np
 import viser
 
-from ...builtin import default_track
-from ...core.frames import FloatArray
-from ...core.track import Track
-from ...core.trajectory import Trajectory
-from ..jobs import FlightSpec
-from .editor import DesignerFlight, DesignSnapshot, Editor
-from .files import FilesPanel
-from .panel import Panel
-from .scene import DesignerScene, gizmo_name
+from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import Track
+from trackdesigner.io.builtin import default_track
+from trackdesigner.server.api.jobs import FlightSpec
+from trackdesigner.server.designer.editor import DesignerFlight, DesignSnapshot, Editor
+from trackdesigner.server.designer.files import FilesPanel
+from trackdesigner.server.designer.panel import Panel
+from trackdesigner.server.designer.scene import DesignerScene, gizmo_name
 
 __all__ = ["DesignSnapshot", "Designer", "DesignerFlight", "Editor", "gizmo_name"]
 

@@ -25,18 +25,25 @@ from typing import Any
 
 import numpy as np
 
-from ...core.edits import move_gate
-from ...core.errors import PlanningError, TrackDesignerError
-from ...core.feasibility import FeasibilityReport
-from ...core.frames import FloatArray
-from ...core.lqr import ControlOutput
-from ...core.planner import MinSnapPlanner
-from ...core.sim import Simulation
-from ...core.track import Track
-from ...core.trajectory import Trajectory
-from ..errors import Conflict
-from ..jobs import FlightSpec, Plan, build_controller, checked, new_simulation, plan_flight
-from ..live import LiveSession, _Flight
+from trackdesigner.core.control.lqr import ControlOutput
+from trackdesigner.core.errors import PlanningError, TrackDesignerError
+from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.planning.feasibility import FeasibilityReport
+from trackdesigner.core.planning.minsnap import MinSnapPlanner
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.sim.simulation import Simulation
+from trackdesigner.core.track.edits import move_gate
+from trackdesigner.core.track.model import Track
+from trackdesigner.server.api.errors import Conflict
+from trackdesigner.server.api.jobs import (
+    FlightSpec,
+    Plan,
+    build_controller,
+    checked,
+    new_simulation,
+    plan_flight,
+)
+from trackdesigner.server.api.live import LiveSession, _Flight
 
 log = logging.getLogger(__name__)
 

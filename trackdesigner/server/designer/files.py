@@ -15,7 +15,7 @@ Every bad input raises :class:`~trackdesigner.core.errors.InvalidTrackError` (a
 ``TrackDesignerError`` and a ``ValueError``): problems with the file itself (size, encoding,
 suffix, syntax) carry the file name as their ``path``, problems inside the document the field
 path (e.g. ``gates[3].position[1]``). The upload limits are the REST import's
-(:data:`~trackdesigner.server.convert.MAX_UPLOAD_BYTES`, the same suffixes).
+(:data:`~trackdesigner.server.api.convert.MAX_UPLOAD_BYTES`, the same suffixes).
 
 :class:`FilesPanel` puts the buttons into a viser GUI. Its callbacks run on viser's thread pool;
 nothing escapes them (every failure becomes an error notification). The callback bodies are
@@ -35,17 +35,21 @@ from typing import Any
 
 import viser
 
-from ...core.errors import InvalidTrackError, TrackDesignerError
-from ...core.track import Track
-from ...core.trajectory import Trajectory
-from ...formats.crazyflie_csv import trajectory_to_crazyflie_csv
-from ...formats.flightgoggles import _load_yaml, track_from_flightgoggles
-from ...formats.lsy import track_from_lsy_toml
-from ...formats.track_json import parse_json_text, track_from_dict, track_to_json_text
-from ...formats.trajectory_json import trajectory_to_json_text
-from ..convert import IMPORT_SUFFIXES, MAX_UPLOAD_BYTES, YAML_SUFFIXES
-from ..errors import NotFound
-from ..store import TrackStore
+from trackdesigner.core.errors import InvalidTrackError, TrackDesignerError
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import Track
+from trackdesigner.io.formats.crazyflie_csv import trajectory_to_crazyflie_csv
+from trackdesigner.io.formats.flightgoggles import _load_yaml, track_from_flightgoggles
+from trackdesigner.io.formats.lsy import track_from_lsy_toml
+from trackdesigner.io.formats.track_json import (
+    parse_json_text,
+    track_from_dict,
+    track_to_json_text,
+)
+from trackdesigner.io.formats.trajectory_json import trajectory_to_json_text
+from trackdesigner.server.api.convert import IMPORT_SUFFIXES, MAX_UPLOAD_BYTES, YAML_SUFFIXES
+from trackdesigner.server.api.errors import NotFound
+from trackdesigner.server.api.store import TrackStore
 
 __all__ = [
     "DEFAULT_GATE_LIBRARY",

@@ -29,17 +29,17 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from ...core import edits
-from ...core.disturbances import WindConfig
-from ...core.errors import TrackDesignerError
-from ...core.mpc import MPCConfig
-from ...core.planner import ACCELERATION, PlannerOptions
-from ...core.polynomial import hermite_order
-from ...core.track import MAX_LAPS, Track
-from ...core.trajectory import DERIVATIVE_NAMES
-from ...core.vehicles import PRESETS
-from ..jobs import FlightSpec
-from .editor import DesignSnapshot, Editor
+from trackdesigner.core.control.mpc import MPCConfig
+from trackdesigner.core.errors import TrackDesignerError
+from trackdesigner.core.geometry.polynomial import hermite_order
+from trackdesigner.core.planning.minsnap import ACCELERATION, PlannerOptions
+from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES
+from trackdesigner.core.sim.disturbances import WindConfig
+from trackdesigner.core.track import edits
+from trackdesigner.core.track.model import MAX_LAPS, Track
+from trackdesigner.core.vehicle.params import PRESETS
+from trackdesigner.server.api.jobs import FlightSpec
+from trackdesigner.server.designer.editor import DesignSnapshot, Editor
 
 Notify = Callable[[viser.ClientHandle | None, str, str, bool], None]
 

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 import viser
 
-from ...core.feasibility import FeasibilityReport
-from ...core.frames import FloatArray, quat_from_euler_zyx
-from ...core.track import Gate, Track
-from ...core.trajectory import Trajectory
+from trackdesigner.core.geometry.frames import FloatArray, quat_from_euler_zyx
+from trackdesigner.core.planning.feasibility import FeasibilityReport
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import Gate, Track
 
 SPLINE_SAMPLES = 600  # polyline points of the spline (constant: handles keep their shape)
 TRAIL_POINTS = 90  # 3 s at 30 Hz

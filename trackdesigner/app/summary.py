@@ -1,0 +1,51 @@
+"""The summary of a planning run: the ``solve --json`` object (the REST API returns the same)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from trackdesigner.core.planning.pipeline import PlanResult
+from trackdesigner.core.planning.trajectory import ACCELERATION, POSITION, VELOCITY, arc_length_m
+from trackdesigner.core.track.model import Track
+
+SUMMARY_DT_S = 0.002
+MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
+
+
+def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:
+    """``track, segments, lap_time_s, max_speed_mps, max_accel_mps2, solve_ms, feasible,
+    violations`` and more; maxima sampled every ``SUMMARY_DT_S`` (at most
+    ``MAX_SUMMARY_SAMPLES`` samples), the maximum speed also from the feasibility check's
+    exact extrema."""
+    traj = result.trajectory
+    n = min(MAX_SUMMARY_SAMPLES, max(2, int(traj.duration_s / SUMMARY_DT_S) + 1))
+    derivs = traj.evaluate_up_to(np.linspace(0.0, traj.duration_s, n), ACCELERATION)
+    speed = float(np.linalg.norm(derivs[VELOCITY], axis=-1).max())
+    accel = float(np.linalg.norm(derivs[ACCELERATION], axis=-1).max())
+    length = arc_length_m(traj)
+    rep = result.feasibility
+    out: dict[str, Any] = {
+        "track": track.name,
+        "segments": traj.n_segments,
+        "lap_time_s": traj.duration_s,
+        "max_speed_mps": max(speed, rep.max_speed_mps if rep else 0.0),
+        "max_accel_mps2": accel,
+        "solve_ms": solve_ms,
+        "feasible": bool(rep.feasible) if rep else None,
+        "violations": [v.to_dict() for v in rep.violations] if rep else [],
+        "gates": len(track.gates),
+        "passages": len(track.passages),
+        "path_length_m": length,
+        "mean_speed_mps": length / traj.duration_s,
+        "cost": result.solution.cost,
+        "method": result.solution.method,
+        "stretch": result.stretch,
+        "start_position": [float(x) for x in traj.evaluate(0.0, POSITION)],
+    }
+    if result.timing is not None:
+        out["timing"] = {"iterations": result.timing.iterations,
+                         "converged": result.timing.converged, "reason": result.timing.reason,
+                         "alpha": result.timing.alpha}
+    return out

@@ -1,0 +1,185 @@
+"""Index layout and solver plumbing of the planner's reduced QP.
+
+The variables of :mod:`planner` are end derivatives at the knots. This module knows where
+each lives (the banded storage of the Hessian, the CSC pattern OSQP needs, the maps for the
+Schur complement) and runs OSQP; :mod:`planner` builds the numbers.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from trackdesigner.core.errors import PlanningError
+from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.polynomial import hermite_order
+
+if TYPE_CHECKING:
+    from trackdesigner.core.planning.minsnap import PlannerOptions
+
+# OSQP stops at this tolerance; the planner then solves the identified active set exactly and
+# verifies it (KKT); if that fails the solve is repeated at OSQP_EPS_FALLBACK.
+OSQP_EPS = 1e-6
+OSQP_EPS_FALLBACK = 1e-10
+
+
+class Layout:
+    """Index bookkeeping shared by every solve with the same structure.
+
+    Slots: knot i owns ``B`` consecutive slots: 3 per shared derivative 0..c, then 3 per
+    segment-owned derivative c+1..k at the start and at the end of segment i. A segment touches
+    its start knot's block and the shared slots of its end knot: ``L`` consecutive slots. Each
+    Hermite value group p (end, derivative) of a segment reads 3 consecutive slots.
+    """
+
+    def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions) -> None:
+        k, c = hermite_order(opts.degree), opts.continuity
+        self.k, self.c, self.K, self.S = k, c, n_knots, n_knots - 1
+        self.nh = 2 * (k + 1)
+        self.shared = 3 * (c + 1)
+        self.B = self.shared + 6 * (k - c)
+        self.L = self.B + self.shared
+        self.n = self.K * self.B
+        S, nh, B = self.S, self.nh, self.B
+
+        slot_of = np.zeros(nh, dtype=int)
+        private = np.zeros((nh, 3, 3))
+        for m in range(k + 1):
+            if m <= c:
+                slot_of[m], slot_of[k + 1 + m] = 3 * m, B + 3 * m
+            else:
+                slot_of[m] = self.shared + 3 * (m - c - 1)
+                slot_of[k + 1 + m] = self.shared + 3 * (k - c) + 3 * (m - c - 1)
+                private[m] = private[k + 1 + m] = np.eye(3)
+        self.private = private
+        group_index = (np.arange(S)[:, None, None] * B + slot_of[None, :, None]
+                       + np.arange(3)[None, None, :])  # (S, nh, 3) slots
+
+        used = np.zeros((self.K, B), dtype=bool)
+        first_gate = int(has_start)
+        used[first_gate:, 3] = True  # speed along the gate axis
+        used[first_gate:, 6:self.shared] = True  # free shared derivatives 2..c
+        if opts.within_opening:
+            used[first_gate:, 0:2] = True  # in-plane offsets
+        used[:-1, self.shared:] = True  # segment-owned derivatives
+        # Variables are the used slots, in slot order (which keeps the matrix banded).
+        compact = np.full(self.n, -1)
+        compact[used.ravel()] = np.arange(int(used.sum()))
+        self.nv = int(used.sum())
+        self.var_index = compact[group_index]  # (S, nh, 3); -1 where the slot is a constant
+        # Hessian blocks come ordered (segment, group p, slot b, group q, slot c).
+        rows = np.broadcast_to(self.var_index[:, :, :, None, None], (S, nh, 3, nh, 3)).ravel()
+        cols = np.broadcast_to(self.var_index[:, None, None, :, :], (S, nh, 3, nh, 3)).ravel()
+        keep = (rows >= 0) & (cols >= 0) & (rows <= cols)
+        self.u = u = int((cols[keep] - rows[keep]).max(initial=0))
+        self.band_select = np.flatnonzero(keep)
+        self.band_flat = (u + rows[keep] - cols[keep]) * self.nv + cols[keep]
+        self.band_rows = u + 1
+        self.q_select = np.flatnonzero(self.var_index.ravel() >= 0)
+        self.q_flat = self.var_index.ravel()[self.q_select]
+        self.z_index = np.where(self.var_index >= 0, self.var_index, self.nv)  # nv -> a zero
+        self.speed_vars = compact[np.arange(self.K)[used[:, 3]] * B + 3]
+        plane = np.arange(self.K)[used[:, 0]]
+        self.plane_vars = compact[np.stack([plane * B, plane * B + 1], axis=1).ravel()]
+        self.plane_knot = np.repeat(plane, 2)
+        self.plane_axis = np.tile([0, 1], plane.size)
+        self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
+        self.bounded_order = np.argsort(self.bounded)
+        self.bounded_sorted = self.bounded[self.bounded_order]
+        self.osqp_state: dict | None = None
+        self._schur: dict | None = None
+        # The last OSQP solve's active bounds: (positions in ``bounded``, at the upper bound).
+        self.last_active: tuple[np.ndarray, np.ndarray] | None = None
+
+    def band_position(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Flat index into the band of the entry (i, j) (symmetric); ``u1 * nv`` (a zero
+        appended after the band) where it lies outside the band."""
+        lo, hi = np.minimum(i, j), np.maximum(i, j)
+        inside = hi - lo <= self.u
+        return np.where(inside, (self.u + lo - hi) * self.nv + hi, self.band_rows * self.nv)
+
+    def schur_maps(self) -> dict:
+        """Index maps for eliminating the unbounded variables (computed once)."""
+        if self._schur is None:
+            b = self.bounded
+            f = np.setdiff1d(np.arange(self.nv), b)
+            o, jj = np.meshgrid(np.arange(self.band_rows), np.arange(f.size), indexing="ij")
+            ii = jj - self.u + o
+            ff = np.where(ii >= 0, self.band_position(f[np.clip(ii, 0, None)], f[jj]),
+                          self.band_rows * self.nv)
+            iu, ju = np.triu_indices(b.size)
+            order = np.lexsort((iu, ju))  # CSC order: by column, then row
+            iu, ju = iu[order], ju[order]
+            indptr = np.concatenate(([0], np.cumsum(np.bincount(ju, minlength=b.size))))
+            self._schur = {
+                "free": f, "ff": ff,
+                "fb": self.band_position(f[:, None], b[None, :]),
+                "bb": self.band_position(b[:, None], b[None, :]),
+                "triu": (iu, ju), "pattern": (indptr, iu, (b.size, b.size)),
+                "A": sp.identity(b.size, format="csc"), "state": {},
+            }
+        return self._schur
+
+    def csc_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """CSC pattern (indptr, indices) of the upper triangle and the position of each of its
+        entries in the flattened band."""
+        cols = self.band_flat % self.nv
+        rows = cols - self.u + self.band_flat // self.nv
+        key = np.unique(cols * self.nv + rows)
+        cc, rr = np.divmod(key, self.nv)
+        indptr = np.concatenate(([0], np.cumsum(np.bincount(cc, minlength=self.nv))))
+        return indptr, rr, (self.u + rr - cc) * self.nv + cc
+
+
+def band_matvec(lay: Layout, ab: FloatArray, x: FloatArray) -> FloatArray:
+    """P @ x for the symmetric matrix P in LAPACK upper band storage."""
+    u = lay.u
+    y = ab[-1] * x
+    for k in range(1, u + 1):
+        band = ab[u - k, k:]  # P[i, i + k]
+        y[:-k] += band * x[k:]
+        y[k:] += band * x[:-k]
+    return y
+
+
+def fix_in_band(lay: Layout, ab: FloatArray, fixed: np.ndarray) -> FloatArray:
+    """Copy of the band with the ``fixed`` variables (bool mask) decoupled: their rows and
+    columns zero, their diagonal one."""
+    out = ab.copy()
+    cols = np.broadcast_to(np.arange(lay.nv), ab.shape)
+    rows = np.clip(cols - lay.u + np.arange(lay.band_rows)[:, None], 0, None)
+    out[fixed[cols] | fixed[rows]] = 0.0
+    out[-1, fixed] = 1.0
+    return out
+
+
+def run_osqp(state: dict, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
+             lo: FloatArray, hi: FloatArray, eps: float = 1e-6
+             ) -> tuple[FloatArray, FloatArray, int]:
+    """Set up (first call) or update and warm-start the OSQP workspace ``state["solver"]``;
+    return the primal and dual solutions and the iteration count.
+
+    OSQP's own polishing is off (it prints to stdout when no bound is active, even with
+    ``verbose=False``); the planner polishes exactly itself on the active set found."""
+    solver = state.get("solver")
+    if solver is None:
+        indptr, indices, shape = pattern
+        solver = osqp.OSQP()
+        solver.setup(sp.csc_matrix((px, indices, indptr), shape=shape), q, A, lo, hi,
+                     verbose=False, eps_abs=eps, eps_rel=eps, scaling=0, polishing=False,
+                     max_iter=200_000, warm_starting=True)
+        state["solver"], state["eps"] = solver, eps
+    else:
+        solver.update(Px=px, q=q, l=lo, u=hi)
+        if state["eps"] != eps:
+            solver.update_settings(eps_abs=eps, eps_rel=eps)
+            state["eps"] = eps
+    res = solver.solve(raise_error=False)
+    status = res.info.status
+    if status not in ("solved", "solved inaccurate") or res.x is None:
+        state["solver"] = None
+        raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
+    return np.asarray(res.x), np.asarray(res.y), int(res.info.iter)

@@ -1,0 +1,433 @@
+"""Minimum-derivative trajectories through the gates: the fixed-time stage (paper IV-A).
+
+The QP of the paper (eq. 4-12) is solved in its reduced form. Every segment of odd degree
+``2k+1`` is written through its end derivatives 0..k (Hermite form), on time normalised to
+[0, 1]. The variables are those end derivatives at the knots (start pose and gate passages):
+
+* derivatives 0..c (``continuity``) are shared by the two segments meeting at a knot, so the
+  continuity constraints (eq. 10-11) hold by construction; derivatives c+1..k belong to one
+  segment end;
+* a gate's position is a constant (eq. 9) or, ``within_opening``, the centre plus two bounded
+  in-plane offsets (the paper's "nonzero acceptable radius" as inequalities);
+* a gate's velocity is ``s * axis`` with one scalar speed ``s`` (the direction constraint of
+  eq. 12, eliminated by substitution), bounded below by ``min_gate_speed_mps``;
+* a start pose is at rest: position given, derivatives 1..c zero.
+
+The cost is block-banded in these variables. With no active inequality it is an unconstrained
+quadratic solved by a banded Cholesky factorisation (LAPACK pbtrf via scipy); with inequalities it
+goes to OSQP, whose workspace is kept and warm-started for the next solve of the same structure.
+A vanishing tie-break (``TIE_BREAK`` times the lower derivatives' cost) makes the minimiser unique
+where the problem alone is not (a degree-5 snap spline through two gates); it moves the cost by
+less than 1e-9 relative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.linalg.lapack
+import scipy.sparse as sp
+
+from trackdesigner.core.errors import InvalidOptionError, PlanningError
+from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.polynomial import (
+    hermite_cost_matrix,
+    hermite_order,
+    hermite_to_power,
+)
+from trackdesigner.core.planning.layout import (
+    OSQP_EPS,
+    OSQP_EPS_FALLBACK,
+    Layout,
+    band_matvec,
+    fix_in_band,
+    run_osqp,
+)
+from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP, Trajectory
+from trackdesigner.core.planning.yaw import forward_yaw_coefficients
+from trackdesigner.core.track.model import Track
+
+TIE_BREAK = 1e-9
+MIN_DURATION_S = 0.01
+MAX_DURATION_S = 1000.0
+SUPPORTED_DEGREES = (3, 5, 7, 9)
+SCHUR_MAX_BOUNDED = 400
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Options of the fixed-time stage.
+
+    Attributes:
+        degree: Polynomial degree per segment (odd: 3, 5, 7, 9; the paper uses 5).
+        minimize: Derivative order whose squared integral is minimised (2 acceleration,
+            3 jerk, 4 snap).
+        continuity: Highest derivative continuous across junctions (2 = acceleration, the
+            paper's; at most (degree - 1) / 2).
+        within_opening: Let the trajectory pass anywhere in the central ``opening_fraction``
+            of each gate's opening instead of exactly through its centre.
+        opening_fraction: Usable fraction of width and height with ``within_opening``.
+        min_gate_speed_mps: Lower bound of the speed along each gate's axis (> 0: positive).
+        yaw: ``"forward"``: psi = atan2(vy, vx), unwrapped; ``"zero"``: psi = 0 (the paper).
+    """
+
+    degree: int = 5
+    minimize: int = SNAP
+    continuity: int = ACCELERATION
+    within_opening: bool = False
+    opening_fraction: float = 0.5
+    min_gate_speed_mps: float = 0.1
+    yaw: Literal["forward", "zero"] = "forward"
+
+    def __post_init__(self) -> None:
+        if self.degree not in SUPPORTED_DEGREES:
+            raise InvalidOptionError(
+                f"degree must be one of {SUPPORTED_DEGREES}, got {self.degree}")
+        if isinstance(self.minimize, str):
+            if self.minimize not in DERIVATIVE_NAMES:
+                raise InvalidOptionError(f"unknown derivative {self.minimize!r}")
+            object.__setattr__(self, "minimize", DERIVATIVE_NAMES[self.minimize])
+        if not 1 <= self.minimize < self.degree:
+            raise InvalidOptionError(
+                f"minimize must be a derivative order 1..{self.degree - 1} for degree "
+                f"{self.degree}, got {self.minimize}")
+        k = hermite_order(self.degree)
+        if not 1 <= self.continuity <= k:
+            raise InvalidOptionError(
+                f"continuity must be 1..{k} for degree {self.degree}, got {self.continuity}")
+        if not 0.0 <= self.opening_fraction <= 1.0:
+            raise InvalidOptionError(
+                f"opening_fraction must be in [0, 1], got {self.opening_fraction}")
+        if not (np.isfinite(self.min_gate_speed_mps) and self.min_gate_speed_mps > 0.0):
+            raise InvalidOptionError(
+                f"min_gate_speed_mps must be positive, got {self.min_gate_speed_mps}")
+        if self.yaw not in ("forward", "zero"):
+            raise InvalidOptionError(f"yaw must be 'forward' or 'zero', got {self.yaw!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """Result of one fixed-time solve.
+
+    Attributes:
+        trajectory: The piecewise polynomial (yaw included).
+        cost: Integral of the squared ``minimize``-th derivative over all segments and axes.
+        method: ``"banded"`` (direct solve, no active inequality), ``"osqp"``, or
+            ``"active-set"`` (the previous solve's active bounds, verified optimal by the KKT
+            conditions: a warm re-solve without OSQP).
+        hermite: End derivatives (real time) per segment, shape (S, 2k+2, 3): index p < k+1 is
+            derivative p at the start, k+1+p derivative p at the end.
+        active_bounds: Variable slots whose inequality is active at the optimum.
+        solver_iterations: OSQP iterations (0 for the direct solve).
+    """
+
+    trajectory: Trajectory
+    cost: float
+    method: str
+    hermite: FloatArray
+    z: FloatArray = field(repr=False)
+    active_bounds: np.ndarray = field(repr=False)
+    solver_iterations: int = 0
+    system: _System | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class _System:
+    """One assembled problem: Hermite map, weights and the scaled banded system."""
+
+    T: FloatArray  # (S,) durations
+    M: FloatArray  # (S, nh, 3, 3) slot -> Hermite value maps
+    e: FloatArray  # (S, nh, 3) constant Hermite values
+    ab: FloatArray  # (u+1, nv) upper band of the Hessian (LAPACK storage)
+    q: FloatArray  # (nv,) linear term: cost = z P z + 2 q z + const
+    half: FloatArray  # (K, 2) in-plane half extents
+
+
+class MinSnapPlanner:
+    """Fixed-time minimum-derivative solver. It keeps its index layouts and OSQP workspaces
+    between solves of the same structure, so the designer's drag loop and the time optimiser
+    re-solve through one instance with warm starts. Not thread-safe: one instance per thread
+    (its results, frozen, may be shared freely)."""
+
+    def __init__(self, options: PlannerOptions | None = None) -> None:
+        self.options = options or PlannerOptions()
+        self._layouts: dict[tuple[int, bool], Layout] = {}
+        o = self.options
+        h = hermite_cost_matrix(o.degree, o.minimize).copy()
+        for lower in range(1, o.minimize):
+            h += TIE_BREAK * hermite_cost_matrix(o.degree, lower)
+        self._h_solve = h
+        self._h_cost = hermite_cost_matrix(o.degree, o.minimize)
+        k = hermite_order(o.degree)
+        self._expo = np.concatenate([np.arange(k + 1), np.arange(k + 1)]).astype(float)
+
+    def layout(self, track: Track) -> Layout:
+        n_knots = len(track.passages) + int(track.start is not None)
+        if n_knots < 2:
+            raise PlanningError(
+                "a trajectory needs at least two points: add a gate or a start pose")
+        key = (n_knots, track.start is not None)
+        lay = self._layouts.get(key)
+        if lay is None:
+            if len(self._layouts) > 16:
+                self._layouts.clear()
+            lay = self._layouts[key] = Layout(n_knots, key[1], self.options)
+        return lay
+
+    def segment_weights(self, durations: FloatArray, deriv: int = 0) -> FloatArray:
+        """``d^deriv/dT^deriv`` of each segment's weight ``T^(1-2r) S(T) H S(T)``, (S, nh, nh).
+
+        The cost of a segment is ``sum_axes h^T W h`` for its real-time end derivatives h."""
+        r = self.options.minimize
+        p = 1.0 - 2 * r + self._expo[:, None] + self._expo[None, :]
+        coef = np.ones_like(p)
+        for i in range(deriv):
+            coef = coef * (p - i)
+        tp = durations[:, None] ** self._expo[None, :]  # (S, nh)
+        scale = durations ** (1.0 - 2 * r - deriv)
+        weight = scale[:, None, None] * tp[:, :, None] * tp[:, None, :]
+        return (coef * self._h_solve)[None] * weight
+
+    def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> _System:
+        o, k, c = self.options, lay.k, lay.c
+        off = int(track.start is not None)
+        rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
+        G = np.zeros((lay.K, c + 1, 3, 3))
+        G[off:, 1, :, 0] = rot[:, :, 0]
+        G[off:, 2:] = np.eye(3)
+        half = np.zeros((lay.K, 2))
+        if o.within_opening:
+            G[off:, 0, :, 0:2] = rot[:, :, 1:3]
+            half[off:] = 0.5 * o.opening_fraction * track.gate_sizes[track.passage_array]
+        M = np.broadcast_to(lay.private, (lay.S, *lay.private.shape)).copy()
+        M[:, :c + 1] = G[:-1]
+        M[:, k + 1:k + 2 + c] = G[1:]
+        e = np.zeros((lay.S, lay.nh, 3))
+        pts = track.waypoint_positions()
+        e[:, 0], e[:, k + 1] = pts[:-1], pts[1:]
+
+        W = self.segment_weights(T)
+        X = np.swapaxes(M, 1, 2).reshape(lay.S, 3, lay.nh * 3)  # (S, axis, (group, slot))
+        MtM = np.matmul(np.swapaxes(X, 1, 2), X).reshape(lay.S, lay.nh, 3, lay.nh, 3)
+        blocks = (W[:, :, None, :, None] * MtM).ravel()
+        ab = np.bincount(lay.band_flat, blocks[lay.band_select],
+                         minlength=lay.band_rows * lay.nv).reshape(lay.band_rows, lay.nv)
+        ql = np.matmul(np.swapaxes(M, -1, -2), np.matmul(W, e)[..., None])  # (S, nh, 3, 1)
+        q = np.bincount(lay.q_flat, ql.ravel()[lay.q_select], minlength=lay.nv)
+        return _System(T, M, e, ab, q, half)
+
+    def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True,
+              speed_bounds: bool = True) -> Solution:
+        """Optimal trajectory for fixed segment ``durations_s`` (shape (S,), seconds).
+
+        ``yaw=False`` skips the yaw post-processing and ``speed_bounds=False`` ignores the
+        minimum gate speed (both for the time optimiser's inner solves)."""
+        lay = self.layout(track)
+        T = np.asarray(durations_s, dtype=float)
+        check_durations(T, lay.S)
+        sys_ = self._assemble(track, lay, T)
+        method, iters, active = "banded", 0, np.zeros(0, dtype=int)
+        z = None
+        if not self.options.within_opening:
+            _, z, info = scipy.linalg.lapack.dpbsv(sys_.ab, -sys_.q, lower=0)
+            if info != 0:
+                raise PlanningError("the cost matrix is not positive definite "
+                                    "(coincident gates or extreme durations?)")
+            if speed_bounds and np.any(
+                    z[lay.speed_vars] < self.options.min_gate_speed_mps * (1 - 1e-9)):
+                z = None  # a speed bound is active: the inequality-constrained QP decides
+        if z is None:
+            z, iters, active = self._solve_osqp(lay, sys_)
+            method = "osqp" if iters > 0 else "active-set"
+        if not np.all(np.isfinite(z)):
+            raise PlanningError("the solver returned non-finite values")
+        return self._finish(track, lay, sys_, z, method, iters, active, yaw)
+
+    def _solve_osqp(self, lay: Layout, sys_: _System) -> tuple[FloatArray, int, np.ndarray]:
+        """Solve with the bounds (gate speeds, in-plane offsets) by OSQP.
+
+        Up to ``SCHUR_MAX_BOUNDED`` bounded variables, the unbounded ones are eliminated first
+        (a banded solve) and OSQP sees only the dense Schur complement with box constraints;
+        on the ill-conditioned degree-5 snap problems this converges in ~100 iterations where
+        the full problem took thousands. Larger problems go to OSQP whole and sparse. Variables
+        are Jacobi-scaled; OSQP's own Ruiz scaling is off (it slowed convergence a hundredfold).
+        """
+        diag = sys_.ab[-1]
+        if not (np.all(np.isfinite(diag)) and np.all(diag > 0)):
+            raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
+        ns = lay.speed_vars.size
+        lo = np.full(lay.bounded.size, -np.inf)
+        hi = np.full(lay.bounded.size, np.inf)
+        lo[:ns] = self.options.min_gate_speed_mps
+        hp = sys_.half[lay.plane_knot, lay.plane_axis]
+        lo[ns:], hi[ns:] = -hp, hp
+        guess = self._solve_active_set(lay, sys_, lo, hi)
+        if guess is not None:
+            return guess
+        for eps in (OSQP_EPS, OSQP_EPS_FALLBACK):
+            if lay.bounded.size <= SCHUR_MAX_BOUNDED:
+                z, iters, active = self._solve_schur(lay, sys_, lo, hi, eps)
+            else:
+                z, iters, active = self._solve_sparse(lay, sys_, lo, hi, eps)
+            # Polish: the active set OSQP found, solved exactly (banded) and verified by the
+            # KKT conditions; if the check fails, try once more at a tighter tolerance.
+            self._remember_active(lay, z, active, lo, hi)
+            exact = self._solve_active_set(lay, sys_, lo, hi)
+            if exact is not None:
+                return exact[0], max(iters, 1), exact[2]
+        return self._feasible_polish(lay, sys_, z, active, lo, hi, max(iters, 1))
+
+    def _feasible_polish(self, lay: Layout, sys_: _System, z: FloatArray, active: np.ndarray,
+                         lo: FloatArray, hi: FloatArray, iters: int
+                         ) -> tuple[FloatArray, int, np.ndarray]:
+        """When no active set passes the KKT check, OSQP's answer may overshoot a bound by
+        about its tolerance: hold the bounds it found active, plus every one it oversteps, and
+        solve the rest exactly, until nothing oversteps (a few rounds). The result meets every
+        bound to 1e-9 and is optimal to OSQP's tolerance."""
+        for _ in range(1 + lay.bounded.size):
+            self._remember_active(lay, z, active, lo, hi)
+            fixed = self._solve_fixed(lay, sys_, lo, hi)
+            if fixed is None:
+                break
+            z, active = fixed
+            zb = z[lay.bounded]
+            tol = 1e-9 * (1.0 + np.abs(zb))
+            over = (zb < lo - tol) | (zb > hi + tol)
+            if not over.any():
+                return z, iters, active
+            active = np.union1d(active, lay.bounded[over])
+        return z, iters, active
+
+    def _solve_fixed(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+                     ) -> tuple[FloatArray, np.ndarray] | None:
+        """The remembered active bounds held at their bounds, the rest solved directly
+        (banded): the variables and the active ones, or None if that system is singular."""
+        if lay.last_active is None:
+            return None
+        pos, upper = lay.last_active  # positions in ``bounded`` and which side
+        z_fix = np.where(upper, hi[pos], lo[pos])
+        if not np.all(np.isfinite(z_fix)):
+            return None
+        active = lay.bounded[pos]
+        fixed = np.zeros(lay.nv, dtype=bool)
+        fixed[active] = True
+        full = np.zeros(lay.nv)
+        full[active] = z_fix
+        rhs = -(sys_.q + band_matvec(lay, sys_.ab, full))  # fixed values moved to the right
+        rhs[active] = z_fix
+        _, z, info = scipy.linalg.lapack.dpbsv(fix_in_band(lay, sys_.ab, fixed), rhs, lower=0)
+        if info != 0:
+            return None
+        return z, active
+
+    def _solve_active_set(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+                          ) -> tuple[FloatArray, int, np.ndarray] | None:
+        """Warm start for a re-solve: the previous solve's active bounds held at their bounds,
+        the rest solved directly (banded). Returned only if it satisfies the KKT conditions
+        (free bounded variables inside their bounds, every active bound's multiplier of the
+        right sign), which makes it the exact optimum of this convex QP; otherwise None."""
+        solved = self._solve_fixed(lay, sys_, lo, hi)
+        if solved is None:
+            return None
+        z, active = solved
+        upper = lay.last_active[1] if lay.last_active is not None else np.zeros(0, bool)
+        zb = z[lay.bounded]
+        tol = 1e-9 * (1.0 + np.abs(zb))
+        if np.any(zb < lo - tol) or np.any(zb > hi + tol):
+            return None
+        g = (band_matvec(lay, sys_.ab, z) + sys_.q)[active]  # half the cost's gradient
+        gtol = 1e-9 * (1.0 + float(np.abs(sys_.q).max()))
+        if np.any(np.where(upper, g > gtol, g < -gtol)):
+            return None  # a bound the optimum would leave
+        return z, 0, active
+
+    def _remember_active(self, lay: Layout, z: FloatArray, active: np.ndarray,
+                         lo: FloatArray, hi: FloatArray) -> None:
+        pos = np.searchsorted(lay.bounded_sorted, active)
+        pos = lay.bounded_order[pos]
+        zb = z[lay.bounded[pos]]
+        lay.last_active = (pos, np.abs(zb - hi[pos]) < np.abs(zb - lo[pos]))
+
+    def _solve_sparse(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray,
+                      eps: float) -> tuple[FloatArray, int, np.ndarray]:
+        d = 1.0 / np.sqrt(sys_.ab[-1])
+        if lay.osqp_state is None:
+            indptr, indices, band_pos = lay.csc_pattern()
+            nb = lay.bounded.size
+            A = sp.csc_matrix((np.ones(nb), (np.arange(nb), lay.bounded)), shape=(nb, lay.nv))
+            rows = band_pos % lay.nv - lay.u + band_pos // lay.nv
+            lay.osqp_state = {"pattern": (indptr, indices, (lay.nv, lay.nv)),
+                              "band_pos": band_pos, "rows": rows, "A": A}
+        state = lay.osqp_state
+        pattern, band_pos, rows, A = (state["pattern"], state["band_pos"], state["rows"],
+                                      state["A"])
+        px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
+        db = d[lay.bounded]
+        x, y, iters = run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db, eps)
+        ymax = float(np.abs(y).max(initial=0.0))
+        return x * d, iters, lay.bounded[np.abs(y) > 1e-6 * max(1.0, ymax)]
+
+    def _solve_schur(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray,
+                     eps: float) -> tuple[FloatArray, int, np.ndarray]:
+        maps = lay.schur_maps()
+        flat = np.append(sys_.ab.ravel(), 0.0)
+        b, f = lay.bounded, maps["free"]
+        p_bb = flat[maps["bb"]]
+        p_fb = flat[maps["fb"]]
+        rhs = np.column_stack([p_fb, sys_.q[f]])
+        if f.size:
+            _, X, info = scipy.linalg.lapack.dpbsv(flat[maps["ff"]], rhs, lower=0)
+            if info != 0:
+                raise PlanningError("the cost matrix is not positive definite")
+        else:
+            X = rhs
+        S = p_bb - p_fb.T @ X[:, :-1]
+        q_s = sys_.q[b] - p_fb.T @ X[:, -1]
+        ds = 1.0 / np.sqrt(np.diag(S))
+        if not np.all(np.isfinite(ds)):
+            raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
+        state = maps["state"]
+        px = (S * ds[:, None] * ds[None, :])[maps["triu"]]
+        xb, y, iters = run_osqp(state, maps["pattern"], px, q_s * ds, maps["A"], lo / ds,
+                                 hi / ds, eps)
+        zb = xb * ds
+        z = np.empty(lay.nv)
+        z[b] = zb
+        z[f] = -(X[:, -1] + X[:, :-1] @ zb)
+        ymax = float(np.abs(y).max(initial=0.0))
+        return z, iters, b[np.abs(y) > 1e-6 * max(1.0, ymax)]
+
+    def _finish(self, track: Track, lay: Layout, sys_: _System, z: FloatArray, method: str,
+                iters: int, active: np.ndarray, yaw: bool) -> Solution:
+        T = sys_.T
+        zz = np.append(z, 0.0)[lay.z_index]  # (S, nh, 3) slot values, constants as 0
+        h = np.matmul(sys_.M, zz[..., None])[..., 0] + sys_.e  # (S, nh, 3)
+        hhat = h * (T[:, None] ** self._expo)[:, :, None]
+        scale = T ** (1.0 - 2 * self.options.minimize)
+        cost = float(np.sum(scale * np.sum(hhat * np.matmul(self._h_cost, hhat), axis=(1, 2))))
+        coef_tau = np.matmul(hermite_to_power(self.options.degree), hhat)  # (S, n, 3)
+        powers = T[:, None] ** np.arange(self.options.degree + 1)
+        coef = np.swapaxes(coef_tau, 1, 2) / powers[:, None, :]
+        yaw_coef = None
+        if yaw and self.options.yaw == "forward":
+            yaw0 = track.start.yaw_rad if track.start is not None else None
+            yaw_coef = forward_yaw_coefficients(coef_tau, T, yaw0)
+        off = int(track.start is not None)
+        starts = np.concatenate(([0.0], np.cumsum(T)))
+        traj = Trajectory(T, coef, starts[off:], yaw_coef, cost)
+        return Solution(traj, cost, method, h, z, active, iters, sys_)
+
+
+def check_durations(durations_s: FloatArray, n_segments: int) -> None:
+    """Refuse durations of the wrong count or outside [MIN_DURATION_S, MAX_DURATION_S]."""
+    if durations_s.shape != (n_segments,):
+        raise InvalidOptionError(
+            f"expected {n_segments} segment durations, got shape {durations_s.shape}")
+    bad = np.flatnonzero(~((durations_s >= MIN_DURATION_S) & (durations_s <= MAX_DURATION_S)))
+    if bad.size:
+        i = int(bad[0])
+        raise PlanningError(
+            f"segment {i} would last {durations_s[i]:.4g} s; durations must be "
+            f"{MIN_DURATION_S}-{MAX_DURATION_S} s (change the speed or move the gates)")

@@ -1,0 +1,141 @@
+"""The whole planning pipeline: timing -> fixed-time solve -> feasibility -> yaw.
+
+``plan_trajectory`` is what the CLI, the REST API and the designer call; the stages live in
+:mod:`planner` (fixed-time QP), :mod:`timing` (durations) and :mod:`feasibility`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.planning.feasibility import (
+    FeasibilityReport,
+    check_feasibility,
+    stretch_factor_estimate,
+)
+from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions, Solution
+from trackdesigner.core.planning.timing import (
+    TimingResult,
+    constant_speed_durations,
+    optimize_durations,
+    segment_lengths,
+)
+from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
+from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.params import VehicleLimits
+
+DEFAULT_SPEED_MPS = 8.0
+MAX_STRETCH_ROUNDS = 20
+
+
+@dataclass(frozen=True)
+class TimingSpec:
+    """How segment durations are chosen.
+
+    Attributes:
+        speed_mps: Constant speed along the straight lines (the paper); with ``optimize`` and
+            neither ``alpha`` nor ``lap_time_s`` it is the target mean speed along the path.
+        optimize: Optimise the durations (``cost + alpha * total time``).
+        alpha: Time weight of the optimisation (cost units per second).
+        lap_time_s: Target total flight time of the optimisation.
+    """
+
+    speed_mps: float = DEFAULT_SPEED_MPS
+    optimize: bool = False
+    alpha: float | None = None
+    lap_time_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.speed_mps) and self.speed_mps > 0):
+            raise InvalidOptionError(f"speed must be positive and finite, got {self.speed_mps}")
+        if self.alpha is not None and self.lap_time_s is not None:
+            raise InvalidOptionError("give alpha or lap_time_s, not both")
+        if (self.alpha is not None or self.lap_time_s is not None) and not self.optimize:
+            raise InvalidOptionError("alpha and lap_time_s need optimize=True")
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult:
+    """Everything one planning run produced.
+
+    Attributes:
+        trajectory: The final trajectory, yaw included.
+        solution: The final fixed-time solve (cost, method, solver details).
+        timing: The optimisation's record (None for constant speed).
+        feasibility: The check against the vehicle's limits (None without limits).
+        stretch: Factor by which the timing was stretched for feasibility (1.0: none).
+    """
+
+    trajectory: Trajectory
+    solution: Solution
+    timing: TimingResult | None
+    feasibility: FeasibilityReport | None
+    stretch: float
+
+    @property
+    def durations_s(self) -> FloatArray:
+        return self.trajectory.durations_s
+
+
+def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
+                     ) -> tuple[FloatArray, TimingResult | None]:
+    """Segment durations by ``timing`` (constant speed, alpha, lap time or mean speed)."""
+    if not timing.optimize:
+        return constant_speed_durations(track, timing.speed_mps), None
+    if timing.alpha is not None or timing.lap_time_s is not None:
+        res = optimize_durations(planner, track, alpha=timing.alpha, lap_time_s=timing.lap_time_s)
+        return res.durations_s, res
+    # Target mean speed: lap time = path length / speed; the path length depends on the
+    # timing, so iterate (it settles to < 0.1 % in two or three rounds).
+    lap = float(segment_lengths(track).sum()) / timing.speed_mps
+    res = optimize_durations(planner, track, lap_time_s=lap)
+    iterations = res.iterations
+    for _ in range(4):
+        length = arc_length_m(planner.solve(track, res.durations_s, yaw=False).trajectory)
+        new_lap = length / timing.speed_mps
+        if abs(new_lap / lap - 1.0) < 1e-3:
+            break
+        lap = new_lap
+        res = optimize_durations(planner, track, lap_time_s=lap, initial_s=res.durations_s)
+        iterations += res.iterations
+    return res.durations_s, replace(res, iterations=iterations)
+
+
+def plan_trajectory(track: Track, options: PlannerOptions | None = None,
+                    timing: TimingSpec | None = None, *, limits: VehicleLimits | None = None,
+                    make_feasible: bool = False, planner: MinSnapPlanner | None = None
+                    ) -> PlanResult:
+    """Plan the minimum-derivative trajectory through ``track``.
+
+    Args:
+        track: The course.
+        options: Planner options (degree, derivative, continuity, opening, yaw).
+        timing: How durations are chosen (default: constant 8 m/s).
+        limits: Vehicle limits to check the result against.
+        make_feasible: Stretch the timing uniformly until ``limits`` are met.
+        planner: A planner to reuse (keeps its warm-started workspaces); its options win.
+    """
+    if planner is None:
+        planner = MinSnapPlanner(options)
+    elif options is not None and options != planner.options:
+        raise InvalidOptionError("options differ from the given planner's options")
+    timing = timing or TimingSpec()
+    if make_feasible and limits is None:
+        raise InvalidOptionError("make_feasible needs vehicle limits")
+    T, timing_result = choose_durations(planner, track, timing)
+    sol = planner.solve(track, T)
+    report = check_feasibility(sol.trajectory, limits) if limits is not None else None
+    stretch = 1.0
+    if make_feasible and report is not None:
+        for _ in range(MAX_STRETCH_ROUNDS):
+            if report.feasible:
+                break
+            lam = stretch_factor_estimate(report)
+            stretch *= lam
+            sol = planner.solve(track, T * stretch)
+            report = check_feasibility(sol.trajectory, limits)
+    return PlanResult(sol.trajectory, sol, timing_result, report, stretch)

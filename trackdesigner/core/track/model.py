@@ -1,0 +1,222 @@
+"""The race track: ordered gates, each a pose and a rectangular opening.
+
+Frames: world z-up. A gate's local +x axis is the direction of flight through it, local y spans
+its width and local z its height. Orientation is stored as a unit quaternion (wxyz).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from trackdesigner.core.errors import InvalidTrackError
+from trackdesigner.core.geometry.frames import (
+    FloatArray,
+    euler_zyx_from_quat,
+    quat_normalize,
+    rotmat_from_quat,
+)
+
+MAX_NAME_CHARS = 200
+MAX_GATES = 1000
+MAX_LAPS = 100
+MAX_COORDINATE_M = 1.0e5  # 100 km from the origin: anything larger is a typo or an attack
+MAX_GATE_SIZE_M = 100.0
+MAX_ANGLE_DEG = 3600.0
+
+
+def check_finite(path: str, value: float, limit: float) -> float:
+    """``value`` as float, refused unless finite and ``|value| <= limit``."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise InvalidTrackError(path, f"must be a number, got {type(value).__name__}")
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InvalidTrackError(path, f"magnitude exceeds the limit {limit:g}") from None
+    if not math.isfinite(v):
+        raise InvalidTrackError(path, f"must be finite, got {v}")
+    if abs(v) > limit:
+        raise InvalidTrackError(path, f"magnitude {v:g} exceeds the limit {limit:g}")
+    return v
+
+
+def check_vector(path: str, value: object, length: int, limit: float) -> tuple[float, ...]:
+    """A list of ``length`` finite numbers within ``limit``."""
+    if isinstance(value, str | bytes) or not hasattr(value, "__len__"):
+        raise InvalidTrackError(path, f"must be a list of {length} numbers")
+    items = list(value)  # type: ignore[call-overload]
+    if len(items) != length:
+        raise InvalidTrackError(path, f"must have {length} numbers, got {len(items)}")
+    return tuple(check_finite(f"{path}[{i}]", x, limit) for i, x in enumerate(items))
+
+
+def check_name(path: str, value: object, *, required: bool) -> str | None:
+    if value is None and not required:
+        return None
+    if not isinstance(value, str):
+        raise InvalidTrackError(path, "must be a string")
+    if not 1 <= len(value) <= MAX_NAME_CHARS:
+        raise InvalidTrackError(path, f"must have 1-{MAX_NAME_CHARS} characters, got {len(value)}")
+    return value
+
+
+@contextmanager
+def error_prefix(prefix: str) -> Iterator[None]:
+    """Re-raise InvalidTrackError with ``prefix`` prepended to its path."""
+    try:
+        yield
+    except InvalidTrackError as exc:
+        path = f"{prefix}.{exc.path}" if exc.path else prefix
+        raise InvalidTrackError(path, exc.reason) from None
+
+
+@dataclass(frozen=True)
+class Gate:
+    """A gate: centre ``position`` (m, world), orientation ``quaternion_wxyz``, opening size (m)."""
+
+    position: tuple[float, float, float]
+    quaternion_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    width_m: float = 1.5
+    height_m: float = 1.5
+    name: str | None = None
+    _rotation: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", check_vector("position", self.position, 3,
+                                                          MAX_COORDINATE_M))
+        q = check_vector("quaternion", self.quaternion_wxyz, 4, 1e6)
+        try:
+            q_unit = quat_normalize(q)
+        except ValueError:
+            raise InvalidTrackError("quaternion", "must not be the zero quaternion") from None
+        object.__setattr__(self, "quaternion_wxyz", tuple(float(x) for x in q_unit))
+        for key, attr in (("width", "width_m"), ("height", "height_m")):
+            v = check_finite(key, getattr(self, attr), MAX_GATE_SIZE_M)
+            if v <= 0:
+                raise InvalidTrackError(key, f"must be positive, got {v:g}")
+            object.__setattr__(self, attr, v)
+        object.__setattr__(self, "name", check_name("name", self.name, required=False))
+        rot = rotmat_from_quat(self.quaternion_wxyz)
+        rot.setflags(write=False)
+        object.__setattr__(self, "_rotation", rot)
+
+    @property
+    def center(self) -> FloatArray:
+        """Gate centre, shape (3,), metres."""
+        return np.array(self.position)
+
+    @property
+    def rotation(self) -> FloatArray:
+        """3x3 rotation gate -> world; columns are the gate's x (flight), y (width), z (height)."""
+        return self._rotation
+
+    @property
+    def axis(self) -> FloatArray:
+        """Unit direction of flight through the gate (its local +x), shape (3,)."""
+        return self.rotation[:, 0]
+
+    @property
+    def yaw_pitch_roll_deg(self) -> tuple[float, float, float]:
+        return tuple(math.degrees(a) for a in euler_zyx_from_quat(self.quaternion_wxyz))  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """Take-off pose, at rest: ``position`` (m, world) and heading ``yaw_rad``."""
+
+    position: tuple[float, float, float]
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", check_vector("position", self.position, 3,
+                                                          MAX_COORDINATE_M))
+        object.__setattr__(self, "yaw_rad", math.radians(
+            check_finite("yaw_deg", math.degrees(self.yaw_rad), MAX_ANGLE_DEG)))
+
+
+@dataclass(frozen=True)
+class Track:
+    """An ordered course. With ``closed`` the sequence is flown ``laps`` times, the return from
+    the last gate to the first a segment of its own; the flight ends at the last passage."""
+
+    name: str
+    gates: tuple[Gate, ...]
+    closed: bool = False
+    laps: int = 1
+    start: StartPose | None = None
+    _passages: tuple[int, ...] = field(init=False, repr=False, compare=False)
+    _arrays: dict[str, FloatArray] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_name("name", self.name, required=True)
+        object.__setattr__(self, "gates", tuple(self.gates))
+        if not self.gates:
+            raise InvalidTrackError("gates", "a track needs at least one gate")
+        if len(self.gates) > MAX_GATES:
+            raise InvalidTrackError("gates", f"at most {MAX_GATES} gates, got {len(self.gates)}")
+        for i, g in enumerate(self.gates):
+            if not isinstance(g, Gate):
+                raise InvalidTrackError(f"gates[{i}]", "must be a Gate")
+        if not isinstance(self.closed, bool):
+            raise InvalidTrackError("closed", "must be true or false")
+        if isinstance(self.laps, bool) or not isinstance(self.laps, int):
+            raise InvalidTrackError("laps", "must be an integer")
+        if not 1 <= self.laps <= MAX_LAPS:
+            raise InvalidTrackError("laps", f"must be 1-{MAX_LAPS}, got {self.laps}")
+        if self.laps > 1 and not self.closed:
+            raise InvalidTrackError("laps", "laps > 1 needs a closed track (closed: true)")
+        n = len(self.gates)
+        object.__setattr__(self, "_passages", tuple(i % n for i in range(n * self.laps)))
+        arrays = {
+            "centres": np.array([g.position for g in self.gates], dtype=float),
+            "rotations": np.array([g.rotation for g in self.gates]),
+            "sizes": np.array([(g.width_m, g.height_m) for g in self.gates], dtype=float),
+        }
+        passages = np.array(self._passages)
+        pts = arrays["centres"][passages]
+        if self.start is not None:
+            pts = np.vstack([np.array(self.start.position)[None], pts])
+        arrays["waypoints"] = pts
+        arrays["passages"] = passages
+        for a in arrays.values():
+            a.setflags(write=False)
+        object.__setattr__(self, "_arrays", arrays)
+
+    @property
+    def gate_centres(self) -> FloatArray:
+        """Gate centres, shape (n_gates, 3), metres."""
+        return self._arrays["centres"]
+
+    @property
+    def gate_rotations(self) -> FloatArray:
+        """Gate -> world rotations, shape (n_gates, 3, 3)."""
+        return self._arrays["rotations"]
+
+    @property
+    def gate_sizes(self) -> FloatArray:
+        """(width, height) of each opening, shape (n_gates, 2), metres."""
+        return self._arrays["sizes"]
+
+    @property
+    def passage_array(self) -> np.ndarray:
+        """Gate index of each passage as an int array, shape (P,)."""
+        return self._arrays["passages"]
+
+    @property
+    def passages(self) -> tuple[int, ...]:
+        """Gate index of each passage, in flight order (length laps * n_gates)."""
+        return self._passages
+
+    def waypoint_positions(self) -> FloatArray:
+        """Start (if any) then every passage's gate centre, shape (K, 3), metres (read-only)."""
+        return self._arrays["waypoints"]
+
+    def bounds(self, margin_m: float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """Axis-aligned box (lower, upper) around gates and start, widened by ``margin_m``."""
+        pts = np.array([g.position for g in self.gates]
+                       + ([self.start.position] if self.start else []))
+        return pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m

@@ -1,0 +1,425 @@
+"""The inner loops (paper Fig. 2): attitude PD -> body-rate PID -> mixer -> rigid body (compiled).
+
+Frames and units as ``dynamics.py``: world z up, body x forward / y left / z up, quaternions
+wxyz body -> world, SI units, radians.
+
+* Attitude loop (every ``attitude_period_steps`` physics steps): the error on SO(3)
+  ``q_err = q^-1 (x) q_des`` (body frame), ``e = 2 sign(q_err.w) vec(q_err)`` (= the rotation
+  vector for small errors, monotone up to 180 deg, shortest way round so yaw wraps), and
+  ``rate_sp = kp e + kd (ff - w) + ff`` with ``ff = (0, 0, yaw_rate_ff)``, clipped per axis to
+  ``max_rate_rad_s``.
+* Rate loop (every step): ``e = rate_sp - w``; torque ``= J (kp e + ki int(e) + kd d) + w x J w``
+  with the derivative on the measurement ``d = -(w - w_prev) / dt`` (no kick when the setpoint
+  steps). Anti-windup: ``ki int(e)`` is clamped per axis to ``rate_integral_limit_rad_s2`` and
+  the integrator is frozen while the mixer saturates.
+* Mixer: ``w^2 = A^-1 [T, tau]``. When a rotor leaves ``[w_min^2, w_max^2]`` the priorities are
+  roll/pitch torque (scaled down only if its spread alone exceeds the range), then collective
+  thrust (shifted so roll/pitch fit; this raises thrust near zero, "air mode"), then yaw torque
+  (scaled by the largest factor that fits). Output rotor commands are never NaN and lie in
+  ``[w_min, w_max]``.
+
+:func:`run_inner` is the runner the simulator calls once per outer-loop period; it takes the
+desired world acceleration and yaw and applies the flatness map (``flatness.py``, eq. 22-25).
+:func:`run_attitude` (attitude + thrust commanded directly) and :func:`run_rates` (body rates +
+thrust) are the same loop entered lower down, for tuning and tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.vehicle import dynamics as dyn
+from trackdesigner.core.vehicle.flatness import collective_thrust, desired_roll_pitch
+from trackdesigner.core.vehicle.params import CRAZYFLIE, RACER, Vehicle
+
+Vec3 = tuple[float, float, float]
+
+# --- controller-state vector (new_inner_state) ----------------------------------------------
+C_RATE_INT = 0  # integral of the rate error (3), rad
+C_PREV_RATE = 3  # body rate at the previous step (3), rad/s
+C_RATE_SP = 6  # current body-rate setpoint (3), rad/s
+C_THRUST = 9  # current collective thrust command, N
+C_STEP = 10  # physics steps taken (float); the attitude loop runs when it is 0 mod period
+C_ROLL_SP = 11  # current roll setpoint, rad
+C_PITCH_SP = 12  # current pitch setpoint, rad
+C_SATURATED = 13  # 1.0 if the last mixer call saturated (freezes the integrator)
+CTRL_SIZE = 14
+
+# --- log columns (log_out has shape (n_steps, LOG_SIZE), or (0, LOG_SIZE) to skip) ----------
+LOG_THRUST = 0  # collective thrust command, N
+LOG_RATE_SP = 1  # body-rate setpoint (3 columns), rad/s
+LOG_ROTOR_CMD = 4  # rotor speed commands (4 columns), rad/s
+LOG_ROLL_SP = 8  # roll setpoint, rad (NaN under run_rates)
+LOG_PITCH_SP = 9  # pitch setpoint, rad (NaN under run_rates)
+LOG_SIZE = 10
+LOG_COLUMNS = ("thrust_cmd_n", "rate_sp_x_rad_s", "rate_sp_y_rad_s", "rate_sp_z_rad_s",
+               "rotor1_cmd_rad_s", "rotor2_cmd_rad_s", "rotor3_cmd_rad_s", "rotor4_cmd_rad_s",
+               "roll_sp_rad", "pitch_sp_rad")
+"""Names of the LOG_SIZE log columns, in order."""
+
+# --- gains vector (pack_gains) ----------------------------------------------------------------
+G_RATE_KP = 0  # (3) 1/s
+G_RATE_KI = 3  # (3) 1/s^2
+G_RATE_KD = 6  # (3) dimensionless
+G_RATE_ILIM = 9  # (3) rad/s^2
+G_ATT_KP = 12  # (3) 1/s
+G_ATT_KD = 15  # (3) dimensionless
+G_MAX_RATE = 18  # (3) rad/s
+G_ATT_PERIOD = 21  # attitude period, physics steps (as float)
+GAINS_SIZE = 22
+
+_MODE_ACCEL, _MODE_ATTITUDE, _MODE_RATES = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class InnerLoopGains:
+    """Attitude and body-rate loop gains, per body axis (x, y, z).
+
+    The rate gains are in angular acceleration per rate error (the torque is ``J`` times the
+    PID output), so they carry over between vehicles of similar motor lag:
+
+    Attributes:
+        rate_kp_per_s: Proportional gain, (rad/s^2)/(rad/s).
+        rate_ki_per_s2: Integral gain, (rad/s^2)/rad.
+        rate_kd: Derivative gain (on the measured rate), (rad/s^2)/(rad/s^2).
+        rate_integral_limit_rad_s2: Bound on ``|ki int(e)|`` per axis, rad/s^2.
+        attitude_kp_per_s: Attitude gain, (rad/s)/rad.
+        attitude_kd: Attitude derivative gain on ``ff - w``, (rad/s)/(rad/s).
+        max_rate_rad_s: Body-rate setpoint limit per axis, rad/s.
+        attitude_period_steps: The attitude loop runs every this many physics steps. Default 2
+            (500 Hz at 1 kHz physics): ~100x the attitude bandwidth (kp 25 1/s, ~4 Hz); steps
+            with 1, 2 or 4 settle within 10 ms of each other (``tune_attitude.py --period``).
+    """
+
+    rate_kp_per_s: Vec3
+    rate_ki_per_s2: Vec3
+    rate_kd: Vec3
+    rate_integral_limit_rad_s2: Vec3
+    attitude_kp_per_s: Vec3
+    attitude_kd: Vec3
+    max_rate_rad_s: Vec3
+    attitude_period_steps: int = 2
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "attitude_period_steps":
+                if isinstance(value, bool) or int(value) != value or value < 1:
+                    raise ValueError(f"{f.name}: must be a positive integer, got {value!r}")
+                object.__setattr__(self, f.name, int(value))
+                continue
+            vec = tuple(float(v) for v in value)
+            if len(vec) != 3 or not all(math.isfinite(v) and v >= 0 for v in vec):
+                raise ValueError(f"{f.name}: must be 3 finite non-negative numbers, got {value}")
+            object.__setattr__(self, f.name, vec)
+        if min(self.max_rate_rad_s) <= 0:
+            raise ValueError("max_rate_rad_s: must be positive")
+
+
+# Tuned with benchmarks/tune_attitude.py (step responses at 1 kHz): the rate loop first (rate
+# steps < 5% overshoot, ki/kp = 1 1/s keeps the PI tail short), then the attitude kp/kd.
+_TUNED: dict[str, dict[str, Vec3]] = {
+    "racer": dict(rate_kp_per_s=(200.0, 200.0, 200.0), rate_ki_per_s2=(200.0, 200.0, 200.0),
+                  rate_kd=(2.5, 2.5, 1.0), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
+                  attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.1, 0.1, 0.0)),
+    "crazyflie": dict(rate_kp_per_s=(200.0, 200.0, 200.0), rate_ki_per_s2=(200.0, 200.0, 200.0),
+                      rate_kd=(3.0, 3.0, 1.5), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
+                      attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.2, 0.2, 0.0)),
+}
+_PRESET_BY_NAME = {"racer": RACER, "crazyflie": CRAZYFLIE}
+
+
+def default_gains(vehicle: Vehicle) -> InnerLoopGains:
+    """Gains tuned for the presets; other vehicles get the racer's scaled by motor lag.
+
+    The rate-loop bandwidth is limited by the motor time constant ``tau_m``: for another
+    vehicle the racer's gains are scaled by ``tau_racer / tau_m`` (kp, attitude kp),
+    ``(tau_racer / tau_m)^2`` (ki); the rate limits are the vehicle's.
+    """
+    preset = _PRESET_BY_NAME.get(vehicle.name)
+    if preset is not None and preset == vehicle:
+        tuned = _TUNED[vehicle.name]
+    else:
+        s = RACER.motor_time_constant_s / vehicle.motor_time_constant_s
+        r = _TUNED["racer"]
+        tuned = dict(r)
+        for key, power in (("rate_kp_per_s", 1), ("rate_ki_per_s2", 2),
+                           ("attitude_kp_per_s", 1)):
+            tuned[key] = tuple(v * s**power for v in r[key])  # type: ignore[assignment]
+    return InnerLoopGains(**tuned, max_rate_rad_s=vehicle.max_body_rates_rad_s)
+
+
+def pack_gains(gains: InnerLoopGains) -> FloatArray:
+    """The float64 gains vector, shape (GAINS_SIZE,), of the ``G_*`` layout above."""
+    g = np.zeros(GAINS_SIZE)
+    for start, value in (
+            (G_RATE_KP, gains.rate_kp_per_s), (G_RATE_KI, gains.rate_ki_per_s2),
+            (G_RATE_KD, gains.rate_kd), (G_RATE_ILIM, gains.rate_integral_limit_rad_s2),
+            (G_ATT_KP, gains.attitude_kp_per_s), (G_ATT_KD, gains.attitude_kd),
+            (G_MAX_RATE, gains.max_rate_rad_s)):
+        g[start:start + 3] = value
+    g[G_ATT_PERIOD] = gains.attitude_period_steps
+    return g
+
+
+def new_inner_state() -> FloatArray:
+    """A fresh controller state (zero integrator, zero setpoints, step counter 0)."""
+    return np.zeros(CTRL_SIZE)
+
+
+@njit(cache=True)
+def _attitude_into(q: FloatArray, w: FloatArray, roll: float, pitch: float, yaw: float,
+                   yaw_rate_ff: float, gains: FloatArray, out: FloatArray) -> None:
+    """Body-rate setpoint (rad/s) for attitude (roll, pitch, yaw) from attitude q, rates w."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    dw = cr * cp * cy + sr * sp * sy  # q_des = Rz(yaw) Ry(pitch) Rx(roll), wxyz
+    dx = sr * cp * cy - cr * sp * sy
+    dy = cr * sp * cy + sr * cp * sy
+    dz = cr * cp * sy - sr * sp * cy
+    aw, ax, ay, az = q[0], -q[1], -q[2], -q[3]  # q^-1 (unit q)
+    ew = aw * dw - ax * dx - ay * dy - az * dz
+    ex = aw * dx + dw * ax + ay * dz - az * dy
+    ey = aw * dy + dw * ay + az * dx - ax * dz
+    ez = aw * dz + dw * az + ax * dy - ay * dx
+    sgn = 2.0 if ew >= 0.0 else -2.0
+    err = (sgn * ex, sgn * ey, sgn * ez)
+    for j in range(3):
+        ff = yaw_rate_ff if j == 2 else 0.0
+        r = gains[G_ATT_KP + j] * err[j] + gains[G_ATT_KD + j] * (ff - w[j]) + ff
+        lim = gains[G_MAX_RATE + j]
+        out[j] = min(max(r, -lim), lim)
+
+
+@njit(cache=True)
+def attitude_control(q_wxyz: FloatArray, rates_rad_s: FloatArray, roll_des: float,
+                     pitch_des: float, yaw_des: float, yaw_rate_ff: float, gains: FloatArray
+                     ) -> FloatArray:
+    """Body-rate setpoint (3,) rad/s: attitude PD on SO(3) plus the yaw-rate feed-forward."""
+    out = np.empty(3)
+    _attitude_into(q_wxyz, rates_rad_s, roll_des, pitch_des, yaw_des, yaw_rate_ff, gains, out)
+    return out
+
+
+@njit(cache=True)
+def _rate_into(w: FloatArray, rate_sp: FloatArray, ctrl: FloatArray, dt_s: float,
+               params: FloatArray, gains: FloatArray, out: FloatArray) -> None:
+    """Body torque (N m) of the rate PID; updates the integrator and previous rate in ctrl."""
+    first = ctrl[C_STEP] == 0.0
+    frozen = ctrl[C_SATURATED] != 0.0
+    for j in range(3):
+        e = rate_sp[j] - w[j]
+        ki = gains[G_RATE_KI + j]
+        integ = ctrl[C_RATE_INT + j]
+        if ki > 0.0:
+            if not frozen:
+                integ += e * dt_s
+            bound = gains[G_RATE_ILIM + j] / ki
+            integ = min(max(integ, -bound), bound)
+        else:
+            integ = 0.0
+        ctrl[C_RATE_INT + j] = integ
+        d = 0.0 if first else -(w[j] - ctrl[C_PREV_RATE + j]) / dt_s
+        ctrl[C_PREV_RATE + j] = w[j]
+        out[j] = gains[G_RATE_KP + j] * e + ki * integ + gains[G_RATE_KD + j] * d  # rad/s^2
+    ixx, iyy, izz = params[dyn.P_INERTIA], params[dyn.P_INERTIA + 1], params[dyn.P_INERTIA + 2]
+    jwx, jwy, jwz = ixx * w[0], iyy * w[1], izz * w[2]
+    out[0] = ixx * out[0] + (w[1] * jwz - w[2] * jwy)
+    out[1] = iyy * out[1] + (w[2] * jwx - w[0] * jwz)
+    out[2] = izz * out[2] + (w[0] * jwy - w[1] * jwx)
+
+
+@njit(cache=True)
+def rate_control(rates_rad_s: FloatArray, rate_sp_rad_s: FloatArray, ctrl: FloatArray,
+                 dt_s: float, params: FloatArray, gains: FloatArray) -> FloatArray:
+    """Body torque (3,) N m of the rate PID (updates ``ctrl``'s integrator and last rate)."""
+    out = np.empty(3)
+    _rate_into(rates_rad_s, rate_sp_rad_s, ctrl, dt_s, params, gains, out)
+    return out
+
+
+@njit(cache=True)
+def _finite(value: float) -> float:
+    """``value`` with NaN -> 0 and +-inf -> +-1e30 (the mixer's input guard)."""
+    if value != value:
+        return 0.0
+    return min(max(value, -1e30), 1e30)
+
+
+@njit(cache=True)
+def _mix_into(thrust_n: float, torque: FloatArray, params: FloatArray, out: FloatArray) -> bool:
+    """Rotor speed commands (rad/s) into ``out``; True if the mixer had to saturate."""
+    lo = params[dyn.P_MIN_ROTOR] ** 2
+    hi = params[dyn.P_MAX_ROTOR] ** 2
+    t = _finite(thrust_n)
+    tx, ty, tz = _finite(torque[0]), _finite(torque[1]), _finite(torque[2])
+    c = np.empty(4)
+    rp = np.empty(4)
+    yw = np.empty(4)
+    ok = True
+    for i in range(4):
+        row = dyn.P_MIXER + 4 * i
+        c[i] = params[row]
+        rp[i] = params[row + 1] * tx + params[row + 2] * ty
+        yw[i] = params[row + 3] * tz
+        u = c[i] * t + rp[i] + yw[i]
+        out[i] = u
+        if not (lo <= u <= hi):
+            ok = False
+    if ok:
+        for i in range(4):
+            out[i] = math.sqrt(out[i])
+        return False
+    # 1) roll/pitch: scale down only if their spread alone exceeds the range
+    rmin, rmax = rp.min(), rp.max()
+    if not (rmax - rmin <= hi - lo):
+        s = (hi - lo) / (rmax - rmin) if rmax - rmin > 0.0 else 0.0
+        for i in range(4):
+            rp[i] *= s
+    # 2) thrust: shift into the interval where roll/pitch fit
+    t_lo, t_hi = -np.inf, np.inf
+    for i in range(4):
+        t_lo = max(t_lo, (lo - rp[i]) / c[i])
+        t_hi = min(t_hi, (hi - rp[i]) / c[i])
+    t = 0.5 * (t_lo + t_hi) if t_lo > t_hi else min(max(t, t_lo), t_hi)
+    # 3) yaw: the largest fraction that still fits
+    k = 1.0
+    for i in range(4):
+        b = c[i] * t + rp[i]
+        if yw[i] > 0.0:
+            k = min(k, (hi - b) / yw[i])
+        elif yw[i] < 0.0:
+            k = min(k, (lo - b) / yw[i])
+    if not k > 0.0:
+        k = 0.0
+    for i in range(4):
+        u = c[i] * t + rp[i] + k * yw[i]
+        out[i] = math.sqrt(min(max(u, lo), hi))
+    return True
+
+
+@njit(cache=True)
+def mix(thrust_n: float, torque_nm: FloatArray, params: FloatArray) -> FloatArray:
+    """Rotor speed commands (4,) rad/s for collective thrust (N) and body torque (3,) N m."""
+    out = np.empty(4)
+    _mix_into(thrust_n, torque_nm, params, out)
+    return out
+
+
+@njit(cache=True)
+def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rate_ff: float,
+         n_steps: int, dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
+         path_out: FloatArray, log_out: FloatArray, state_out: FloatArray) -> FloatArray:
+    """The shared loop; ``target`` is (ax, ay, az, yaw), (roll, pitch, yaw, T) or (w, T)."""
+    xs = x.copy()
+    work = np.empty((5, dyn.STATE_SIZE))
+    torque = np.empty(3)
+    cmd = np.empty(4)
+    rate_sp = ctrl[C_RATE_SP:C_RATE_SP + 3]
+    accel = target[:3]
+    period = max(1, int(gains[G_ATT_PERIOD]))
+    mass, tmax = params[dyn.P_MASS], params[dyn.P_MAX_THRUST_MPS2]
+    log = log_out.shape[0] > 0
+    keep_states = state_out.shape[0] > 0
+    for j in range(3):
+        path_out[0, j] = xs[dyn.POS + j]
+    for i in range(n_steps):
+        q = xs[dyn.QUAT:dyn.QUAT + 4]
+        w = xs[dyn.RATE:dyn.RATE + 3]
+        if mode == _MODE_RATES:
+            for j in range(3):
+                lim = gains[G_MAX_RATE + j]
+                rate_sp[j] = min(max(target[j], -lim), lim)
+            ctrl[C_THRUST] = target[3]
+            ctrl[C_ROLL_SP] = np.nan
+            ctrl[C_PITCH_SP] = np.nan
+        elif int(ctrl[C_STEP]) % period == 0:
+            if mode == _MODE_ACCEL:
+                bz = np.empty(3)
+                bz[0] = 2.0 * (q[1] * q[3] + q[0] * q[2])
+                bz[1] = 2.0 * (q[2] * q[3] - q[0] * q[1])
+                bz[2] = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
+                ctrl[C_THRUST] = collective_thrust(accel, bz, tmax) * mass
+                roll, pitch = desired_roll_pitch(accel, target[3])
+                yaw = target[3]
+            else:
+                roll, pitch, yaw = target[0], target[1], target[2]
+                ctrl[C_THRUST] = target[3]
+            ctrl[C_ROLL_SP] = roll
+            ctrl[C_PITCH_SP] = pitch
+            _attitude_into(q, w, roll, pitch, yaw, yaw_rate_ff, gains, rate_sp)
+        _rate_into(w, rate_sp, ctrl, dt_s, params, gains, torque)
+        sat = _mix_into(ctrl[C_THRUST], torque, params, cmd)
+        ctrl[C_SATURATED] = 1.0 if sat else 0.0
+        if log:
+            log_out[i, LOG_THRUST] = ctrl[C_THRUST]
+            for j in range(3):
+                log_out[i, LOG_RATE_SP + j] = rate_sp[j]
+            for j in range(4):
+                log_out[i, LOG_ROTOR_CMD + j] = cmd[j]
+            log_out[i, LOG_ROLL_SP] = ctrl[C_ROLL_SP]
+            log_out[i, LOG_PITCH_SP] = ctrl[C_PITCH_SP]
+        dyn.rk4_into(xs, cmd, wind[i], params, dt_s, work, xs)
+        for j in range(3):
+            path_out[i + 1, j] = xs[dyn.POS + j]
+        if keep_states:
+            state_out[i, :] = xs
+        ctrl[C_STEP] += 1.0
+    return xs
+
+
+@njit(cache=True)
+def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_des: float,
+              yaw_rate_ff: float, n_steps: int, dt_s: float, params: FloatArray,
+              gains: FloatArray, wind: FloatArray, path_out: FloatArray, log_out: FloatArray,
+              state_out: FloatArray | None = None) -> FloatArray:
+    """Fly ``n_steps`` physics steps of ``dt_s`` s toward a desired world acceleration.
+
+    Every ``attitude_period_steps`` steps (counted across calls by ``ctrl``): thrust
+    ``= collective_thrust(accel_des, current body z, max_thrust) * mass`` (eq. 22) and
+    (roll, pitch) ``= desired_roll_pitch(accel_des, yaw_des)``, then the attitude PD (+ the
+    body-z feed-forward ``yaw_rate_ff`` rad/s). Every step: rate PID, mixer, RK4 with wind
+    ``wind[i]`` (world, m/s; shape (n_steps, 3)). ``path_out`` (n_steps + 1, 3) gets the
+    position at entry and after each step; ``log_out`` (n_steps, LOG_SIZE) the ``LOG_*``
+    columns (pass a (0, LOG_SIZE) array to skip); the optional ``state_out``
+    (n_steps, STATE_SIZE) the state after each step (omit it, or pass (0, STATE_SIZE), to
+    skip). Returns the new state; ``x`` is not modified, ``ctrl`` (CTRL_SIZE,) is updated in
+    place.
+    """
+    target = np.empty(4)
+    target[:3] = accel_des_world
+    target[3] = yaw_des
+    if state_out is None:
+        return _run(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains,
+                    wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)))
+    return _run(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains, wind,
+                path_out, log_out, state_out)
+
+
+@njit(cache=True)
+def run_attitude(x: FloatArray, ctrl: FloatArray, roll_des: float, pitch_des: float,
+                 yaw_des: float, yaw_rate_ff: float, thrust_n: float, n_steps: int,
+                 dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
+                 path_out: FloatArray, log_out: FloatArray) -> FloatArray:
+    """As :func:`run_inner` with the attitude (rad) and collective thrust (N) commanded."""
+    target = np.array([roll_des, pitch_des, yaw_des, thrust_n])
+    return _run(x, ctrl, _MODE_ATTITUDE, target, yaw_rate_ff, n_steps, dt_s, params, gains,
+                wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)))
+
+
+@njit(cache=True)
+def run_rates(x: FloatArray, ctrl: FloatArray, rate_sp_rad_s: FloatArray, thrust_n: float,
+              n_steps: int, dt_s: float, params: FloatArray, gains: FloatArray,
+              wind: FloatArray, path_out: FloatArray, log_out: FloatArray) -> FloatArray:
+    """As :func:`run_inner` with the body-rate setpoint (3,) rad/s and thrust (N) commanded."""
+    target = np.empty(4)
+    target[:3] = rate_sp_rad_s
+    target[3] = thrust_n
+    return _run(x, ctrl, _MODE_RATES, target, 0.0, n_steps, dt_s, params, gains, wind,
+                path_out, log_out, np.empty((0, dyn.STATE_SIZE)))

@@ -1,0 +1,388 @@
+"""Quadrotor physical parameters, derived limits, and the built-in presets.
+
+A :class:`Vehicle` holds physical parameters (SI units, radians) plus the operating limits the
+planner and controllers respect. :class:`VehicleLimits` is the small subset the feasibility
+check needs (``Vehicle.limits``).
+
+Rotor layout (FlightGoggles' order, also gym-pybullet-drones' ``cf2x``): rotor ``i`` sits at
+``(x, y) = (+L, +L), (-L, +L), (-L, -L), (+L, -L)`` in the body frame (x forward, y left,
+z up), with ``L = arm_length_m`` the *per-axis* moment arm (FlightGoggles' ``moment_arm``, not
+the centre-to-rotor distance, which is ``sqrt(2) * L``). Rotor ``i`` produces thrust
+``k_f w_i^2`` along body z and yaw torque ``ROTOR_YAW_SIGNS[i] * k_q w_i^2``.
+
+A vehicle JSON document is an object with exactly the keys of :class:`Vehicle`'s fields:
+``name`` (str), ``mass_kg``, ``inertia_kg_m2`` ([Ixx, Iyy, Izz]), ``arm_length_m``,
+``thrust_coefficient_n_s2`` (N/(rad/s)^2), ``torque_coefficient_nm_s2`` (N m/(rad/s)^2),
+``motor_time_constant_s``, ``rotor_inertia_kg_m2``, ``max_rotor_speed_rad_s``,
+``drag_coefficient_kg_m`` (quadratic: F = -c |v| v, world frame),
+``aero_moment_coefficient_nm_s2`` ([x, y, z]: M = -|w| C w, body frame), ``max_tilt_rad``,
+``max_body_rates_rad_s`` ([roll, pitch, yaw]), ``max_speed_mps``; optional (default 0):
+``linear_drag_coefficient_kg_s`` (F = -k v, world frame) and ``min_rotor_speed_rad_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from trackdesigner.core.errors import InvalidVehicleError
+from trackdesigner.core.geometry.frames import FloatArray
+
+GRAVITY_MPS2 = 9.81
+"""Gravitational acceleration, m/s^2, along world -z."""
+
+ROTOR_YAW_SIGNS = (-1.0, 1.0, -1.0, 1.0)
+"""Sign of each rotor's reaction torque about body z (FlightGoggles / cf2x order)."""
+
+_RPM2_TO_RAD2 = (30.0 / math.pi) ** 2  # coefficient per rpm^2 -> per (rad/s)^2
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """What the feasibility check compares a trajectory against (SI units, radians).
+
+    Attributes:
+        max_thrust_mps2: Largest mass-normalised collective thrust, m/s^2 (> g).
+        max_tilt_rad: Largest angle between the thrust axis and world z, rad.
+        max_body_rate_rad_s: Largest roll/pitch rate magnitude (perpendicular to body z), rad/s.
+        max_yaw_rate_rad_s: Largest rate about body z, rad/s.
+        max_speed_mps: Largest speed, m/s.
+        min_thrust_mps2: Smallest mass-normalised collective thrust, m/s^2 (< g).
+        quadratic_drag_per_m: Drag coefficient over mass (drag accel = -k |v| v), 1/m.
+        linear_drag_per_s: Linear drag coefficient over mass (drag accel = -k v), 1/s.
+    """
+
+    max_thrust_mps2: float
+    max_tilt_rad: float
+    max_body_rate_rad_s: float
+    max_yaw_rate_rad_s: float
+    max_speed_mps: float
+    min_thrust_mps2: float = 0.0
+    quadratic_drag_per_m: float = 0.0
+    linear_drag_per_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            nonneg = f.name in ("min_thrust_mps2", "quadratic_drag_per_m", "linear_drag_per_s")
+            object.__setattr__(self, f.name, _check_number(f.name, value, allow_zero=nonneg))
+        if not self.max_thrust_mps2 > GRAVITY_MPS2:
+            raise InvalidVehicleError(
+                f"max_thrust_mps2: {self.max_thrust_mps2} must exceed g = {GRAVITY_MPS2}")
+        if not self.min_thrust_mps2 < GRAVITY_MPS2:
+            raise InvalidVehicleError(
+                f"min_thrust_mps2: {self.min_thrust_mps2} must be below g = {GRAVITY_MPS2}")
+        if self.max_tilt_rad > math.pi / 2:
+            raise InvalidVehicleError(f"max_tilt_rad: {self.max_tilt_rad} exceeds pi/2")
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A quadrotor's physical parameters and operating limits (see the module docstring)."""
+
+    name: str
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    arm_length_m: float
+    thrust_coefficient_n_s2: float
+    torque_coefficient_nm_s2: float
+    motor_time_constant_s: float
+    rotor_inertia_kg_m2: float
+    max_rotor_speed_rad_s: float
+    drag_coefficient_kg_m: float
+    aero_moment_coefficient_nm_s2: tuple[float, float, float]
+    max_tilt_rad: float
+    max_body_rates_rad_s: tuple[float, float, float]
+    max_speed_mps: float
+    linear_drag_coefficient_kg_s: float = 0.0
+    min_rotor_speed_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise InvalidVehicleError(f"name: must be a non-empty string, got {self.name!r}")
+        for f in fields(self):
+            if f.name == "name":
+                continue
+            value = getattr(self, f.name)
+            allow_zero = f.name in _NON_NEGATIVE
+            if f.name in _VECTOR_FIELDS:
+                if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 3:
+                    raise InvalidVehicleError(f"{f.name}: must be a list of 3 numbers")
+                checked = tuple(_check_number(f"{f.name}[{i}]", x, allow_zero=allow_zero)
+                                for i, x in enumerate(value))
+            else:
+                checked = _check_number(f.name, value, allow_zero=allow_zero)
+            object.__setattr__(self, f.name, checked)
+        if self.min_rotor_speed_rad_s >= self.max_rotor_speed_rad_s:
+            raise InvalidVehicleError("min_rotor_speed_rad_s: must be below max_rotor_speed_rad_s")
+        if not self.thrust_to_weight > 1.0:
+            raise InvalidVehicleError(
+                f"max_rotor_speed_rad_s: thrust-to-weight {self.thrust_to_weight:.3f} <= 1, "
+                "the vehicle cannot hover")
+        if self.min_thrust_n >= self.weight_n:
+            raise InvalidVehicleError(
+                "min_rotor_speed_rad_s: minimum thrust exceeds the weight, cannot hover")
+        if self.max_tilt_rad > math.pi / 2:
+            raise InvalidVehicleError(f"max_tilt_rad: {self.max_tilt_rad} exceeds pi/2")
+
+    # --- derived quantities ---------------------------------------------------------------
+    @property
+    def weight_n(self) -> float:
+        """m g, newtons."""
+        return self.mass_kg * GRAVITY_MPS2
+
+    @property
+    def max_thrust_n(self) -> float:
+        """Collective thrust with every rotor at max speed, newtons."""
+        return 4.0 * self.thrust_coefficient_n_s2 * self.max_rotor_speed_rad_s**2
+
+    @property
+    def min_thrust_n(self) -> float:
+        """Collective thrust with every rotor at min speed, newtons."""
+        return 4.0 * self.thrust_coefficient_n_s2 * self.min_rotor_speed_rad_s**2
+
+    @property
+    def max_thrust_mps2(self) -> float:
+        """Mass-normalised max collective thrust, m/s^2."""
+        return self.max_thrust_n / self.mass_kg
+
+    @property
+    def thrust_to_weight(self) -> float:
+        """Max collective thrust over weight (dimensionless)."""
+        return self.max_thrust_n / self.weight_n
+
+    @property
+    def hover_rotor_speed_rad_s(self) -> float:
+        """Rotor speed at which the four rotors together carry the weight, rad/s."""
+        return math.sqrt(self.weight_n / (4.0 * self.thrust_coefficient_n_s2))
+
+    @property
+    def rotor_positions_m(self) -> FloatArray:
+        """Rotor hub positions in the body frame, shape (4, 3), metres."""
+        ell = self.arm_length_m
+        return np.array([[ell, ell, 0.0], [-ell, ell, 0.0], [-ell, -ell, 0.0], [ell, -ell, 0.0]])
+
+    @property
+    def allocation_matrix(self) -> FloatArray:
+        """Map squared rotor speeds (rad/s)^2 to [thrust N, torque x, y, z N m], shape (4, 4)."""
+        pos = self.rotor_positions_m
+        kf, kq = self.thrust_coefficient_n_s2, self.torque_coefficient_nm_s2
+        return np.array([
+            np.full(4, kf),
+            kf * pos[:, 1],
+            -kf * pos[:, 0],
+            kq * np.array(ROTOR_YAW_SIGNS),
+        ])
+
+    @property
+    def max_torque_at_hover_nm(self) -> tuple[float, float, float]:
+        """Largest body torque per axis while the collective thrust stays at m g, N m.
+
+        Half the rotors speed up and half slow down by the same squared-speed step, limited by
+        both the max and the min rotor speed.
+        """
+        w2_hover = self.hover_rotor_speed_rad_s**2
+        step = min(self.max_rotor_speed_rad_s**2 - w2_hover,
+                   w2_hover - self.min_rotor_speed_rad_s**2)
+        roll_pitch = 4.0 * self.thrust_coefficient_n_s2 * self.arm_length_m * step
+        return (roll_pitch, roll_pitch, 4.0 * self.torque_coefficient_nm_s2 * step)
+
+    @property
+    def max_angular_accel_rad_s2(self) -> tuple[float, float, float]:
+        """Torque authority at hover over inertia, per body axis, rad/s^2."""
+        torque = self.max_torque_at_hover_nm
+        return tuple(t / i for t, i in zip(torque, self.inertia_kg_m2, strict=True))  # type: ignore[return-value]
+
+    @property
+    def level_speed_at_max_tilt_mps(self) -> float:
+        """Steady level-flight speed at which drag needs the whole tilt budget, m/s.
+
+        Solves ``c v^2 + k v = m g tan(max_tilt)``; ``inf`` without drag.
+        """
+        c, k = self.drag_coefficient_kg_m, self.linear_drag_coefficient_kg_s
+        force = self.weight_n * math.tan(self.max_tilt_rad)
+        if c > 0:
+            return (-k + math.sqrt(k * k + 4.0 * c * force)) / (2.0 * c)
+        return force / k if k > 0 else math.inf
+
+    @property
+    def limits(self) -> VehicleLimits:
+        """The limits the feasibility check uses (drag included, mass-normalised)."""
+        rates = self.max_body_rates_rad_s
+        return VehicleLimits(
+            max_thrust_mps2=self.max_thrust_mps2,
+            max_tilt_rad=self.max_tilt_rad,
+            max_body_rate_rad_s=min(rates[0], rates[1]),
+            max_yaw_rate_rad_s=rates[2],
+            max_speed_mps=self.max_speed_mps,
+            min_thrust_mps2=self.min_thrust_n / self.mass_kg,
+            quadratic_drag_per_m=self.drag_coefficient_kg_m / self.mass_kg,
+            linear_drag_per_s=self.linear_drag_coefficient_kg_s / self.mass_kg,
+        )
+
+
+_VECTOR_FIELDS = frozenset({"inertia_kg_m2", "aero_moment_coefficient_nm_s2",
+                            "max_body_rates_rad_s"})
+_NON_NEGATIVE = frozenset({"rotor_inertia_kg_m2", "drag_coefficient_kg_m",
+                           "aero_moment_coefficient_nm_s2", "linear_drag_coefficient_kg_s",
+                           "min_rotor_speed_rad_s"})
+_FIELD_NAMES = tuple(f.name for f in fields(Vehicle))
+_OPTIONAL_FIELDS = frozenset({"linear_drag_coefficient_kg_s", "min_rotor_speed_rad_s"})
+
+
+def _check_number(key: str, value: object, *, allow_zero: bool = False) -> float:
+    """``value`` as a finite float (positive, or non-negative if ``allow_zero``), else raise."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise InvalidVehicleError(f"{key}: must be a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise InvalidVehicleError(f"{key}: must be finite, got {x}")
+    if x < 0 or (x == 0 and not allow_zero):
+        raise InvalidVehicleError(
+            f"{key}: must be {'non-negative' if allow_zero else 'positive'}, got {x}")
+    return x
+
+
+# --- presets --------------------------------------------------------------------------------
+_FG = "FlightGoggles drone.yaml (flightgoggles_uav_dynamics), mit-aera/FlightGoggles"
+_FORSTER = ("Förster 2015, 'System identification of the Crazyflie 2.0 nano quadrocopter', "
+            "ETH Zurich BSc thesis, doi:10.3929/ethz-b-000214143, as tabulated in "
+            "gym-pybullet-drones assets/cf2x.urdf")
+
+RACER = Vehicle(
+    name="racer",
+    mass_kg=1.0,
+    inertia_kg_m2=(0.0049, 0.0049, 0.0069),
+    arm_length_m=0.08,
+    thrust_coefficient_n_s2=1.91e-6,
+    torque_coefficient_nm_s2=2.6e-7,
+    motor_time_constant_s=0.02,
+    rotor_inertia_kg_m2=6.62e-6,
+    max_rotor_speed_rad_s=2200.0,
+    drag_coefficient_kg_m=0.1,
+    aero_moment_coefficient_nm_s2=(0.003, 0.003, 0.003),
+    max_tilt_rad=math.radians(67.0),
+    max_body_rates_rad_s=(10.0, 10.0, 5.0),
+    max_speed_mps=15.2,
+)
+
+_CF_MASS_KG = 0.027
+_CF_KF = 3.16e-10 * _RPM2_TO_RAD2  # 2.88e-8 N/(rad/s)^2
+_CF_HOVER_W = math.sqrt(_CF_MASS_KG * GRAVITY_MPS2 / (4.0 * _CF_KF))
+
+CRAZYFLIE = Vehicle(
+    name="crazyflie",
+    mass_kg=_CF_MASS_KG,
+    inertia_kg_m2=(1.4e-5, 1.4e-5, 2.17e-5),
+    arm_length_m=0.0397 / math.sqrt(2.0),
+    thrust_coefficient_n_s2=_CF_KF,
+    torque_coefficient_nm_s2=7.94e-12 * _RPM2_TO_RAD2,  # 7.24e-10 N m/(rad/s)^2
+    motor_time_constant_s=0.025,
+    rotor_inertia_kg_m2=0.0005 * (0.0225**2 + 0.007**2) / 12.0,  # 2.3e-8
+    max_rotor_speed_rad_s=math.sqrt(2.25) * _CF_HOVER_W,  # thrust-to-weight 2.25
+    drag_coefficient_kg_m=0.0,
+    aero_moment_coefficient_nm_s2=(0.0, 0.0, 0.0),
+    max_tilt_rad=math.radians(45.0),
+    max_body_rates_rad_s=(10.0, 10.0, 3.5),
+    max_speed_mps=30.0 / 3.6,
+    linear_drag_coefficient_kg_s=9.1785e-7 * 4.0 * _CF_HOVER_W,  # 5.6e-3
+)
+
+PRESETS: MappingProxyType[str, Vehicle] = MappingProxyType(
+    {"racer": RACER, "crazyflie": CRAZYFLIE})
+
+PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxyType({
+    "racer": MappingProxyType({
+        "mass_kg": f"{_FG}: vehicle_mass",
+        "inertia_kg_m2": f"{_FG}: vehicle_inertia_xx/yy/zz (zz 0.0069 as in the node defaults)",
+        "arm_length_m": f"{_FG}: moment_arm (per-axis arm; rotors at (+-L, +-L))",
+        "thrust_coefficient_n_s2": f"{_FG}: thrust_coefficient",
+        "torque_coefficient_nm_s2": f"{_FG}: torque_coefficient",
+        "motor_time_constant_s": f"{_FG}: motor_time_constant",
+        "rotor_inertia_kg_m2": f"{_FG}: motor_rotational_inertia",
+        "max_rotor_speed_rad_s": f"{_FG}: max_prop_speed (thrust-to-weight 3.77)",
+        "drag_coefficient_kg_m": f"{_FG}: drag_coefficient (F = -c |v| v; 1.2 g at 11 m/s)",
+        "aero_moment_coefficient_nm_s2": f"{_FG}: aeromoment_coefficient_xx/yy/zz",
+        "max_tilt_rad": "design choice: 67 deg, a racer's; level flight at the limit needs "
+                        "2.56 g, 68% of the 3.77 g max thrust, leaving headroom for attitude "
+                        "control (cruising at 11 m/s already tilts 51 deg against the drag)",
+        "max_body_rates_rad_s": "design choice: 10 rad/s roll/pitch, 5 rad/s yaw; the torque "
+                                "authority at hover (160 rad/s^2 roll/pitch) reaches 10 rad/s "
+                                "in 0.06 s, about three motor time constants",
+        "max_speed_mps": "derived: level-flight speed where the quadratic drag uses the whole "
+                         "67 deg tilt budget, sqrt(m g tan67 / c) = 15.2 m/s",
+        "linear_drag_coefficient_kg_s": f"{_FG}: no linear drag term (0)",
+        "min_rotor_speed_rad_s": f"{_FG}: rotor speeds clamped at 0",
+    }),
+    "crazyflie": MappingProxyType({
+        "mass_kg": f"{_FORSTER}: mass 0.027 kg",
+        "inertia_kg_m2": f"{_FORSTER}: ixx=iyy=1.4e-5, izz=2.17e-5",
+        "arm_length_m": f"{_FORSTER}: arm 0.0397 m centre-to-rotor, i.e. 0.0397/sqrt(2) = "
+                        "0.0281 m per axis (cf2x.urdf rotors at (+-0.028, +-0.028))",
+        "thrust_coefficient_n_s2": f"{_FORSTER}: kf 3.16e-10 N/rpm^2 = 2.88e-8 N/(rad/s)^2",
+        "torque_coefficient_nm_s2": f"{_FORSTER}: km 7.94e-12 N m/rpm^2 = 7.24e-10 N m/(rad/s)^2",
+        "motor_time_constant_s": "CrazyS rotors_description/urdf/crazyflie2.xacro (gsilano/CrazyS,"
+                                 " Förster-based): time_constant_down 0.025 s (up: 0.0125 s); "
+                                 "the slower one",
+        "rotor_inertia_kg_m2": "CrazyS crazyflie2.xacro rotor cuboid (mass_rotor 0.5 g, "
+                               "radius_rotor 22.5 mm x 7 mm): m (a^2 + b^2) / 12 = 2.3e-8",
+        "max_rotor_speed_rad_s": f"{_FORSTER}: thrust2weight 2.25 -> sqrt(2.25 m g / (4 kf))",
+        "drag_coefficient_kg_m": f"{_FORSTER}: only linear (rotor) drag identified (0)",
+        "aero_moment_coefficient_nm_s2": f"{_FORSTER}: not identified (0)",
+        "max_tilt_rad": "design choice: 45 deg; level flight at the limit needs 1.41 g, 63% "
+                        "of the 2.25 g max thrust",
+        "max_body_rates_rad_s": "design choice: 10 rad/s roll/pitch, 3.5 rad/s (200 deg/s) yaw;"
+                                " the torque authority at hover (~530 rad/s^2 roll/pitch) "
+                                "reaches 10 rad/s in 0.02 s",
+        "max_speed_mps": "gym-pybullet-drones cf2x: MAX_SPEED_KMH = 30 (8.33 m/s)",
+        "linear_drag_coefficient_kg_s": f"{_FORSTER}: drag_coeff_xy 9.1785e-7 kg/rad times the "
+                                        "summed hover rotor speed (4 x 1516 rad/s) = 5.6e-3",
+        "min_rotor_speed_rad_s": "rotor speeds clamped at 0 (as gym-pybullet-drones)",
+    }),
+})
+
+
+def get_vehicle(name: str) -> Vehicle:
+    """The preset called ``name``; unknown names raise InvalidVehicleError listing the known."""
+    try:
+        return PRESETS[name]
+    except (KeyError, TypeError):
+        raise InvalidVehicleError(
+            f"unknown vehicle {name!r}; known vehicles: {', '.join(sorted(PRESETS))}") from None
+
+
+def vehicle_from_dict(doc: object) -> Vehicle:
+    """Build a Vehicle from a JSON-like mapping with exactly the field names as keys.
+
+    Unknown and missing keys are refused by name; so are non-numeric (including boolean),
+    non-finite and non-positive values (zero allowed where documented).
+    """
+    if not isinstance(doc, dict):
+        raise InvalidVehicleError(f"a vehicle must be a JSON object, got {type(doc).__name__}")
+    unknown = sorted(str(k) for k in doc if k not in _FIELD_NAMES)
+    if unknown:
+        raise InvalidVehicleError(f"unknown vehicle key(s): {', '.join(unknown)}")
+    missing = [k for k in _FIELD_NAMES if k not in doc and k not in _OPTIONAL_FIELDS]
+    if missing:
+        raise InvalidVehicleError(f"missing vehicle key(s): {', '.join(missing)}")
+    kwargs: dict[str, Any] = {}
+    for key, value in doc.items():
+        if key in _VECTOR_FIELDS:
+            if not isinstance(value, list | tuple) or len(value) != 3:
+                raise InvalidVehicleError(f"{key}: must be a list of 3 numbers, got {value!r}")
+            value = tuple(value)
+        kwargs[key] = value
+    return Vehicle(**kwargs)
+
+
+def vehicle_to_dict(vehicle: Vehicle) -> dict[str, Any]:
+    """Plain JSON-friendly dict (tuples as lists); ``vehicle_from_dict`` inverts it."""
+    out: dict[str, Any] = {}
+    for name in _FIELD_NAMES:
+        value = getattr(vehicle, name)
+        out[name] = list(value) if isinstance(value, tuple) else value
+    return out

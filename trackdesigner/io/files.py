@@ -1,0 +1,227 @@
+"""Reading and writing track and trajectory files (the only file access of the package's formats).
+
+Loading dispatches on the suffix: ``.json`` (trackdesigner/track@1), ``.yaml``/``.yml``
+(a FlightGoggles challenge; its gate library ``nominal_gate_locations.yaml`` is looked up beside
+it unless given) and ``.toml`` (an lsy_drone_racing level). Errors are
+:class:`InvalidTrackError`: problems with the file itself carry the file name as their ``path``;
+problems inside the document carry the field path, and the file name in an exception note.
+Writes are atomic: a crash leaves either the old file or the new one, never a torn file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import stat
+import tempfile
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from trackdesigner.core.errors import InvalidOptionError, InvalidTrackError, InvalidTrajectoryError
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import Track
+from trackdesigner.io.formats.crazyflie_csv import (
+    trajectory_from_crazyflie_csv,
+    trajectory_to_crazyflie_csv,
+)
+from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
+from trackdesigner.io.formats.lsy import track_from_lsy_toml
+from trackdesigner.io.formats.track_json import track_from_json_text, track_to_json_text
+from trackdesigner.io.formats.trajectory_json import (
+    trajectory_from_json_text,
+    trajectory_to_json_text,
+)
+
+MAX_FILE_BYTES = 20 * 1024 * 1024  # track files
+MAX_TRAJECTORY_FILE_BYTES = 200 * 1024 * 1024  # 100,000 segments of degree 7: ~56 MB of JSON
+DEFAULT_GATE_LIBRARY = "nominal_gate_locations.yaml"
+TRACK_SUFFIXES = (".json", ".yaml", ".yml", ".toml")
+TRAJECTORY_SUFFIXES = (".json", ".csv")
+NEW_FILE_MODE = 0o644
+
+PathLike = str | os.PathLike[str]
+
+
+def read_text_file(path: PathLike, error: type[Exception] = InvalidTrackError,
+                   max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of ``path``; missing, unreadable, non-text or too large (default 20 MB)
+    files are refused with ``error(str(path), reason)``."""
+    p = Path(path)
+    try:
+        info = p.stat()
+    except FileNotFoundError:
+        raise error(str(p), "no such file") from None
+    except OSError as exc:
+        raise error(str(p), f"cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise error(str(p), "is a directory, not a file")
+    if info.st_size > max_bytes:
+        raise error(str(p), f"file is {info.st_size} bytes, the limit is {max_bytes}")
+    try:
+        with p.open("rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise error(str(p), f"cannot read: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:  # grew since stat, or a device/pipe
+        raise error(str(p), f"file is larger than the limit of {max_bytes} bytes")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise error(str(p), f"not UTF-8 text (byte {exc.start})") from None
+
+
+def _suffix(path: Path) -> str:
+    return path.suffix.lower()
+
+
+def load_track(path: PathLike, *, gate_library: PathLike | None = None) -> Track:
+    """The track in ``path``, by suffix: .json (track@1), .yaml/.yml (FlightGoggles challenge
+    with ``gate_library``, default ``nominal_gate_locations.yaml`` beside it), .toml (lsy level;
+    the track is named after the file's stem).
+
+    Raises:
+        InvalidTrackError: unknown suffix, missing/unreadable/oversized file, or a bad document.
+    """
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix not in TRACK_SUFFIXES:
+        raise InvalidTrackError(str(p), f"unsupported suffix {suffix or '(none)'!r}: accepted "
+                                        f"are {', '.join(TRACK_SUFFIXES)}")
+    text = read_text_file(p)
+    library_text = ""
+    if suffix in (".yaml", ".yml"):
+        library = Path(gate_library) if gate_library is not None else (
+            p.parent / DEFAULT_GATE_LIBRARY)
+        library_text = read_text_file(library)
+    try:
+        if suffix == ".json":
+            return track_from_json_text(text)
+        if suffix == ".toml":
+            return track_from_lsy_toml(text, name=p.stem[:200] or None)
+        return track_from_flightgoggles(text, library_text)
+    except InvalidTrackError as exc:
+        exc.add_note(f"while reading the track file {p}")
+        raise
+
+
+def load_trajectory(path: PathLike, *, gate_times: Any = None) -> Trajectory:
+    """The trajectory in ``path``: .json (trajectory@1) or .csv (Crazyflie; ``gate_times``
+    optional, the CSV does not store them).
+
+    Raises:
+        InvalidTrajectoryError: unknown suffix, unreadable file, or a bad document.
+    """
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix not in TRAJECTORY_SUFFIXES:
+        raise InvalidTrajectoryError(str(p), f"unsupported suffix {suffix or '(none)'!r}: "
+                                             f"accepted are {', '.join(TRAJECTORY_SUFFIXES)}")
+    text = read_text_file(p, InvalidTrajectoryError, MAX_TRAJECTORY_FILE_BYTES)
+    try:
+        if suffix == ".json":
+            return trajectory_from_json_text(text)
+        return trajectory_from_crazyflie_csv(text, gate_times=gate_times)
+    except InvalidTrajectoryError as exc:
+        exc.add_note(f"while reading the trajectory file {p}")
+        raise
+
+
+def atomic_write_text(path: PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically.
+
+    The data goes to a temporary file in the same directory, which is flushed and fsynced, then
+    renamed over ``path`` (``os.replace``) and the directory fsynced. On any failure the
+    temporary file is removed and a previous ``path`` is left untouched. An existing file's
+    permission bits are kept; a new file gets 0o644.
+    """
+    p = Path(path)
+    directory = p.parent if str(p.parent) else Path(".")
+    try:
+        mode = stat.S_IMODE(p.stat().st_mode)
+    except FileNotFoundError:
+        mode = NEW_FILE_MODE
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{p.name}.", suffix=".tmp")
+    except OSError as exc:  # name the file asked for, not the temporary one
+        raise OSError(exc.errno, exc.strerror, str(p)) from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp_name, mode)
+        os.replace(tmp_name, p)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp_name)
+        if isinstance(exc, OSError):  # name the file asked for, not the temporary one
+            raise OSError(exc.errno, exc.strerror, str(p)) from None
+        raise
+    fsync_directory(directory)
+
+
+def fsync_directory(directory: Path) -> None:
+    """Make the rename durable; a no-op where directories cannot be opened (Windows)."""
+    try:
+        dir_fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        with contextlib.suppress(OSError):
+            os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def save_track(path: PathLike, track: Track) -> None:
+    """Write ``track`` as trackdesigner/track@1 JSON (the suffix must be .json), atomically."""
+    p = Path(path)
+    if _suffix(p) != ".json":
+        raise InvalidOptionError(f"cannot save a track as {_suffix(p) or '(no suffix)'!r}: "
+                                 f"tracks are saved as .json (trackdesigner/track@1)")
+    atomic_write_text(p, track_to_json_text(track))
+
+
+def save_trajectory(path: PathLike, traj: Trajectory) -> None:
+    """Write ``traj`` as trajectory@1 JSON (.json) or Crazyflie CSV (.csv), atomically.
+
+    Raises:
+        InvalidOptionError: another suffix, or a degree > 7 for CSV.
+    """
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix == ".json":
+        text = trajectory_to_json_text(traj)
+    elif suffix == ".csv":
+        text = trajectory_to_crazyflie_csv(traj)
+    else:
+        raise InvalidOptionError(f"cannot save a trajectory as {suffix or '(no suffix)'!r}: "
+                                 f"accepted are {', '.join(TRAJECTORY_SUFFIXES)}")
+    atomic_write_text(p, text)
+
+
+def track_schema() -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of trackdesigner/track@1, from the package data."""
+    text = resources.files("trackdesigner").joinpath("data/track.schema.json").read_text(
+        encoding="utf-8")
+    return json.loads(text)
+
+
+__all__ = [
+    "MAX_FILE_BYTES",
+    "MAX_TRAJECTORY_FILE_BYTES",
+    "atomic_write_text",
+    "load_track",
+    "load_trajectory",
+    "read_text_file",
+    "save_track",
+    "save_trajectory",
+    "track_schema",
+]

@@ -1,0 +1,185 @@
+"""Schemas <-> core, in one place: request models to tracks and planner inputs, core results to
+response documents. No HTTP here beyond raising ``RequestValidationError`` for input that is
+wrong only in the API's context (its ``loc`` names the field)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from dataclasses import replace
+from pathlib import PurePosixPath
+from typing import Any
+
+import numpy as np
+from fastapi.exceptions import RequestValidationError
+
+from trackdesigner.app.summary import plan_summary
+from trackdesigner.core.errors import InvalidTrackError, PlanningError, TrackDesignerError
+from trackdesigner.core.planning.feasibility import check_feasibility
+from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
+from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec, plan_trajectory
+from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES
+from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
+from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
+from trackdesigner.io.formats.lsy import track_from_lsy_toml
+from trackdesigner.io.formats.track_json import parse_json_text, track_from_dict, track_to_dict
+from trackdesigner.io.formats.trajectory_json import trajectory_to_dict
+from trackdesigner.server.api.schemas import TrackIn, TrajectoryRequest
+
+MAX_PLAN_PASSAGES = 10_000  # gates x laps the API plans in one request
+MAX_OPTIMIZE_PASSAGES = 1_000  # the time optimiser's Newton steps are dense: O(passages^3)
+MAX_UPLOAD_BYTES = 2 * 1024 * 1024
+YAML_SUFFIXES = (".yaml", ".yml")
+log = logging.getLogger(__name__)
+IMPORT_SUFFIXES = (*YAML_SUFFIXES, ".toml", ".json")
+
+
+def invalid(loc: str, msg: str, kind: str = "value_error") -> RequestValidationError:
+    """A 422 naming the request field ``loc`` (the error handler renders it)."""
+    return RequestValidationError([{"loc": ("body", loc), "msg": msg, "type": kind}])
+
+
+# --- tracks ------------------------------------------------------------------------------------
+
+def track_from_body(body: TrackIn) -> Track:
+    """The full track@1 check of a (schema-valid) body: exactly the keys the client sent."""
+    return track_from_dict(body.model_dump(exclude_unset=True))
+
+
+def track_document(ident: str, track: Track) -> dict[str, Any]:
+    """``{"id", ...track@1}`` as ``track_to_dict`` writes it."""
+    return {"id": ident, **track_to_dict(track)}
+
+
+def _upload_name(filename: str | None) -> PurePosixPath:
+    """The last component of a client's file name (a label only: never opened)."""
+    return PurePosixPath(re.split(r"[\\/]", filename or "")[-1])
+
+
+def upload_text(field: str, data: bytes) -> str:
+    """The UTF-8 text of an uploaded file (its size was capped when read)."""
+    if len(data) > MAX_UPLOAD_BYTES:
+        raise invalid(field, f"file is over the limit of {MAX_UPLOAD_BYTES} bytes", "too_large")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise invalid(field, f"not UTF-8 text (byte {exc.start})") from None
+
+
+def _relocate(exc: InvalidTrackError) -> InvalidTrackError:
+    """Whole-document errors name the upload field; inner ones keep the document path."""
+    if exc.path in ("", "challenge"):
+        return InvalidTrackError("file", exc.reason)
+    if exc.path == "gate library":
+        return InvalidTrackError("gates", exc.reason)
+    return exc
+
+
+def track_from_upload(filename: str | None, text: str, library_text: str | None) -> Track:
+    """The track in an uploaded file, by its name's suffix: FlightGoggles challenge (.yaml/.yml,
+    with the gate library ``library_text``), lsy level (.toml) or track@1 (.json)."""
+    name = _upload_name(filename)
+    suffix = name.suffix.lower()
+    if suffix not in IMPORT_SUFFIXES:
+        raise invalid("file", f"unsupported file name suffix {suffix or '(none)'!r}: accepted "
+                              f"are {', '.join(IMPORT_SUFFIXES)}")
+    if suffix in YAML_SUFFIXES and library_text is None:
+        raise invalid("gates", "a FlightGoggles challenge (.yaml) needs its gate library "
+                               "(e.g. nominal_gate_locations.yaml) as the field 'gates'",
+                      "missing")
+    if suffix not in YAML_SUFFIXES and library_text is not None:
+        raise invalid("gates", "the gate library is only for a FlightGoggles .yaml challenge")
+    try:
+        if suffix == ".toml":
+            return track_from_lsy_toml(text, name=name.stem[:200] or None)
+        if suffix == ".json":
+            return track_from_dict(parse_json_text(text))
+        return track_from_flightgoggles(text, library_text or "")
+    except InvalidTrackError as exc:
+        raise _relocate(exc) from None
+
+
+# --- trajectories ------------------------------------------------------------------------------
+
+def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, Vehicle]:
+    """Planner options, timing and vehicle of a (validated) request."""
+    minimize = DERIVATIVE_NAMES[req.minimize] if req.minimize else min(4, req.degree - 1)
+    continuity = (DERIVATIVE_NAMES[req.continuity] if req.continuity
+                  else min(ACCELERATION, (req.degree - 1) // 2))
+    options = PlannerOptions(degree=req.degree, minimize=minimize, continuity=continuity,
+                             within_opening=req.within_opening,
+                             opening_fraction=req.opening_fraction, yaw=req.yaw)
+    if req.optimize_time:
+        timing = TimingSpec(optimize=True, alpha=req.alpha, lap_time_s=req.lap_time)
+    else:
+        assert req.speed is not None  # the schema requires speed without optimize_time
+        timing = TimingSpec(speed_mps=req.speed)
+    return options, timing, get_vehicle(req.vehicle)
+
+
+def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
+    """Plan ``track`` as ``req`` asks; the result (feasibility always checked) and the time
+    the planning took in ms.
+
+    Raises:
+        RequestValidationError: the track has more passages than the API plans (or, for the
+            time optimisation, optimises), or ``lap_time`` is out of reach.
+        PlanningError: the planner cannot solve it (also for a numerical breakdown).
+    """
+    if len(track.passages) > MAX_PLAN_PASSAGES:
+        raise RequestValidationError([{
+            "loc": ("path", "id"), "type": "too_large",
+            "msg": f"the track has {len(track.passages)} passages (gates x laps); the API "
+                   f"plans at most {MAX_PLAN_PASSAGES}"}])
+    if req.optimize_time and len(track.passages) > MAX_OPTIMIZE_PASSAGES:
+        raise invalid("optimize_time", f"the time optimisation takes at most "
+                                       f"{MAX_OPTIMIZE_PASSAGES} passages (gates x laps), the "
+                                       f"track has {len(track.passages)}: give speed instead",
+                      "too_large")
+    if req.lap_time is not None:
+        segments = len(track.waypoint_positions()) - 1
+        low, high = segments * MIN_DURATION_S, segments * MAX_DURATION_S
+        if segments > 0 and not low <= req.lap_time <= high:
+            raise invalid("lap_time", f"must be {low:g}-{high:g} s for this track: {segments} "
+                                      f"segments of {MIN_DURATION_S:g}-{MAX_DURATION_S:g} s")
+    options, timing, vehicle = planner_inputs(req)
+    t0 = time.perf_counter()
+    try:
+        result = plan_trajectory(track, options, timing, limits=vehicle.limits if req.feasible
+                                 else None, make_feasible=req.feasible)
+    except TrackDesignerError:
+        raise
+    except (np.linalg.LinAlgError, ArithmeticError, ValueError) as exc:
+        # A numerical breakdown inside the planner: the client gets its reason (422), the
+        # log the traceback (it may be a planner bug worth fixing).
+        log.exception("planner failed on track %r", track.name)
+        raise PlanningError(f"the planner failed: {type(exc).__name__}: {exc}") from None
+    solve_ms = (time.perf_counter() - t0) * 1e3
+    if result.feasibility is None:
+        result = replace(result, feasibility=check_feasibility(result.trajectory,
+                                                               vehicle.limits))
+    return result, solve_ms
+
+
+def _json_safe(value: Any) -> Any:
+    """JSON has no NaN or infinity: those become null (recursively)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result: PlanResult,
+                        solve_ms: float) -> dict[str, Any]:
+    """The trajectory@1 document and the ``solve --json`` summary of a planning result."""
+    assert result.feasibility is not None
+    summary = _json_safe(plan_summary(track, result, solve_ms))
+    summary.setdefault("timing", None)
+    return {"trajectory": trajectory_to_dict(result.trajectory), **summary,
+            "track_id": ident, "vehicle": req.vehicle}

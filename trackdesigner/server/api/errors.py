@@ -1,0 +1,69 @@
+"""Every error the API answers with, mapped to a status code in one place."""
+
+from __future__ import annotations
+
+from collections.abc import Awaitable, Callable
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from trackdesigner.core.errors import InvalidTrackError, PlanningError, TrackDesignerError
+
+
+class NotFound(Exception):
+    """An unknown id (404)."""
+
+    def __init__(self, what: str, ident: str) -> None:
+        super().__init__(f"no {what} with id {ident!r}")
+        self.what, self.ident = what, ident
+
+
+class Busy(Exception):
+    """The simulation queue is full (429)."""
+
+
+class Conflict(Exception):
+    """The request conflicts with the server's state (409)."""
+
+
+def _detail(loc: str, msg: str, kind: str) -> dict:
+    return {"detail": [{"loc": loc, "msg": msg, "type": kind}]}
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Map domain and validation errors to 4xx bodies that name the field and the reason."""
+
+    @app.exception_handler(RequestValidationError)
+    async def validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        items = []
+        for e in exc.errors():
+            loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body")
+            items.append({"loc": loc, "msg": str(e.get("msg", "invalid")),
+                          "type": str(e.get("type", "value_error"))})
+        return JSONResponse({"detail": items}, status_code=422)
+
+    @app.exception_handler(InvalidTrackError)
+    async def invalid_track(_: Request, exc: InvalidTrackError) -> JSONResponse:
+        return JSONResponse(_detail(exc.path, exc.reason, "invalid_track"), status_code=422)
+
+    for exc_type, (loc, kind, status) in _PLAIN.items():
+        app.add_exception_handler(exc_type, _plain_handler(loc, kind, status))
+
+
+# The other errors: the message as it is, at this location, with this type and status code.
+_PLAIN: dict[type[Exception], tuple[str, str, int]] = {
+    PlanningError: ("trajectory", "planning_failed", 422),
+    TrackDesignerError: ("", "invalid", 422),
+    NotFound: ("id", "not_found", 404),
+    Busy: ("", "busy", 429),
+    Conflict: ("", "conflict", 409),
+}
+
+
+def _plain_handler(loc: str, kind: str, status: int
+                   ) -> Callable[[Request, Exception], Awaitable[JSONResponse]]:
+    """A handler answering ``status`` with the exception's message at ``loc``."""
+    async def handler(_: Request, exc: Exception) -> JSONResponse:
+        return JSONResponse(_detail(loc, str(exc), kind), status_code=status)
+    return handler

@@ -1,0 +1,406 @@
+"""Simulations in a bounded worker pool, and the flight assembly the live flight shares.
+
+``SimulationJobs(workers, queue)`` owns ``workers`` threads; at most ``queue`` jobs wait for
+one (more raise :class:`~.errors.Busy`, 429). Submitting only appends to the queue, so it never
+blocks the API. Jobs and their results live in memory: the last ``keep`` finished jobs, and of
+their flight logs (about 13 MB for a 40 s flight) only as many as fit in ``log_budget_bytes``;
+the oldest are evicted first.
+
+A job plans the trajectory and flies it (:func:`simulation_task`); a planner or option error
+fails the job with the reason, it never escapes as a 5xx.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import logging
+import re
+import threading
+import time
+import uuid
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from trackdesigner.core.control.lqr import LQR_RATE_HZ, LQRController
+from trackdesigner.core.control.mpc import MPCConfig, MPCController
+from trackdesigner.core.errors import InvalidOptionError, TrackDesignerError
+from trackdesigner.core.planning.feasibility import FeasibilityReport, check_feasibility
+from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES, Trajectory
+from trackdesigner.core.sim.disturbances import WindConfig
+from trackdesigner.core.sim.referee import RaceConfig
+from trackdesigner.core.sim.simulation import SimConfig, Simulation
+from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
+from trackdesigner.io.flightlog import flight_table
+from trackdesigner.server.api.errors import Busy, NotFound
+
+log = logging.getLogger(__name__)
+
+JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+DERIVATIVE_LABELS = {order: name for name, order in DERIVATIVE_NAMES.items()}
+MAX_FLIGHT_S = 300.0  # longest flight the server simulates (memory of the log)
+KEEP_FINISHED = 100
+LOG_BUDGET_BYTES = 256 * 1024 * 1024
+CSV_CHUNK_ROWS = 4096
+CSV_FORMAT = "%.7g"  # as flightlog.write_flight_csv
+
+QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
+
+
+# --- the flight (shared with the live session) ---------------------------------------------
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """What to fly: the REST options, validated, as plain values (no pydantic past the routes).
+
+    The REST API sets the first seven; the designer's panel also sets the planner options,
+    the timing (``optimize`` with at most one of ``alpha`` / ``lap_time_s``; with neither,
+    ``speed_mps`` is the target mean speed) and the MPC's horizon (steps) and rate (Hz).
+    """
+
+    controller: str = "mpc"
+    speed_mps: float = 8.0
+    vehicle: str = "racer"
+    wind: WindConfig = field(default_factory=WindConfig)
+    seed: int = 0
+    drag_compensation: bool = True
+    feasible: bool = False
+    planner: PlannerOptions = field(default_factory=PlannerOptions)
+    optimize: bool = False
+    alpha: float | None = None
+    lap_time_s: float | None = None
+    mpc_horizon: int = MPCConfig.horizon
+    mpc_rate_hz: float = MPCConfig.rate_hz
+
+    def timing(self) -> TimingSpec:
+        """The planner's timing (raises InvalidOptionError naming a bad combination)."""
+        return TimingSpec(speed_mps=self.speed_mps, optimize=self.optimize, alpha=self.alpha,
+                          lap_time_s=self.lap_time_s)
+
+    def flight_key(self) -> tuple[Any, ...]:
+        """What the flight depends on beyond the trajectory: a change restarts the flight."""
+        return (self.controller, self.vehicle, self.wind, self.seed, self.drag_compensation,
+                self.mpc_horizon, self.mpc_rate_hz)
+
+    def to_dict(self) -> dict[str, Any]:
+        w, o = self.wind, self.planner
+        return {"controller": self.controller, "speed": self.speed_mps, "vehicle": self.vehicle,
+                "wind": {"mean": list(w.mean_mps), "gust_std": w.gust_std_mps,
+                         "tau": w.gust_time_constant_s},
+                "seed": self.seed, "drag_compensation": self.drag_compensation,
+                "stretch_to_limits": self.feasible,
+                "planner": {"degree": o.degree, "minimize": DERIVATIVE_LABELS[o.minimize],
+                            "within_opening": o.within_opening},
+                "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
+                "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz}
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A planned flight: the track, the vehicle, the trajectory to follow and its check
+    against the vehicle's limits."""
+
+    track: Track
+    vehicle: Vehicle
+    trajectory: Trajectory
+    spec: FlightSpec
+    feasibility: FeasibilityReport | None = None
+
+
+def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float = MAX_FLIGHT_S,
+                planner: MinSnapPlanner | None = None, check: bool = True) -> Plan:
+    """Plan the trajectory as ``trackdesigner simulate`` does (by default: default planner
+    options, constant speed); raises TrackDesignerError (planning, options) with the reason.
+    ``planner``: a kept planner to warm-start (its options must be ``spec.planner``);
+    ``check=False`` leaves the feasibility check to :func:`checked` (unless ``spec.feasible``
+    needs it to stretch the timing)."""
+    vehicle = get_vehicle(spec.vehicle)
+    limits = vehicle.limits if check or spec.feasible else None
+    result = plan_trajectory(track, spec.planner, spec.timing(), limits=limits,
+                             make_feasible=spec.feasible, planner=planner)
+    duration = result.trajectory.duration_s + SimConfig.extra_time_s
+    if not duration <= max_flight_s:
+        raise InvalidOptionError(
+            f"the flight would last {duration:.0f} s; the server simulates at most "
+            f"{max_flight_s:.0f} s (fly faster or fewer laps)")
+    return Plan(track, vehicle, result.trajectory, spec, result.feasibility)
+
+
+def checked(plan: Plan) -> Plan:
+    """``plan`` with its feasibility report (itself if it has one)."""
+    if plan.feasibility is not None:
+        return plan
+    return replace(plan, feasibility=check_feasibility(plan.trajectory, plan.vehicle.limits))
+
+
+def build_controller(vehicle: Vehicle, spec: FlightSpec) -> LQRController | MPCController:
+    """The CLI's controllers (the MPC at ``spec``'s horizon and rate)."""
+    if spec.controller == "lqr":
+        return LQRController(vehicle, LQR_RATE_HZ, drag_compensation=spec.drag_compensation)
+    if spec.controller == "mpc":
+        return MPCController(vehicle, MPCConfig(horizon=spec.mpc_horizon,
+                                                rate_hz=spec.mpc_rate_hz,
+                                                drag_compensation=spec.drag_compensation))
+    raise InvalidOptionError(f"unknown controller {spec.controller!r} (lqr, mpc)")
+
+
+def new_simulation(plan: Plan, *, log_flight: bool = True,
+                   controller: LQRController | MPCController | None = None) -> Simulation:
+    """A fresh flight from the start (the CLI's SimConfig: no noise, 2 arm lengths radius)."""
+    spec, vehicle = plan.spec, plan.vehicle
+    config = SimConfig(wind=spec.wind, log=log_flight,
+                       race=RaceConfig(drone_radius_m=2.0 * vehicle.arm_length_m))
+    ctrl = controller if controller is not None else build_controller(vehicle, spec)
+    return Simulation(plan.track, plan.trajectory, vehicle, ctrl, config,  # type: ignore[arg-type]
+                      np.random.default_rng(spec.seed))
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with non-finite floats as None (JSON has no inf/NaN)."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
+
+
+# --- jobs --------------------------------------------------------------------------------
+
+class Cancelled(Exception):
+    """The pool shut down while the job ran."""
+
+
+@dataclass(frozen=True, eq=False)
+class FlightLog:
+    """The CSV log of a flight: column names and the (M, C) table."""
+
+    names: tuple[str, ...]
+    table: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.table.nbytes)
+
+    def iter_csv(self, chunk_rows: int = CSV_CHUNK_ROWS) -> Iterator[str]:
+        """The CSV text in pieces, identical to ``simulate --out``'s flight.csv."""
+        yield ",".join(self.names) + "\n"
+        for lo in range(0, self.table.shape[0], chunk_rows):
+            buf = io.StringIO()
+            np.savetxt(buf, self.table[lo:lo + chunk_rows], delimiter=",", fmt=CSV_FORMAT)
+            yield buf.getvalue()
+
+
+@dataclass(frozen=True, eq=False)
+class JobOutput:
+    metrics: dict[str, Any]
+    log: FlightLog | None
+
+
+@dataclass
+class JobContext:
+    """Handed to a running task: ``stop`` is set at shutdown; ``progress(fraction)``."""
+
+    stop: threading.Event
+    progress: Callable[[float], None]
+
+
+Task = Callable[[JobContext], JobOutput]
+
+
+@dataclass(frozen=True)
+class JobView:
+    """A consistent copy of a job's state for the routes."""
+
+    id: str
+    track_id: str | None
+    status: str
+    progress: float
+    metrics: dict[str, Any] | None
+    error: str | None
+    log: FlightLog | None
+    log_evicted: bool
+    created_s: float
+    finished_s: float | None
+
+
+_SUBMISSION_ORDER = itertools.count()
+
+
+@dataclass(eq=False)
+class _Job:
+    id: str
+    track_id: str | None
+    task: Task | None
+    created_s: float = field(default_factory=time.time)
+    order: int = field(default_factory=lambda: next(_SUBMISSION_ORDER))  # ties of created_s
+    status: str = QUEUED
+    progress: float = 0.0
+    metrics: dict[str, Any] | None = None
+    error: str | None = None
+    log: FlightLog | None = None
+    log_evicted: bool = False
+    finished_s: float | None = None
+
+    def view(self) -> JobView:
+        return JobView(self.id, self.track_id, self.status, self.progress, self.metrics,
+                       self.error, self.log, self.log_evicted, self.created_s, self.finished_s)
+
+
+def simulation_task(track: Track, spec: FlightSpec) -> Task:
+    """Plan and fly ``track`` to the end; the metrics are ``simulate --json``'s."""
+
+    def task(ctx: JobContext) -> JobOutput:
+        sim = new_simulation(plan_flight(track, spec))
+        wall0 = time.perf_counter()
+        every = max(1, sim.n_outer_max // 100)
+        while not sim.done:
+            if ctx.stop.is_set():
+                raise Cancelled("cancelled: the server shut down")
+            sim.step()
+            if sim.k % every == 0:
+                ctx.progress(sim.k / sim.n_outer_max)
+        result = sim.result(time.perf_counter() - wall0)
+        names, table = flight_table(result)
+        return JobOutput(finite_json(dict(result.metrics)), FlightLog(tuple(names), table))
+
+    return task
+
+
+class SimulationJobs:
+    """A bounded pool of simulation threads with the jobs' results in memory."""
+
+    def __init__(self, workers: int, queue: int, *, keep: int = KEEP_FINISHED,
+                 log_budget_bytes: int = LOG_BUDGET_BYTES) -> None:
+        if workers < 1 or queue < 0 or keep < 1 or log_budget_bytes < 0:
+            raise ValueError("need workers >= 1, queue >= 0, keep >= 1, log budget >= 0")
+        self.workers, self.max_queue = workers, queue
+        self.keep, self.log_budget_bytes = keep, log_budget_bytes
+        self._cond = threading.Condition()
+        self._waiting: deque[_Job] = deque()
+        self._jobs: dict[str, _Job] = {}
+        self._finished: OrderedDict[str, None] = OrderedDict()  # oldest first
+        self._idle = 0
+        self._closed = False
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._worker, name=f"trackdesigner-sim-{i}",
+                                          daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    # -- the API side (never blocks beyond the lock) --
+
+    def submit(self, task: Task, track_id: str | None = None) -> str:
+        """Queue ``task``; its id. Busy when ``queue`` jobs already wait."""
+        job = _Job(uuid.uuid4().hex, track_id, task)
+        with self._cond:
+            if self._closed:
+                raise Busy("the server is shutting down")
+            if len(self._waiting) >= self.max_queue + self._idle:
+                raise Busy(f"{len(self._waiting)} simulations are waiting (at most "
+                           f"{self.max_queue}); try again later")
+            self._jobs[job.id] = job
+            self._waiting.append(job)
+            self._cond.notify()
+        return job.id
+
+    def get(self, job_id: str) -> JobView:
+        """The job's state; NotFound for a malformed or unknown (or evicted) id."""
+        if not isinstance(job_id, str) or not JOB_ID.match(job_id):
+            raise NotFound("simulation", str(job_id)[:64])
+        with self._cond:
+            job = self._jobs.get(job_id)
+            if job is None:
+                raise NotFound("simulation", job_id)
+            return job.view()
+
+    def list(self) -> list[JobView]:
+        """All kept jobs, newest first."""
+        with self._cond:
+            jobs = sorted(self._jobs.values(), key=lambda j: j.order, reverse=True)
+            return [j.view() for j in jobs]
+
+    def counts(self) -> dict[str, int]:
+        with self._cond:
+            out = {QUEUED: 0, RUNNING: 0, DONE: 0, FAILED: 0}
+            for j in self._jobs.values():
+                out[j.status] += 1
+            return out
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        """Cancel waiting jobs, stop running ones at their next step, join the threads."""
+        with self._cond:
+            self._closed = True
+            self._stop.set()
+            while self._waiting:
+                self._finish(self._waiting.popleft(), None, "cancelled: the server shut down")
+            self._cond.notify_all()
+        deadline = time.monotonic() + timeout_s
+        for t in self._threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+
+    # -- the worker side --
+
+    def _worker(self) -> None:
+        while True:
+            with self._cond:
+                self._idle += 1
+                while not self._waiting and not self._closed:
+                    self._cond.wait()
+                self._idle -= 1
+                if self._closed:
+                    return
+                job = self._waiting.popleft()
+                job.status = RUNNING
+                task, job.task = job.task, None
+            self._run(job, task)
+
+    def _run(self, job: _Job, task: Task | None) -> None:
+        def progress(fraction: float) -> None:
+            with self._cond:
+                job.progress = min(1.0, max(0.0, float(fraction)))
+
+        output, error = None, None
+        try:
+            assert task is not None
+            output = task(JobContext(self._stop, progress))
+        except Cancelled as exc:
+            error = str(exc)
+        except TrackDesignerError as exc:
+            error = str(exc)
+        except Exception as exc:  # a bug: the job fails, the server stays up
+            log.exception("simulation %s failed", job.id)
+            error = f"internal error: {type(exc).__name__}: {exc}"
+        with self._cond:
+            self._finish(job, output, error)
+
+    def _finish(self, job: _Job, output: JobOutput | None, error: str | None) -> None:
+        """Record the outcome and evict old results (holding the lock)."""
+        job.task = None
+        job.finished_s = time.time()
+        if output is not None and error is None:
+            job.status, job.progress = DONE, 1.0
+            job.metrics, job.log = output.metrics, output.log
+        else:
+            job.status, job.error = FAILED, error or "failed"
+        self._finished[job.id] = None
+        while len(self._finished) > self.keep:
+            old, _ = self._finished.popitem(last=False)
+            self._jobs.pop(old, None)
+        used = 0
+        for jid in reversed(self._finished):  # newest first keep their logs
+            j = self._jobs[jid]
+            if j.log is None:
+                continue
+            if used + j.log.nbytes > self.log_budget_bytes:
+                j.log, j.log_evicted = None, True
+            else:
+                used += j.log.nbytes

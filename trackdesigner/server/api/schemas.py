@@ -1,0 +1,290 @@
+"""The REST boundary's pydantic models (the OpenAPI schema); the core never sees them.
+
+Request models are strict (no booleans or strings as numbers), refuse non-finite numbers and
+unknown keys, and mirror ``trackdesigner/track@1`` (lengths, ranges) so that the OpenAPI schema
+describes the real document. They are a first gate only: every track body is then read by
+:func:`trackdesigner.io.formats.track_json.track_from_dict` (see ``convert.py``), which checks what
+a schema cannot (a zero quaternion, quaternion together with Euler angles, laps on open tracks).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+
+from trackdesigner.core.track.model import (
+    MAX_ANGLE_DEG,
+    MAX_COORDINATE_M,
+    MAX_GATE_SIZE_M,
+    MAX_GATES,
+    MAX_LAPS,
+)
+from trackdesigner.core.track.model import MAX_NAME_CHARS as MAX_NAME
+from trackdesigner.core.vehicle.params import PRESETS
+from trackdesigner.io.formats.track_json import (
+    DEFAULT_GATE_SIZE_M,
+    MAX_QUATERNION_COMPONENT,
+    TRACK_FORMAT,
+)
+
+STRICT = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+ID_DESCRIPTION = "Track id: 32 lower-case hex digits (anything else is 404)"
+MAX_SPEED_MPS = 1000.0
+MAX_ALPHA = 1.0e12
+MAX_LAP_TIME_S = 1.0e6
+VEHICLES = tuple(sorted(PRESETS))
+
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Position = Annotated[list[Coordinate], Field(min_length=3, max_length=3,
+                                             description="[x, y, z] in metres, world frame, z up")]
+Angle = Annotated[float, Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)]
+Size = Annotated[float, Field(gt=0.0, le=MAX_GATE_SIZE_M)]
+Component = Annotated[float, Field(ge=-MAX_QUATERNION_COMPONENT, le=MAX_QUATERNION_COMPONENT)]
+Quaternion = Annotated[list[Component], Field(
+    min_length=4, max_length=4,
+    description="[w, x, y, z], normalised by the reader; not all zero; not with yaw/pitch/roll")]
+
+
+# --- tracks ------------------------------------------------------------------------------------
+
+class StartIn(BaseModel):
+    """Take-off pose, at rest."""
+
+    model_config = STRICT
+    position: Position
+    yaw_deg: Angle = 0.0
+
+
+class GateIn(BaseModel):
+    """A gate: centre, orientation (Euler angles in degrees, intrinsic z-y'-x'', or a
+    quaternion) and opening; its local +x is the direction of flight."""
+
+    model_config = STRICT
+    name: Name | None = None
+    position: Position
+    yaw_deg: Angle = 0.0
+    pitch_deg: Angle = 0.0
+    roll_deg: Angle = 0.0
+    quaternion: Quaternion | None = None
+    width: Size = DEFAULT_GATE_SIZE_M
+    height: Size = DEFAULT_GATE_SIZE_M
+
+
+class TrackIn(BaseModel):
+    """A ``trackdesigner/track@1`` document (see docs/track-format.md)."""
+
+    model_config = ConfigDict(**STRICT, json_schema_extra={"examples": [{
+        "format": TRACK_FORMAT, "name": "two gates", "closed": False, "laps": 1,
+        "start": {"position": [0.0, 0.0, 0.5], "yaw_deg": 0.0},
+        "gates": [{"name": "G1", "position": [10.0, 0.0, 2.0], "yaw_deg": 0.0},
+                  {"name": "G2", "position": [20.0, 5.0, 2.0], "yaw_deg": 30.0}]}]})
+    format: Literal["trackdesigner/track@1"] = TRACK_FORMAT
+    name: Name
+    closed: bool = False
+    laps: Annotated[int, Field(ge=1, le=MAX_LAPS, description="> 1 needs closed: true")] = 1
+    start: StartIn | None = None
+    gates: Annotated[list[GateIn], Field(min_length=1, max_length=MAX_GATES)]
+
+
+class StartOut(BaseModel):
+    position: list[float]
+    yaw_deg: float
+
+
+class GateOut(BaseModel):
+    name: str | None = None
+    position: list[float]
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    width: float
+    height: float
+
+
+class TrackPublic(BaseModel):
+    """A stored track: its id and the track@1 document as the server writes it (orientation as
+    yaw/pitch/roll, every default filled in)."""
+
+    id: str = Field(description=ID_DESCRIPTION)
+    format: str
+    name: str
+    closed: bool
+    laps: int
+    start: StartOut | None = None
+    gates: list[GateOut]
+
+
+class TrackSummary(BaseModel):
+    id: str = Field(description=ID_DESCRIPTION)
+    name: str
+    gate_count: int
+
+
+class ErrorItem(BaseModel):
+    loc: str = Field(description="the offending field, e.g. gates[3].position[1] ('' = whole)")
+    msg: str
+    type: str
+
+
+class ErrorBody(BaseModel):
+    """Every 4xx answer: what is wrong and where."""
+
+    detail: list[ErrorItem]
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorBody, "description": "No track with this id"},
+    413: {"model": ErrorBody, "description": "Request body over the size limit"},
+    422: {"model": ErrorBody, "description": "Invalid input, naming the field and the reason"},
+}
+
+
+# --- trajectories ------------------------------------------------------------------------------
+
+def _timing_variant(knob: str, optimize: bool) -> dict[str, Any]:
+    """One of the three request shapes, for the OpenAPI schema (the validators enforce it)."""
+    others = [{"required": [k]} for k in ("speed", "alpha", "lap_time") if k != knob]
+    return {"required": [knob, "optimize_time"] if optimize else [knob],
+            "properties": {"optimize_time": {"const": optimize}}, "not": {"anyOf": others}}
+
+
+class TrajectoryRequest(BaseModel):
+    """How to plan: either ``speed`` (constant speed along the straight lines) or
+    ``optimize_time: true`` with exactly one of ``alpha`` and ``lap_time``."""
+
+    model_config = ConfigDict(**STRICT, json_schema_extra={
+        "examples": [{"speed": 8.0}, {"optimize_time": True, "lap_time": 20.0}],
+        "oneOf": [_timing_variant("speed", False), _timing_variant("alpha", True),
+                  _timing_variant("lap_time", True)]})
+    # Field order matters: each validator sees the fields declared before it.
+    optimize_time: bool = Field(False, description="optimise the segment durations: "
+                                                   "cost + alpha * total time")
+    alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA)] | None = Field(
+        None, validate_default=True, description="time weight of optimize_time (cost units/s)")
+    lap_time: Annotated[float, Field(gt=0.0, le=MAX_LAP_TIME_S)] | None = Field(
+        None, validate_default=True, description="target total time of optimize_time, seconds")
+    speed: Annotated[float, Field(gt=0.0, le=MAX_SPEED_MPS)] | None = Field(
+        None, validate_default=True, description="constant speed along the lines, m/s")
+    degree: Literal[3, 5, 7, 9] = Field(5, description="polynomial degree per segment")
+    minimize: Literal["acceleration", "jerk", "snap"] | None = Field(
+        None, validate_default=True,
+        description="derivative whose squared integral is minimised (default: snap; "
+                    "acceleration for degree 3)")
+    continuity: Literal["velocity", "acceleration", "jerk", "snap"] | None = Field(
+        None, validate_default=True,
+        description="highest derivative continuous at the junctions (default: acceleration, "
+                    "at most (degree - 1) / 2)")
+    within_opening: bool = Field(False, description="pass anywhere in the central part of "
+                                                    "each opening, not its centre")
+    opening_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    yaw: Literal["forward", "zero"] = "forward"
+    vehicle: Annotated[str, Field(max_length=100, json_schema_extra={"enum": list(VEHICLES)})] = (
+        Field("racer", description="vehicle preset whose limits the trajectory is checked "
+                                   "against"))
+    feasible: bool = Field(False, description="stretch the timing until the vehicle's limits "
+                                              "are met")
+
+    @field_validator("alpha", "lap_time")
+    @classmethod
+    def _knob_needs_optimize(cls, value: float | None, info: ValidationInfo) -> float | None:
+        if value is not None and not info.data.get("optimize_time", False):
+            raise ValueError(f"{info.field_name} needs optimize_time: true")
+        if info.field_name == "lap_time":
+            alpha = info.data.get("alpha")
+            if value is not None and alpha is not None:
+                raise ValueError("give alpha or lap_time, not both")
+            if value is None and alpha is None and info.data.get("optimize_time", False):
+                raise ValueError("optimize_time needs alpha or lap_time")
+        return value
+
+    @field_validator("speed")
+    @classmethod
+    def _speed_or_optimize(cls, value: float | None, info: ValidationInfo) -> float | None:
+        optimize = info.data.get("optimize_time", False)
+        if optimize and value is not None:
+            raise ValueError("give speed or optimize_time, not both (with optimize_time the "
+                             "timing comes from alpha or lap_time)")
+        if not optimize and value is None and "optimize_time" in info.data:
+            raise ValueError("give speed (m/s), or optimize_time: true with alpha or lap_time")
+        return value
+
+    @field_validator("minimize")
+    @classmethod
+    def _minimize_below_degree(cls, value: str | None, info: ValidationInfo) -> str | None:
+        degree = info.data.get("degree", 5)
+        if value is not None and value != "acceleration" and degree < 5:
+            raise ValueError(f"degree {degree} can minimise acceleration only")
+        return value
+
+    @field_validator("continuity")
+    @classmethod
+    def _continuity_fits_degree(cls, value: str | None, info: ValidationInfo) -> str | None:
+        degree = info.data.get("degree", 5)
+        order = {"velocity": 1, "acceleration": 2, "jerk": 3, "snap": 4}
+        if value is not None and order[value] > (degree - 1) // 2:
+            raise ValueError(f"degree {degree} keeps at most derivative {(degree - 1) // 2} "
+                             f"continuous, not {value}")
+        return value
+
+    @field_validator("vehicle")
+    @classmethod
+    def _known_vehicle(cls, value: str) -> str:
+        if value not in PRESETS:
+            raise ValueError(f"unknown vehicle {value[:100]!r}; known: {', '.join(VEHICLES)}")
+        return value
+
+
+class TrajectoryDoc(BaseModel):
+    """A ``trackdesigner/trajectory@1`` document."""
+
+    format: str
+    degree: int
+    durations: list[float]
+    coefficients: list[list[list[float]]] = Field(description="[segment][axis x,y,z][power]")
+    gate_times: list[float]
+    yaw: list[list[float]] = Field(description="[segment][power], radians")
+    cost: float | None = None
+
+
+class ViolationOut(BaseModel):
+    kind: str
+    t_start_s: float
+    t_end_s: float
+    segment: int
+    worst: float | None
+    limit: float | None
+    units: str
+
+
+class TimingOut(BaseModel):
+    iterations: int
+    converged: bool
+    reason: str
+    alpha: float | None
+
+
+class TrajectoryResponse(BaseModel):
+    """The planned trajectory and the ``trackdesigner solve --json`` summary."""
+
+    trajectory: TrajectoryDoc
+    lap_time_s: float
+    solve_ms: float = Field(description="planning time (and, with feasible, the stretching)")
+    feasible: bool = Field(description="whether the trajectory meets the vehicle's limits")
+    violations: list[ViolationOut]
+    track: str
+    track_id: str
+    vehicle: str
+    segments: int
+    gates: int
+    passages: int
+    path_length_m: float | None
+    mean_speed_mps: float | None
+    max_speed_mps: float | None
+    max_accel_mps2: float | None
+    cost: float | None
+    method: str
+    stretch: float | None
+    start_position: list[float]
+    timing: TimingOut | None = None

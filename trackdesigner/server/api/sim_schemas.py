@@ -1,0 +1,200 @@
+"""Request and response models of the simulation and live routes (pydantic stays here, at the
+REST boundary; the rest of the server works on :class:`~.jobs.FlightSpec`).
+
+Requests are strict: numbers must be JSON numbers (no booleans or strings), finite, in range;
+vectors have exactly three entries; unknown fields are refused.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    field_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.sim.disturbances import MAX_GUST_TIME_CONSTANT_S, MAX_WIND_MPS, WindConfig
+from trackdesigner.core.vehicle.params import PRESETS
+from trackdesigner.server.api.jobs import FlightSpec
+from trackdesigner.server.api.live import MAX_TIME_SCALE, MIN_TIME_SCALE
+
+MAX_SPEED_MPS = 50.0
+MAX_SEED = 2**32 - 1
+MAX_ID_CHARS = 200
+
+_STRICT = ConfigDict(strict=True, extra="forbid")
+Number = Annotated[float, Field(allow_inf_nan=False)]
+Vector3 = Annotated[list[Number], Field(min_length=3, max_length=3,
+                                        description="[x, y, z] (world frame, m/s)")]
+
+
+class WindModel(BaseModel):
+    """Mean wind plus Gauss-Markov gusts."""
+
+    model_config = _STRICT
+
+    mean: Vector3 = Field(default_factory=lambda: [0.0, 0.0, 0.0],
+                          description="mean wind [vx, vy, vz], m/s")
+    gust_std: Annotated[float, Field(ge=0.0, le=MAX_WIND_MPS, allow_inf_nan=False)] = Field(
+        0.0, description="gust standard deviation per axis, m/s")
+    tau: Annotated[float, Field(gt=0.0, le=MAX_GUST_TIME_CONSTANT_S, allow_inf_nan=False)] = \
+        Field(2.0, description="gust time constant, s")
+
+    @field_validator("mean")
+    @classmethod
+    def _mean_speed(cls, mean: list[float]) -> list[float]:
+        speed = math.hypot(*mean)
+        if speed > MAX_WIND_MPS:
+            raise PydanticCustomError("wind_too_strong", "mean wind speed {speed} m/s exceeds "
+                                      "{limit} m/s", {"speed": f"{speed:g}",
+                                                      "limit": f"{MAX_WIND_MPS:g}"})
+        return mean
+
+
+def _wind_kind(value: Any) -> str | None:
+    if isinstance(value, list | tuple):
+        return "vector"
+    if isinstance(value, dict | WindModel):
+        return "gusts"
+    return None
+
+
+_WIND_FORMS = 'wind must be [vx, vy, vz] or {"mean": [..], "gust_std": s, "tau": s}'
+Wind = Annotated[Annotated[Vector3, Tag("vector")] | Annotated[WindModel, Tag("gusts")],
+                 Discriminator(_wind_kind, custom_error_type="wind_type",
+                               custom_error_message=_WIND_FORMS)]
+
+
+def _wind_config(w: list[float] | WindModel | None) -> WindConfig:
+    if w is None:
+        return WindConfig()
+    if isinstance(w, WindModel):
+        return WindConfig(tuple(w.mean), w.gust_std, w.tau)  # type: ignore[arg-type]
+    return WindConfig(tuple(w))  # type: ignore[arg-type]
+
+
+class FlightRequest(BaseModel):
+    """How to fly: controller, speed, vehicle, wind, seed."""
+
+    model_config = _STRICT
+
+    controller: Literal["lqr", "mpc"] = Field("mpc", description="outer controller")
+    speed: Annotated[float, Field(gt=0.0, le=MAX_SPEED_MPS, allow_inf_nan=False)] = Field(
+        8.0, description="planning speed along the straight lines, m/s")
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)] = Field(
+        "racer", description=f"vehicle preset ({', '.join(sorted(PRESETS))})")
+    wind: Wind | None = Field(None, description="[vx, vy, vz] m/s, or mean plus gusts")
+    seed: Annotated[int, Field(ge=0, le=MAX_SEED)] = Field(
+        0, description="seed of the random draws (wind gusts)")
+    drag_compensation: bool = Field(True, description="add the known drag at the reference "
+                                                      "velocity to the command")
+    feasible: bool = Field(False, description="stretch the timing until the trajectory meets "
+                                              "the vehicle's limits")
+
+    @field_validator("vehicle")
+    @classmethod
+    def _known_vehicle(cls, name: str) -> str:
+        if name not in PRESETS:
+            raise PydanticCustomError("unknown_vehicle", "unknown vehicle {name}; known: {known}",
+                                      {"name": repr(name), "known": ", ".join(sorted(PRESETS))})
+        return name
+
+    @field_validator("wind")
+    @classmethod
+    def _valid_wind(cls, wind: list[float] | WindModel | None) -> list[float] | WindModel | None:
+        try:
+            _wind_config(wind)
+        except InvalidOptionError as exc:
+            raise PydanticCustomError("invalid_wind", "{reason}", {"reason": str(exc)}) from None
+        return wind
+
+    def wind_config(self) -> WindConfig:
+        return _wind_config(self.wind)
+
+    def to_spec(self) -> FlightSpec:
+        return FlightSpec(controller=self.controller, speed_mps=self.speed,
+                          vehicle=self.vehicle, wind=self.wind_config(), seed=self.seed,
+                          drag_compensation=self.drag_compensation, feasible=self.feasible)
+
+
+class SimulationRequest(FlightRequest):
+    """``POST /tracks/{id}/simulations``."""
+
+
+class LiveRequest(FlightRequest):
+    """``PUT /live``: the live flight's track (null: the built-in) and how to fly it."""
+
+    track_id: Annotated[str, Field(min_length=1, max_length=MAX_ID_CHARS)] | None = Field(
+        None, description="a stored track's id, or null for the built-in track")
+
+
+class LiveControls(BaseModel):
+    """``PATCH /live``: the live flight's clock (omitted or null: unchanged). The time scale is
+    applied first, then the pause."""
+
+    model_config = _STRICT
+
+    time_scale: Annotated[float, Field(ge=MIN_TIME_SCALE, le=MAX_TIME_SCALE,
+                                       allow_inf_nan=False)] | None = Field(
+        None, description=f"simulated seconds per wall-clock second, {MIN_TIME_SCALE}-"
+                          f"{MAX_TIME_SCALE}")
+    paused: bool | None = Field(None, description="true: freeze the flight; false: resume it")
+
+
+class SimulationCreated(BaseModel):
+    id: str
+    status: str
+    track_id: str
+
+
+class SimulationStatus(BaseModel):
+    id: str
+    track_id: str | None
+    status: Literal["queued", "running", "done", "failed"]
+    progress: float = Field(description="fraction of the flight simulated, 0-1")
+    metrics: dict[str, Any] | None = Field(description="the `simulate --json` object")
+    error: str | None
+    log_available: bool
+
+
+class SimulationSummary(BaseModel):
+    id: str
+    track_id: str | None
+    status: str
+    progress: float
+
+
+class LiveStatus(BaseModel):
+    track_id: str | None = Field(description="null: the built-in track")
+    track_name: str
+    controller: str
+    speed: float
+    vehicle: str
+    wind: dict[str, Any]
+    seed: int
+    drag_compensation: bool
+    stretch_to_limits: bool = Field(description="the timing is stretched until the vehicle's "
+                                                "limits hold (the request's feasible option)")
+    feasible: bool | None = Field(description="the plan's verdict: within the vehicle's limits "
+                                              "(null while it is being checked)")
+    planner: dict[str, Any] = Field(description="degree, minimize (a derivative's name), "
+                                                "within_opening (the designer's panel sets them)")
+    optimize: bool = Field(description="durations optimised (else constant speed)")
+    alpha: float | None = Field(description="the optimisation's time weight, if set")
+    lap_time_s: float | None = Field(description="the optimisation's target lap time, if set")
+    mpc_horizon: int = Field(description="MPC prediction steps")
+    mpc_rate_hz: float = Field(description="MPC control rate")
+    running: bool = Field(description="the live flight thread is flying")
+    rate_hz: float = Field(description="messages per second on /live/stream")
+    flight: int = Field(description="how many times the flight (re)started")
+    paused: bool = Field(description="simulated time is frozen (POST /live/pause)")
+    time_scale: float = Field(description="simulated seconds per wall-clock second")
+    state: dict[str, Any] | None = Field(description="the latest /live/stream message")
