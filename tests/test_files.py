@@ -72,8 +72,8 @@ def test_yaml_with_explicit_and_missing_gate_library(tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["track.txt", "track", "track.json.bak", "t.YAM"])
 def test_unknown_suffix(tmp_path: Path, name: str) -> None:
     (tmp_path / name).write_text("{}")
-    with pytest.raises(InvalidTrackError, match=r"unsupported suffix.*\.json, \.yaml, \.yml, "
-                                                r"\.toml") as info:
+    with pytest.raises(InvalidTrackError, match=r"unsupported file name suffix.*\.json, \.yaml, "
+                                                r"\.yml, \.toml") as info:
         load_track(tmp_path / name)
     assert info.value.path == str(tmp_path / name)
 

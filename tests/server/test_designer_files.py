@@ -26,11 +26,10 @@ from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
 from trackdesigner.io.formats.lsy import track_from_lsy_toml
 from trackdesigner.io.formats.track_json import track_from_json_text, track_to_json_text
 from trackdesigner.io.formats.trajectory_json import trajectory_to_json_text
-from trackdesigner.server.api.convert import MAX_UPLOAD_BYTES
+from trackdesigner.io.reader import MAX_UPLOAD_BYTES
 from trackdesigner.server.api.store import TrackStore
-from trackdesigner.server.designer.files import (
-    NO_STORE_HINT,
-    FilesPanel,
+from trackdesigner.server.designer.files import NO_STORE_HINT, FilesPanel
+from trackdesigner.server.designer.transfers import (
     FlightGogglesPair,
     GateLibrary,
     NeedsGateLibrary,
@@ -156,9 +155,10 @@ def test_import_flightgoggles_library_then_challenge() -> None:
     assert import_upload(CHALLENGE, sample(CHALLENGE), sample(LIBRARY)) == fg_reference()
 
 
-def test_challenge_without_library_says_upload_the_library_first() -> None:
-    with pytest.raises(NeedsGateLibrary, match=r"upload the gate library "
-                                                r"\(nominal_gate_locations.yaml\) first") as e:
+def test_challenge_without_library_says_open_the_library_too() -> None:
+    with pytest.raises(NeedsGateLibrary, match=r"needs its gate library \(e\.g\. "
+                                                r"nominal_gate_locations\.yaml\): open the gate "
+                                                r"library too") as e:
         import_upload(CHALLENGE, sample(CHALLENGE), None)
     assert isinstance(e.value, TrackDesignerError)
     assert e.value.challenge == PendingChallenge(CHALLENGE, sample(CHALLENGE).decode())
@@ -205,10 +205,10 @@ BAD_UPLOADS = [
     ("config.yaml", b"rate: 100\n", r"config\.yaml: neither a FlightGoggles challenge .*nor a "
                                     r"gate library"),
     ("notes.txt", b"{}", r"notes\.txt: unsupported file name suffix '\.txt': accepted are "
-                         r"\.yaml, \.yml, \.toml, \.json"),
+                         r"\.json, \.yaml, \.yml, \.toml"),
     ("noext", b"{}", r"unsupported file name suffix '\(none\)'"),
-    ("big.json", b" " * (MAX_UPLOAD_BYTES + 1), rf"big\.json: file is {MAX_UPLOAD_BYTES + 1} "
-                                                rf"bytes, over the limit of {MAX_UPLOAD_BYTES}"),
+    ("big.json", b" " * (MAX_UPLOAD_BYTES + 1), rf"big\.json: file is over the limit of "
+                                                rf"{MAX_UPLOAD_BYTES} bytes"),
 ]
 
 

@@ -1,11 +1,14 @@
 """Reading and writing track and trajectory files (the only file access of the package's formats).
 
-Loading dispatches on the suffix: ``.json`` (trackdesigner/track@1), ``.yaml``/``.yml``
-(a FlightGoggles challenge; its gate library ``nominal_gate_locations.yaml`` is looked up beside
-it unless given) and ``.toml`` (an lsy_drone_racing level). Errors are
-:class:`InvalidTrackError`: problems with the file itself carry the file name as their ``path``;
-problems inside the document carry the field path, and the file name in an exception note.
-Writes are atomic: a crash leaves either the old file or the new one, never a torn file.
+Tracks are read by :func:`trackdesigner.io.reader.read_track_text` (the one track reader, also
+behind the REST import and the designer's uploads): ``.json`` (trackdesigner/track@1),
+``.yaml``/``.yml`` (a FlightGoggles challenge; its gate library ``nominal_gate_locations.yaml``
+is looked up beside it unless given) and ``.toml`` (an lsy_drone_racing level). Errors are
+:class:`InvalidTrackError`: problems with a file itself or its whole document carry the file's
+path as their ``path``; problems inside the document carry the field path, and the file name
+in an exception note. The bytes a file gets (:func:`track_bytes`, :func:`trajectory_bytes`)
+are also what the designer's downloads send. Writes are atomic: a crash leaves either the old
+file or the new one, never a torn file.
 """
 
 from __future__ import annotations
@@ -26,18 +29,23 @@ from trackdesigner.io.formats.crazyflie_csv import (
     trajectory_from_crazyflie_csv,
     trajectory_to_crazyflie_csv,
 )
-from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
-from trackdesigner.io.formats.lsy import track_from_lsy_toml
-from trackdesigner.io.formats.track_json import track_from_json_text, track_to_json_text
+from trackdesigner.io.formats.track_json import track_to_json_text
 from trackdesigner.io.formats.trajectory_json import (
     trajectory_from_json_text,
     trajectory_to_json_text,
 )
+from trackdesigner.io.reader import (
+    DEFAULT_GATE_LIBRARY,
+    FLIGHTGOGGLES,
+    MAX_FILE_BYTES,
+    TRACK_SUFFIXES,
+    decode_text,
+    read_track_text,
+    too_large,
+    track_format,
+)
 
-MAX_FILE_BYTES = 20 * 1024 * 1024  # track files
 MAX_TRAJECTORY_FILE_BYTES = 200 * 1024 * 1024  # 100,000 segments of degree 7: ~56 MB of JSON
-DEFAULT_GATE_LIBRARY = "nominal_gate_locations.yaml"
-TRACK_SUFFIXES = (".json", ".yaml", ".yml", ".toml")
 TRAJECTORY_SUFFIXES = (".json", ".csv")
 NEW_FILE_MODE = 0o644
 
@@ -58,18 +66,13 @@ def read_text_file(path: PathLike, error: type[Exception] = InvalidTrackError,
     if stat.S_ISDIR(info.st_mode):
         raise error(str(p), "is a directory, not a file")
     if info.st_size > max_bytes:
-        raise error(str(p), f"file is {info.st_size} bytes, the limit is {max_bytes}")
+        raise error(str(p), too_large(max_bytes, info.st_size))
     try:
         with p.open("rb") as fh:
-            data = fh.read(max_bytes + 1)
+            data = fh.read(max_bytes + 1)  # more than max_bytes: grew since stat, or a pipe
     except OSError as exc:
         raise error(str(p), f"cannot read: {exc.strerror or exc}") from None
-    if len(data) > max_bytes:  # grew since stat, or a device/pipe
-        raise error(str(p), f"file is larger than the limit of {max_bytes} bytes")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise error(str(p), f"not UTF-8 text (byte {exc.start})") from None
+    return decode_text(data, str(p), max_bytes=max_bytes, error=error)
 
 
 def _suffix(path: Path) -> str:
@@ -79,31 +82,20 @@ def _suffix(path: Path) -> str:
 def load_track(path: PathLike, *, gate_library: PathLike | None = None) -> Track:
     """The track in ``path``, by suffix: .json (track@1), .yaml/.yml (FlightGoggles challenge
     with ``gate_library``, default ``nominal_gate_locations.yaml`` beside it), .toml (lsy level;
-    the track is named after the file's stem).
+    the track is named after the file's stem). See :func:`~trackdesigner.io.reader.read_track_text`.
 
     Raises:
-        InvalidTrackError: unknown suffix, missing/unreadable/oversized file, or a bad document.
+        InvalidTrackError: unknown suffix, missing/unreadable/oversized file, a gate library for
+            another format than FlightGoggles, or a bad document.
     """
     p = Path(path)
-    suffix = _suffix(p)
-    if suffix not in TRACK_SUFFIXES:
-        raise InvalidTrackError(str(p), f"unsupported suffix {suffix or '(none)'!r}: accepted "
-                                        f"are {', '.join(TRACK_SUFFIXES)}")
+    fmt = track_format(str(p), label=str(p))  # before reading anything
     text = read_text_file(p)
-    library_text = ""
-    if suffix in (".yaml", ".yml"):
-        library = Path(gate_library) if gate_library is not None else (
-            p.parent / DEFAULT_GATE_LIBRARY)
-        library_text = read_text_file(library)
-    try:
-        if suffix == ".json":
-            return track_from_json_text(text)
-        if suffix == ".toml":
-            return track_from_lsy_toml(text, name=p.stem[:200] or None)
-        return track_from_flightgoggles(text, library_text)
-    except InvalidTrackError as exc:
-        exc.add_note(f"while reading the track file {p}")
-        raise
+    library = Path(gate_library) if gate_library is not None else (
+        p.parent / DEFAULT_GATE_LIBRARY if fmt == FLIGHTGOGGLES else None)
+    library_text = read_text_file(library) if library is not None else None
+    return read_track_text(text, str(p), gate_library_text=library_text, label=str(p),
+                           gate_library_label=None if library is None else str(library))
 
 
 def load_trajectory(path: PathLike, *, gate_times: Any = None) -> Trajectory:
@@ -186,7 +178,7 @@ def save_track(path: PathLike, track: Track) -> None:
     if _suffix(p) != ".json":
         raise InvalidOptionError(f"cannot save a track as {_suffix(p) or '(no suffix)'!r}: "
                                  f"tracks are saved as .json (trackdesigner/track@1)")
-    atomic_write_text(p, track_to_json_text(track))
+    atomic_write_bytes(p, track_bytes(track))
 
 
 def save_trajectory(path: PathLike, traj: Trajectory) -> None:
@@ -196,7 +188,22 @@ def save_trajectory(path: PathLike, traj: Trajectory) -> None:
         InvalidOptionError: another suffix, or a degree > 7 for CSV.
     """
     p = Path(path)
-    suffix = _suffix(p)
+    atomic_write_bytes(p, trajectory_bytes(traj, _suffix(p)))
+
+
+def track_bytes(track: Track) -> bytes:
+    """What :func:`save_track` writes: track@1 JSON, UTF-8."""
+    return track_to_json_text(track).encode("utf-8")
+
+
+def trajectory_bytes(traj: Trajectory, suffix: str) -> bytes:
+    """What :func:`save_trajectory` writes for a file with ``suffix`` (any case): trajectory@1
+    JSON (.json) or Crazyflie CSV (.csv), UTF-8.
+
+    Raises:
+        InvalidOptionError: another suffix, or a degree > 7 for CSV.
+    """
+    suffix = suffix.lower()
     if suffix == ".json":
         text = trajectory_to_json_text(traj)
     elif suffix == ".csv":
@@ -204,7 +211,7 @@ def save_trajectory(path: PathLike, traj: Trajectory) -> None:
     else:
         raise InvalidOptionError(f"cannot save a trajectory as {suffix or '(no suffix)'!r}: "
                                  f"accepted are {', '.join(TRAJECTORY_SUFFIXES)}")
-    atomic_write_text(p, text)
+    return text.encode("utf-8")
 
 
 def track_schema() -> dict[str, Any]:
@@ -215,13 +222,19 @@ def track_schema() -> dict[str, Any]:
 
 
 __all__ = [
+    "DEFAULT_GATE_LIBRARY",
     "MAX_FILE_BYTES",
     "MAX_TRAJECTORY_FILE_BYTES",
+    "TRACK_SUFFIXES",
+    "TRAJECTORY_SUFFIXES",
+    "atomic_write_bytes",
     "atomic_write_text",
     "load_track",
     "load_trajectory",
     "read_text_file",
     "save_track",
     "save_trajectory",
+    "track_bytes",
     "track_schema",
+    "trajectory_bytes",
 ]

@@ -3,9 +3,11 @@
 No file access here (see :mod:`trackdesigner.io.files`). Every reader validates its input and
 raises :class:`~trackdesigner.core.errors.InvalidTrackError` (tracks) or
 :class:`~trackdesigner.core.errors.InvalidTrajectoryError` (trajectories) naming the offending
-field, e.g. ``gates[3].position[1]``.
+field, e.g. ``gates[3].position[1]``. :func:`finite_json` makes a document JSON-safe (NaN and
+infinity become null).
 """
 
+from trackdesigner.io.formats._common import finite_json
 from trackdesigner.io.formats.crazyflie_csv import (
     trajectory_from_crazyflie_csv,
     trajectory_to_crazyflie_csv,
@@ -30,6 +32,7 @@ from trackdesigner.io.formats.trajectory_json import (
 __all__ = [
     "TRACK_FORMAT",
     "TRAJECTORY_FORMAT",
+    "finite_json",
     "track_from_dict",
     "track_from_flightgoggles",
     "track_from_json_text",

@@ -1,4 +1,5 @@
-"""Validation helpers shared by the format readers: every failure names its document path.
+"""Validation helpers shared by the format readers (every failure names its document path),
+and :func:`finite_json`, the one "NaN -> None" of the JSON the package answers with.
 
 The helpers take the exception class to raise (``InvalidTrackError`` or
 ``InvalidTrajectoryError``; both have the ``(path, reason)`` signature) so the track and the
@@ -7,8 +8,9 @@ trajectory readers report errors the same way.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -22,6 +24,18 @@ MAX_TRAJECTORY_CHARS = 200_000_000
 
 # An exception class with the (path, reason) constructor of InvalidTrackError.
 ErrorType = Callable[[str, str], Exception]
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` ready for JSON, which has no NaN or infinity: non-finite floats become None,
+    recursively through dicts, lists and tuples (tuples become lists)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
 
 
 def join(path: str, key: str | int) -> str:
@@ -68,7 +82,7 @@ def integer(path: str, value: object, low: int, high: int,
         if not np.isfinite(value) or value != int(value):
             raise err(path, f"must be an integer, got {value!r}")
     if not low <= value <= high:
-        shown = f"{value:g}" if abs(value) < 1e15 else "a huge number"
+        shown = f"{value:g}" if abs(value) < 1e15 else "a huge number"  # type: ignore[operator]  # numpy: abs() -> object
         raise err(path, f"must be {low}-{high}, got {shown}")
     return int(value)
 
@@ -107,6 +121,17 @@ def array(path: str, value: object, max_len: int, err: ErrorType = InvalidTrackE
     if len(value) < min_len:
         raise err(path, f"needs at least {min_len} item{'s' if min_len > 1 else ''}")
     return list(value)
+
+
+@overload
+def vector(path: str, value: object, length: Literal[3], limit: float,
+           err: ErrorType = ...) -> tuple[float, float, float]: ...
+@overload
+def vector(path: str, value: object, length: Literal[4], limit: float,
+           err: ErrorType = ...) -> tuple[float, float, float, float]: ...
+@overload
+def vector(path: str, value: object, length: int, limit: float,
+           err: ErrorType = ...) -> tuple[float, ...]: ...
 
 
 def vector(path: str, value: object, length: int, limit: float,

@@ -146,7 +146,8 @@ def _start_from_challenge(challenge: Any) -> StartPose | None:
         raise InvalidTrackError(join(dyn_path, "init_pose"),
                                 "quaternion [qx, qy, qz, qw] must not be zero") from None
     yaw, _, _ = euler_zyx_from_quat(q)  # at rest: only the heading of the pose is kept
-    return StartPose(position=pose[:3], yaw_rad=yaw)  # type: ignore[arg-type]
+    return StartPose(position=pose[:3],  # type: ignore[arg-type]  # 3 numbers; StartPose checks
+                     yaw_rad=yaw)
 
 
 def _corners(name: str, library: Any) -> np.ndarray:
@@ -205,8 +206,34 @@ def track_from_flightgoggles(challenge_yaml_text: str, gate_library_yaml_text: s
         nxt = centres[i + 1] if i + 1 < len(order) else centre
         frame = _orient(rot, nxt - prev)
         with error_prefix(join(gate_name, "nominal_location")):
-            gates.append(Gate(position=tuple(float(x) for x in centre),  # type: ignore[arg-type]
-                              quaternion_wxyz=tuple(float(x) for x in quat_from_rotmat(frame)),
+            gates.append(Gate(position=tuple(float(x) for x in centre),  # type: ignore[arg-type]  # 3
+                              quaternion_wxyz=tuple(  # type: ignore[arg-type]  # 4 numbers
+                                  float(x) for x in quat_from_rotmat(frame)),
                               width_m=width, height_m=height, name=gate_name))
     return Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start)
 
+
+
+CHALLENGE, GATE_LIBRARY = "challenge", "gate library"
+
+
+def flightgoggles_role(yaml_text: str) -> str:
+    """Which half of a FlightGoggles pair ``yaml_text`` is: :data:`CHALLENGE` (it has
+    ``gate_names``) or :data:`GATE_LIBRARY` (some entry is ``GateN: {nominal_location: ...}``).
+
+    Raises:
+        InvalidTrackError: (path "") a YAML syntax error, an empty file, not a mapping, or
+            neither half.
+    """
+    doc = _load_yaml(yaml_text, "")
+    if doc is None:
+        raise InvalidTrackError("", "the file is empty")
+    if not isinstance(doc, dict):
+        raise InvalidTrackError("", f"must be a YAML mapping (a FlightGoggles challenge or gate "
+                                    f"library), got {type(doc).__name__}")
+    if "gate_names" in doc:
+        return CHALLENGE
+    if any(isinstance(v, dict) and "nominal_location" in v for v in doc.values()):
+        return GATE_LIBRARY
+    raise InvalidTrackError("", "neither a FlightGoggles challenge (no gate_names) nor a gate "
+                                "library (no 'GateN: {nominal_location: ...}' entries)")

@@ -52,7 +52,7 @@ def _rpy(path: str, table: Any, *, required: bool) -> tuple[float, float, float]
         if required:
             raise InvalidTrackError(join(path, "rpy"), "missing required key")
         return 0.0, 0.0, 0.0
-    return vector(join(path, "rpy"), table["rpy"], 3, MAX_ANGLE_RAD)  # type: ignore[return-value]
+    return vector(join(path, "rpy"), table["rpy"], 3, MAX_ANGLE_RAD)
 
 
 def track_from_lsy_toml(text: str, *, name: str | None = None,
@@ -97,7 +97,7 @@ def track_from_lsy_toml(text: str, *, name: str | None = None,
         pos = vector(join(path, "pos"), g["pos"], 3, MAX_COORDINATE_M)
         roll, pitch, yaw = _rpy(path, g, required=True)
         with error_prefix(path):
-            gates.append(Gate(position=pos,  # type: ignore[arg-type]
+            gates.append(Gate(position=pos,
                               quaternion_wxyz=tuple(quat_from_euler_zyx(yaw, pitch, roll)),
                               width_m=gate_width_m, height_m=gate_height_m, name=f"Gate{i + 1}"))
 
@@ -112,5 +112,5 @@ def track_from_lsy_toml(text: str, *, name: str | None = None,
         pos = vector(join(path, "pos"), d0["pos"], 3, MAX_COORDINATE_M)
         yaw = _rpy(path, d0, required=False)[2]  # at rest: only the heading is kept
         with error_prefix(path):
-            start = StartPose(position=pos, yaw_rad=yaw)  # type: ignore[arg-type]
+            start = StartPose(position=pos, yaw_rad=yaw)
     return Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start)

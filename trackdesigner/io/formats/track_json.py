@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import Any, Final
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.geometry.frames import (
@@ -42,7 +42,7 @@ from trackdesigner.io.formats._common import (
     vector,
 )
 
-TRACK_FORMAT = "trackdesigner/track@1"
+TRACK_FORMAT: Final = "trackdesigner/track@1"
 DEFAULT_GATE_SIZE_M = 1.5
 MAX_QUATERNION_COMPONENT = 1.0e6
 
@@ -55,7 +55,7 @@ EULER_KEYS = ("yaw_deg", "pitch_deg", "roll_deg")
 
 def euler_zyx_deg_from_quat(q_wxyz: Any) -> tuple[float, float, float]:
     """(yaw, pitch, roll) in degrees, intrinsic z-y'-x'', of a wxyz quaternion."""
-    return tuple(math.degrees(a) for a in euler_zyx_from_quat(q_wxyz))  # type: ignore[return-value]
+    return tuple(math.degrees(a) for a in euler_zyx_from_quat(q_wxyz))  # type: ignore[return-value]  # 3
 
 
 ROTATION_TOLERANCE = 1.0e-15  # written angles reproduce the stored quaternion to this
@@ -83,7 +83,7 @@ def short_angles_deg(q_wxyz: Any) -> tuple[float, float, float]:
         c = _quat_of_degrees(*angles)
         if (max(abs(a - b) for a, b in zip(c, q, strict=True)) <= ROTATION_TOLERANCE
                 or max(abs(a + b) for a, b in zip(c, q, strict=True)) <= ROTATION_TOLERANCE):
-            return angles  # type: ignore[return-value]
+            return angles  # type: ignore[return-value]  # 3 angles, as ``exact``
     return exact
 
 
@@ -125,7 +125,7 @@ def _gate_from_dict(path: str, doc: object) -> Gate:
         sizes.append(v)
     name = check_name(f"{path}.name", g.get("name"), required=False)
     with error_prefix(path):
-        return Gate(position=position, quaternion_wxyz=quat,  # type: ignore[arg-type]
+        return Gate(position=position, quaternion_wxyz=quat,  # type: ignore[arg-type]  # 4 numbers
                     width_m=sizes[0], height_m=sizes[1], name=name)
 
 
@@ -135,7 +135,7 @@ def _start_from_dict(doc: object) -> StartPose:
     position = vector("start.position", s["position"], 3, MAX_COORDINATE_M)
     yaw_deg = number("start.yaw_deg", s.get("yaw_deg", 0.0), MAX_ANGLE_DEG)
     with error_prefix("start"):
-        return StartPose(position=position, yaw_rad=math.radians(yaw_deg))  # type: ignore[arg-type]
+        return StartPose(position=position, yaw_rad=math.radians(yaw_deg))
 
 
 def track_from_dict(doc: object) -> Track:
@@ -162,7 +162,7 @@ def track_from_dict(doc: object) -> Track:
     start = _start_from_dict(d["start"]) if d.get("start") is not None else None
     raw_gates = array("gates", d["gates"], MAX_GATES, min_len=1)
     gates = tuple(_gate_from_dict(f"gates[{i}]", g) for i, g in enumerate(raw_gates))
-    return Track(name=name, gates=gates, closed=closed, laps=laps,  # type: ignore[arg-type]
+    return Track(name=name, gates=gates, closed=closed, laps=laps,
                  start=start)
 
 

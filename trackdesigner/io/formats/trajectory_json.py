@@ -122,7 +122,8 @@ def trajectory_from_dict(doc: object) -> Trajectory:
     total = float(np.sum(durations))
     gate_times = check_gate_times("gate_times", d["gate_times"], total)
     return Trajectory(durations_s=durations, coefficients=coef, gate_times_s=gate_times,
-                      yaw_coefficients=yaw, cost=cost)
+                      yaw_coefficients=yaw,  # type: ignore[arg-type]  # None: no yaw, accepted
+                      cost=cost)
 
 
 def trajectory_from_json_text(text: str) -> Trajectory:

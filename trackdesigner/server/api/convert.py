@@ -5,36 +5,38 @@ wrong only in the API's context (its ``loc`` names the field)."""
 from __future__ import annotations
 
 import logging
-import math
-import re
 import time
-from dataclasses import replace
-from pathlib import PurePosixPath
 from typing import Any
 
 import numpy as np
 from fastapi.exceptions import RequestValidationError
 
+from trackdesigner.app.flight import checked
 from trackdesigner.app.summary import plan_summary
-from trackdesigner.core.errors import InvalidTrackError, PlanningError, TrackDesignerError
-from trackdesigner.core.planning.feasibility import check_feasibility
+from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
 from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec, plan_trajectory
 from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES
 from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
-from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
-from trackdesigner.io.formats.lsy import track_from_lsy_toml
-from trackdesigner.io.formats.track_json import parse_json_text, track_from_dict, track_to_dict
+from trackdesigner.io.formats import finite_json
+from trackdesigner.io.formats.track_json import track_from_dict, track_to_dict
 from trackdesigner.io.formats.trajectory_json import trajectory_to_dict
+from trackdesigner.io.reader import (
+    MAX_UPLOAD_BYTES,
+    TrackFileError,
+    decode_text,
+    read_track_text,
+)
 from trackdesigner.server.api.schemas import TrackIn, TrajectoryRequest
 
 MAX_PLAN_PASSAGES = 10_000  # gates x laps the API plans in one request
 MAX_OPTIMIZE_PASSAGES = 1_000  # the time optimiser's Newton steps are dense: O(passages^3)
-MAX_UPLOAD_BYTES = 2 * 1024 * 1024
-YAML_SUFFIXES = (".yaml", ".yml")
 log = logging.getLogger(__name__)
-IMPORT_SUFFIXES = (*YAML_SUFFIXES, ".toml", ".json")
+# The 422 ``type`` of a problem with an uploaded file itself (TrackFileError.kind), and what the
+# client does about a missing gate library.
+_UPLOAD_ERROR_TYPES = {"too_large": "too_large", "missing": "missing"}
+_MISSING_LIBRARY_REMEDY = " as the field 'gates'"
 
 
 def invalid(loc: str, msg: str, kind: str = "value_error") -> RequestValidationError:
@@ -54,52 +56,32 @@ def track_document(ident: str, track: Track) -> dict[str, Any]:
     return {"id": ident, **track_to_dict(track)}
 
 
-def _upload_name(filename: str | None) -> PurePosixPath:
-    """The last component of a client's file name (a label only: never opened)."""
-    return PurePosixPath(re.split(r"[\\/]", filename or "")[-1])
+def _file_problem(exc: TrackFileError) -> RequestValidationError:
+    """A 422 at the upload field ``exc.path`` ("file" or "gates")."""
+    reason = exc.reason + (_MISSING_LIBRARY_REMEDY if exc.kind == "missing" else "")
+    return invalid(exc.path, reason, _UPLOAD_ERROR_TYPES.get(exc.kind, "value_error"))
 
 
 def upload_text(field: str, data: bytes) -> str:
-    """The UTF-8 text of an uploaded file (its size was capped when read)."""
-    if len(data) > MAX_UPLOAD_BYTES:
-        raise invalid(field, f"file is over the limit of {MAX_UPLOAD_BYTES} bytes", "too_large")
+    """The UTF-8 text of the upload field ``field`` (its size was capped when read), by the one
+    track reader's decoding."""
     try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise invalid(field, f"not UTF-8 text (byte {exc.start})") from None
+        return decode_text(data, field, max_bytes=MAX_UPLOAD_BYTES)
+    except TrackFileError as exc:
+        raise _file_problem(exc) from None
 
 
-def _relocate(exc: InvalidTrackError) -> InvalidTrackError:
-    """Whole-document errors name the upload field; inner ones keep the document path."""
-    if exc.path in ("", "challenge"):
-        return InvalidTrackError("file", exc.reason)
-    if exc.path == "gate library":
-        return InvalidTrackError("gates", exc.reason)
-    return exc
-
-
-def track_from_upload(filename: str | None, text: str, library_text: str | None) -> Track:
-    """The track in an uploaded file, by its name's suffix: FlightGoggles challenge (.yaml/.yml,
-    with the gate library ``library_text``), lsy level (.toml) or track@1 (.json)."""
-    name = _upload_name(filename)
-    suffix = name.suffix.lower()
-    if suffix not in IMPORT_SUFFIXES:
-        raise invalid("file", f"unsupported file name suffix {suffix or '(none)'!r}: accepted "
-                              f"are {', '.join(IMPORT_SUFFIXES)}")
-    if suffix in YAML_SUFFIXES and library_text is None:
-        raise invalid("gates", "a FlightGoggles challenge (.yaml) needs its gate library "
-                               "(e.g. nominal_gate_locations.yaml) as the field 'gates'",
-                      "missing")
-    if suffix not in YAML_SUFFIXES and library_text is not None:
-        raise invalid("gates", "the gate library is only for a FlightGoggles .yaml challenge")
+def track_from_upload(filename: str | None, text: str | bytes,
+                      library_text: str | bytes | None) -> Track:
+    """The track in an uploaded file (its text, or bytes), by the one track reader: its name's
+    suffix decides (FlightGoggles challenge .yaml/.yml with the gate library ``library_text``,
+    lsy level .toml or track@1 .json). Errors about a whole file name its field, "file" or
+    "gates"; errors inside a document its path."""
     try:
-        if suffix == ".toml":
-            return track_from_lsy_toml(text, name=name.stem[:200] or None)
-        if suffix == ".json":
-            return track_from_dict(parse_json_text(text))
-        return track_from_flightgoggles(text, library_text or "")
-    except InvalidTrackError as exc:
-        raise _relocate(exc) from None
+        return read_track_text(text, filename, gate_library_text=library_text, label="file",
+                               gate_library_label="gates", max_bytes=MAX_UPLOAD_BYTES)
+    except TrackFileError as exc:
+        raise _file_problem(exc) from None
 
 
 # --- trajectories ------------------------------------------------------------------------------
@@ -158,28 +140,14 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
         log.exception("planner failed on track %r", track.name)
         raise PlanningError(f"the planner failed: {type(exc).__name__}: {exc}") from None
     solve_ms = (time.perf_counter() - t0) * 1e3
-    if result.feasibility is None:
-        result = replace(result, feasibility=check_feasibility(result.trajectory,
-                                                               vehicle.limits))
-    return result, solve_ms
-
-
-def _json_safe(value: Any) -> Any:
-    """JSON has no NaN or infinity: those become null (recursively)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value
+    return checked(result, vehicle.limits), solve_ms
 
 
 def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result: PlanResult,
                         solve_ms: float) -> dict[str, Any]:
     """The trajectory@1 document and the ``solve --json`` summary of a planning result."""
     assert result.feasibility is not None
-    summary = _json_safe(plan_summary(track, result, solve_ms))
+    summary = finite_json(plan_summary(track, result, solve_ms))
     summary.setdefault("timing", None)
     return {"trajectory": trajectory_to_dict(result.trajectory), **summary,
             "track_id": ident, "vehicle": req.vehicle}

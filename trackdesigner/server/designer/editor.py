@@ -1,4 +1,4 @@
-"""The designer's threads: the planner (re-solves on every gizmo move) and the live flight.
+"""The designer's planner thread: it re-solves on every gizmo move and panel edit.
 
 Threading: viser runs gizmo callbacks on its thread pool; they only :meth:`Editor.post_move`
 a command into a latest-wins slot (one pending pose per gate) and return. ONE planner thread
@@ -7,9 +7,9 @@ at once, so 50 quick moves cost a few solves, never a backlog, and the last solv
 the newest poses. It publishes an immutable :class:`DesignSnapshot`; a failed solve keeps the
 last good trajectory and reports the reason (``on_error``).
 
-The flight is a :class:`DesignerFlight`, the REST API's :class:`LiveSession` (one thread,
-real time) that can be re-targeted mid-flight by :func:`retime_simulation` (see there how the
-reference stays continuous). The switch runs in the live thread between two steps.
+The flight is the REST API's :class:`~trackdesigner.server.api.live.LiveSession` (one thread,
+real time); the designer hands it each new plan with ``LiveSession.retarget``, which the live
+thread applies between two steps without a jump (:mod:`trackdesigner.core.sim.retime`).
 """
 
 from __future__ import annotations
@@ -25,223 +25,24 @@ from typing import Any
 
 import numpy as np
 
-from trackdesigner.core.control.lqr import ControlOutput
+from trackdesigner.app.flight import (
+    FlightSpec,
+    Plan,
+    checked,
+    plan_flight,
+)
 from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.geometry.frames import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.minsnap import MinSnapPlanner
-from trackdesigner.core.planning.trajectory import Trajectory
-from trackdesigner.core.sim.simulation import Simulation
 from trackdesigner.core.track.edits import move_gate
 from trackdesigner.core.track.model import Track
-from trackdesigner.server.api.errors import Conflict
-from trackdesigner.server.api.jobs import (
-    FlightSpec,
-    Plan,
-    build_controller,
-    checked,
-    new_simulation,
-    plan_flight,
-)
-from trackdesigner.server.api.live import LiveSession, _Flight
 
 log = logging.getLogger(__name__)
 
 PLANNER_THREAD = "trackdesigner-designer-planner"
-BLEND_S = 0.5  # the reference blends from the old to the new trajectory over this time
-SEARCH_SAMPLES = 400
 JOIN_TIMEOUT_S = 5.0
 UNDO_DEPTH = 100  # tracks kept for undo (and as many for redo)
-
-
-# --- re-targeting a flight without a jump -----------------------------------------------------
-
-def closest_time(traj: Trajectory, point: FloatArray, t_lo: float, t_hi: float,
-                 samples: int = SEARCH_SAMPLES) -> float:
-    """The time in [t_lo, t_hi] (s) of ``traj``'s point closest to ``point`` (world m):
-    a dense search, refined by Newton steps on d/dt |p(t) - point|^2 = 0."""
-    t = np.linspace(t_lo, t_hi, samples)
-    d = np.linalg.norm(traj.evaluate(t) - point, axis=1)
-    best = float(t[int(np.argmin(d))])
-    for _ in range(4):
-        p, v, a = traj.evaluate_up_to(best, 2)
-        e = np.ravel(p) - point
-        v, a = np.ravel(v), np.ravel(a)
-        curv = float(v @ v + e @ a)
-        if curv <= 1e-12:
-            break
-        best = float(np.clip(best - float(e @ v) / curv, t_lo, t_hi))
-    return best
-
-
-def retime_simulation(old: Simulation, plan: Plan, controller: Any,
-                      blend_s: float = BLEND_S) -> Simulation:
-    """A simulation of ``plan`` that continues ``old``'s flight (state, progress) WITHOUT a
-    jump of the reference.
-
-    Choice: keep flying, do not re-plan from the current state. The new trajectory starts at
-    the time ``t_new`` of its point closest to the current reference point, searched within
-    the current segment and its neighbours (the gates passed stay passed, no rewinding to a
-    lap's crossing point). A re-plan from the drone's state would change the designed
-    trajectory itself (what the user edits); the re-timing leaves it as designed. Where the
-    edited gate is close ahead the closest point can still be far, so the reference (position,
-    velocity, acceleration, yaw) is blended smoothly from the old one to the new one over
-    ``blend_s``: at the switch it equals the reference the old flight would have used next
-    (continuous, also across a chain of quick switches), after ``blend_s`` it is the new
-    trajectory. Time on the new simulation's grid is ``k dt``; the new reference is sampled at
-    ``t_new + (j - k) dt``, so no rounding of ``t_new`` to the grid.
-
-    The race state (gates passed, passage times) is carried over; ``old`` is not modified.
-    """
-    dt = controller.dt_s
-    new = new_simulation(plan, log_flight=False, controller=controller)
-    old_traj, new_traj = old.traj, plan.trajectory
-    k_old = old.k
-    q = old.reference_rows(k_old, 1)[0][0]
-    t_old = old.t
-    if t_old >= old_traj.duration_s:
-        t_new = new_traj.duration_s + (t_old - old_traj.duration_s)
-    else:
-        starts = new_traj.segment_start_times_s
-        ends = np.append(starts[1:], new_traj.duration_s)
-        s = int(np.searchsorted(old_traj.segment_start_times_s, t_old, side="right") - 1)
-        s = min(max(s, 0), new_traj.n_segments - 1)
-        lo, hi = starts[max(s - 1, 0)], ends[min(s + 1, new_traj.n_segments - 1)]
-        t_new = closest_time(new_traj, q, float(lo), float(hi))
-    k_new = min(int(np.floor(t_new / dt + 1e-9)), new.n_outer_max - 1)
-    k_new = max(k_new, 0)
-    offset = t_new - k_new * dt
-    times = new.outer_times_s + offset
-    p, v, a, psi, rate = (x.copy() for x in new.sampler.sample(times))
-    nb = max(1, round(blend_s / dt))
-    count = min(nb, p.shape[0] - k_new)
-    op, ov, oa, opsi, orate = old.reference_rows(k_old, count)
-    turn = 2.0 * np.pi * np.round((opsi[0] - psi[k_new]) / (2.0 * np.pi))
-    psi += turn  # the same heading, not one turn apart (unwrapped yaws of two trajectories)
-    u = np.arange(count) / nb
-    w = (u * u * (3.0 - 2.0 * u))[:, None]  # smoothstep: 0 at the switch
-    sl = slice(k_new, k_new + count)
-    for new_arr, old_arr in ((p, op), (v, ov), (a, oa)):
-        new_arr[sl] = (1.0 - w) * old_arr + w * new_arr[sl]
-    psi[sl] = (1.0 - w[:, 0]) * opsi + w[:, 0] * psi[sl]
-    rate[sl] = (1.0 - w[:, 0]) * orate + w[:, 0] * rate[sl]
-    new.set_reference(p, v, a, psi, rate)
-    new.continue_from(old, k_new)
-    return new
-
-
-def needs_restart(old: Track, new: Track) -> bool:
-    """True if a flight of ``old`` cannot continue on ``new`` (another course: gate count,
-    order (by name), laps, open/closed), only start over."""
-    return (len(old.gates) != len(new.gates) or old.laps != new.laps
-            or old.closed != new.closed
-            or [g.name for g in old.gates] != [g.name for g in new.gates])
-
-
-class DesignerFlight(LiveSession):
-    """The live flight of the designed track: a :class:`LiveSession` (its thread, snapshots,
-    restarts) whose flight :meth:`retarget` moves onto a new trajectory mid-flight."""
-
-    def __init__(self, track: Track, spec: FlightSpec | None = None, **kwargs: Any) -> None:
-        self._design_track = self._initial_track = track
-        self._design_spec = spec or FlightSpec()
-        self.on_switch: Callable[[Track, FlightSpec], None] | None = None
-        self.on_store: Callable[[], None] | None = None  # the store was attached
-        self._pending: tuple[Plan, bool] | None = None
-        self.retargets = 0
-        super().__init__(None, **kwargs)
-
-    @property
-    def store(self) -> Any:
-        """The REST API's track store (attached by ``create_app``; None before)."""
-        return self._store
-
-    @store.setter
-    def store(self, value: Any) -> None:
-        self._store = value
-        hook = getattr(self, "on_store", None)
-        if hook is not None and value is not None:
-            hook()
-
-    def _new_flight(self, track_id: str | None, track: Track, spec: FlightSpec,
-                    number: int) -> _Flight:
-        if track_id is None:  # LiveSession's "built-in track" is the designed one here
-            track, spec = self._design_track, self._design_spec
-        return super()._new_flight(track_id, track, spec, number)
-
-    def switch(self, track_id: str | None, spec: FlightSpec) -> dict[str, Any]:
-        """``PUT /live``: the designer (``on_switch``) plans the new track and redraws its
-        scene first (its error keeps everything as it was), then the flight restarts on it.
-        ``track_id`` None is the track the designer started with."""
-        if self.on_switch is None:
-            raise Conflict("no designer follows this flight: it cannot be switched")
-        if track_id is not None and self.store is None:
-            raise Conflict("no track store is attached to the designer's flight")
-        track = self._initial_track if track_id is None else self.store.get(track_id)
-        self.on_switch(track, spec)
-        self._design_track, self._design_spec = track, spec
-        return super().switch(track_id, spec)
-
-    def current(self) -> _Flight:
-        return self._flight
-
-    def retarget(self, plan: Plan, *, restart: bool = False) -> None:
-        """Fly ``plan`` from here on (latest wins). With the thread running the switch is
-        made by it between two steps; without (or paused), at once in the caller's thread.
-        The flight continues (re-timed, no jump) unless ``restart``, the course or the controller's
-        settings changed (:meth:`FlightSpec.flight_key`): then it starts over (flight
-        number + 1)."""
-        with self._lock:
-            self._pending = (plan, restart)
-        if not self.running or self.paused:  # nobody steps: switch now (a paused flight
-            with self._switch_lock, self._controlling():  # shows the new reference at once)
-                self._apply_pending()
-
-    def _apply_pending(self) -> None:
-        with self._lock:
-            pending, self._pending = self._pending, None
-            flight = self._flight
-        if pending is None:
-            return
-        plan, restart = pending
-        self._design_track, self._design_spec = plan.track, plan.spec
-        sim, old = flight.sim, flight.plan
-        new_controller = plan.spec.flight_key() != old.spec.flight_key()
-        restart = restart or new_controller or needs_restart(old.track, plan.track)
-        controller = (build_controller(plan.vehicle, plan.spec) if new_controller
-                      else flight.controller)
-        if restart or sim.done or flight.failed or sim.k == 0:
-            new_sim = new_simulation(plan, log_flight=False, controller=controller)
-        else:
-            try:
-                new_sim = retime_simulation(sim, plan, controller)
-            except Exception:  # a bug must not stop the flight: start the new plan over
-                log.exception("re-timing the live flight failed")
-                new_sim = new_simulation(plan, log_flight=False, controller=controller)
-                restart = True
-        number = flight.number + 1 if restart else flight.number
-        new = _Flight(flight.track_id, plan, controller, new_sim, number)
-        with self._lock:
-            if not restart and self._flight is flight:
-                self._continue_anchor_locked(flight, new)
-            self._flight = new
-            # Continuing: the MPC's last prediction stays on show until its next step.
-            self._publish_locked(new, None if restart else getattr(sim, "last_output", None))
-            self.retargets += 1
-        self._wake.set()
-
-    def _publish(self, flight: _Flight, out: ControlOutput | None) -> None:
-        super()._publish(flight, out)
-        if self._pending is not None:  # the live thread, between two steps
-            self._apply_pending()
-
-    def _restart(self, flight: _Flight) -> None:
-        if self._pending is not None:
-            with self._lock:
-                self._flight.failed = True  # start the new plan over
-            self._apply_pending()
-            return
-        super()._restart(flight)
 
 
 # --- the planner thread ----------------------------------------------------------------------
@@ -378,6 +179,7 @@ class Editor:
         """Design ``track`` with ``spec`` from now on (pending changes of the old track are
         dropped). Planned by the planner thread (which owns the planner); raises the planner's
         error, the current design staying as it was."""
+        box: dict[str, Any]
         done, box = threading.Event(), {}
         with self._cond:
             self._pending, self._edits, self._spec = {}, [], None

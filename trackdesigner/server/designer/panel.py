@@ -29,6 +29,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.control.mpc import MPCConfig
 from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.geometry.polynomial import hermite_order
@@ -38,7 +39,6 @@ from trackdesigner.core.sim.disturbances import WindConfig
 from trackdesigner.core.track import edits
 from trackdesigner.core.track.model import MAX_LAPS, Track
 from trackdesigner.core.vehicle.params import PRESETS
-from trackdesigner.server.api.jobs import FlightSpec
 from trackdesigner.server.designer.editor import DesignSnapshot, Editor
 
 Notify = Callable[[viser.ClientHandle | None, str, str, bool], None]
@@ -211,6 +211,7 @@ class Panel:
                 "Width / height (m)", (track.gates[0].width_m, track.gates[0].height_m),
                 min=(0.05, 0.05), step=0.05)
         self.track_name.on_update(self._on_track_name)
+        h: viser.GuiInputHandle[Any]
         for h in (self.closed, self.laps):
             h.on_update(self._on_course)
         for h in (self.has_start, self.start_position, self.start_yaw):
@@ -348,7 +349,7 @@ class Panel:
                                  min_gate_speed_mps=base.planner.min_gate_speed_mps,
                                  yaw=base.planner.yaw)
         mode = self.timing.value
-        wind = WindConfig(tuple(float(x) for x in self.wind.value),  # type: ignore[arg-type]
+        wind = WindConfig(tuple(float(x) for x in self.wind.value),  # type: ignore[arg-type]  # 3
                           float(self.gusts.value), base.wind.gust_time_constant_s)
         horizon = self.mpc_horizon.value
         spec = replace(
@@ -406,7 +407,7 @@ class Panel:
             return
         yaw = math.radians(float(self.start_yaw.value))
         self.editor.post_edit("start pose",
-                              lambda t: edits.set_start(t, position, yaw))  # type: ignore[arg-type]
+                              lambda t: edits.set_start(t, position, yaw))
 
     def _on_gate_selected(self, event: viser.GuiEvent) -> None:
         if self._syncing:
@@ -458,8 +459,8 @@ class Panel:
         width, height = (float(x) for x in self.gate_size.value)
 
         def edit(track: Track) -> Track:
-            return edits.set_gate(track, i, position=position,  # type: ignore[arg-type]
-                                  yaw_pitch_roll_deg=angles,  # type: ignore[arg-type]
+            return edits.set_gate(track, i, position=position,
+                                  yaw_pitch_roll_deg=angles,
                                   width_m=width, height_m=height, name=name)
 
         self.editor.post_edit(f"gate {i}", edit)
@@ -477,7 +478,7 @@ class Panel:
         values = (data.get("position_error_m"), data.get("speed_mps"), data.get("thrust_n"))
         if t is not None and all(v is not None for v in values):
             if not self._plot or t > self._plot[-1][0]:
-                self._plot.append((float(t), *(float(v) for v in values)))
+                self._plot.append((float(t), *(float(v) for v in values)))  # type: ignore[arg-type]  # 4
         if self._plot:
             arr = np.array(self._plot)
             arr = arr[arr[:, 0] >= arr[-1, 0] - PLOT_WINDOW_S]

@@ -190,8 +190,8 @@ class DesignerScene:
         segs, colours = spline_geometry(traj, report, by_speed=self.colour_by_speed)
         with self.server.atomic():
             if traj is not self._drawn:  # the same trajectory, checked: colours only
-                self.spline.points = segs
-            self.spline.colors = colours
+                self.spline.points = segs  # type: ignore[assignment]  # viser casts to its props' dtype
+            self.spline.colors = colours  # type: ignore[assignment]  # viser casts to its props' dtype
         self.server.flush()  # send now, not at the end of viser's 1/60 s batching window
         self._drawn = traj
 
@@ -207,7 +207,7 @@ class DesignerScene:
         self._trail_len = min(self._trail_len + 1, TRAIL_POINTS)
         if self._trail_len < TRAIL_POINTS:  # not yet full: pad with the oldest real point
             self._trail[: TRAIL_POINTS - self._trail_len] = self._trail[-self._trail_len]
-        self.trail.points = polyline_segments(self._trail)
+        self.trail.points = polyline_segments(self._trail)  # type: ignore[assignment]  # viser casts to its props' dtype
 
     def reset_trail(self) -> None:
         """Forget the trail (a restart from the start pose)."""
@@ -218,4 +218,4 @@ class DesignerScene:
         for handle, pts in ((self.predicted, predicted), (self.reference, reference)):
             p = np.asarray(pts, dtype=float).reshape(-1, 3)[:HORIZON_MAX]
             if p.shape[0] >= 2 and np.isfinite(p).all():
-                handle.points = polyline_segments(p)
+                handle.points = polyline_segments(p)  # type: ignore[assignment]  # viser casts to its props' dtype

@@ -25,8 +25,9 @@ from trackdesigner.server.api.schemas import (
 router = APIRouter(prefix="/tracks", tags=["tracks"])
 
 TrackId = Annotated[str, Path(description=ID_DESCRIPTION)]
-_ERRORS_BODY = {422: ERROR_RESPONSES[422], 413: ERROR_RESPONSES[413]}
-_ERRORS_ID = {404: ERROR_RESPONSES[404], 422: ERROR_RESPONSES[422]}
+_Responses = dict[int | str, dict[str, Any]]  # FastAPI's type of ``responses``
+_ERRORS_BODY: _Responses = {422: ERROR_RESPONSES[422], 413: ERROR_RESPONSES[413]}
+_ERRORS_ID: _Responses = {404: ERROR_RESPONSES[404], 422: ERROR_RESPONSES[422]}
 _ERRORS_ALL = ERROR_RESPONSES
 
 

@@ -9,7 +9,8 @@ Usage (alone, or next to the REST API in the same process)::
 
 Threads (all joined by :meth:`Designer.stop`): viser's (server, callback pool), the planner
 (``trackdesigner-designer-planner``), the live flight (``trackdesigner-live``, a
-:class:`~.editor.DesignerFlight`) and the render thread (``trackdesigner-designer-render``).
+:class:`~trackdesigner.server.api.live.LiveSession` of the designed track) and the render
+thread (``trackdesigner-designer-render``).
 The render thread reads the latest flight snapshot at ``render_hz`` (>= 30 Hz; between the
 controller's steps, 20 Hz for the MPC, the pose is extrapolated with the snapshot's velocity)
 and the MPC horizons at ``horizon_hz``. Every browser sees the same scene (viser's scene API
@@ -28,17 +29,19 @@ from typing import Any
 import numpy as np
 import viser
 
+from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.geometry.frames import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.builtin import default_track
-from trackdesigner.server.api.jobs import FlightSpec
-from trackdesigner.server.designer.editor import DesignerFlight, DesignSnapshot, Editor
+from trackdesigner.server.api.live import LiveSession
+from trackdesigner.server.api.store import Store
+from trackdesigner.server.designer.editor import DesignSnapshot, Editor
 from trackdesigner.server.designer.files import FilesPanel
 from trackdesigner.server.designer.panel import Panel
 from trackdesigner.server.designer.scene import DesignerScene, gizmo_name
 
-__all__ = ["DesignSnapshot", "Designer", "DesignerFlight", "Editor", "gizmo_name"]
+__all__ = ["DesignSnapshot", "Designer", "Editor", "gizmo_name"]
 
 log = logging.getLogger(__name__)
 
@@ -48,23 +51,27 @@ FOLLOW_BEHIND_M, FOLLOW_ABOVE_M, FOLLOW_AHEAD_S = 6.0, 2.5, 0.4  # the chase cam
 FOLLOW_SMOOTHING = 0.25  # of the way to the new camera pose per rendered frame
 DESIGNER_THREADS = ("trackdesigner-designer-planner", RENDER_THREAD, "trackdesigner-live")
 
-FlightFactory = Callable[[Track, FlightSpec], DesignerFlight]
+FlightFactory = Callable[[Track, FlightSpec, "Store | None"], LiveSession]
 
 
-def default_flight(track: Track, spec: FlightSpec) -> DesignerFlight:
-    """The live flight in real time (restarting 1 s after the end)."""
-    return DesignerFlight(track, spec, run=True)
+def default_flight(track: Track, spec: FlightSpec, store: Store | None) -> LiveSession:
+    """The live flight of ``track`` in real time (restarting 1 s after the end); ``PUT /live``
+    finds track ids in ``store``."""
+    return LiveSession(store, track=track, spec=spec, run=True)
 
 
 class Designer:
     """The designer of ``track`` on a viser server at ``host``:``port`` (0: any free port).
 
-    ``live_session_factory(track, spec)`` builds the flight (default: a real-time
-    :class:`DesignerFlight`); ``fly=False`` draws no flight at all (the scene and planner only).
+    ``store``: the track store of the Files panel and of ``PUT /live`` (the REST API's, handed
+    to both; None: no store). ``live_session_factory(track, spec, store)`` builds the flight
+    (default: a real-time :class:`LiveSession`); ``fly=False`` draws no flight at all (the
+    scene and planner only).
     """
 
     def __init__(self, track: Track | None = None, *, host: str = "127.0.0.1",
                  port: int = 8080, spec: FlightSpec | None = None, fly: bool = True,
+                 store: Store | None = None,
                  live_session_factory: FlightFactory | None = None,
                  render_hz: float = 40.0, horizon_hz: float = 20.0) -> None:
         self.track = track or default_track()
@@ -76,14 +83,14 @@ class Designer:
         self.server: viser.ViserServer | None = None
         self.scene: DesignerScene | None = None
         self.editor: Editor | None = None
-        self.flight: DesignerFlight | None = None
+        self.flight: LiveSession | None = None
         self.errors: deque[str] = deque(maxlen=100)  # failed re-plans, newest last
         self._stop = threading.Event()
         self._render: threading.Thread | None = None
         self._status: Any = None
         self.panel: Panel | None = None
         self.files: FilesPanel | None = None
-        self.store: Any = None  # a TrackStore for the Files panel (default: the flight's)
+        self.store = store
         self._layout = 0
         self._flown: Trajectory | None = None
         self._chase: tuple[FloatArray, FloatArray] | None = None  # chase camera (eye, target)
@@ -112,21 +119,19 @@ class Designer:
         self.server.scene.set_up_direction("+z")
         self._frame_camera()
         self.scene = DesignerScene(self.server, self.track, self._gate_moved,
-                                   on_drag_start=lambda i: self.editor.mark_undo_point())
+                                   on_drag_start=lambda i: self.editor.mark_undo_point())  # type: ignore[union-attr]  # set above
         snap = self.editor.latest()
         self._layout = snap.layout
         self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
         self._status = self.server.gui.add_markdown(self._status_text(snap), order=-1)
         if self.fly:
-            self.flight = self.factory(self.track, self.spec)
-            self.flight.on_switch = self._switch_track
+            self.flight = self.factory(self.track, self.spec, self.store)
+            self.flight.before_switch = self._switch_track
         self.panel = Panel(self.server, self.editor, flight=self.flight, notify=self.notify,
                            on_colour_by_speed=self._colour_by_speed)
         self.files = FilesPanel(self.server.gui, current=self._current,
                                 open_track=self.open_track, store=self._store,
                                 notify=self.notify, order=4)
-        if self.flight is not None:
-            self.flight.on_store = self._store_attached
         self.editor.start()
         if self.flight is not None:
             self.flight.retarget(snap.plan)
@@ -157,8 +162,8 @@ class Designer:
         snap = self.editor.latest()
         return snap.track, snap.plan.trajectory
 
-    def _store(self) -> Any:
-        return self.store if self.store is not None else getattr(self.flight, "store", None)
+    def _store(self) -> Store | None:
+        return self.store
 
     def _colour_by_speed(self, on: bool) -> None:
         assert self.scene is not None and self.editor is not None
@@ -166,11 +171,6 @@ class Designer:
             self.scene.colour_by_speed = on
             snap = self.editor.latest()
             self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
-
-    def _store_attached(self) -> None:
-        if self.files is not None:
-            self.files.set_store_id(self.files.store_id)  # "available" now
-            self.files.refresh_store()
 
     def open_track(self, track: Track, store_id: str | None = None) -> None:
         """Design ``track`` from now on (the current spec); the flight starts over on it.
