@@ -8,7 +8,7 @@ import argparse
 import os
 from collections.abc import Callable, Sequence
 
-from trackdesigner.cli import limit_blas_threads
+from trackdesigner._blas import limit_blas_threads
 
 
 def start(doc: str | None, quick_help: str, argv: Sequence[str] | None = None,

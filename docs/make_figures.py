@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 
-from trackdesigner.cli import limit_blas_threads
+from trackdesigner._blas import limit_blas_threads
 from trackdesigner.core.planning.pipeline import plan_trajectory
 from trackdesigner.core.planning.trajectory import VELOCITY, arc_length_m
 from trackdesigner.io.builtin import default_track

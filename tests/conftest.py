@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from hypothesis import settings
 
-from trackdesigner.cli import limit_blas_threads
+from trackdesigner._blas import limit_blas_threads
 
 limit_blas_threads()
 settings.register_profile("trackdesigner", deadline=None)

@@ -155,8 +155,8 @@ def test_a_crashed_flight_exits_3_and_still_prints_json(capsys: pytest.CaptureFi
 
 
 def test_the_live_status_names_the_derivative_and_separates_the_verdict() -> None:
+    from trackdesigner.app.flight import FlightSpec, plan_flight
     from trackdesigner.io.builtin import default_track
-    from trackdesigner.server.api.jobs import FlightSpec, plan_flight
 
     spec = FlightSpec()
     d = spec.to_dict()

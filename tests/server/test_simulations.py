@@ -291,6 +291,29 @@ def test_pool_queue_limit_and_shutdown_cancel() -> None:
         jobs.submit(blocking_task(release))
 
 
+def test_a_simulation_task_reports_progress_and_stops_when_told() -> None:
+    from trackdesigner.app.flight import FlightSpec
+    from trackdesigner.io.formats.track_json import track_from_dict
+    from trackdesigner.server.api.jobs import Cancelled, simulation_task
+
+    task = simulation_task(track_from_dict(SHORT_TRACK), FlightSpec(speed_mps=4.0))
+    seen: list[float] = []
+    out = task(JobContext(threading.Event(), seen.append))
+    assert out.metrics["completed"] is True and out.log is not None
+    assert seen == sorted(seen) and 0.0 < seen[0] and seen[-1] <= 1.0
+
+    stop, calls = threading.Event(), []
+
+    def progress(fraction: float) -> None:  # stop at 10 %: the task ends at the next step
+        calls.append(fraction)
+        if fraction >= 0.1:
+            stop.set()
+
+    with pytest.raises(Cancelled, match="shut down"):
+        task(JobContext(stop, progress))
+    assert calls[-1] < 0.15
+
+
 def test_a_crashing_task_fails_its_job_not_the_server() -> None:
     def broken(ctx: JobContext) -> JobOutput:
         raise ZeroDivisionError("boom")

@@ -12,18 +12,17 @@ from __future__ import annotations
 import html
 import io
 import json
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from trackdesigner.app.flight import Plan, new_simulation
 from trackdesigner.core.planning.trajectory import Trajectory
-from trackdesigner.core.sim.simulation import SimConfig, SimResult, Simulation
+from trackdesigner.core.sim.simulation import SimResult
 from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle import dynamics as dyn
-from trackdesigner.core.vehicle.params import Vehicle
 from trackdesigner.io.files import atomic_write_bytes, atomic_write_text
 
 AXES = ("x", "y", "z", "vx", "vy", "vz")
@@ -160,15 +159,14 @@ def horizon_figure(run: Run, traj: Trajectory, track: Track, window_s: float = 1
     return data
 
 
-def run_experiment(track: Track, traj: Trajectory, vehicle: Vehicle,
-                   make_controller: Callable[[str, bool], Any], config: SimConfig,
-                   seed: int) -> list[Run]:
-    """The four flights, each with a fresh generator from ``seed`` (the same disturbances)."""
+def run_experiment(plan: Plan) -> list[Run]:
+    """The four flights of ``plan`` (its spec's controller and drag compensation replaced),
+    each a fresh :func:`~trackdesigner.app.flight.new_simulation` seeded with the spec's seed
+    (the same disturbances)."""
     runs = []
     for name, comp in RUNS:
-        sim = Simulation(track, traj, vehicle, make_controller(name, comp), config,
-                         np.random.default_rng(seed))
-        runs.append(Run(name, comp, sim.run()))
+        spec = replace(plan.spec, controller=name, drag_compensation=comp)
+        runs.append(Run(name, comp, new_simulation(replace(plan, spec=spec)).run()))
     return runs
 
 

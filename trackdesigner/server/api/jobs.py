@@ -1,4 +1,5 @@
-"""Simulations in a bounded worker pool, and the flight assembly the live flight shares.
+"""Simulations in a bounded worker pool (the flight itself is set up by
+:mod:`trackdesigner.app.flight`, as for the CLI and the live flight).
 
 ``SimulationJobs(workers, queue)`` owns ``workers`` threads; at most ``queue`` jobs wait for
 one (more raise :class:`~.errors.Busy`, 429). Submitting only appends to the queue, so it never
@@ -6,8 +7,9 @@ blocks the API. Jobs and their results live in memory: the last ``keep`` finishe
 their flight logs (about 13 MB for a 40 s flight) only as many as fit in ``log_budget_bytes``;
 the oldest are evicted first.
 
-A job plans the trajectory and flies it (:func:`simulation_task`); a planner or option error
-fails the job with the reason, it never escapes as a 5xx.
+A job plans the trajectory and flies it (:func:`simulation_task`, through
+:meth:`Simulation.run`); a planner or option error fails the job with the reason, it never
+escapes as a 5xx.
 """
 
 from __future__ import annotations
@@ -21,156 +23,27 @@ import time
 import uuid
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from trackdesigner.core.control.lqr import LQR_RATE_HZ, LQRController
-from trackdesigner.core.control.mpc import MPCConfig, MPCController
-from trackdesigner.core.errors import InvalidOptionError, TrackDesignerError
-from trackdesigner.core.planning.feasibility import FeasibilityReport, check_feasibility
-from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
-from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
-from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES, Trajectory
-from trackdesigner.core.sim.disturbances import WindConfig
-from trackdesigner.core.sim.referee import RaceConfig
-from trackdesigner.core.sim.simulation import SimConfig, Simulation
+from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight
+from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.track.model import Track
-from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 from trackdesigner.io.flightlog import flight_table
+from trackdesigner.io.formats import finite_json
 from trackdesigner.server.api.errors import Busy, NotFound
 
 log = logging.getLogger(__name__)
 
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
-DERIVATIVE_LABELS = {order: name for name, order in DERIVATIVE_NAMES.items()}
-MAX_FLIGHT_S = 300.0  # longest flight the server simulates (memory of the log)
 KEEP_FINISHED = 100
 LOG_BUDGET_BYTES = 256 * 1024 * 1024
 CSV_CHUNK_ROWS = 4096
 CSV_FORMAT = "%.7g"  # as flightlog.write_flight_csv
 
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
-
-
-# --- the flight (shared with the live session) ---------------------------------------------
-
-@dataclass(frozen=True)
-class FlightSpec:
-    """What to fly: the REST options, validated, as plain values (no pydantic past the routes).
-
-    The REST API sets the first seven; the designer's panel also sets the planner options,
-    the timing (``optimize`` with at most one of ``alpha`` / ``lap_time_s``; with neither,
-    ``speed_mps`` is the target mean speed) and the MPC's horizon (steps) and rate (Hz).
-    """
-
-    controller: str = "mpc"
-    speed_mps: float = 8.0
-    vehicle: str = "racer"
-    wind: WindConfig = field(default_factory=WindConfig)
-    seed: int = 0
-    drag_compensation: bool = True
-    feasible: bool = False
-    planner: PlannerOptions = field(default_factory=PlannerOptions)
-    optimize: bool = False
-    alpha: float | None = None
-    lap_time_s: float | None = None
-    mpc_horizon: int = MPCConfig.horizon
-    mpc_rate_hz: float = MPCConfig.rate_hz
-
-    def timing(self) -> TimingSpec:
-        """The planner's timing (raises InvalidOptionError naming a bad combination)."""
-        return TimingSpec(speed_mps=self.speed_mps, optimize=self.optimize, alpha=self.alpha,
-                          lap_time_s=self.lap_time_s)
-
-    def flight_key(self) -> tuple[Any, ...]:
-        """What the flight depends on beyond the trajectory: a change restarts the flight."""
-        return (self.controller, self.vehicle, self.wind, self.seed, self.drag_compensation,
-                self.mpc_horizon, self.mpc_rate_hz)
-
-    def to_dict(self) -> dict[str, Any]:
-        w, o = self.wind, self.planner
-        return {"controller": self.controller, "speed": self.speed_mps, "vehicle": self.vehicle,
-                "wind": {"mean": list(w.mean_mps), "gust_std": w.gust_std_mps,
-                         "tau": w.gust_time_constant_s},
-                "seed": self.seed, "drag_compensation": self.drag_compensation,
-                "stretch_to_limits": self.feasible,
-                "planner": {"degree": o.degree, "minimize": DERIVATIVE_LABELS[o.minimize],
-                            "within_opening": o.within_opening},
-                "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
-                "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz}
-
-
-@dataclass(frozen=True, eq=False)
-class Plan:
-    """A planned flight: the track, the vehicle, the trajectory to follow and its check
-    against the vehicle's limits."""
-
-    track: Track
-    vehicle: Vehicle
-    trajectory: Trajectory
-    spec: FlightSpec
-    feasibility: FeasibilityReport | None = None
-
-
-def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float = MAX_FLIGHT_S,
-                planner: MinSnapPlanner | None = None, check: bool = True) -> Plan:
-    """Plan the trajectory as ``trackdesigner simulate`` does (by default: default planner
-    options, constant speed); raises TrackDesignerError (planning, options) with the reason.
-    ``planner``: a kept planner to warm-start (its options must be ``spec.planner``);
-    ``check=False`` leaves the feasibility check to :func:`checked` (unless ``spec.feasible``
-    needs it to stretch the timing)."""
-    vehicle = get_vehicle(spec.vehicle)
-    limits = vehicle.limits if check or spec.feasible else None
-    result = plan_trajectory(track, spec.planner, spec.timing(), limits=limits,
-                             make_feasible=spec.feasible, planner=planner)
-    duration = result.trajectory.duration_s + SimConfig.extra_time_s
-    if not duration <= max_flight_s:
-        raise InvalidOptionError(
-            f"the flight would last {duration:.0f} s; the server simulates at most "
-            f"{max_flight_s:.0f} s (fly faster or fewer laps)")
-    return Plan(track, vehicle, result.trajectory, spec, result.feasibility)
-
-
-def checked(plan: Plan) -> Plan:
-    """``plan`` with its feasibility report (itself if it has one)."""
-    if plan.feasibility is not None:
-        return plan
-    return replace(plan, feasibility=check_feasibility(plan.trajectory, plan.vehicle.limits))
-
-
-def build_controller(vehicle: Vehicle, spec: FlightSpec) -> LQRController | MPCController:
-    """The CLI's controllers (the MPC at ``spec``'s horizon and rate)."""
-    if spec.controller == "lqr":
-        return LQRController(vehicle, LQR_RATE_HZ, drag_compensation=spec.drag_compensation)
-    if spec.controller == "mpc":
-        return MPCController(vehicle, MPCConfig(horizon=spec.mpc_horizon,
-                                                rate_hz=spec.mpc_rate_hz,
-                                                drag_compensation=spec.drag_compensation))
-    raise InvalidOptionError(f"unknown controller {spec.controller!r} (lqr, mpc)")
-
-
-def new_simulation(plan: Plan, *, log_flight: bool = True,
-                   controller: LQRController | MPCController | None = None) -> Simulation:
-    """A fresh flight from the start (the CLI's SimConfig: no noise, 2 arm lengths radius)."""
-    spec, vehicle = plan.spec, plan.vehicle
-    config = SimConfig(wind=spec.wind, log=log_flight,
-                       race=RaceConfig(drone_radius_m=2.0 * vehicle.arm_length_m))
-    ctrl = controller if controller is not None else build_controller(vehicle, spec)
-    return Simulation(plan.track, plan.trajectory, vehicle, ctrl, config,  # type: ignore[arg-type]
-                      np.random.default_rng(spec.seed))
-
-
-def finite_json(value: Any) -> Any:
-    """``value`` with non-finite floats as None (JSON has no inf/NaN)."""
-    if isinstance(value, float):
-        return value if np.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite_json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [finite_json(v) for v in value]
-    return value
 
 
 # --- jobs --------------------------------------------------------------------------------
@@ -259,16 +132,12 @@ def simulation_task(track: Track, spec: FlightSpec) -> Task:
     """Plan and fly ``track`` to the end; the metrics are ``simulate --json``'s."""
 
     def task(ctx: JobContext) -> JobOutput:
-        sim = new_simulation(plan_flight(track, spec))
-        wall0 = time.perf_counter()
-        every = max(1, sim.n_outer_max // 100)
-        while not sim.done:
+        def unless_stopped() -> None:
             if ctx.stop.is_set():
                 raise Cancelled("cancelled: the server shut down")
-            sim.step()
-            if sim.k % every == 0:
-                ctx.progress(sim.k / sim.n_outer_max)
-        result = sim.result(time.perf_counter() - wall0)
+
+        sim = new_simulation(plan_flight(track, spec))
+        result = sim.run(ctx.progress, before_step=unless_stopped)
         names, table = flight_table(result)
         return JobOutput(finite_json(dict(result.metrics)), FlightLog(tuple(names), table))
 

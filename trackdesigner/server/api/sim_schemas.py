@@ -1,5 +1,6 @@
 """Request and response models of the simulation and live routes (pydantic stays here, at the
-REST boundary; the rest of the server works on :class:`~.jobs.FlightSpec`).
+REST boundary; the rest of the server works on
+:class:`~trackdesigner.app.flight.FlightSpec`).
 
 Requests are strict: numbers must be JSON numbers (no booleans or strings), finite, in range;
 vectors have exactly three entries; unknown fields are refused.
@@ -20,10 +21,11 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.planning.pipeline import DEFAULT_SPEED_MPS
 from trackdesigner.core.sim.disturbances import MAX_GUST_TIME_CONSTANT_S, MAX_WIND_MPS, WindConfig
 from trackdesigner.core.vehicle.params import PRESETS
-from trackdesigner.server.api.jobs import FlightSpec
 from trackdesigner.server.api.live import MAX_TIME_SCALE, MIN_TIME_SCALE
 
 MAX_SPEED_MPS = 50.0
@@ -77,8 +79,8 @@ def _wind_config(w: list[float] | WindModel | None) -> WindConfig:
     if w is None:
         return WindConfig()
     if isinstance(w, WindModel):
-        return WindConfig(tuple(w.mean), w.gust_std, w.tau)  # type: ignore[arg-type]
-    return WindConfig(tuple(w))  # type: ignore[arg-type]
+        return WindConfig(tuple(w.mean), w.gust_std, w.tau)  # type: ignore[arg-type]  # 3, checked
+    return WindConfig(tuple(w))  # type: ignore[arg-type]  # WindConfig checks the length
 
 
 class FlightRequest(BaseModel):
@@ -88,7 +90,7 @@ class FlightRequest(BaseModel):
 
     controller: Literal["lqr", "mpc"] = Field("mpc", description="outer controller")
     speed: Annotated[float, Field(gt=0.0, le=MAX_SPEED_MPS, allow_inf_nan=False)] = Field(
-        8.0, description="planning speed along the straight lines, m/s")
+        DEFAULT_SPEED_MPS, description="planning speed along the straight lines, m/s")
     vehicle: Annotated[str, Field(min_length=1, max_length=64)] = Field(
         "racer", description=f"vehicle preset ({', '.join(sorted(PRESETS))})")
     wind: Wind | None = Field(None, description="[vx, vy, vz] m/s, or mean plus gusts")

@@ -1,0 +1,249 @@
+"""The commands (``cmd_*``: the parsed options in, the exit code out) and their printers.
+
+A flight is set up as for the REST API and the designer: the options become a
+:class:`~trackdesigner.app.flight.FlightSpec` (:func:`~.options.flight_spec`) and
+:mod:`trackdesigner.app.flight` plans and builds it. The simulator is imported only by the
+commands that fly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from trackdesigner.cli.options import (
+    EXIT_FLIGHT_FAILED,
+    EXIT_OK,
+    MAX_DURATION_S,
+    UsageError,
+    check_host,
+    check_output_dir,
+    check_output_file,
+    flight_spec,
+    load_track_argument,
+    planning_spec,
+)
+from trackdesigner.io.formats import finite_json
+
+if TYPE_CHECKING:
+    from trackdesigner.app.flight import Plan
+    from trackdesigner.core.sim.simulation import SimResult, Simulation
+
+FAILED_OUTCOMES = ("crashed", "missed_gate")  # simulate's "outcome" that exits 3
+
+
+def plural(n: int, word: str) -> str:
+    """``"1 gate"``, ``"2 gates"``."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+# --- solve ------------------------------------------------------------------------------------
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from trackdesigner.app.flight import checked, plan_trajectory_for
+    from trackdesigner.app.summary import plan_summary
+    from trackdesigner.core.planning.minsnap import MinSnapPlanner
+    from trackdesigner.io.files import TRAJECTORY_SUFFIXES, save_trajectory
+    from trackdesigner.io.vehicle_files import load_vehicle
+
+    spec = planning_spec(args)
+    if args.out:
+        check_output_file("--out", args.out, TRAJECTORY_SUFFIXES)
+        if Path(args.out).suffix.lower() == ".csv" and spec.planner.degree > 7:
+            raise UsageError(f"--out {args.out}: the Crazyflie CSV holds degree 7 at most, "
+                             f"not --degree {spec.planner.degree} (plan with --degree 7 or "
+                             f"write .json)")
+    track = load_track_argument(args)
+    spec.timing()  # a bad combination is refused before the vehicle file is read
+    limits = load_vehicle(args.vehicle).limits
+    times, result = [], None
+    for _ in range(args.repeat):
+        # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
+        t0 = time.perf_counter()
+        result = plan_trajectory_for(track, spec, limits, planner=MinSnapPlanner(spec.planner),
+                                     check=False)
+        times.append((time.perf_counter() - t0) * 1e3)
+    assert result is not None
+    summary = plan_summary(track, checked(result, limits), statistics.median(times))
+    if args.out:
+        save_trajectory(args.out, result.trajectory)
+        summary["out"] = str(args.out)
+    if args.json:
+        print(json.dumps(finite_json(summary)))
+    else:
+        print_summary(summary)
+    return EXIT_OK
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    feas = {True: "yes", False: "NO", None: "not checked"}[s["feasible"]]
+    lines = [
+        f"track          {s['track']}: {plural(s['gates'], 'gate')}, "
+        f"{plural(s['passages'], 'passage')}, {plural(s['segments'], 'segment')}",
+        f"lap time       {s['lap_time_s']:.3f} s over {s['path_length_m']:.1f} m "
+        f"(mean {s['mean_speed_mps']:.2f} m/s)",
+        f"max speed      {s['max_speed_mps']:.2f} m/s",
+        f"max accel      {s['max_accel_mps2']:.2f} m/s^2",
+        f"cost           {s['cost']:.6g} ({s['method']})",
+        f"solve          {s['solve_ms']:.3f} ms",
+        f"feasible       {feas}" + (f" (timing stretched x{s['stretch']:.3f})"
+                                    if s["stretch"] != 1.0 else ""),
+    ]
+    if "timing" in s:
+        tm = s["timing"]
+        lines.append(f"time optimiser {tm['iterations']} iterations, "
+                     f"{'converged' if tm['converged'] else 'NOT converged'}: {tm['reason']}")
+    for v in s["violations"][:20]:
+        lines.append(f"  breaks {v['kind']:<9} t {v['t_start_s']:7.2f}-{v['t_end_s']:7.2f} s "
+                     f"segment {v['segment']:3d}: {v['worst']:.3g} > {v['limit']:.3g} {v['units']}")
+    if len(s["violations"]) > 20:
+        lines.append(f"  ... and {len(s['violations']) - 20} more")
+    if "out" in s:
+        lines.append(f"wrote          {s['out']}")
+    print("\n".join(lines))
+
+
+# --- simulate and experiment ------------------------------------------------------------------
+
+def plan_from_arguments(args: argparse.Namespace, controller: str | None = None) -> Plan:
+    """The planned flight of simulate / experiment (any length up to ``MAX_DURATION_S`` of
+    simulated time; the trajectory is always checked against the vehicle's limits)."""
+    from trackdesigner.app.flight import flight_duration_s, plan_flight
+    from trackdesigner.io.vehicle_files import load_vehicle
+
+    spec = flight_spec(args, controller)
+    track = load_track_argument(args)
+    vehicle = load_vehicle(args.vehicle)
+    plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle)
+    if flight_duration_s(spec, plan.trajectory) > MAX_DURATION_S:  # only without --duration
+        raise UsageError(f"the trajectory lasts {plan.trajectory.duration_s:.0f} s; a flight "
+                         f"is simulated for at most {MAX_DURATION_S:.0f} s (pass --duration "
+                         f"S to fly part of it, or a higher --speed)")
+    return plan
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from trackdesigner.app.flight import new_simulation
+    from trackdesigner.app.warmup import notice_if_compiling
+    from trackdesigner.io.files import atomic_write_text, save_trajectory
+    from trackdesigner.io.flightlog import write_flight_csv, write_flight_png
+
+    if args.out:
+        check_output_dir("--out", args.out)
+    plan = plan_from_arguments(args, args.controller)
+    sim = new_simulation(plan)
+    notice_if_compiling(quiet=args.json)
+    result = run_with_progress(sim, show=not args.json and sys.stderr.isatty())
+    metrics = dict(result.metrics)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_flight_csv(out / "flight.csv", result)
+        title = (f"{plan.track.name}: {sim.controller.name.upper()}, "
+                 f"{metrics['gates_passed']}/{metrics['gates_total']} gates, "
+                 f"RMSE {metrics['rmse_position_m']:.3f} m")
+        write_flight_png(out / "flight.png", result, plan.track, title)
+        save_trajectory(out / "trajectory.json", plan.trajectory)
+        atomic_write_text(out / "metrics.json", json.dumps(finite_json(metrics), indent=2) + "\n")
+        metrics["out"] = str(out)
+    if args.json:
+        print(json.dumps(finite_json(metrics)))
+    else:
+        print_flight(metrics)
+    return EXIT_FLIGHT_FAILED if metrics["outcome"] in FAILED_OUTCOMES else EXIT_OK
+
+
+def run_with_progress(sim: Simulation, show: bool) -> SimResult:
+    """Fly ``sim`` to the end, with a progress bar on stderr if ``show``."""
+    if not show:
+        return sim.run()
+    from tqdm import tqdm
+
+    with tqdm(total=100, unit="%", desc="simulating", leave=False) as bar:
+        def progress(fraction: float) -> None:
+            bar.update(int(fraction * 100) - bar.n)
+        return sim.run(progress)
+
+
+def print_flight(m: dict[str, Any]) -> None:
+    status = {"finished": "finished", "crashed": f"CRASHED ({m['crash_reason']})",
+              "missed_gate": "MISSED A GATE", "time_limit": "time limit"}[m["outcome"]]
+    laps = ", ".join(f"{x:.2f}" for x in m["lap_times_s"]) or "-"
+    print("\n".join([
+        f"controller     {m['controller']}: {status}",
+        f"gates          {m['gates_passed']}/{m['gates_total']}, lap times {laps} s",
+        f"position error RMSE {m['rmse_position_m']:.3f} m, max {m['max_position_error_m']:.3f} m",
+        f"velocity error RMSE {m['rmse_velocity_mps']:.3f} m/s",
+        f"speed          mean {m['mean_speed_mps']:.2f} m/s, max {m['max_speed_mps']:.2f} m/s; "
+        f"max tilt {m['max_tilt_deg']:.1f} deg",
+        f"time           {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.3f} s "
+        f"({m['realtime_factor']:.0f}x real time)",
+        f"controller     solve p50 {m['controller_solve_ms_p50']:.3f} ms, "
+        f"p99 {m['controller_solve_ms_p99']:.3f} ms",
+    ] + ([f"wrote          {m['out']}/flight.csv, flight.png, trajectory.json, metrics.json"]
+         if "out" in m else [])))
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from trackdesigner.app.experiment import run_experiment, write_report
+    from trackdesigner.app.warmup import notice_if_compiling
+    from trackdesigner.io.files import save_trajectory
+
+    check_output_dir("--out", args.out)
+    plan = plan_from_arguments(args)
+    spec, track, traj = plan.spec, plan.track, plan.trajectory
+    notice_if_compiling(quiet=args.json)
+    runs = run_experiment(plan)
+    out = Path(args.out)
+    settings = {"track": track.name, "vehicle": plan.vehicle.name,
+                "timing": ("optimised" if spec.optimize else "constant speed")
+                + f" {spec.speed_mps:g} m/s", "lap_s": round(traj.duration_s, 3),
+                "LQR": f"{spec.lqr_rate_hz:g} Hz",
+                "MPC": f"N = {spec.mpc_horizon} at {spec.mpc_rate_hz:g} Hz", "wind": args.wind,
+                "noise": args.noise, "seed": spec.seed}
+    doc = write_report(out, f"LQR against MPC on {track.name}", settings, runs, traj, track)
+    save_trajectory(out / "trajectory.json", traj)
+    failed = [r.key for r in runs if r.result.metrics["outcome"] in FAILED_OUTCOMES]
+    if args.json:
+        print(json.dumps(finite_json(doc)))
+    else:
+        for line in doc["findings"]["text"]:
+            print(line)
+        print(f"wrote {out}/report.md, report.html, metrics.json and the figures")
+        if failed:
+            print(f"failed flights (crashed or missed a gate): {', '.join(failed)}")
+    return EXIT_FLIGHT_FAILED if failed else EXIT_OK
+
+
+# --- serve and convert ------------------------------------------------------------------------
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from trackdesigner.server.serve import serve_designer, serve_headless
+
+    check_host(args.host)
+    if args.data_dir:
+        check_output_dir("--data-dir", args.data_dir)
+    data_dir = Path(args.data_dir) if args.data_dir else None
+    if args.headless:
+        if args.track:
+            raise UsageError("--headless serves the stored tracks and the built-in one; give "
+                             "TRACK to the designer (without --headless)")
+        return serve_headless(args.host, args.api_port, data_dir)
+    track = load_track_argument(args) if args.track else None
+    return serve_designer(track, args.host, args.port, args.api_port, data_dir)
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from trackdesigner.io.files import save_track
+
+    check_output_file("OUT", args.out, (".json",))
+    track = load_track_argument(args)
+    save_track(args.out, track)
+    print(f"wrote {args.out}: {track.name}, {plural(len(track.gates), 'gate')}"
+          + (f", {track.laps} laps" if track.laps > 1 else ""))
+    return EXIT_OK

@@ -1,0 +1,349 @@
+"""The command line's options: argument types, the option groups the commands share
+(``add_*_arguments``), the checks made before any work starts (:class:`UsageError`) and the
+mapping of the options onto a :class:`~trackdesigner.app.flight.FlightSpec`.
+
+Nothing here imports the simulator: ``--help`` and ``convert`` start fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from trackdesigner.core.control.lqr import LQR_RATE_HZ
+from trackdesigner.core.control.mpc import MPCConfig
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.geometry.polynomial import hermite_order
+from trackdesigner.core.planning.minsnap import SUPPORTED_DEGREES, PlannerOptions
+from trackdesigner.core.planning.pipeline import DEFAULT_SPEED_MPS
+from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP
+from trackdesigner.core.track.model import Track
+from trackdesigner.io.reader import DEFAULT_GATE_LIBRARY, FLIGHTGOGGLES_SUFFIXES
+
+if TYPE_CHECKING:
+    from trackdesigner.app.flight import FlightSpec
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FLIGHT_FAILED = 0, 1, 2, 3
+MAX_SEED = 2**32 - 1  # as the REST API's
+MAX_SPEED_MPS = 1000.0
+MAX_LAP_TIME_S = 1.0e6
+MAX_ALPHA = 1.0e12
+MAX_DURATION_S = 3600.0  # an hour of flight logged at 1 kHz is ~0.6 GB
+MAX_HORIZON = 200  # MPCConfig's limit
+
+
+class UsageError(Exception):
+    """A bad option or path found before any work started: exit 2 with the message."""
+
+
+# --- argument types ---------------------------------------------------------------------------
+
+def derivative(name: str) -> int:
+    """An argparse type: a derivative by name (``snap``) or order (``4``)."""
+    if name.isdigit():
+        return int(name)
+    if name not in DERIVATIVE_NAMES:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(DERIVATIVE_NAMES)}")
+    return DERIVATIVE_NAMES[name]
+
+
+def positive_up_to(high: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in (0, high]."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (np.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+        if v > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high:g}, got {text}")
+        return v
+
+    return parse
+
+
+def fraction(text: str) -> float:
+    """An argparse type: a number in [0, 1]."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return v
+
+
+def option_text(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """An argparse type from a core parser that raises InvalidOptionError."""
+
+    def wrapped(text: str) -> Any:
+        try:
+            return parse(text)
+        except InvalidOptionError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    wrapped.__name__ = parse.__name__
+    return wrapped
+
+
+def int_in(low: int, high: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [low, high]."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"must be {low}-{high}, got {v}")
+        return v
+
+    return parse
+
+
+repeat_count = int_in(1, 100_000)
+port_number = int_in(0, 65535)
+seed_number = int_in(0, MAX_SEED)
+
+
+def rate_hz(text: str) -> float:
+    """An argparse type: a control rate, 1-1000 Hz."""
+    v = positive_up_to(1000.0)(text)
+    if v < 1.0:
+        raise argparse.ArgumentTypeError(f"must be 1-1000 Hz, got {text}")
+    return v
+
+
+def wind_text(text: str) -> str:
+    """``--wind``, checked now (the text is kept for reports and parsed again when flying)."""
+    from trackdesigner.core.sim.disturbances import parse_wind
+
+    option_text(parse_wind)(text)
+    return text
+
+
+def noise_text(text: str) -> str:
+    """``--noise``, checked now (kept as text, as ``--wind``)."""
+    from trackdesigner.core.sim.disturbances import parse_noise
+
+    option_text(parse_noise)(text)
+    return text
+
+
+# --- checks before any work -------------------------------------------------------------------
+
+def check_output_file(option: str, path: str, suffixes: Sequence[str]) -> None:
+    """Refuse, before any work, an output file that cannot be written: a directory, a missing
+    or non-directory parent, an unwritable folder or an unsupported suffix."""
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{option} {path}: is a directory; give a file name such as "
+                         f"{p / ('out' + suffixes[0])}")
+    if p.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: unsupported suffix {p.suffix or '(none)'!r}; "
+                         f"accepted are {', '.join(suffixes)}")
+    parent = p.parent
+    if not parent.exists():
+        raise UsageError(f"{option} {path}: the directory {parent} does not exist")
+    if not parent.is_dir():
+        raise UsageError(f"{option} {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: cannot write in the directory {parent}")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise UsageError(f"{option} {path}: the file is not writable")
+
+
+def check_output_dir(option: str, path: str) -> None:
+    """Refuse, before any work, an output folder that cannot be made or written."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{option} {path}: is a file, not a directory")
+    existing = p
+    while not existing.exists():  # the deepest ancestor that exists must be a writable folder
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"{option} {path}: {existing} is a file, not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: cannot write in the directory {existing}")
+
+
+def check_host(host: str) -> None:
+    """Refuse an address this machine cannot listen on (unknown name, not a local address)."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise UsageError(f"--host {host}: not an address or a known host name "
+                         f"({getattr(exc, 'strerror', None) or exc})") from None
+    family, _, _, _, address = infos[0]
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.bind(address)
+    except OSError as exc:
+        raise UsageError(f"--host {host}: cannot listen there ({exc.strerror or exc})") from None
+
+
+# --- the shared option groups -----------------------------------------------------------------
+
+def add_track_arguments(p: argparse.ArgumentParser) -> None:
+    """TRACK and --gate-library: every command."""
+    p.add_argument("track", nargs="?", metavar="TRACK",
+                   help="track file: .json (trackdesigner/track@1), FlightGoggles .yaml or "
+                        "lsy_drone_racing .toml; default: the built-in 15-gate track")
+    p.add_argument("--gate-library", metavar="FILE",
+                   help=f"FlightGoggles gate library (default: {DEFAULT_GATE_LIBRARY} "
+                        "beside the challenge file)")
+
+
+def add_planner_arguments(p: argparse.ArgumentParser) -> None:
+    """Timing and planner options, shared by solve, simulate and experiment."""
+    t = p.add_argument_group("timing")
+    t.add_argument("--speed", type=positive_up_to(MAX_SPEED_MPS), default=DEFAULT_SPEED_MPS,
+                   metavar="MPS",
+                   help="constant speed along the straight lines between gates (paper); with "
+                        "--optimize-time alone: the target mean speed (default %(default)s)")
+    t.add_argument("--optimize-time", action="store_true",
+                   help="optimise segment durations: cost + alpha * total time (paper eq. 13)")
+    knob = t.add_mutually_exclusive_group()
+    knob.add_argument("--alpha", type=positive_up_to(MAX_ALPHA), metavar="A",
+                      help="time weight for --optimize-time (cost units per second)")
+    knob.add_argument("--lap-time", type=positive_up_to(MAX_LAP_TIME_S), metavar="S",
+                      help="target total time for --optimize-time, seconds")
+    q = p.add_argument_group("planner")
+    q.add_argument("--degree", type=int, choices=SUPPORTED_DEGREES, default=5,
+                   help="polynomial degree per segment (default %(default)s, the paper's)")
+    q.add_argument("--minimize", type=derivative, metavar="{acceleration,jerk,snap}",
+                   help="derivative whose squared integral is minimised (default snap, or "
+                        "the highest the degree has: acceleration for degree 3)")
+    q.add_argument("--continuity", type=derivative,
+                   metavar="{velocity,acceleration,jerk,snap}",
+                   help="highest derivative continuous at junctions (default acceleration, "
+                        "or the highest the degree allows, (degree-1)/2: velocity for "
+                        "degree 3)")
+    q.add_argument("--within-opening", action="store_true",
+                   help="pass anywhere in the central part of each gate's opening, not its centre")
+    q.add_argument("--opening-fraction", type=fraction, default=0.5, metavar="F",
+                   help="usable fraction of width and height with --within-opening "
+                        "(default %(default)s)")
+    q.add_argument("--min-gate-speed", type=positive_up_to(MAX_SPEED_MPS), default=0.1,
+                   metavar="MPS",
+                   help="minimum speed along each gate's axis (default %(default)s)")
+    q.add_argument("--yaw", choices=("forward", "zero"), default="forward",
+                   help="forward: psi = atan2(vy, vx); zero: psi = 0 (the paper) (default forward)")
+    v = p.add_argument_group("vehicle")
+    v.add_argument("--vehicle", default="racer", metavar="NAME|FILE",
+                   help="vehicle preset (racer, crazyflie) or a vehicle .json file "
+                        "(default %(default)s)")
+    v.add_argument("--feasible", action="store_true",
+                   help="stretch the timing until the trajectory meets the vehicle's limits")
+
+
+def add_flight_arguments(f: argparse._ArgumentGroup) -> None:
+    """Controller settings shared by simulate and experiment."""
+    f.add_argument("--rate", type=rate_hz, metavar="HZ",
+                   help=f"outer-loop rate, 1-1000 Hz (default: LQR {LQR_RATE_HZ:g}, "
+                        f"MPC {MPCConfig.rate_hz:g})")
+    f.add_argument("--horizon", type=int_in(1, MAX_HORIZON), default=MPCConfig.horizon,
+                   metavar="N", help=f"MPC prediction steps, 1-{MAX_HORIZON} "
+                                     "(default %(default)s)")
+    f.add_argument("--paper", action="store_true",
+                   help="the paper's MPC set-up: N = 10 at 20 Hz (weights are the paper's "
+                        "by default)")
+    f.add_argument("--no-drag-compensation", action="store_true",
+                   help="do not add the known drag at the reference velocity (paper set-up)")
+
+
+def add_disturbance_arguments(f: argparse._ArgumentGroup) -> None:
+    """Wind, noise, seed, time limit and the gate frame: shared by simulate and experiment."""
+    f.add_argument("--wind", type=wind_text, default="0,0,0",
+                   metavar="VX,VY,VZ[,GUST_STD[,TAU]]",
+                   help="mean wind (m/s, world) and optional gusts: standard deviation (m/s) "
+                        "and time constant (s) (default %(default)s)")
+    f.add_argument("--noise", type=noise_text, default="0", metavar="POS[,VEL[,YAW]]",
+                   help="standard deviation of the noise on the state the controller sees: "
+                        "position m, velocity m/s, yaw rad (default %(default)s)")
+    f.add_argument("--seed", type=seed_number, default=0, metavar="N",
+                   help=f"seed of every random draw (wind gusts, noise), 0-{MAX_SEED} "
+                        "(default %(default)s)")
+    f.add_argument("--duration", type=positive_up_to(MAX_DURATION_S), metavar="S",
+                   help="time limit (default: the trajectory's duration + 5 s)")
+    f.add_argument("--frame-border", type=positive_up_to(100.0), default=0.1, metavar="M",
+                   help="width of each gate's frame around its opening; touching it is a "
+                        "crash (default %(default)s)")
+
+
+# --- from the options to the inputs -----------------------------------------------------------
+
+def load_track_argument(args: argparse.Namespace) -> Track:
+    """TRACK (default: the built-in track); --gate-library only with a FlightGoggles file."""
+    from trackdesigner.io.builtin import default_track
+    from trackdesigner.io.files import load_track
+
+    if args.gate_library is not None and (
+            args.track is None
+            or Path(args.track).suffix.lower() not in FLIGHTGOGGLES_SUFFIXES):
+        raise UsageError("--gate-library is for a FlightGoggles challenge (.yaml) TRACK")
+    if args.track is None:
+        return default_track()
+    return load_track(args.track, gate_library=args.gate_library)
+
+
+_NAMES = {v: k for k, v in DERIVATIVE_NAMES.items()}
+
+
+def planner_options(args: argparse.Namespace) -> PlannerOptions:
+    """The planner options; an unset --minimize / --continuity takes the highest derivative the
+    degree allows up to snap / acceleration, an impossible one is refused naming the option."""
+    degree, k = args.degree, hermite_order(args.degree)
+    minimize = min(SNAP, degree - 1) if args.minimize is None else args.minimize
+    if not 1 <= minimize < degree:
+        raise UsageError(f"--minimize {_NAMES.get(minimize, minimize)}: degree {degree} "
+                         f"polynomials can minimise at most {_NAMES[degree - 1]} (pass "
+                         f"--minimize {_NAMES[degree - 1]}, or a higher --degree)")
+    continuity = min(ACCELERATION, k) if args.continuity is None else args.continuity
+    if not 1 <= continuity <= k:
+        raise UsageError(f"--continuity {_NAMES.get(continuity, continuity)}: degree {degree} "
+                         f"keeps at most the {_NAMES[k]} continuous (pass --continuity "
+                         f"{_NAMES[k]}, or a higher --degree)")
+    return PlannerOptions(degree=degree, minimize=minimize, continuity=continuity,
+                          within_opening=args.within_opening,
+                          opening_fraction=args.opening_fraction,
+                          min_gate_speed_mps=args.min_gate_speed, yaw=args.yaw)
+
+
+def planning_spec(args: argparse.Namespace) -> FlightSpec:
+    """The planning part of the spec (timing, planner, vehicle, --feasible): ``solve``'s
+    options, the rest at FlightSpec's defaults."""
+    from trackdesigner.app.flight import FlightSpec
+
+    return FlightSpec(speed_mps=args.speed, vehicle=args.vehicle, feasible=args.feasible,
+                      planner=planner_options(args), optimize=args.optimize_time,
+                      alpha=args.alpha, lap_time_s=args.lap_time)
+
+
+def flight_spec(args: argparse.Namespace, controller: str | None = None) -> FlightSpec:
+    """The whole spec of ``simulate`` / ``experiment`` (``controller``: None keeps
+    FlightSpec's). ``--rate`` sets both controllers' rates; ``--paper`` flies the MPC at
+    MPCConfig's defaults (the paper's N = 10 at 20 Hz) whatever ``--horizon`` / ``--rate``."""
+    from dataclasses import replace
+
+    from trackdesigner.core.sim.disturbances import parse_noise, parse_wind
+
+    spec = planning_spec(args)
+    if args.paper:
+        horizon, mpc_rate = MPCConfig.horizon, MPCConfig.rate_hz
+    else:
+        horizon, mpc_rate = args.horizon, args.rate or MPCConfig.rate_hz
+    return replace(spec, controller=controller or spec.controller, wind=parse_wind(args.wind),
+                   noise=parse_noise(args.noise), seed=args.seed,
+                   drag_compensation=not args.no_drag_compensation, mpc_horizon=horizon,
+                   mpc_rate_hz=mpc_rate, lqr_rate_hz=args.rate or LQR_RATE_HZ,
+                   duration_s=args.duration, frame_border_m=args.frame_border)
