@@ -12,19 +12,15 @@ import numpy as np
 import pytest
 import viser
 
+from trackdesigner.app.flight import FlightSpec, Plan, build_controller, new_simulation
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.sim.retime import BLEND_S, closest_time, retime
+from trackdesigner.core.track.edits import move_gate
 from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle.params import get_vehicle
 from trackdesigner.io.builtin import default_track
-from trackdesigner.server.api.jobs import FlightSpec, Plan, build_controller, new_simulation
+from trackdesigner.server.api.live import LiveSession
 from trackdesigner.server.designer import DESIGNER_THREADS, Designer, gizmo_name
-from trackdesigner.server.designer.editor import (
-    BLEND_S,
-    DesignerFlight,
-    closest_time,
-    move_gate,
-    retime_simulation,
-)
 from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 from trackdesigner.server.designer.scene import SPLINE_SAMPLES, spline_geometry
 
@@ -187,7 +183,8 @@ def test_the_reference_stays_continuous_across_a_switch(gate: int, shift: tuple)
     moved = move_gate(track, gate, np.array(track.gates[gate].position) + shift,
                       np.array(track.gates[gate].quaternion_wxyz))
     plan = _replan(moved)
-    new = retime_simulation(old, plan, ctrl)
+    new = new_simulation(plan, log_flight=False, controller=ctrl)
+    retime(old, new)
     ref_old = old.reference_at(old.k)  # what the old flight would have used next
     ref_new = new.reference_at(new.k)
     jump = float(np.linalg.norm(ref_new.position_m - ref_old.position_m))
@@ -219,9 +216,9 @@ def test_the_reference_stays_continuous_across_a_switch(gate: int, shift: tuple)
     assert err < 1.0, err
 
 
-def test_designer_flight_retarget_without_the_thread() -> None:
+def test_live_flight_retarget_without_the_thread() -> None:
     track = default_track()
-    flight = DesignerFlight(track, run=False)
+    flight = LiveSession(track=track, run=False)
     for _ in range(80):
         flight.current().sim.step()
     old = flight.current().sim
@@ -351,11 +348,15 @@ def test_put_live_switches_the_designer_and_its_flight(flying: Designer, tmp_pat
     from trackdesigner.io.formats.track_json import track_to_dict
     from trackdesigner.server.api.app import create_app
     from trackdesigner.server.api.settings import Settings
+    from trackdesigner.server.api.store import TrackStore
 
     from ..core.helpers import curve_track
 
     assert flying.flight is not None and flying.scene is not None
-    app = create_app(Settings(data_dir=tmp_path / "d", live=False), live_session=flying.flight)
+    store = TrackStore(tmp_path / "tracks")
+    flying.flight.store = store  # handed to the flight and the app alike (as serve does)
+    app = create_app(Settings(data_dir=tmp_path / "d", live=False), live_session=flying.flight,
+                     store=store)
     short = curve_track(5, radius=12.0, start=True, name="oval")
     with TestClient(app) as client:
         ident = client.post("/tracks", json=track_to_dict(short)).json()["id"]

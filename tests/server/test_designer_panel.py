@@ -378,26 +378,50 @@ def test_colour_by_speed_keeps_the_red_parts(designer) -> None:
     assert np.array_equal(np.asarray(d.scene.spline.colors)[:, 0], colours)
 
 
-def test_the_files_panel_uses_the_rest_apis_store_once_attached(flying, tmp_path) -> None:
-    """``trackdesigner serve`` builds the app after the designer: the store arrives later,
-    the Files panel's server part comes alive, and a track saved there is a REST track."""
+def test_the_designer_and_the_rest_api_share_the_store_handed_to_both(tmp_path) -> None:
+    """``trackdesigner serve`` makes one store and hands it to the designer and the app: a
+    track saved from the Files panel is a REST track, and ``PUT /live`` flies a stored one."""
     from fastapi.testclient import TestClient
 
     from trackdesigner.server.api.app import create_app
     from trackdesigner.server.api.settings import Settings
+    from trackdesigner.server.api.store import TrackStore
 
-    d, p, _ = flying
+    store = TrackStore(tmp_path / "tracks")
+    d = Designer(default_track(), port=0, store=store)
+    d.start()
+    try:
+        assert d.flight is not None and d.flight.store is store
+        assert d.files is not None and "not available" not in d.files.store_status.content
+        app = create_app(Settings(data_dir=tmp_path / "other", live=False),
+                         live_session=d.flight, store=store)
+        with TestClient(app) as client:
+            assert d.panel is not None
+            d.panel.track_name.value = "Saved from the panel"
+            settle(d)
+            ident = d.files.save_to_store(None)
+            assert ident is not None and d.files.store_id == ident
+            body = client.get(f"/tracks/{ident}").json()
+            assert body["name"] == "Saved from the panel"
+            assert len(body["gates"]) == len(d.track.gates)
+            r = client.put("/live", json={"track_id": ident, "controller": "lqr"})
+            assert r.status_code == 200, r.text
+            assert r.json()["track_name"] == "Saved from the panel"
+            assert d.editor is not None and d.editor.latest().track.name == "Saved from the panel"
+        assert not (tmp_path / "other" / "tracks").exists()  # no second store was made
+    finally:
+        d.stop()
+
+
+def test_without_a_store_the_panel_and_put_live_say_so(flying) -> None:
+    from trackdesigner.server.api.errors import Conflict
+
+    d, _, _ = flying
     assert d.files is not None and "not available" in d.files.store_status.content
-    app = create_app(Settings(data_dir=tmp_path / "d", live=False), live_session=d.flight)
-    with TestClient(app) as client:
-        assert "not available" not in d.files.store_status.content
-        p.track_name.value = "Saved from the panel"
-        settle(d)
-        ident = d.files.save_to_store(None)
-        assert ident is not None and d.files.store_id == ident
-        body = client.get(f"/tracks/{ident}").json()
-        assert body["name"] == "Saved from the panel"
-        assert len(body["gates"]) == len(d.track.gates)
+    assert d.flight is not None
+    with pytest.raises(Conflict, match="no track store"):
+        d.flight.switch("0123456789abcdef0123456789abcdef", d.editor.spec)
+
 
 
 def test_a_drag_while_paused_reaches_the_paused_flight_at_once(flying) -> None:

@@ -16,8 +16,8 @@ import uvicorn
 from fastapi.testclient import TestClient
 from websockets.asyncio.client import connect
 
+from trackdesigner.app.flight import FlightSpec
 from trackdesigner.server.api.app import create_app
-from trackdesigner.server.api.jobs import FlightSpec
 from trackdesigner.server.api.live import LiveSession
 from trackdesigner.server.api.settings import Settings
 

@@ -25,7 +25,6 @@ from trackdesigner.server.api.live import (
     LiveSession,
     flight_message,
 )
-from trackdesigner.server.designer.editor import DesignerFlight
 
 from .test_live import STREAM_KEYS, _NoStore, live_threads
 
@@ -301,8 +300,9 @@ def test_reset_while_running_paused_and_done(stopper: list[LiveSession]) -> None
     wait_until(lambda: live.stats()["t"] > 0.1, "the reset flight did not fly")
 
 
-def test_reset_of_the_designer_flight() -> None:
-    flight = DesignerFlight(LiveSession(_NoStore(), run=False)._builtin, run=False)
+def test_reset_of_a_flight_of_another_home_track() -> None:
+    flight = LiveSession(_NoStore(), track=LiveSession(run=False).current().plan.track,
+                         run=False)
     for _ in range(5):
         flight.current().sim.step()
     old = flight.current()

@@ -41,10 +41,12 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
                    data_dir: Path | None) -> int:
     """Run the 3D designer and the REST API in one process until interrupted; ``/live`` is
     the designer's flight."""
+    from trackdesigner.server.api.store import TrackStore
     from trackdesigner.server.designer import Designer
 
     notice_if_compiling(stream=sys.stdout)
-    designer = Designer(track, host=host, port=port)
+    store = TrackStore(_settings(data_dir).data_dir / "tracks")  # one store, the API's too
+    designer = Designer(track, host=host, port=port, store=store)
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print our own
             bound = designer.start()
@@ -62,12 +64,16 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
             designer.stop()
 
 
+def _settings(data_dir: Path | None) -> Settings:
+    return Settings(data_dir=data_dir) if data_dir is not None else Settings()
+
+
 def _serve(host: str, api_port: int, data_dir: Path | None, designer: Any) -> int:
     import uvicorn
 
     from trackdesigner.server.api.app import create_app
 
-    settings = Settings(data_dir=data_dir) if data_dir is not None else Settings()
+    settings = _settings(data_dir)
     if designer is not None:
         settings = replace(settings, designer_url=url(host, designer.port))
     try:
@@ -77,7 +83,8 @@ def _serve(host: str, api_port: int, data_dir: Path | None, designer: Any) -> in
               file=sys.stderr)
         return 2
     port = sock.getsockname()[1]
-    app = create_app(settings, live_session=designer.flight if designer is not None else None)
+    app = create_app(settings, live_session=designer.flight if designer is not None else None,
+                     store=designer.store if designer is not None else None)
     print(f"trackdesigner API   {url(host, port)}  (docs {url(host, port)}docs)", flush=True)
     print(f"tracks stored in    {settings.data_dir / 'tracks'}", flush=True)
     print("live flight stream  " + url(host, port).replace("http", "ws") + "live/stream",

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
+from typing import TYPE_CHECKING
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -18,12 +18,19 @@ from trackdesigner.server.api.errors import install_error_handlers
 from trackdesigner.server.api.limits import BodySizeLimit
 from trackdesigner.server.api.settings import Settings
 
+if TYPE_CHECKING:
+    from trackdesigner.server.api.live import LiveSession
+    from trackdesigner.server.api.store import Store
 
-def create_app(settings: Settings | None = None, live_session: Any | None = None) -> FastAPI:
+
+def create_app(settings: Settings | None = None, live_session: LiveSession | None = None,
+               store: Store | None = None) -> FastAPI:
     """The REST API (and, when ``settings.live``, the live flight and its stream).
 
     ``live_session``: a flight owned by someone else (the 3D designer's) to serve on ``/live``
-    instead of creating one; its owner starts and stops it."""
+    instead of creating one; its owner starts and stops it. ``store``: the track store to
+    serve (the designer's, so both see the same tracks); by default one in
+    ``settings.data_dir/tracks``, made when the app starts."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -33,15 +40,13 @@ def create_app(settings: Settings | None = None, live_session: Any | None = None
         from trackdesigner.server.api.store import TrackStore
 
         app.state.settings = settings
-        app.state.store = TrackStore(settings.data_dir / "tracks")
+        app.state.store = store if store is not None else TrackStore(settings.data_dir / "tracks")
         app.state.jobs = SimulationJobs(settings.simulation_workers, settings.simulation_queue)
         own_live = live_session is None
         app.state.live = (LiveSession(app.state.store, rate_hz=settings.live_rate_hz,
                                       run=settings.live) if own_live else live_session)
         if own_live:
             app.state.live.start()
-        elif getattr(live_session, "store", None) is None:
-            live_session.store = app.state.store  # PUT /live resolves track ids in it
         try:
             yield
         finally:

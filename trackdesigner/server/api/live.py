@@ -8,8 +8,10 @@ their own rate: the thread never waits for them. When the flight finishes or cra
 restarts from the start after ``restart_delay_s`` (a continuous demo).
 
 ``switch`` (``PUT /live``) re-plans in the caller's thread and swaps the flight in; a planner
-error propagates and the previous flight keeps flying. With ``run=False`` no thread starts;
-the state is the current flight's start.
+error propagates and the previous flight keeps flying. ``retarget`` (the designer, on every
+edit) hands the flight a new plan that the thread applies between two steps, continuing the
+flight without a jump (:mod:`trackdesigner.core.sim.retime`). With ``run=False`` no thread
+starts; the state is the current flight's start.
 
 Controls (any thread, e.g. viser callbacks; ``POST /live/pause|resume|reset``, ``PATCH /live``):
 :meth:`LiveSession.pause` freezes simulated time (the thread waits on an Event until woken),
@@ -20,7 +22,11 @@ current flight again from the start. The mapping wall -> simulated time is an an
 and a new scale re-anchor it, so simulated time never jumps and no catch-up burst follows.
 The thread steps and publishes holding ``_step_lock``, which the controls take too: once
 ``pause()`` returns no further step is made, and ``reset()`` never races a step of the same
-controller.
+controller. Locks: ``_lock`` guards the shared fields (held briefly, never while stepping);
+``_step_lock`` is the thread's while it steps; ``_switch_lock`` serialises switches, which
+plan for tens of milliseconds without stopping the flight. A control waiting for the step
+lock is counted, and the thread waits on a condition until it has had its turn (Python's
+locks are not fair: the thread would take the step lock back at once when it runs behind).
 """
 
 from __future__ import annotations
@@ -38,19 +44,24 @@ from typing import Any
 
 import numpy as np
 
-from trackdesigner.core.control.lqr import ControlOutput, LQRController
-from trackdesigner.core.control.mpc import MPCController
-from trackdesigner.core.sim.simulation import Simulation
-from trackdesigner.core.track.model import Track
-from trackdesigner.core.vehicle import dynamics as dyn
-from trackdesigner.io.builtin import default_track
-from trackdesigner.server.api.jobs import (
+from trackdesigner.app.flight import (
     FlightSpec,
     Plan,
     build_controller,
     new_simulation,
     plan_flight,
 )
+from trackdesigner.core.control.base import ControlOutput
+from trackdesigner.core.control.lqr import LQRController
+from trackdesigner.core.control.mpc import MPCController
+from trackdesigner.core.sim.retime import retime, same_course
+from trackdesigner.core.sim.simulation import Simulation
+from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle import dynamics as dyn
+from trackdesigner.io.builtin import default_track
+from trackdesigner.io.formats import finite_json
+from trackdesigner.server.api.errors import Conflict
+from trackdesigner.server.api.store import Store
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +83,7 @@ class Snapshot:
 
 
 @dataclass(eq=False)
-class _Flight:
+class Flight:
     """The live flight: what is flown and the simulation flying it (stepped by the thread)."""
 
     track_id: str | None
@@ -92,15 +103,8 @@ def _vec(a: Any) -> tuple[Any, ...]:
     if np.isfinite(out).all():
         rows = out.tolist()
     else:
-        rows = np.where(np.isfinite(out), out, np.nan).tolist()
-        rows = _none_for_nan(rows)
+        rows = finite_json(np.where(np.isfinite(out), out, np.nan).tolist())
     return tuple(tuple(r) for r in rows) if arr.ndim == 2 else tuple(rows)
-
-
-def _none_for_nan(v: Any) -> Any:
-    if isinstance(v, list):
-        return [_none_for_nan(x) for x in v]
-    return None if v != v else v
 
 
 def _num(x: float) -> float | None:
@@ -115,7 +119,7 @@ def rotor_thrust_n(sim: Simulation) -> float:
     return float(sim.params[dyn.P_KF] * np.sum(w * np.abs(w)))
 
 
-def flight_message(flight: _Flight, out: ControlOutput | None, *, paused: bool = False,
+def flight_message(flight: Flight, out: ControlOutput | None, *, paused: bool = False,
                    time_scale: float = 1.0) -> dict[str, Any]:
     """The ``/live/stream`` message of the flight's current state.
 
@@ -162,26 +166,36 @@ def flight_message(flight: _Flight, out: ControlOutput | None, *, paused: bool =
 class LiveSession:
     """The live flight (one thread) and its latest snapshot."""
 
-    def __init__(self, store: Any, *, rate_hz: float = 30.0, run: bool = True,
+    def __init__(self, store: Store | None = None, *, track: Track | None = None,
+                 spec: FlightSpec | None = None, rate_hz: float = 30.0, run: bool = True,
                  restart_delay_s: float = RESTART_DELAY_S,
                  max_catchup_s: float = MAX_CATCHUP_S,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        """``clock``: the wall clock (s, monotonic) simulated time follows; tests pass a fake."""
+        """``store``: where ``switch`` finds track ids (None: only the home track);
+        ``track`` (default: the built-in one) and ``spec``: the home flight, flown first and by
+        ``switch(None, ...)``; ``clock``: the wall clock (s, monotonic) simulated time follows
+        (tests pass a fake)."""
         if not (np.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
             raise ValueError(f"live rate must be 1-1000 Hz, got {rate_hz}")
         self.store = store
+        self.before_switch: Callable[[Track, FlightSpec], None] | None = None
+        """Called by :meth:`switch` with the new track and spec before the flight changes
+        (the designer re-plans and redraws; its error leaves everything as it was)."""
         self.rate_hz = float(rate_hz)
         self.run = run
         self.restart_delay_s = restart_delay_s
         self.max_catchup_s = max_catchup_s
         self.clock = clock
-        self._lock = threading.Lock()  # the flight and snapshot swap
-        self._switch_lock = threading.Lock()  # one PUT at a time
+        self._lock = threading.Lock()  # the flight, snapshot, anchor and pending swap
+        self._switch_lock = threading.Lock()  # one switch (PUT /live, reset) at a time
         self._step_lock = threading.RLock()  # held by the thread while it steps and publishes
+        self._yield = threading.Condition(self._lock)  # the thread waits here for controls
         self._control_waiters = 0  # controls waiting for _step_lock (the thread yields to them)
+        self._pending: tuple[Plan, bool] | None = None  # a retarget for the thread to apply
+        self.retargets = 0
         self._paused = False
         self._time_scale = 1.0
-        self._anchor_flight: _Flight | None = None  # the flight the anchor is of (None: stale)
+        self._anchor_flight: Flight | None = None  # the flight the anchor is of (None: stale)
         self._anchor_wall = 0.0  # wall clock (s) at ...
         self._anchor_sim = 0.0  # ... this simulated time (s)
         self._stop = threading.Event()
@@ -191,8 +205,8 @@ class LiveSession:
         self._subscribers = 0
         self._steps = 0
         self._dropped_s = 0.0
-        self._builtin: Track = default_track()
-        self._flight = self._new_flight(None, self._builtin, FlightSpec(), 1)
+        self._home: Track = track if track is not None else default_track()
+        self._flight = self._new_flight(None, self._home, spec or FlightSpec(), 1)
         self._snapshot = self._make_snapshot(self._flight, None)
 
     # -- lifecycle --
@@ -212,6 +226,8 @@ class LiveSession:
         """End the thread promptly (it waits on an Event) and join it."""
         self._stop.set()
         self._wake.set()
+        with self._lock:
+            self._yield.notify_all()
         if self._thread is not None:
             self._thread.join(JOIN_TIMEOUT_S)
             if self._thread.is_alive():
@@ -336,8 +352,10 @@ class LiveSession:
             yield
         finally:
             self._step_lock.release()
+            with self._lock:
+                self._yield.notify_all()  # the thread may take the step lock again
 
-    def _continue_anchor_locked(self, old: _Flight, new: _Flight) -> None:
+    def _continue_anchor_locked(self, old: Flight, new: Flight) -> None:
         """``new`` takes over ``old``'s flight on another time axis: keep the clock's phase,
         so its next step is due when ``old``'s was (``_lock`` held; no-op unless the clock
         runs on ``old``). Re-anchoring at "now" instead would delay a step per take-over."""
@@ -345,7 +363,7 @@ class LiveSession:
             self._anchor_sim += new.sim.t - old.sim.t
             self._anchor_flight = new
 
-    def _anchor_locked(self, flight: _Flight) -> None:
+    def _anchor_locked(self, flight: Flight) -> None:
         """Simulated time follows the clock from ``flight``'s t, now (``_lock`` held)."""
         self._anchor_flight = flight
         self._anchor_wall, self._anchor_sim = self.clock(), flight.sim.t
@@ -355,6 +373,57 @@ class LiveSession:
         flight = self._flight
         self._publish_locked(flight, flight.sim.last_output)
 
+    # -- re-targeting (the designer: a new trajectory for the flight in the air) --
+
+    def current(self) -> Flight:
+        """The flight now (what is flown, its simulation, its number)."""
+        with self._lock:
+            return self._flight
+
+    def retarget(self, plan: Plan, *, restart: bool = False) -> None:
+        """Fly ``plan`` from here on (latest wins). With the thread running the switch is
+        made by it between two steps; without (or paused), at once in the caller's thread.
+        The flight continues (re-timed without a jump, :func:`~trackdesigner.core.sim.retime.
+        retime`) unless ``restart``, the course (:func:`~trackdesigner.core.sim.retime.
+        same_course`) or the controller's settings (:meth:`FlightSpec.flight_key`) changed:
+        then it starts over (flight number + 1)."""
+        with self._lock:
+            self._pending = (plan, restart)
+        if not self.running or self.paused:  # nobody steps: switch now (a paused flight
+            with self._switch_lock, self._controlling():  # shows the new reference at once)
+                self._apply_pending()
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, None
+            flight = self._flight
+        if pending is None:
+            return
+        plan, restart = pending
+        sim, old = flight.sim, flight.plan
+        new_controller = plan.spec.flight_key() != old.spec.flight_key()
+        restart = restart or new_controller or not same_course(old.track, plan.track)
+        controller = (build_controller(plan.vehicle, plan.spec) if new_controller
+                      else flight.controller)
+        new_sim = new_simulation(plan, log_flight=False, controller=controller)
+        if not (restart or sim.done or flight.failed or sim.k == 0):
+            try:
+                retime(sim, new_sim)
+            except Exception:  # a bug must not stop the flight: start the new plan over
+                log.exception("re-timing the live flight failed")
+                new_sim = new_simulation(plan, log_flight=False, controller=controller)
+                restart = True
+        number = flight.number + 1 if restart else flight.number
+        new = Flight(flight.track_id, plan, controller, new_sim, number)
+        with self._lock:
+            if not restart and self._flight is flight:
+                self._continue_anchor_locked(flight, new)
+            self._flight = new
+            # Continuing: the MPC's last prediction stays on show until its next step.
+            self._publish_locked(new, None if restart else sim.last_output)
+            self.retargets += 1
+        self._wake.set()
+
     # -- PUT /live --
 
     def switch(self, track_id: str | None, spec: FlightSpec) -> dict[str, Any]:
@@ -363,7 +432,14 @@ class LiveSession:
         NotFound for an unknown id, TrackDesignerError when planning fails; either way the
         current flight goes on unchanged.
         """
-        track = self._builtin if track_id is None else self.store.get(track_id)
+        if track_id is None:
+            track = self._home
+        elif self.store is None:
+            raise Conflict("no track store is attached to this live flight")
+        else:
+            track = self.store.get(track_id)
+        if self.before_switch is not None:
+            self.before_switch(track, spec)
         with self._switch_lock:
             flight = self._new_flight(track_id, track, spec, 0)
             with self._lock:
@@ -376,40 +452,49 @@ class LiveSession:
     # -- the thread --
 
     def _new_flight(self, track_id: str | None, track: Track, spec: FlightSpec,
-                    number: int) -> _Flight:
+                    number: int) -> Flight:
         plan = plan_flight(track, spec)
         controller = build_controller(plan.vehicle, spec)
         sim = new_simulation(plan, log_flight=False, controller=controller)
-        return _Flight(track_id, plan, controller, sim, number)
+        return Flight(track_id, plan, controller, sim, number)
 
-    def _make_snapshot(self, flight: _Flight, out: ControlOutput | None,
+    def _make_snapshot(self, flight: Flight, out: ControlOutput | None,
                        data: dict[str, Any] | None = None) -> Snapshot:
         self._seq += 1
         data = self._message(flight, out) if data is None else data
         data["seq"] = self._seq
         return Snapshot(self._seq, MappingProxyType(data), json.dumps(data))
 
-    def _message(self, flight: _Flight, out: ControlOutput | None) -> dict[str, Any]:
+    def _message(self, flight: Flight, out: ControlOutput | None) -> dict[str, Any]:
         return flight_message(flight, out, paused=self._paused, time_scale=self._time_scale)
 
-    def _publish_locked(self, flight: _Flight, out: ControlOutput | None,
+    def _publish_locked(self, flight: Flight, out: ControlOutput | None,
                         data: dict[str, Any] | None = None) -> None:
         self._snapshot = self._make_snapshot(flight, out, data)
 
-    def _publish(self, flight: _Flight, out: ControlOutput | None) -> None:
-        """Publish ``flight``'s state unless a switch replaced it meanwhile."""
+    def _publish(self, flight: Flight, out: ControlOutput | None) -> None:
+        """Publish ``flight``'s state unless a switch replaced it meanwhile; then apply a
+        pending :meth:`retarget` (the live thread, between two steps)."""
         data = self._message(flight, out)  # built outside the lock
         with self._lock:
             if self._flight is flight:
                 self._publish_locked(flight, out, data)
+        if self._pending is not None:
+            self._apply_pending()
 
-    def _restart(self, flight: _Flight) -> None:
-        """The same flight again from the start (unless switched meanwhile)."""
+    def _restart(self, flight: Flight) -> None:
+        """The same flight again from the start (unless switched meanwhile); a pending
+        :meth:`retarget` starts its plan over instead."""
+        if self._pending is not None:
+            with self._lock:
+                self._flight.failed = True  # start the new plan over
+            self._apply_pending()
+            return
         sim = new_simulation(flight.plan, log_flight=False, controller=flight.controller)
         with self._lock:
             if self._flight is not flight:
                 return
-            new = _Flight(flight.track_id, flight.plan, flight.controller, sim,
+            new = Flight(flight.track_id, flight.plan, flight.controller, sim,
                           flight.number + 1)
             self._flight = new
             self._publish_locked(new, None)
@@ -422,11 +507,12 @@ class LiveSession:
         return woken
 
     def _loop(self) -> None:
-        ended: _Flight | None = None  # the flight over, waiting for its restart ...
+        ended: Flight | None = None  # the flight over, waiting for its restart ...
         restart_due = 0.0  # ... at this wall clock time
         while not self._stop.is_set():
-            while self._control_waiters and not self._stop.is_set():
-                time.sleep(0.0005)  # a control is about to take the step lock
+            with self._lock:  # a control is about to take the step lock: let it go first
+                self._yield.wait_for(lambda: not self._control_waiters or self._stop.is_set(),
+                                     timeout=JOIN_TIMEOUT_S)
             with self._step_lock:
                 with self._lock:
                     flight = self._flight
@@ -448,7 +534,7 @@ class LiveSession:
                     delay = self._fly(flight)
             self._sleep(delay)
 
-    def _fly(self, flight: _Flight) -> float:
+    def _fly(self, flight: Flight) -> float:
         """Step ``flight`` up to the anchor's simulated time now (at most a publish period of
         steps), publish; the wall seconds until the next step is due. ``_step_lock`` held."""
         clock, sim = self.clock, flight.sim

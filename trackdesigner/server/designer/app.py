@@ -30,7 +30,7 @@ import numpy as np
 import viser
 
 from trackdesigner.app.flight import FlightSpec
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.builtin import default_track
@@ -39,9 +39,7 @@ from trackdesigner.server.api.store import Store
 from trackdesigner.server.designer.editor import DesignSnapshot, Editor
 from trackdesigner.server.designer.files import FilesPanel
 from trackdesigner.server.designer.panel import Panel
-from trackdesigner.server.designer.scene import DesignerScene, gizmo_name
-
-__all__ = ["DesignSnapshot", "Designer", "Editor", "gizmo_name"]
+from trackdesigner.server.designer.scene import DesignerScene
 
 log = logging.getLogger(__name__)
 

@@ -32,7 +32,7 @@ from trackdesigner.app.flight import (
     plan_flight,
 )
 from trackdesigner.core.errors import PlanningError, TrackDesignerError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.minsnap import MinSnapPlanner
 from trackdesigner.core.track.edits import move_gate

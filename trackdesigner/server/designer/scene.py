@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 import viser
 
-from trackdesigner.core.geometry.frames import FloatArray, quat_from_euler_zyx
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Gate, Track
