@@ -26,7 +26,7 @@ import osqp
 import scipy.sparse as sp
 from common import start  # benchmarks/common.py
 
-from trackdesigner.core.control.lqr import flat_model
+from trackdesigner.core.control.flat_model import flat_model
 from trackdesigner.core.control.mpc import MPCConfig, MPCController, thrust_polyhedron
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.sim.simulation import Simulation

@@ -24,7 +24,7 @@ accel = st.floats(-30.0, 30.0, allow_nan=False)
 def test_round_trip(ax: float, ay: float, az: float, yaw: float) -> None:
     a = np.array([ax, ay, az])
     roll, pitch = desired_roll_pitch(a, yaw)
-    body_z = rotation_zyx(roll, pitch, yaw)[:, 2].copy()
+    body_z = rotation_zyx(yaw, pitch, roll)[:, 2].copy()
     thrust = collective_thrust(a, body_z, 1e3)
     assert thrust == pytest.approx(np.linalg.norm(a + np.array([0, 0, GRAVITY_MPS2])), rel=1e-9)
     assert np.allclose(acceleration_from_attitude(thrust, roll, pitch, yaw), a, atol=1e-9)
@@ -32,7 +32,7 @@ def test_round_trip(ax: float, ay: float, az: float, yaw: float) -> None:
 
 def test_rotation_matches_frames_convention() -> None:
     r, p, y = 0.3, -0.4, 2.0
-    assert np.allclose(rotation_zyx(r, p, y), rotmat_from_quat(quat_from_euler_zyx(y, p, r)))
+    assert np.allclose(rotation_zyx(y, p, r), rotmat_from_quat(quat_from_euler_zyx(y, p, r)))
 
 
 def test_hover_and_forward_acceleration() -> None:
@@ -48,7 +48,7 @@ def test_hover_and_forward_acceleration() -> None:
 
 def test_thrust_is_projected_on_the_current_axis_and_clipped() -> None:
     a = np.array([0.0, 0.0, 0.0])
-    tilted = rotation_zyx(0.5, 0.0, 0.0)[:, 2].copy()
+    tilted = rotation_zyx(0.0, 0.0, 0.5)[:, 2].copy()
     assert collective_thrust(a, tilted, 40.0) == pytest.approx(GRAVITY_MPS2 * np.cos(0.5))
     assert collective_thrust(np.array([0.0, 0.0, -20.0]), np.array([0.0, 0.0, 1.0]), 40.0) == 0.0
     assert collective_thrust(np.array([0.0, 0.0, 100.0]), np.array([0.0, 0.0, 1.0]), 40.0) == 40.0

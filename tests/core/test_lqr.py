@@ -6,16 +6,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from trackdesigner.core.control.lqr import (
-    PAPER_Q,
-    PAPER_R,
-    ControlLimits,
-    LQRController,
-    Reference,
-    dlqr,
-    flat_model,
-    limit_input,
-)
+from trackdesigner.core.control.base import ControlLimits, Reference
+from trackdesigner.core.control.flat_model import dlqr, flat_model, limit_input
+from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, get_vehicle
 

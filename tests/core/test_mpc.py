@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from trackdesigner.core.control.lqr import Horizon, LQRController, Reference, flat_model
+from trackdesigner.core.control.base import Horizon, Reference
+from trackdesigner.core.control.flat_model import flat_model
+from trackdesigner.core.control.lqr import LQRController
 from trackdesigner.core.control.mpc import MPCConfig, MPCController, thrust_polyhedron
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory

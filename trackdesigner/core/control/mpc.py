@@ -1,6 +1,7 @@
 """Linear MPC on the flat model (the paper's main controller), condensed and solved by OSQP.
 
-Prediction over N steps of the controller period with the flat model of :mod:`lqr`; cost
+Prediction over N steps of the controller period with the flat model of :mod:`flat_model`;
+cost
 
     sum_{k=1}^{N-1} |x_k - r_k|_Q^2 + |x_N - r_N|_S^2 + sum_{k=0}^{N-1} |u_k - u_ref,k|_R^2
 
@@ -33,21 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trackdesigner.core.control.lqr import (
-    N_INPUT,
-    N_STATE,
-    PAPER_Q,
-    PAPER_R,
-    ControlLimits,
-    ControlOutput,
-    Horizon,
-    LQRController,
-    Reference,
-    drag_accel,
-    flat_model,
-)
+from trackdesigner.core.control.base import ControlLimits, ControlOutput, Horizon, Reference
+from trackdesigner.core.control.flat_model import N_INPUT, N_STATE, drag_accel, flat_model
+from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 
 AZIMUTHS = 8

@@ -9,9 +9,9 @@ into the world frame. Euler angles are intrinsic z-y'-x'' (yaw, pitch, roll), so
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from trackdesigner.core.geometry.types import FloatArray
 
 
 def quat_normalize(q_wxyz: ArrayLike) -> FloatArray:

@@ -12,7 +12,7 @@ from math import factorial
 
 import numpy as np
 
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 
 
 def hermite_order(degree: int) -> int:
@@ -38,7 +38,7 @@ def endpoint_matrix(degree: int) -> FloatArray:
 @cache
 def hermite_to_power(degree: int) -> FloatArray:
     """Inverse of :func:`endpoint_matrix`: end derivatives -> power-basis coefficients."""
-    m = np.linalg.inv(endpoint_matrix(degree))
+    m = np.linalg.inv(endpoint_matrix(degree)).astype(np.float64, copy=False)  # no copy
     m.setflags(write=False)
     return m
 

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 

@@ -1,12 +1,16 @@
 """Index layout and solver plumbing of the planner's reduced QP.
 
-The variables of :mod:`planner` are end derivatives at the knots. This module knows where
-each lives (the banded storage of the Hessian, the CSC pattern OSQP needs, the maps for the
-Schur complement) and runs OSQP; :mod:`planner` builds the numbers.
+The variables of :mod:`~trackdesigner.core.planning.minsnap` are end derivatives at the knots.
+This module knows where each lives (:class:`Layout`: the banded storage of the Hessian, the
+CSC pattern OSQP needs, the maps for the Schur complement; immutable) and keeps what warm
+starts carry from one solve to the next (:class:`WarmStart`: the OSQP workspaces, the last
+active bounds); ``minsnap`` builds the numbers.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -14,8 +18,8 @@ import osqp
 import scipy.sparse as sp
 
 from trackdesigner.core.errors import PlanningError
-from trackdesigner.core.geometry.frames import FloatArray
 from trackdesigner.core.geometry.polynomial import hermite_order
+from trackdesigner.core.geometry.types import FloatArray
 
 if TYPE_CHECKING:
     from trackdesigner.core.planning.minsnap import PlannerOptions
@@ -26,8 +30,84 @@ OSQP_EPS = 1e-6
 OSQP_EPS_FALLBACK = 1e-10
 
 
+@dataclass(frozen=True, eq=False)
+class SchurMaps:
+    """Index maps for eliminating the unbounded variables (``free``) and handing OSQP the dense
+    Schur complement over the bounded ones: positions in the flattened band of its blocks
+    (``ff`` banded, ``fb``, ``bb`` dense), the upper-triangle indices ``triu`` in CSC order, the
+    CSC ``pattern`` (indptr, indices, shape) and the identity constraint matrix ``A``."""
+
+    free: np.ndarray
+    ff: np.ndarray
+    fb: np.ndarray
+    bb: np.ndarray
+    triu: tuple[np.ndarray, np.ndarray]
+    pattern: tuple[np.ndarray, np.ndarray, tuple[int, int]]
+    A: sp.csc_matrix
+
+
+@dataclass(frozen=True, eq=False)
+class SparseMaps:
+    """The whole QP for OSQP: the upper triangle's CSC ``pattern``, each entry's position in
+    the flattened band (``band_pos``) and row (``rows``), the bound rows ``A`` (nb, nv)."""
+
+    pattern: tuple[np.ndarray, np.ndarray, tuple[int, int]]
+    band_pos: np.ndarray
+    rows: np.ndarray
+    A: sp.csc_matrix
+
+
+class OsqpWorkspace:
+    """An OSQP solver kept between solves of one structure (set up on the first, then updated
+    and warm-started). Mutable; owned by one :class:`WarmStart`."""
+
+    def __init__(self) -> None:
+        self.solver: osqp.OSQP | None = None
+        self.eps = 0.0
+
+    def solve(self, pattern: tuple[np.ndarray, np.ndarray, tuple[int, int]], px: FloatArray,
+              q: FloatArray, A: sp.csc_matrix, lo: FloatArray, hi: FloatArray,
+              eps: float = 1e-6) -> tuple[FloatArray, FloatArray, int]:
+        """The primal and dual solutions and the iteration count.
+
+        OSQP's own polishing is off (it prints to stdout when no bound is active, even with
+        ``verbose=False``); the planner polishes exactly itself on the active set found."""
+        solver = self.solver
+        if solver is None:
+            indptr, indices, shape = pattern
+            solver = osqp.OSQP()
+            solver.setup(sp.csc_matrix((px, indices, indptr), shape=shape), q, A, lo, hi,
+                         verbose=False, eps_abs=eps, eps_rel=eps, scaling=0, polishing=False,
+                         max_iter=200_000, warm_starting=True)
+            self.solver, self.eps = solver, eps
+        else:
+            solver.update(Px=px, q=q, l=lo, u=hi)
+            if self.eps != eps:
+                solver.update_settings(eps_abs=eps, eps_rel=eps)
+                self.eps = eps
+        res = solver.solve(raise_error=False)
+        status = res.info.status
+        if status not in ("solved", "solved inaccurate") or res.x is None:
+            self.solver = None
+            raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
+        return np.asarray(res.x), np.asarray(res.y), int(res.info.iter)
+
+
+class WarmStart:
+    """The mutable part of solving one structure again and again: the OSQP workspaces (whole
+    problem and Schur complement) and the last solve's active bounds (positions in
+    ``Layout.bounded``, and whether each is at its upper bound)."""
+
+    def __init__(self) -> None:
+        self.sparse = OsqpWorkspace()
+        self.schur = OsqpWorkspace()
+        self.last_active: tuple[np.ndarray, np.ndarray] | None = None
+
+
 class Layout:
-    """Index bookkeeping shared by every solve with the same structure.
+    """Index bookkeeping shared by every solve with the same structure (immutable once built;
+    the maps below are computed on first use). The warm-start state of its solves is
+    :attr:`warm`, a :class:`WarmStart`.
 
     Slots: knot i owns ``B`` consecutive slots: 3 per shared derivative 0..c, then 3 per
     segment-owned derivative c+1..k at the start and at the end of segment i. A segment touches
@@ -89,10 +169,7 @@ class Layout:
         self.bounded = np.concatenate([self.speed_vars, self.plane_vars])
         self.bounded_order = np.argsort(self.bounded)
         self.bounded_sorted = self.bounded[self.bounded_order]
-        self.osqp_state: dict | None = None
-        self._schur: dict | None = None
-        # The last OSQP solve's active bounds: (positions in ``bounded``, at the upper bound).
-        self.last_active: tuple[np.ndarray, np.ndarray] | None = None
+        self.warm = WarmStart()
 
     def band_position(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Flat index into the band of the entry (i, j) (symmetric); ``u1 * nv`` (a zero
@@ -101,27 +178,33 @@ class Layout:
         inside = hi - lo <= self.u
         return np.where(inside, (self.u + lo - hi) * self.nv + hi, self.band_rows * self.nv)
 
-    def schur_maps(self) -> dict:
+    @cached_property
+    def schur_maps(self) -> SchurMaps:
         """Index maps for eliminating the unbounded variables (computed once)."""
-        if self._schur is None:
-            b = self.bounded
-            f = np.setdiff1d(np.arange(self.nv), b)
-            o, jj = np.meshgrid(np.arange(self.band_rows), np.arange(f.size), indexing="ij")
-            ii = jj - self.u + o
-            ff = np.where(ii >= 0, self.band_position(f[np.clip(ii, 0, None)], f[jj]),
-                          self.band_rows * self.nv)
-            iu, ju = np.triu_indices(b.size)
-            order = np.lexsort((iu, ju))  # CSC order: by column, then row
-            iu, ju = iu[order], ju[order]
-            indptr = np.concatenate(([0], np.cumsum(np.bincount(ju, minlength=b.size))))
-            self._schur = {
-                "free": f, "ff": ff,
-                "fb": self.band_position(f[:, None], b[None, :]),
-                "bb": self.band_position(b[:, None], b[None, :]),
-                "triu": (iu, ju), "pattern": (indptr, iu, (b.size, b.size)),
-                "A": sp.identity(b.size, format="csc"), "state": {},
-            }
-        return self._schur
+        b = self.bounded
+        f = np.setdiff1d(np.arange(self.nv), b)
+        o, jj = np.meshgrid(np.arange(self.band_rows), np.arange(f.size), indexing="ij")
+        ii = jj - self.u + o
+        ff = np.where(ii >= 0, self.band_position(f[np.clip(ii, 0, None)], f[jj]),
+                      self.band_rows * self.nv)
+        iu, ju = np.triu_indices(b.size)
+        order = np.lexsort((iu, ju))  # CSC order: by column, then row
+        iu, ju = iu[order], ju[order]
+        indptr = np.concatenate(([0], np.cumsum(np.bincount(ju, minlength=b.size))))
+        return SchurMaps(free=f, ff=ff, fb=self.band_position(f[:, None], b[None, :]),
+                         bb=self.band_position(b[:, None], b[None, :]), triu=(iu, ju),
+                         pattern=(indptr, iu, (b.size, b.size)),
+                         A=sp.identity(b.size, format="csc"))
+
+    @cached_property
+    def sparse_maps(self) -> SparseMaps:
+        """The maps of the whole QP for OSQP (computed once)."""
+        indptr, indices, band_pos = self.csc_pattern()
+        nb = self.bounded.size
+        A = sp.csc_matrix((np.ones(nb), (np.arange(nb), self.bounded)), shape=(nb, self.nv))
+        rows = band_pos % self.nv - self.u + band_pos // self.nv
+        return SparseMaps(pattern=(indptr, indices, (self.nv, self.nv)), band_pos=band_pos,
+                          rows=rows, A=A)
 
     def csc_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """CSC pattern (indptr, indices) of the upper triangle and the position of each of its
@@ -154,32 +237,3 @@ def fix_in_band(lay: Layout, ab: FloatArray, fixed: np.ndarray) -> FloatArray:
     out[fixed[cols] | fixed[rows]] = 0.0
     out[-1, fixed] = 1.0
     return out
-
-
-def run_osqp(state: dict, pattern: tuple, px: FloatArray, q: FloatArray, A: sp.csc_matrix,
-             lo: FloatArray, hi: FloatArray, eps: float = 1e-6
-             ) -> tuple[FloatArray, FloatArray, int]:
-    """Set up (first call) or update and warm-start the OSQP workspace ``state["solver"]``;
-    return the primal and dual solutions and the iteration count.
-
-    OSQP's own polishing is off (it prints to stdout when no bound is active, even with
-    ``verbose=False``); the planner polishes exactly itself on the active set found."""
-    solver = state.get("solver")
-    if solver is None:
-        indptr, indices, shape = pattern
-        solver = osqp.OSQP()
-        solver.setup(sp.csc_matrix((px, indices, indptr), shape=shape), q, A, lo, hi,
-                     verbose=False, eps_abs=eps, eps_rel=eps, scaling=0, polishing=False,
-                     max_iter=200_000, warm_starting=True)
-        state["solver"], state["eps"] = solver, eps
-    else:
-        solver.update(Px=px, q=q, l=lo, u=hi)
-        if state["eps"] != eps:
-            solver.update_settings(eps_abs=eps, eps_rel=eps)
-            state["eps"] = eps
-    res = solver.solve(raise_error=False)
-    status = res.info.status
-    if status not in ("solved", "solved inaccurate") or res.x is None:
-        state["solver"] = None
-        raise PlanningError(f"OSQP could not solve the trajectory QP: {status}")
-    return np.asarray(res.x), np.asarray(res.y), int(res.info.iter)

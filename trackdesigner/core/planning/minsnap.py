@@ -28,24 +28,28 @@ from typing import Literal
 
 import numpy as np
 import scipy.linalg.lapack
-import scipy.sparse as sp
 
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
-from trackdesigner.core.geometry.frames import FloatArray
 from trackdesigner.core.geometry.polynomial import (
     hermite_cost_matrix,
     hermite_order,
     hermite_to_power,
 )
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.layout import (
     OSQP_EPS,
     OSQP_EPS_FALLBACK,
     Layout,
     band_matvec,
     fix_in_band,
-    run_osqp,
 )
-from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP, Trajectory
+from trackdesigner.core.planning.trajectory import (
+    ACCELERATION,
+    DERIVATIVE_NAMES,
+    NO_YAW,
+    SNAP,
+    Trajectory,
+)
 from trackdesigner.core.planning.yaw import forward_yaw_coefficients
 from trackdesigner.core.track.model import Track
 
@@ -130,12 +134,13 @@ class Solution:
     z: FloatArray = field(repr=False)
     active_bounds: np.ndarray = field(repr=False)
     solver_iterations: int = 0
-    system: _System | None = field(default=None, repr=False)
+    system: QPSystem | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True, eq=False)
-class _System:
-    """One assembled problem: Hermite map, weights and the scaled banded system."""
+class QPSystem:
+    """One assembled fixed-time problem (what the time optimiser differentiates): the Hermite
+    maps, the constants and the scaled banded system of the reduced QP."""
 
     T: FloatArray  # (S,) durations
     M: FloatArray  # (S, nh, 3, 3) slot -> Hermite value maps
@@ -190,7 +195,7 @@ class MinSnapPlanner:
         weight = scale[:, None, None] * tp[:, :, None] * tp[:, None, :]
         return (coef * self._h_solve)[None] * weight
 
-    def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> _System:
+    def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> QPSystem:
         o, k, c = self.options, lay.k, lay.c
         off = int(track.start is not None)
         rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
@@ -212,11 +217,14 @@ class MinSnapPlanner:
         X = np.swapaxes(M, 1, 2).reshape(lay.S, 3, lay.nh * 3)  # (S, axis, (group, slot))
         MtM = np.matmul(np.swapaxes(X, 1, 2), X).reshape(lay.S, lay.nh, 3, lay.nh, 3)
         blocks = (W[:, :, None, :, None] * MtM).ravel()
+        # (np.bincount with weights gives float64; .astype without a copy says so to mypy)
         ab = np.bincount(lay.band_flat, blocks[lay.band_select],
-                         minlength=lay.band_rows * lay.nv).reshape(lay.band_rows, lay.nv)
+                         minlength=lay.band_rows * lay.nv).astype(np.float64, copy=False)
+        ab = ab.reshape(lay.band_rows, lay.nv)
         ql = np.matmul(np.swapaxes(M, -1, -2), np.matmul(W, e)[..., None])  # (S, nh, 3, 1)
-        q = np.bincount(lay.q_flat, ql.ravel()[lay.q_select], minlength=lay.nv)
-        return _System(T, M, e, ab, q, half)
+        q = np.bincount(lay.q_flat, ql.ravel()[lay.q_select],
+                        minlength=lay.nv).astype(np.float64, copy=False)
+        return QPSystem(T, M, e, ab, q, half)
 
     def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True,
               speed_bounds: bool = True) -> Solution:
@@ -245,7 +253,7 @@ class MinSnapPlanner:
             raise PlanningError("the solver returned non-finite values")
         return self._finish(track, lay, sys_, z, method, iters, active, yaw)
 
-    def _solve_osqp(self, lay: Layout, sys_: _System) -> tuple[FloatArray, int, np.ndarray]:
+    def _solve_osqp(self, lay: Layout, sys_: QPSystem) -> tuple[FloatArray, int, np.ndarray]:
         """Solve with the bounds (gate speeds, in-plane offsets) by OSQP.
 
         Up to ``SCHUR_MAX_BOUNDED`` bounded variables, the unbounded ones are eliminated first
@@ -279,7 +287,7 @@ class MinSnapPlanner:
                 return exact[0], max(iters, 1), exact[2]
         return self._feasible_polish(lay, sys_, z, active, lo, hi, max(iters, 1))
 
-    def _feasible_polish(self, lay: Layout, sys_: _System, z: FloatArray, active: np.ndarray,
+    def _feasible_polish(self, lay: Layout, sys_: QPSystem, z: FloatArray, active: np.ndarray,
                          lo: FloatArray, hi: FloatArray, iters: int
                          ) -> tuple[FloatArray, int, np.ndarray]:
         """When no active set passes the KKT check, OSQP's answer may overshoot a bound by
@@ -300,13 +308,13 @@ class MinSnapPlanner:
             active = np.union1d(active, lay.bounded[over])
         return z, iters, active
 
-    def _solve_fixed(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+    def _solve_fixed(self, lay: Layout, sys_: QPSystem, lo: FloatArray, hi: FloatArray
                      ) -> tuple[FloatArray, np.ndarray] | None:
         """The remembered active bounds held at their bounds, the rest solved directly
         (banded): the variables and the active ones, or None if that system is singular."""
-        if lay.last_active is None:
+        if lay.warm.last_active is None:
             return None
-        pos, upper = lay.last_active  # positions in ``bounded`` and which side
+        pos, upper = lay.warm.last_active  # positions in ``bounded`` and which side
         z_fix = np.where(upper, hi[pos], lo[pos])
         if not np.all(np.isfinite(z_fix)):
             return None
@@ -322,7 +330,7 @@ class MinSnapPlanner:
             return None
         return z, active
 
-    def _solve_active_set(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray
+    def _solve_active_set(self, lay: Layout, sys_: QPSystem, lo: FloatArray, hi: FloatArray
                           ) -> tuple[FloatArray, int, np.ndarray] | None:
         """Warm start for a re-solve: the previous solve's active bounds held at their bounds,
         the rest solved directly (banded). Returned only if it satisfies the KKT conditions
@@ -332,7 +340,7 @@ class MinSnapPlanner:
         if solved is None:
             return None
         z, active = solved
-        upper = lay.last_active[1] if lay.last_active is not None else np.zeros(0, bool)
+        upper = lay.warm.last_active[1] if lay.warm.last_active is not None else np.zeros(0, bool)
         zb = z[lay.bounded]
         tol = 1e-9 * (1.0 + np.abs(zb))
         if np.any(zb < lo - tol) or np.any(zb > hi + tol):
@@ -348,37 +356,29 @@ class MinSnapPlanner:
         pos = np.searchsorted(lay.bounded_sorted, active)
         pos = lay.bounded_order[pos]
         zb = z[lay.bounded[pos]]
-        lay.last_active = (pos, np.abs(zb - hi[pos]) < np.abs(zb - lo[pos]))
+        lay.warm.last_active = (pos, np.abs(zb - hi[pos]) < np.abs(zb - lo[pos]))
 
-    def _solve_sparse(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray,
+    def _solve_sparse(self, lay: Layout, sys_: QPSystem, lo: FloatArray, hi: FloatArray,
                       eps: float) -> tuple[FloatArray, int, np.ndarray]:
         d = 1.0 / np.sqrt(sys_.ab[-1])
-        if lay.osqp_state is None:
-            indptr, indices, band_pos = lay.csc_pattern()
-            nb = lay.bounded.size
-            A = sp.csc_matrix((np.ones(nb), (np.arange(nb), lay.bounded)), shape=(nb, lay.nv))
-            rows = band_pos % lay.nv - lay.u + band_pos // lay.nv
-            lay.osqp_state = {"pattern": (indptr, indices, (lay.nv, lay.nv)),
-                              "band_pos": band_pos, "rows": rows, "A": A}
-        state = lay.osqp_state
-        pattern, band_pos, rows, A = (state["pattern"], state["band_pos"], state["rows"],
-                                      state["A"])
-        px = sys_.ab.ravel()[band_pos] * d[rows] * d[band_pos % lay.nv]
+        maps = lay.sparse_maps
+        px = sys_.ab.ravel()[maps.band_pos] * d[maps.rows] * d[maps.band_pos % lay.nv]
         db = d[lay.bounded]
-        x, y, iters = run_osqp(state, pattern, px, sys_.q * d, A, lo / db, hi / db, eps)
+        x, y, iters = lay.warm.sparse.solve(maps.pattern, px, sys_.q * d, maps.A, lo / db,
+                                            hi / db, eps)
         ymax = float(np.abs(y).max(initial=0.0))
         return x * d, iters, lay.bounded[np.abs(y) > 1e-6 * max(1.0, ymax)]
 
-    def _solve_schur(self, lay: Layout, sys_: _System, lo: FloatArray, hi: FloatArray,
+    def _solve_schur(self, lay: Layout, sys_: QPSystem, lo: FloatArray, hi: FloatArray,
                      eps: float) -> tuple[FloatArray, int, np.ndarray]:
-        maps = lay.schur_maps()
+        maps = lay.schur_maps
         flat = np.append(sys_.ab.ravel(), 0.0)
-        b, f = lay.bounded, maps["free"]
-        p_bb = flat[maps["bb"]]
-        p_fb = flat[maps["fb"]]
+        b, f = lay.bounded, maps.free
+        p_bb = flat[maps.bb]
+        p_fb = flat[maps.fb]
         rhs = np.column_stack([p_fb, sys_.q[f]])
         if f.size:
-            _, X, info = scipy.linalg.lapack.dpbsv(flat[maps["ff"]], rhs, lower=0)
+            _, X, info = scipy.linalg.lapack.dpbsv(flat[maps.ff], rhs, lower=0)
             if info != 0:
                 raise PlanningError("the cost matrix is not positive definite")
         else:
@@ -388,10 +388,9 @@ class MinSnapPlanner:
         ds = 1.0 / np.sqrt(np.diag(S))
         if not np.all(np.isfinite(ds)):
             raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
-        state = maps["state"]
-        px = (S * ds[:, None] * ds[None, :])[maps["triu"]]
-        xb, y, iters = run_osqp(state, maps["pattern"], px, q_s * ds, maps["A"], lo / ds,
-                                 hi / ds, eps)
+        px = (S * ds[:, None] * ds[None, :])[maps.triu]
+        xb, y, iters = lay.warm.schur.solve(maps.pattern, px, q_s * ds, maps.A, lo / ds,
+                                            hi / ds, eps)
         zb = xb * ds
         z = np.empty(lay.nv)
         z[b] = zb
@@ -399,7 +398,7 @@ class MinSnapPlanner:
         ymax = float(np.abs(y).max(initial=0.0))
         return z, iters, b[np.abs(y) > 1e-6 * max(1.0, ymax)]
 
-    def _finish(self, track: Track, lay: Layout, sys_: _System, z: FloatArray, method: str,
+    def _finish(self, track: Track, lay: Layout, sys_: QPSystem, z: FloatArray, method: str,
                 iters: int, active: np.ndarray, yaw: bool) -> Solution:
         T = sys_.T
         zz = np.append(z, 0.0)[lay.z_index]  # (S, nh, 3) slot values, constants as 0
@@ -410,7 +409,7 @@ class MinSnapPlanner:
         coef_tau = np.matmul(hermite_to_power(self.options.degree), hhat)  # (S, n, 3)
         powers = T[:, None] ** np.arange(self.options.degree + 1)
         coef = np.swapaxes(coef_tau, 1, 2) / powers[:, None, :]
-        yaw_coef = None
+        yaw_coef = NO_YAW
         if yaw and self.options.yaw == "forward":
             yaw0 = track.start.yaw_rad if track.start is not None else None
             yaw_coef = forward_yaw_coefficients(coef_tau, T, yaw0)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import (
     FeasibilityReport,
     check_feasibility,
@@ -130,7 +130,7 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
     sol = planner.solve(track, T)
     report = check_feasibility(sol.trajectory, limits) if limits is not None else None
     stretch = 1.0
-    if make_feasible and report is not None:
+    if make_feasible and report is not None and limits is not None:
         for _ in range(MAX_STRETCH_ROUNDS):
             if report.feasible:
                 break

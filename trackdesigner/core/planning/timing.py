@@ -20,7 +20,7 @@ import numpy as np
 import scipy.linalg.lapack
 
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.layout import fix_in_band
 from trackdesigner.core.planning.minsnap import (
     MAX_DURATION_S,

@@ -13,11 +13,15 @@ from math import factorial
 import numpy as np
 from numpy.typing import ArrayLike
 
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 
 # Derivative orders by name (mav_trajectory_generation's convention).
 POSITION, VELOCITY, ACCELERATION, JERK, SNAP = 0, 1, 2, 3, 4
 DERIVATIVE_NAMES = {"position": 0, "velocity": 1, "acceleration": 2, "jerk": 3, "snap": 4}
+
+NO_YAW: FloatArray = np.zeros((0, 0))
+"""``Trajectory.yaw_coefficients``' default: no yaw given, the yaw is zero throughout."""
+NO_YAW.setflags(write=False)
 
 
 def falling_factorials(degree: int, order: int) -> FloatArray:
@@ -34,14 +38,15 @@ class Trajectory:
         durations_s: Segment durations, shape (S,), seconds.
         coefficients: Power-basis coefficients, shape (S, 3, degree+1), local time in seconds.
         gate_times_s: Absolute time of each gate passage in flight order, shape (P,).
-        yaw_coefficients: Yaw polynomial per segment, shape (S, degree+1), radians.
+        yaw_coefficients: Yaw polynomial per segment, shape (S, degree+1), radians; given as
+            ``NO_YAW`` (the default) or None, zeros.
         cost: The optimal value of the planner's objective (integral of the squared derivative).
     """
 
     durations_s: FloatArray
     coefficients: FloatArray
     gate_times_s: FloatArray
-    yaw_coefficients: FloatArray | None = None
+    yaw_coefficients: FloatArray = field(default_factory=lambda: NO_YAW)
     cost: float = float("nan")
     _start_times: FloatArray = field(init=False, repr=False)
     _derivative_tables: dict[int, FloatArray] = field(init=False, repr=False, compare=False)
@@ -53,8 +58,8 @@ class Trajectory:
             raise ValueError(f"coefficients {c.shape} do not match durations {d.shape}")
         if np.any(d <= 0) or not np.all(np.isfinite(d)):
             raise ValueError("segment durations must be positive and finite")
-        yaw = self.yaw_coefficients
-        if yaw is None:
+        yaw: FloatArray | None = self.yaw_coefficients
+        if yaw is None or yaw is NO_YAW:
             yaw = np.zeros((d.size, c.shape[2]))
         yaw = np.ascontiguousarray(yaw, dtype=float)
         if yaw.shape != (d.size, c.shape[2]):

@@ -16,7 +16,7 @@ from functools import cache
 
 import numpy as np
 
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 
 BLEND_SPEED_MPS = 0.5
 SAMPLES_PER_SEGMENT = 24

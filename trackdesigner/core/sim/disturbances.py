@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 
 MAX_WIND_MPS = 50.0
 MAX_GUST_TIME_CONSTANT_S = 3600.0

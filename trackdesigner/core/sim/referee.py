@@ -34,7 +34,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.track.model import Track
 
 _F = TypeVar("_F", bound=Callable[..., Any])
@@ -43,7 +43,7 @@ try:
     from numba import njit
 except ImportError:  # pragma: no cover - without numba the kernels run as (slow) Python
 
-    def njit(*_args: Any, **_kwargs: Any) -> Callable[[_F], _F]:  # type: ignore[no-redef]
+    def njit(*_args: Any, **_kwargs: Any) -> Callable[[_F], _F]:  # type: ignore[no-redef]  # fallback
         def wrap(func: _F) -> _F:
             return func
 
@@ -99,7 +99,7 @@ _OW, _OH, _IW, _IH, _HW, _HH = 12, 13, 14, 15, 16, 17
 # istate: next passage, crash code, airborne flag, started flag; fstate: crash time.
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _local(gates: FloatArray, g: int, p: FloatArray) -> tuple[float, float, float]:
     """Gate ``g`` coordinates (x, y, z) of world point ``p``."""
     dx, dy, dz = p[0] - gates[g, 0], p[1] - gates[g, 1], p[2] - gates[g, 2]
@@ -108,7 +108,7 @@ def _local(gates: FloatArray, g: int, p: FloatArray) -> tuple[float, float, floa
             gates[g, 5] * dx + gates[g, 8] * dy + gates[g, 11] * dz)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _on_frame(gates: FloatArray, g: int, y: float, z: float) -> bool:
     """In-plane point (gate y, z) within the expanded frame ring (NaN -> False)."""
     ay, az = abs(y), abs(z)
@@ -117,7 +117,7 @@ def _on_frame(gates: FloatArray, g: int, y: float, z: float) -> bool:
     return not (ay <= gates[g, _IW] and az <= gates[g, _IH])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _frame_crash(pos: FloatArray, times: FloatArray, gates: FloatArray, slab: float,
                  first: bool) -> float:
     """Earliest time the sphere touches any frame along the path (inf if never)."""
@@ -143,7 +143,7 @@ def _frame_crash(pos: FloatArray, times: FloatArray, gates: FloatArray, slab: fl
     return t_hit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _environment_crash(pos: FloatArray, times: FloatArray, params: FloatArray,
                        istate: np.ndarray, first: bool) -> tuple[float, int]:
     """Earliest (time, code) of a ground (2) or out-of-bounds (3) crash; updates airborne."""
@@ -179,7 +179,7 @@ def _environment_crash(pos: FloatArray, times: FloatArray, params: FloatArray,
     return np.inf, 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _passages(pos: FloatArray, times: FloatArray, gates: FloatArray, passages: np.ndarray,
               istate: np.ndarray, ptimes: FloatArray, t_stop: float) -> None:
     """Record the in-order passages before ``t_stop``; advances ``istate[0]``."""
@@ -211,7 +211,7 @@ def _passages(pos: FloatArray, times: FloatArray, gates: FloatArray, passages: n
     istate[0] = nxt
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _advance(pos: FloatArray, times: FloatArray, gates: FloatArray, passages: np.ndarray,
              params: FloatArray, istate: np.ndarray, fstate: FloatArray,
              ptimes: FloatArray) -> bool:

@@ -10,16 +10,17 @@ thread; randomness comes only from the ``numpy.random.Generator`` passed in.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from trackdesigner.core.control.lqr import ControlOutput, Horizon, Reference
+from trackdesigner.core.control.base import ControlOutput, Horizon, OuterController, Reference
 from trackdesigner.core.errors import InvalidOptionError, InvalidTrackError
-from trackdesigner.core.geometry.frames import FloatArray, euler_zyx_from_quat, rotmat_from_quat
+from trackdesigner.core.geometry.frames import euler_zyx_from_quat
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.sim.disturbances import NoiseConfig, StateNoise, Wind, WindConfig
 from trackdesigner.core.sim.referee import CrashReason, RaceConfig, Referee
@@ -44,19 +45,6 @@ class Termination(Enum):
     FINISHED = "finished"
     CRASHED = "crashed"
     TIME_LIMIT = "time_limit"
-
-
-class OuterController(Protocol):
-    """A controller on the flat model (LQR, MPC)."""
-
-    name: str
-    dt_s: float
-    horizon_steps: int  # reference samples ahead the controller needs (0: the current only)
-
-    def reset(self) -> None: ...
-
-    def control(self, state: FloatArray, ref: Reference,
-                horizon: Horizon | None = None) -> ControlOutput: ...
 
 
 @dataclass(frozen=True)
@@ -90,7 +78,7 @@ class ReferenceSampler:
         p, v, _ = traj.evaluate_up_to(self.t_end, 2)
         self._p_end, self._v_end = p, v
 
-    def sample(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
+    def sample(self, t: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
                                              FloatArray]:
         """Position, velocity, acceleration (N, 3), yaw and yaw rate (N,) at times ``t``."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -201,9 +189,11 @@ class Simulation:
         self.k = 0
         n_outer = int(np.ceil(self.duration_s / controller.dt_s - 1e-9))
         self.n_outer_max = n_outer
-        self.horizon_steps = int(getattr(controller, "horizon_steps", 0))
-        self._outer_t = np.arange(n_outer + self.horizon_steps + 1) * controller.dt_s
-        self._ref = p, v, a, psi, rate = self.sampler.sample(self._outer_t)
+        self.horizon_steps = int(controller.horizon_steps)
+        self._outer_t = (np.arange(n_outer + self.horizon_steps + 1, dtype=np.float64)
+                         * controller.dt_s)
+        self._ref: tuple[FloatArray, ...] = self.sampler.sample(self._outer_t)
+        p, v, a, psi, rate = self._ref
         self._ref_states = np.column_stack([p, v, psi])
         self._ref_inputs = np.column_stack([a, rate])
         m = n_outer * self.n_inner
@@ -302,27 +292,32 @@ class Simulation:
                            out.yaw_des_rad, out.yaw_rate_ff_rad_s, n, self.config.physics_dt_s,
                            self.params, self.gains, wind, self.path[lo:lo + n + 1], log,
                            self.states[lo:lo + n] if self.config.log else self.states)
-        times = self.t + np.arange(n + 1) * self.config.physics_dt_s
+        times = self.t + np.arange(n + 1, dtype=np.float64) * self.config.physics_dt_s
         self.referee.update(self.path[lo:lo + n + 1], times)
         self.k += 1
         self.t = self.k * self.controller.dt_s
         self.last_output = out
         return out
 
-    def run(self, progress: object | None = None) -> SimResult:
-        """Run to the end; ``progress`` (optional) is called with the fraction done."""
+    def run(self, progress: Callable[[float], object] | None = None,
+            before_step: Callable[[], object] | None = None) -> SimResult:
+        """Run to the end; ``progress`` (optional) is called with the fraction done (every
+        1 %), ``before_step`` (optional) before every step: raising there abandons the run
+        (e.g. a cancelled job)."""
         wall0 = time.perf_counter()
         every = max(1, self.n_outer_max // 100)
         while not self.done:
+            if before_step is not None:
+                before_step()
             self.step()
             if progress is not None and self.k % every == 0:
-                progress(self.k / self.n_outer_max)  # type: ignore[operator]
+                progress(self.k / self.n_outer_max)
         return self.result(time.perf_counter() - wall0)
 
     def result(self, wall_time_s: float) -> SimResult:
         r = self.referee
         m = self.k * self.n_inner
-        times = (np.arange(m) + 1) * self.config.physics_dt_s
+        times = (np.arange(m, dtype=np.float64) + 1) * self.config.physics_dt_s
         if r.crashed:
             term = Termination.CRASHED
         elif r.finished:
@@ -344,7 +339,7 @@ class Simulation:
 MISS_SLACK_S = 0.5  # a passage counts as missed once the flight went on this long after it
 
 
-def flight_outcome(term: Termination, gates_passed: int, gate_times_s: Sequence[float],
+def flight_outcome(term: Termination, gates_passed: int, gate_times_s: Iterable[float],
                    sim_time_s: float) -> str:
     """``finished``, ``crashed``, ``missed_gate`` (a passage due ``MISS_SLACK_S`` before the
     flight ended was not made) or ``time_limit`` (the time limit came before the remaining
@@ -403,11 +398,7 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
 
 def simulate(track: Track, traj: Trajectory, vehicle: Vehicle, controller: OuterController,
              config: SimConfig | None = None, rng: np.random.Generator | None = None,
-             progress: object | None = None) -> SimResult:
+             progress: Callable[[float], object] | None = None) -> SimResult:
     """Fly ``traj`` through ``track`` with ``controller`` and return the result."""
     return Simulation(track, traj, vehicle, controller, config, rng).run(progress)
 
-
-def body_z(x: FloatArray) -> FloatArray:
-    """World direction of the body z axis of state ``x``."""
-    return rotmat_from_quat(x[dyn.QUAT:dyn.QUAT + 4])[:, 2]

@@ -10,14 +10,27 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable, Sequence
+from typing import Any, cast
 
 import numpy as np
 
 from trackdesigner.core.errors import InvalidTrackError
-from trackdesigner.core.geometry.frames import FloatArray, quat_from_euler_zyx
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.track.model import MAX_GATES, Gate, StartPose, Track
 
 NEW_GATE_SPACING_M = 8.0  # a gate added after the last one of an open track: this far ahead
+
+
+def _vec3(values: Iterable[Any]) -> tuple[float, float, float]:
+    """``values`` as a tuple of floats; its length is checked by ``Gate``, as a position's."""
+    return cast("tuple[float, float, float]", tuple(float(x) for x in values))
+
+
+def _quat(values: Iterable[Any]) -> tuple[float, float, float, float]:
+    """``values`` as a tuple of floats; its length is checked by ``Gate``, as a quaternion's."""
+    return cast("tuple[float, float, float, float]", tuple(float(x) for x in values))
 
 
 def _check_index(track: Track, i: int) -> None:
@@ -61,8 +74,8 @@ def add_gate_after(track: Track, i: int) -> Track:
     else:
         position = np.array(g.position) + g.axis * NEW_GATE_SPACING_M
         wxyz = np.array(g.quaternion_wxyz)
-    new = Gate(position=tuple(float(x) for x in position),
-               quaternion_wxyz=tuple(float(x) for x in wxyz), width_m=g.width_m,
+    new = Gate(position=_vec3(position),
+               quaternion_wxyz=_quat(wxyz), width_m=g.width_m,
                height_m=g.height_m, name=unique_gate_name(track))
     gates = list(track.gates)
     gates.insert(i + 1, new)
@@ -95,25 +108,25 @@ def move_gate(track: Track, i: int, position: FloatArray, wxyz: FloatArray) -> T
     gizmo carries)."""
     _check_index(track, i)
     gates = list(track.gates)
-    gates[i] = dataclasses.replace(gates[i], position=tuple(float(x) for x in position),
-                                   quaternion_wxyz=tuple(float(x) for x in wxyz))
+    gates[i] = dataclasses.replace(gates[i], position=_vec3(position),
+                                   quaternion_wxyz=_quat(wxyz))
     return _with_gates(track, gates)
 
 
-def set_gate(track: Track, i: int, *, position: tuple[float, float, float] | None = None,
-             yaw_pitch_roll_deg: tuple[float, float, float] | None = None,
+def set_gate(track: Track, i: int, *, position: Sequence[float] | None = None,
+             yaw_pitch_roll_deg: Sequence[float] | None = None,
              width_m: float | None = None, height_m: float | None = None,
              name: str | None = None) -> Track:
     """Gate ``i`` with the given fields replaced (None: kept). ``yaw_pitch_roll_deg`` is the
     Z-Y-X Euler angles of the track format, degrees."""
     _check_index(track, i)
     g = track.gates[i]
-    changes: dict[str, object] = {}
+    changes: dict[str, Any] = {}  # Gate fields, checked by Gate
     if position is not None:
-        changes["position"] = tuple(float(x) for x in position)
+        changes["position"] = _vec3(position)
     if yaw_pitch_roll_deg is not None:
         y, p, r = (math.radians(float(a)) for a in yaw_pitch_roll_deg)
-        changes["quaternion_wxyz"] = tuple(float(x) for x in quat_from_euler_zyx(y, p, r))
+        changes["quaternion_wxyz"] = _quat(quat_from_euler_zyx(y, p, r))
     if width_m is not None:
         changes["width_m"] = float(width_m)
     if height_m is not None:
@@ -130,11 +143,12 @@ def set_course(track: Track, *, closed: bool, laps: int) -> Track:
     return dataclasses.replace(track, closed=closed, laps=laps)
 
 
-def set_start(track: Track, position: tuple[float, float, float] | None,
+def set_start(track: Track, position: Sequence[float] | None,
               yaw_rad: float = 0.0) -> Track:
     """``track`` taking off at rest from ``position`` (world m) with heading ``yaw_rad``
     (None: no start pose, the flight starts on the trajectory)."""
-    start = StartPose(position=position, yaw_rad=yaw_rad) if position is not None else None
+    start = (StartPose(position=cast("tuple[float, float, float]", position),  # checked there
+                       yaw_rad=yaw_rad) if position is not None else None)
     return dataclasses.replace(track, start=start)
 
 

@@ -7,19 +7,20 @@ its width and local z its height. Orientation is stored as a unit quaternion (wx
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Literal, cast, overload
 
 import numpy as np
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.geometry.frames import (
-    FloatArray,
     euler_zyx_from_quat,
     quat_normalize,
     rotmat_from_quat,
 )
+from trackdesigner.core.geometry.types import FloatArray
 
 MAX_NAME_CHARS = 200
 MAX_GATES = 1000
@@ -29,7 +30,7 @@ MAX_GATE_SIZE_M = 100.0
 MAX_ANGLE_DEG = 3600.0
 
 
-def check_finite(path: str, value: float, limit: float) -> float:
+def check_finite(path: str, value: object, limit: float) -> float:
     """``value`` as float, refused unless finite and ``|value| <= limit``."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         raise InvalidTrackError(path, f"must be a number, got {type(value).__name__}")
@@ -48,13 +49,21 @@ def check_vector(path: str, value: object, length: int, limit: float) -> tuple[f
     """A list of ``length`` finite numbers within ``limit``."""
     if isinstance(value, str | bytes) or not hasattr(value, "__len__"):
         raise InvalidTrackError(path, f"must be a list of {length} numbers")
-    items = list(value)  # type: ignore[call-overload]
+    items = list(cast("Iterable[object]", value))  # not iterable: TypeError, as before
     if len(items) != length:
         raise InvalidTrackError(path, f"must have {length} numbers, got {len(items)}")
     return tuple(check_finite(f"{path}[{i}]", x, limit) for i, x in enumerate(items))
 
 
+@overload
+def check_name(path: str, value: object, *, required: Literal[True]) -> str: ...
+@overload
+def check_name(path: str, value: object, *, required: bool) -> str | None: ...
+
+
 def check_name(path: str, value: object, *, required: bool) -> str | None:
+    """``value`` if a string of 1-``MAX_NAME_CHARS`` characters; None allowed unless
+    ``required``."""
     if value is None and not required:
         return None
     if not isinstance(value, str):
@@ -121,7 +130,8 @@ class Gate:
 
     @property
     def yaw_pitch_roll_deg(self) -> tuple[float, float, float]:
-        return tuple(math.degrees(a) for a in euler_zyx_from_quat(self.quaternion_wxyz))  # type: ignore[return-value]
+        yaw, pitch, roll = euler_zyx_from_quat(self.quaternion_wxyz)
+        return math.degrees(yaw), math.degrees(pitch), math.degrees(roll)
 
 
 @dataclass(frozen=True)

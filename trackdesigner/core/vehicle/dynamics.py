@@ -41,7 +41,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-from trackdesigner.core.geometry.frames import FloatArray, quat_from_euler_zyx
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, ROTOR_YAW_SIGNS, Vehicle
 
 # --- state layout -----------------------------------------------------------------------------
@@ -128,7 +129,7 @@ def resting_state(vehicle: Vehicle, position: ArrayLike = (0.0, 0.0, 0.0), yaw_r
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _derivative_into(x: FloatArray, cmd: FloatArray, wind: FloatArray, params: FloatArray,
                      out: FloatArray) -> None:
     """Write dx/dt of state ``x`` (rotor commands ``cmd`` rad/s, wind world m/s) into ``out``."""
@@ -193,7 +194,7 @@ def _derivative_into(x: FloatArray, cmd: FloatArray, wind: FloatArray, params: F
     out[RATE + 2] = mz / izz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def derivative(x: FloatArray, rotor_cmd_rad_s: FloatArray, wind_world_mps: FloatArray,
                params: FloatArray) -> FloatArray:
     """dx/dt, shape (17,), of state ``x`` under rotor commands (4,) rad/s and wind (3,)."""
@@ -202,7 +203,7 @@ def derivative(x: FloatArray, rotor_cmd_rad_s: FloatArray, wind_world_mps: Float
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rk4_into(x: FloatArray, cmd: FloatArray, wind: FloatArray, params: FloatArray,
               dt_s: float, work: FloatArray, out: FloatArray) -> None:
     """:func:`rk4_step` without allocations, for compiled callers: the next state is written
@@ -226,7 +227,7 @@ def rk4_into(x: FloatArray, cmd: FloatArray, wind: FloatArray, params: FloatArra
     _finish_step(out, params, dt_s)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _finish_step(x: FloatArray, params: FloatArray, dt_s: float) -> None:
     """Renormalise q, clip rotor speeds, apply ground contact (module docstring), in place."""
     qn = math.sqrt(x[QUAT] ** 2 + x[QUAT + 1] ** 2 + x[QUAT + 2] ** 2 + x[QUAT + 3] ** 2)
@@ -246,7 +247,7 @@ def _finish_step(x: FloatArray, params: FloatArray, dt_s: float) -> None:
             x[RATE + j] *= keep
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rk4_step(x: FloatArray, rotor_cmd: FloatArray, wind: FloatArray, params: FloatArray,
              dt_s: float) -> FloatArray:
     """The state after ``dt_s`` s of constant rotor commands (4,) rad/s and wind (3,) m/s.

@@ -22,15 +22,16 @@ import math
 import numpy as np
 from numba import njit
 
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2
 
 MIN_THRUST_DIRECTION_MPS2 = 1e-6  # below this |f| the thrust direction is undefined
 
 
-@njit(cache=True)
-def rotation_zyx(roll: float, pitch: float, yaw: float) -> FloatArray:
-    """``Rz(yaw) Ry(pitch) Rx(roll)`` (body -> world), 3x3."""
+@njit(cache=True, nogil=True)
+def rotation_zyx(yaw: float, pitch: float, roll: float) -> FloatArray:
+    """``Rz(yaw) Ry(pitch) Rx(roll)`` (body -> world), 3x3; the arguments in the order of
+    :func:`~trackdesigner.core.geometry.frames.quat_from_euler_zyx`."""
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
@@ -47,7 +48,7 @@ def rotation_zyx(roll: float, pitch: float, yaw: float) -> FloatArray:
     return r
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def desired_roll_pitch(accel_des: FloatArray, yaw: float) -> tuple[float, float]:
     """Roll and pitch (rad) that point body z along ``accel_des + g e_z`` (eq. 23-25)."""
     fx, fy, fz = accel_des[0], accel_des[1], accel_des[2] + GRAVITY_MPS2
@@ -63,7 +64,7 @@ def desired_roll_pitch(accel_des: FloatArray, yaw: float) -> tuple[float, float]
     return roll, pitch
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collective_thrust(accel_des: FloatArray, body_z: FloatArray, max_thrust_mps2: float
                       ) -> float:
     """Mass-normalised thrust (m/s^2): ``accel_des + g e_z`` projected on the current body z
@@ -73,12 +74,12 @@ def collective_thrust(accel_des: FloatArray, body_z: FloatArray, max_thrust_mps2
     return min(max(t, 0.0), max_thrust_mps2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def acceleration_from_attitude(thrust_mps2: float, roll: float, pitch: float, yaw: float
                                ) -> FloatArray:
     """Inverse map: the world acceleration (m/s^2) of thrust ``thrust_mps2`` along the body z
     axis of attitude (roll, pitch, yaw), with gravity."""
-    r = rotation_zyx(roll, pitch, yaw)
+    r = rotation_zyx(yaw, pitch, roll)
     a = thrust_mps2 * r[:, 2].copy()
     a[2] -= GRAVITY_MPS2
     return a

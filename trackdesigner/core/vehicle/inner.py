@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import TypedDict
 
 import numpy as np
 from numba import njit
 
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle import dynamics as dyn
 from trackdesigner.core.vehicle.flatness import collective_thrust, desired_roll_pitch
 from trackdesigner.core.vehicle.params import CRAZYFLIE, RACER, Vehicle
@@ -123,15 +124,32 @@ class InnerLoopGains:
 
 # Tuned with benchmarks/tune_attitude.py (step responses at 1 kHz): the rate loop first (rate
 # steps < 5% overshoot, ki/kp = 1 1/s keeps the PI tail short), then the attitude kp/kd.
-_TUNED: dict[str, dict[str, Vec3]] = {
-    "racer": dict(rate_kp_per_s=(200.0, 200.0, 200.0), rate_ki_per_s2=(200.0, 200.0, 200.0),
-                  rate_kd=(2.5, 2.5, 1.0), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
-                  attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.1, 0.1, 0.0)),
-    "crazyflie": dict(rate_kp_per_s=(200.0, 200.0, 200.0), rate_ki_per_s2=(200.0, 200.0, 200.0),
-                      rate_kd=(3.0, 3.0, 1.5), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
-                      attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.2, 0.2, 0.0)),
+class _TunedGains(TypedDict):
+    """The tuned ``InnerLoopGains`` fields of a preset (the rate limits are the vehicle's)."""
+
+    rate_kp_per_s: Vec3
+    rate_ki_per_s2: Vec3
+    rate_kd: Vec3
+    rate_integral_limit_rad_s2: Vec3
+    attitude_kp_per_s: Vec3
+    attitude_kd: Vec3
+
+
+_TUNED: dict[str, _TunedGains] = {
+    "racer": _TunedGains(rate_kp_per_s=(200.0, 200.0, 200.0),
+                         rate_ki_per_s2=(200.0, 200.0, 200.0),
+                         rate_kd=(2.5, 2.5, 1.0), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
+                         attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.1, 0.1, 0.0)),
+    "crazyflie": _TunedGains(rate_kp_per_s=(200.0, 200.0, 200.0),
+                             rate_ki_per_s2=(200.0, 200.0, 200.0),
+                             rate_kd=(3.0, 3.0, 1.5), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
+                             attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.2, 0.2, 0.0)),
 }
 _PRESET_BY_NAME = {"racer": RACER, "crazyflie": CRAZYFLIE}
+
+
+def _scaled(v: Vec3, factor: float) -> Vec3:
+    return (v[0] * factor, v[1] * factor, v[2] * factor)
 
 
 def default_gains(vehicle: Vehicle) -> InnerLoopGains:
@@ -147,10 +165,10 @@ def default_gains(vehicle: Vehicle) -> InnerLoopGains:
     else:
         s = RACER.motor_time_constant_s / vehicle.motor_time_constant_s
         r = _TUNED["racer"]
-        tuned = dict(r)
-        for key, power in (("rate_kp_per_s", 1), ("rate_ki_per_s2", 2),
-                           ("attitude_kp_per_s", 1)):
-            tuned[key] = tuple(v * s**power for v in r[key])  # type: ignore[assignment]
+        tuned = r.copy()
+        tuned["rate_kp_per_s"] = _scaled(r["rate_kp_per_s"], s**1)
+        tuned["rate_ki_per_s2"] = _scaled(r["rate_ki_per_s2"], s**2)
+        tuned["attitude_kp_per_s"] = _scaled(r["attitude_kp_per_s"], s**1)
     return InnerLoopGains(**tuned, max_rate_rad_s=vehicle.max_body_rates_rad_s)
 
 
@@ -172,7 +190,7 @@ def new_inner_state() -> FloatArray:
     return np.zeros(CTRL_SIZE)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _attitude_into(q: FloatArray, w: FloatArray, roll: float, pitch: float, yaw: float,
                    yaw_rate_ff: float, gains: FloatArray, out: FloatArray) -> None:
     """Body-rate setpoint (rad/s) for attitude (roll, pitch, yaw) from attitude q, rates w."""
@@ -197,7 +215,7 @@ def _attitude_into(q: FloatArray, w: FloatArray, roll: float, pitch: float, yaw:
         out[j] = min(max(r, -lim), lim)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def attitude_control(q_wxyz: FloatArray, rates_rad_s: FloatArray, roll_des: float,
                      pitch_des: float, yaw_des: float, yaw_rate_ff: float, gains: FloatArray
                      ) -> FloatArray:
@@ -207,7 +225,7 @@ def attitude_control(q_wxyz: FloatArray, rates_rad_s: FloatArray, roll_des: floa
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rate_into(w: FloatArray, rate_sp: FloatArray, ctrl: FloatArray, dt_s: float,
                params: FloatArray, gains: FloatArray, out: FloatArray) -> None:
     """Body torque (N m) of the rate PID; updates the integrator and previous rate in ctrl."""
@@ -235,7 +253,7 @@ def _rate_into(w: FloatArray, rate_sp: FloatArray, ctrl: FloatArray, dt_s: float
     out[2] = izz * out[2] + (w[0] * jwy - w[1] * jwx)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rate_control(rates_rad_s: FloatArray, rate_sp_rad_s: FloatArray, ctrl: FloatArray,
                  dt_s: float, params: FloatArray, gains: FloatArray) -> FloatArray:
     """Body torque (3,) N m of the rate PID (updates ``ctrl``'s integrator and last rate)."""
@@ -244,7 +262,7 @@ def rate_control(rates_rad_s: FloatArray, rate_sp_rad_s: FloatArray, ctrl: Float
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _finite(value: float) -> float:
     """``value`` with NaN -> 0 and +-inf -> +-1e30 (the mixer's input guard)."""
     if value != value:
@@ -252,7 +270,7 @@ def _finite(value: float) -> float:
     return min(max(value, -1e30), 1e30)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mix_into(thrust_n: float, torque: FloatArray, params: FloatArray, out: FloatArray) -> bool:
     """Rotor speed commands (rad/s) into ``out``; True if the mixer had to saturate."""
     lo = params[dyn.P_MIN_ROTOR] ** 2
@@ -304,7 +322,7 @@ def _mix_into(thrust_n: float, torque: FloatArray, params: FloatArray, out: Floa
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mix(thrust_n: float, torque_nm: FloatArray, params: FloatArray) -> FloatArray:
     """Rotor speed commands (4,) rad/s for collective thrust (N) and body torque (3,) N m."""
     out = np.empty(4)
@@ -312,7 +330,7 @@ def mix(thrust_n: float, torque_nm: FloatArray, params: FloatArray) -> FloatArra
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rate_ff: float,
          n_steps: int, dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
          path_out: FloatArray, log_out: FloatArray, state_out: FloatArray) -> FloatArray:
@@ -374,7 +392,7 @@ def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rat
     return xs
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_des: float,
               yaw_rate_ff: float, n_steps: int, dt_s: float, params: FloatArray,
               gains: FloatArray, wind: FloatArray, path_out: FloatArray, log_out: FloatArray,
@@ -402,7 +420,7 @@ def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_
                 path_out, log_out, state_out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_attitude(x: FloatArray, ctrl: FloatArray, roll_des: float, pitch_des: float,
                  yaw_des: float, yaw_rate_ff: float, thrust_n: float, n_steps: int,
                  dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
@@ -413,7 +431,7 @@ def run_attitude(x: FloatArray, ctrl: FloatArray, roll_des: float, pitch_des: fl
                 wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_rates(x: FloatArray, ctrl: FloatArray, rate_sp_rad_s: FloatArray, thrust_n: float,
               n_steps: int, dt_s: float, params: FloatArray, gains: FloatArray,
               wind: FloatArray, path_out: FloatArray, log_out: FloatArray) -> FloatArray:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from trackdesigner.core.errors import InvalidVehicleError
-from trackdesigner.core.geometry.frames import FloatArray
+from trackdesigner.core.geometry.types import FloatArray
 
 GRAVITY_MPS2 = 9.81
 """Gravitational acceleration, m/s^2, along world -z."""
@@ -109,6 +109,7 @@ class Vehicle:
                 continue
             value = getattr(self, f.name)
             allow_zero = f.name in _NON_NEGATIVE
+            checked: float | tuple[float, ...]
             if f.name in _VECTOR_FIELDS:
                 if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 3:
                     raise InvalidVehicleError(f"{f.name}: must be a list of 3 numbers")
@@ -195,7 +196,8 @@ class Vehicle:
     def max_angular_accel_rad_s2(self) -> tuple[float, float, float]:
         """Torque authority at hover over inertia, per body axis, rad/s^2."""
         torque = self.max_torque_at_hover_nm
-        return tuple(t / i for t, i in zip(torque, self.inertia_kg_m2, strict=True))  # type: ignore[return-value]
+        inertia = self.inertia_kg_m2
+        return (torque[0] / inertia[0], torque[1] / inertia[1], torque[2] / inertia[2])
 
     @property
     def level_speed_at_max_tilt_mps(self) -> float:

@@ -1,0 +1,110 @@
+"""The outer controllers' interface: what they read (``Reference``, ``Horizon``), their limits
+(``ControlLimits``), what they command (``ControlOutput``) and the :class:`OuterController`
+protocol the simulator and the designer drive (the LQR and the MPC implement it).
+
+Flat state ``x = [x, y, z, vx, vy, vz, psi]`` (world z-up, m, m/s, rad), input
+``u = [ax, ay, az, psi_rate]`` (m/s^2, rad/s); see :mod:`flat_model`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.vehicle.params import Vehicle
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The trajectory's state at one time (and, for the MPC, over a horizon).
+
+    Attributes:
+        position_m, velocity_mps, accel_mps2: (3,) world frame.
+        yaw_rad, yaw_rate_rad_s: heading and its rate.
+    """
+
+    position_m: FloatArray
+    velocity_mps: FloatArray
+    accel_mps2: FloatArray
+    yaw_rad: float
+    yaw_rate_rad_s: float
+
+    @property
+    def state(self) -> FloatArray:
+        """The flat state (7,)."""
+        return np.concatenate([self.position_m, self.velocity_mps, [self.yaw_rad]])
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """The reference over a prediction horizon, sampled at the controller's period.
+
+    Attributes:
+        states: Flat reference states at t_k, t_k+1, ..., t_k+N, shape (N+1, 7).
+        inputs: Reference inputs [a (3), psi_rate] at the same times, shape (N+1, 4).
+    """
+
+    states: FloatArray
+    inputs: FloatArray
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """Bounds on the flat input from the vehicle: tilt of ``a + g e_z``, thrust, yaw rate."""
+
+    max_thrust_mps2: float
+    max_tilt_rad: float
+    max_yaw_rate_rad_s: float
+
+    @staticmethod
+    def of(vehicle: Vehicle) -> ControlLimits:
+        return ControlLimits(vehicle.max_thrust_mps2, vehicle.max_tilt_rad,
+                             vehicle.max_body_rates_rad_s[2])
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What an outer controller commands for the next period.
+
+    Attributes:
+        accel_des_mps2: Desired world acceleration (3,), handed to the flatness map.
+        yaw_des_rad: Yaw setpoint of the attitude loop.
+        yaw_rate_ff_rad_s: Yaw-rate feed-forward.
+        predicted: Predicted positions over the horizon (N, 3) (empty for the LQR).
+        reference_horizon: Reference positions over the same horizon (N, 3).
+        fallback: True if the controller had to fall back (the MPC issue counts these).
+    """
+
+    accel_des_mps2: FloatArray
+    yaw_des_rad: float
+    yaw_rate_ff_rad_s: float
+    predicted: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    reference_horizon: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    fallback: bool = False
+
+
+class OuterController(Protocol):
+    """A controller on the flat model (LQR, MPC).
+
+    Attributes:
+        name: Short name (``lqr``, ``mpc``), reported in the metrics.
+        dt_s: Control period, s (a multiple of the simulator's physics step).
+        horizon_steps: Reference samples ahead the controller needs (0: the current only);
+            with N > 0 :meth:`control` gets a :class:`Horizon` of N + 1 samples.
+    """
+
+    name: str
+    dt_s: float
+    horizon_steps: int
+
+    def reset(self) -> None:
+        """Forget any state from a previous flight."""
+        ...
+
+    def control(self, state: FloatArray, ref: Reference,
+                horizon: Horizon | None = None) -> ControlOutput:
+        """The command for the flat ``state`` (7,) tracking ``ref`` (and ``horizon``)."""
+        ...
