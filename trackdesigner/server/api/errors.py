@@ -11,7 +11,12 @@ from fastapi.responses import JSONResponse
 from trackdesigner.core.errors import InvalidTrackError, PlanningError, TrackDesignerError
 
 
-class NotFound(Exception):
+class ServerError(TrackDesignerError):
+    """An error of the server's state rather than of the request's content (part of the one
+    hierarchy rooted at :class:`TrackDesignerError`, so a caller may catch either)."""
+
+
+class NotFound(ServerError, LookupError):
     """An unknown id (404)."""
 
     def __init__(self, what: str, ident: str) -> None:
@@ -19,11 +24,11 @@ class NotFound(Exception):
         self.what, self.ident = what, ident
 
 
-class Busy(Exception):
+class Busy(ServerError):
     """The simulation queue is full (429)."""
 
 
-class Conflict(Exception):
+class Conflict(ServerError):
     """The request conflicts with the server's state (409)."""
 
 
@@ -51,7 +56,8 @@ def install_error_handlers(app: FastAPI) -> None:
         app.add_exception_handler(exc_type, _plain_handler(loc, kind, status))
 
 
-# The other errors: the message as it is, at this location, with this type and status code.
+# The other errors: the message as it is, at this location, with this type and status code
+# (Starlette picks the handler of the most specific class in the exception's MRO).
 _PLAIN: dict[type[Exception], tuple[str, str, int]] = {
     PlanningError: ("trajectory", "planning_failed", 422),
     TrackDesignerError: ("", "invalid", 422),

@@ -19,7 +19,7 @@ import re
 import threading
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.track.model import Track
@@ -35,6 +35,22 @@ ID_PATTERN = re.compile(r"[0-9a-f]{32}")
 TRACK_SUFFIX = ".json"
 TEMP_SUFFIX = ".tmp"
 _SHOWN_ID_CHARS = 64
+
+
+class Store(Protocol):
+    """What the routes, the live flight and the designer need of a track store."""
+
+    def create(self, track: Track) -> str: ...
+
+    def get(self, ident: str) -> Track: ...
+
+    def document(self, ident: str) -> dict[str, Any]: ...
+
+    def put(self, ident: str, track: Track) -> None: ...
+
+    def delete(self, ident: str) -> None: ...
+
+    def list(self) -> list[dict[str, Any]]: ...
 
 
 def is_track_id(value: object) -> bool:
@@ -101,7 +117,7 @@ class TrackStore:
         """``ident`` if it is a known id (call with the lock held), else NotFound."""
         if not is_track_id(ident) or ident not in self._tracks:
             raise self._not_found(ident)
-        return ident  # type: ignore[return-value]
+        return ident  # (a str: is_track_id checked it)
 
     # -- the API ------------------------------------------------------------------------------
 
