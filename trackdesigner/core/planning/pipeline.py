@@ -1,7 +1,7 @@
 """The whole planning pipeline: timing -> fixed-time solve -> feasibility -> yaw.
 
 ``plan_trajectory`` is what the CLI, the REST API and the designer call; the stages live in
-:mod:`planner` (fixed-time QP), :mod:`timing` (durations) and :mod:`feasibility`.
+:mod:`~.minsnap` (fixed-time QP), :mod:`~.timing` (durations) and :mod:`~.feasibility`.
 """
 
 from __future__ import annotations
