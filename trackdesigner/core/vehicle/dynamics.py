@@ -6,7 +6,7 @@ State vector ``x``, float64, shape ``(STATE_SIZE,) = (17,)``:
 * ``x[VEL:VEL+3]``    velocity v, world frame, m/s;
 * ``x[QUAT:QUAT+4]``  attitude q, unit quaternion wxyz, body -> world;
 * ``x[RATE:RATE+3]``  body rates w, body frame (x forward, y left, z up), rad/s;
-* ``x[ROTOR:ROTOR+4]`` rotor speeds w_i, rad/s (rotor order and layout of ``core/vehicle/params.py``).
+* ``x[ROTOR:ROTOR+4]`` rotor speeds w_i, rad/s (rotor order and layout of ``vehicle/params.py``).
 
 Equations (``R`` = rotation of q, ``f_i = k_f w_i |w_i|``, ``v_r = v - wind``)::
 

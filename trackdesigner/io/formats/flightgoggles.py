@@ -28,6 +28,7 @@ from trackdesigner.core.geometry.frames import (
     quat_from_rotmat,
     quat_wxyz_from_xyzw,
 )
+from trackdesigner.core.geometry.types import quat4, vec3
 from trackdesigner.core.track.model import (
     MAX_COORDINATE_M,
     MAX_GATES,
@@ -146,8 +147,7 @@ def _start_from_challenge(challenge: Any) -> StartPose | None:
         raise InvalidTrackError(join(dyn_path, "init_pose"),
                                 "quaternion [qx, qy, qz, qw] must not be zero") from None
     yaw, _, _ = euler_zyx_from_quat(q)  # at rest: only the heading of the pose is kept
-    return StartPose(position=pose[:3],  # type: ignore[arg-type]  # 3 numbers; StartPose checks
-                     yaw_rad=yaw)
+    return StartPose(position=vec3(pose[:3]), yaw_rad=yaw)
 
 
 def _corners(name: str, library: Any) -> np.ndarray:
@@ -206,9 +206,8 @@ def track_from_flightgoggles(challenge_yaml_text: str, gate_library_yaml_text: s
         nxt = centres[i + 1] if i + 1 < len(order) else centre
         frame = _orient(rot, nxt - prev)
         with error_prefix(join(gate_name, "nominal_location")):
-            gates.append(Gate(position=tuple(float(x) for x in centre),  # type: ignore[arg-type]  # 3
-                              quaternion_wxyz=tuple(  # type: ignore[arg-type]  # 4 numbers
-                                  float(x) for x in quat_from_rotmat(frame)),
+            gates.append(Gate(position=vec3(centre),
+                              quaternion_wxyz=quat4(quat_from_rotmat(frame)),
                               width_m=width, height_m=height, name=gate_name))
     return Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start)
 

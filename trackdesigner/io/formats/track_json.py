@@ -19,6 +19,7 @@ from trackdesigner.core.geometry.frames import (
     quat_from_euler_zyx,
     quat_normalize,
 )
+from trackdesigner.core.geometry.types import quat4, vec3
 from trackdesigner.core.track.model import (
     MAX_ANGLE_DEG,
     MAX_COORDINATE_M,
@@ -55,7 +56,7 @@ EULER_KEYS = ("yaw_deg", "pitch_deg", "roll_deg")
 
 def euler_zyx_deg_from_quat(q_wxyz: Any) -> tuple[float, float, float]:
     """(yaw, pitch, roll) in degrees, intrinsic z-y'-x'', of a wxyz quaternion."""
-    return tuple(math.degrees(a) for a in euler_zyx_from_quat(q_wxyz))  # type: ignore[return-value]  # 3
+    return vec3(math.degrees(a) for a in euler_zyx_from_quat(q_wxyz))
 
 
 ROTATION_TOLERANCE = 1.0e-15  # written angles reproduce the stored quaternion to this
@@ -83,7 +84,7 @@ def short_angles_deg(q_wxyz: Any) -> tuple[float, float, float]:
         c = _quat_of_degrees(*angles)
         if (max(abs(a - b) for a, b in zip(c, q, strict=True)) <= ROTATION_TOLERANCE
                 or max(abs(a + b) for a, b in zip(c, q, strict=True)) <= ROTATION_TOLERANCE):
-            return angles  # type: ignore[return-value]  # 3 angles, as ``exact``
+            return vec3(angles)
     return exact
 
 
@@ -125,7 +126,7 @@ def _gate_from_dict(path: str, doc: object) -> Gate:
         sizes.append(v)
     name = check_name(f"{path}.name", g.get("name"), required=False)
     with error_prefix(path):
-        return Gate(position=position, quaternion_wxyz=quat,  # type: ignore[arg-type]  # 4 numbers
+        return Gate(position=position, quaternion_wxyz=quat4(quat),
                     width_m=sizes[0], height_m=sizes[1], name=name)
 
 

@@ -23,6 +23,7 @@ from pydantic_core import PydanticCustomError
 
 from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.geometry.types import vec3
 from trackdesigner.core.planning.pipeline import DEFAULT_SPEED_MPS
 from trackdesigner.core.sim.disturbances import MAX_GUST_TIME_CONSTANT_S, MAX_WIND_MPS, WindConfig
 from trackdesigner.core.vehicle.params import PRESETS
@@ -79,8 +80,8 @@ def _wind_config(w: list[float] | WindModel | None) -> WindConfig:
     if w is None:
         return WindConfig()
     if isinstance(w, WindModel):
-        return WindConfig(tuple(w.mean), w.gust_std, w.tau)  # type: ignore[arg-type]  # 3, checked
-    return WindConfig(tuple(w))  # type: ignore[arg-type]  # WindConfig checks the length
+        return WindConfig(vec3(w.mean), w.gust_std, w.tau)
+    return WindConfig(vec3(w))
 
 
 class FlightRequest(BaseModel):

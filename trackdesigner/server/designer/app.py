@@ -116,8 +116,9 @@ class Designer:
         self.server.gui.configure_theme(control_width="large")
         self.server.scene.set_up_direction("+z")
         self._frame_camera()
+        editor = self.editor
         self.scene = DesignerScene(self.server, self.track, self._gate_moved,
-                                   on_drag_start=lambda i: self.editor.mark_undo_point())  # type: ignore[union-attr]  # set above
+                                   on_drag_start=lambda i: editor.mark_undo_point())
         snap = self.editor.latest()
         self._layout = snap.layout
         self.scene.set_spline(snap.plan.trajectory, snap.feasibility)

@@ -33,6 +33,7 @@ from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.control.mpc import MPCConfig
 from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.geometry.polynomial import hermite_order
+from trackdesigner.core.geometry.types import vec3
 from trackdesigner.core.planning.minsnap import ACCELERATION, PlannerOptions
 from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES
 from trackdesigner.core.sim.disturbances import WindConfig
@@ -349,7 +350,7 @@ class Panel:
                                  min_gate_speed_mps=base.planner.min_gate_speed_mps,
                                  yaw=base.planner.yaw)
         mode = self.timing.value
-        wind = WindConfig(tuple(float(x) for x in self.wind.value),  # type: ignore[arg-type]  # 3
+        wind = WindConfig(vec3(self.wind.value),
                           float(self.gusts.value), base.wind.gust_time_constant_s)
         horizon = self.mpc_horizon.value
         spec = replace(
