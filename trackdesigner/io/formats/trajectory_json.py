@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from trackdesigner.core.errors import InvalidTrajectoryError
-from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.planning.trajectory import NO_YAW, Trajectory
 from trackdesigner.io.formats._common import (
     MAX_TRAJECTORY_CHARS,
     array,
@@ -113,7 +113,7 @@ def trajectory_from_dict(doc: object) -> Trajectory:
                                  f"got {len(raw_coef)}")
     coef = np.stack([_matrix(f"coefficients[{s}]", seg, 3, degree + 1, "axes (x, y, z)")
                      for s, seg in enumerate(raw_coef)])
-    yaw = None
+    yaw = NO_YAW
     if d.get("yaw") is not None:
         yaw = _matrix("yaw", d["yaw"], n_seg, degree + 1, "segments (one per duration)")
     cost = float("nan")
@@ -122,7 +122,7 @@ def trajectory_from_dict(doc: object) -> Trajectory:
     total = float(np.sum(durations))
     gate_times = check_gate_times("gate_times", d["gate_times"], total)
     return Trajectory(durations_s=durations, coefficients=coef, gate_times_s=gate_times,
-                      yaw_coefficients=yaw,  # type: ignore[arg-type]  # None: no yaw, accepted
+                      yaw_coefficients=yaw,
                       cost=cost)
 
 

@@ -476,10 +476,11 @@ class Panel:
             self._plot_flight = number
             self._plot.clear()
         t = data["t"]
-        values = (data.get("position_error_m"), data.get("speed_mps"), data.get("thrust_n"))
-        if t is not None and all(v is not None for v in values):
+        err, speed, thrust = (data.get("position_error_m"), data.get("speed_mps"),
+                              data.get("thrust_n"))
+        if t is not None and err is not None and speed is not None and thrust is not None:
             if not self._plot or t > self._plot[-1][0]:
-                self._plot.append((float(t), *(float(v) for v in values)))  # type: ignore[arg-type]  # 4
+                self._plot.append((float(t), float(err), float(speed), float(thrust)))
         if self._plot:
             arr = np.array(self._plot)
             arr = arr[arr[:, 0] >= arr[-1, 0] - PLOT_WINDOW_S]
