@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx
 from trackdesigner.core.sim.referee import CrashReason, RaceConfig, Referee
-from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.core.track.model import Arena, Box, Gate, Pole, Track
 
 SPEED = 10.0  # m/s along every test path
 # default config: opening half width 1.0, frame ring to 1.25, slab |x| <= 0.025 + 0.15
@@ -293,7 +293,8 @@ def test_crossing_the_plane_on_the_frame_ring_always_crashes(
     assume(abs(a[0]) > 5e-4 and abs(b[0]) > 5e-4)
     f = a[0] / (a[0] - b[0])
     y, z = np.abs(a[1:] + f * (b[1:] - a[1:]))
-    r, border = cfg.drone_radius_m, cfg.frame_border_m
+    r = cfg.drone_radius_m
+    border = g.border_m if cfg.frame_border_m is None else cfg.frame_border_m  # None: the gate's
     in_outer = y < g.width_m / 2 + border + r - 1e-9 and z < g.height_m / 2 + border + r - 1e-9
     in_inner = y < g.width_m / 2 - r + 1e-9 and z < g.height_m / 2 - r + 1e-9
     ref = Referee(Track("h", (g,)), cfg)
@@ -303,3 +304,156 @@ def test_crossing_the_plane_on_the_frame_ring_always_crashes(
         assert ref.crash_reason is CrashReason.GATE_FRAME
     if ref.finished:  # a counted passage went through the opening shrunk by the radius
         assert a[0] < 0.0 and in_inner
+
+
+# ---- per-gate frames, sphere gates, obstacles, the arena --------------------------------------
+
+def test_each_gate_has_its_own_border_unless_the_config_overrides_it() -> None:
+    wide = Gate((0.0, 0.0, 5.0), width_m=2.0, height_m=1.5, border_m=0.5, name="G4")
+    path = polyline([(-5.0, 1.5, 5.0), (5.0, 1.5, 5.0)])  # |y| = 1.5: on a 0.5 m frame ring
+    ref = Referee(Track("w", (wide,)))
+    fly(ref, *path)
+    assert ref.crash_reason is CrashReason.GATE_FRAME and ref.crash_index == 0
+    assert ref.crash_detail == "the frame of G4"
+    assert ref.crash_time_s == pytest.approx((5.0 - SLAB) / SPEED, abs=1e-9)
+    ref = Referee(Track("w", (wide,)), RaceConfig(frame_border_m=0.1))  # 1.5 > 1.0 + 0.1 + 0.15
+    fly(ref, *path)
+    assert not ref.crashed and ref.crash_detail is None and ref.crash_index is None
+    unnamed = Referee(Track("w", (gate((0.0, 0.0, 5.0)),)), RaceConfig(frame_border_m=0.5))
+    fly(unnamed, *path)
+    assert unnamed.crash_detail == "the frame of gate 0"
+    assert RaceConfig().frame_border_m is None
+
+
+def sphere(pos: tuple[float, float, float], radius: float = 0.3) -> Gate:
+    return Gate(pos, shape="sphere", radius_m=radius)
+
+
+def test_sphere_gates_pass_within_the_radius_timed_where_the_path_enters() -> None:
+    track = Track("s", (sphere((0.0, 0.0, 5.0)), sphere((10.0, 0.0, 5.0))))
+    ref = Referee(track)
+    ref.update(np.array([[-5.0, 0.2, 5.0], [15.0, 0.2, 5.0]]), np.array([0.0, 2.0]))
+    assert ref.finished and not ref.crashed  # one long segment: both, in order
+    entry = np.sqrt(0.3 ** 2 - 0.2 ** 2)
+    assert ref.passage_times_s == pytest.approx(((5.0 - entry) / 10.0, (15.0 - entry) / 10.0),
+                                                abs=1e-12)
+    ref = Referee(track)
+    fly(ref, *polyline([(-5.0, 0.31, 5.0), (15.0, 0.31, 5.0)]))
+    assert ref.gates_passed == 0 and not ref.crashed
+    ref = Referee(Track("s", (sphere((0.0, 0.0, 5.0)),)))
+    fly(ref, *polyline([(0.0, 5.0, 5.0), (0.0, -5.0, 5.0)]))  # any direction, and no frame
+    assert ref.finished and ref.passage_times_s == pytest.approx((4.7 / SPEED,), abs=1e-9)
+
+
+def test_sphere_gates_keep_the_course_order() -> None:
+    track = Track("s", (sphere((10.0, 0.0, 5.0)), sphere((0.0, 0.0, 5.0))))
+    ref = Referee(track)
+    ref.update(np.array([[-5.0, 0.0, 5.0], [15.0, 0.0, 5.0]]), np.array([0.0, 2.0]))
+    assert ref.gates_passed == 1 and ref.passage_times_s == pytest.approx((1.47,))  # not G1
+    ref.update(np.array([[15.0, 0.0, 5.0], [-5.0, 0.0, 5.0]]), np.array([2.0, 4.0]))
+    assert ref.finished and ref.passage_times_s == pytest.approx((1.47, 3.47))
+
+
+def test_pole_crash_is_found_between_coarse_samples() -> None:
+    pole = Pole((0.0, 0.0, 3.0), 0.1)
+    track = Track("p", (gate((10.0, 0.0, 2.0)),), obstacles=(pole,))
+    ref = Referee(track)
+    ref.update(np.array([[-5.0, 0.2, 2.0], [5.0, 0.2, 2.0]]), np.array([0.0, 1.0]))
+    assert ref.crash_reason is CrashReason.OBSTACLE and ref.crash_detail == "pole 0"
+    x = -np.sqrt(0.25 ** 2 - 0.2 ** 2)  # the centre 0.1 + 0.15 from the axis
+    assert ref.crash_time_s == pytest.approx((x + 5.0) / 10.0, abs=1e-9)
+    ref = Referee(track)  # over the top (3.0 + 0.15 < 3.2)
+    ref.update(np.array([[-5.0, 0.0, 3.2], [5.0, 0.0, 3.2]]), np.array([0.0, 1.0]))
+    assert not ref.crashed
+
+
+def test_box_crash_follows_the_yaw_and_ends_the_race() -> None:
+    box = Box((0.0, 0.0, 1.0), (2.0, 0.2, 2.0), np.pi / 2)  # turned: long along world y
+    track = Track("b", (gate((-3.0, 0.0, 1.0)), gate((3.0, 0.0, 1.0))),
+                  obstacles=(Pole((0.0, 9.0, 1.0), 0.1), box))
+    ref = Referee(track)
+    fly(ref, *polyline([(-5.0, 0.8, 1.0), (5.0, 0.8, 1.0)]))
+    assert ref.crash_reason is CrashReason.OBSTACLE and ref.crash_detail == "box 1"
+    assert ref.crash_index == 1 and ref.gates_passed == 1  # the second gate is behind the box
+    assert ref.crash_time_s == pytest.approx((5.0 - 0.1 - 0.15) / SPEED, abs=1e-9)
+    unturned = Track("b", track.gates, obstacles=(Box((0.0, 0.0, 1.0), (2.0, 0.2, 2.0)),))
+    ref = Referee(unturned)
+    fly(ref, *polyline([(-5.0, 0.8, 1.0), (5.0, 0.8, 1.0)]))
+    assert ref.finished and not ref.crashed
+
+
+def _brute_first_touch(o: Pole | Box, a: np.ndarray, b: np.ndarray, r: float) -> float | None:
+    s = np.linspace(0.0, 1.0, 20001)
+    p = a + s[:, None] * (b - a)
+    if isinstance(o, Pole):
+        dr = np.maximum(np.hypot(p[:, 0] - o.position[0], p[:, 1] - o.position[1])
+                        - o.radius_m, 0.0)
+        dz = np.maximum(np.maximum(p[:, 2] - o.position[2], -p[:, 2]), 0.0)
+        d = np.hypot(dr, dz)
+    else:
+        c, sn = np.cos(o.yaw_rad), np.sin(o.yaw_rad)
+        q = p - np.array(o.center)
+        local = np.stack([c * q[:, 0] + sn * q[:, 1], -sn * q[:, 0] + c * q[:, 1], q[:, 2]], 1)
+        d = np.linalg.norm(np.maximum(np.abs(local) - np.array(o.size) / 2, 0.0), axis=1)
+    hit = np.nonzero(d <= r)[0]
+    return float(s[hit[0]]) if hit.size else None
+
+
+obstacles_st = st.one_of(
+    st.builds(Pole, position=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.2, 3)),
+              radius_m=st.floats(0.01, 0.5)),
+    st.builds(Box, center=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.5, 2)),
+              size=st.tuples(st.floats(0.05, 2), st.floats(0.05, 2), st.floats(0.05, 2)),
+              yaw_rad=st.floats(-3.2, 3.2)))
+points = st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(0.5, 4))
+
+
+@settings(max_examples=200, deadline=None)
+@given(obstacles_st, points, points)
+def test_obstacle_contact_along_a_segment_matches_dense_sampling(o: Pole | Box, a: tuple,
+                                                                 b: tuple) -> None:
+    pa, pb = np.array(a), np.array(b)
+    r = 0.15
+    expected = _brute_first_touch(o, pa, pb, r)
+    far = gate((50.0, 50.0, 3.0))
+    ref = Referee(Track("o", (far,), obstacles=(o,)), RaceConfig(bounds_margin_m=100.0,
+                                                                 ground_epsilon_m=0.0,
+                                                                 takeoff_height_m=0.0))
+    ref.update(np.array([pa, pb]), np.array([0.0, 1.0]))
+    got = ref.crash_time_s if ref.crash_reason is CrashReason.OBSTACLE else None
+    step = 1.0 / 20000
+    if expected is None:  # only a graze thinner than the sampling may be missed by the brute
+        assert got is None or _brute_first_touch(o, pa, pb, r + 1e-3) is not None
+    else:
+        assert got is not None and got <= expected + 1e-9 and got >= expected - step - 1e-9
+
+
+def test_arena_keeps_the_drone_sphere_inside() -> None:
+    arena = Arena((-10.0, -2.0, 0.0), (10.0, 2.0, 6.0))
+    track = Track("a", (gate((0.0, 0.0, 5.0)),), arena=arena)
+    ref = Referee(track)
+    fly(ref, *polyline([(-5.0, 0.0, 5.0), (-5.0, 3.0, 5.0)], step_m=0.7))
+    assert ref.crash_reason is CrashReason.OUT_OF_BOUNDS
+    assert ref.crash_detail == "the arena's bounds"
+    assert ref.crash_time_s == pytest.approx((2.0 - 0.15) / SPEED, abs=1e-12)
+    ref = Referee(track)  # the ceiling, less the radius
+    fly(ref, *polyline([(-5.0, 0.0, 5.0), (-5.0, 0.0, 6.5)], step_m=0.7))
+    assert ref.crash_time_s == pytest.approx((1.0 - 0.15) / SPEED, abs=1e-12)
+    ref = Referee(Track("a", track.gates))  # no arena: the widened box of the gate and start
+    fly(ref, *polyline([(-5.0, 0.0, 5.0), (-5.0, 3.0, 5.0), (-5.0, 0.0, 5.0), (5.0, 0.0, 5.0)]))
+    assert ref.finished and not ref.crashed
+    ref = Referee(track)  # resting on the ground inside: the floor is the ground rule
+    ref.update(np.array([[-5.0, 0.0, 0.0], [-5.0, 0.0, 0.01]]), np.array([0.0, 0.1]))
+    assert not ref.crashed
+    ref = Referee(track)  # a start outside the arena is out at once
+    ref.update(np.array([[-5.0, 5.0, 1.0], [-5.0, 5.0, 1.0]]), np.array([0.0, 0.1]))
+    assert ref.crash_reason is CrashReason.OUT_OF_BOUNDS and ref.crash_time_s == 0.0
+
+
+def test_crash_details_of_the_ground_and_the_track_bounds() -> None:
+    ref = Referee(one_gate())
+    ref.update(np.array([[0.0, -5.0, 0.0], [0.0, -5.0, -0.5]]), np.array([0.0, 1.0]))
+    assert ref.crash_detail == "the ground" and ref.crash_index is None
+    ref = Referee(one_gate())
+    ref.update(np.array([[-5.0, 0.0, 5.0], [-5.0, 0.0, 50.0]]), np.array([0.0, 1.0]))
+    assert ref.crash_detail == "the track's bounds"

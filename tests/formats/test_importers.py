@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import Arena, Pole, Track
 from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
 from trackdesigner.io.formats.lsy import track_from_lsy_toml
 from trackdesigner.io.formats.track_json import track_from_json_text
@@ -276,3 +276,58 @@ def test_lsy_errors_name_the_key(text: str, kwargs: dict[str, object], path: str
     with pytest.raises(InvalidTrackError) as info:
         track_from_lsy_toml(text, **kwargs)  # type: ignore[arg-type]
     assert info.value.path == path, str(info.value)
+
+
+# ---- frames, obstacles and the arena ----------------------------------------------------------
+
+LIMITS = "[env.track.safety_limits]\npos_limit_low = [-2.5, -1.5, -1e-3]\n" \
+         "pos_limit_high = [2.5, 1.5, 2.0]\n"
+
+
+def test_lsy_poles_border_and_arena() -> None:
+    track = track_from_lsy_toml(sample("level2.toml"))
+    # lsy's pos is the pole's top (obstacle.xml: the capsule hangs 1.6 m below it)
+    assert track.obstacles == tuple(Pole((x, y, 1.55), 0.015) for x, y in
+                                    ((0.0, 0.75), (1.0, 0.25), (-1.5, -0.25), (-0.5, -0.75)))
+    assert all((g.width_m, g.height_m, g.border_m) == (0.4, 0.4, 0.16) for g in track.gates)
+    assert track.arena is None  # level2.toml has no safety limits
+    with_limits = track_from_lsy_toml(sample("level2.toml") + LIMITS)
+    assert with_limits.arena == Arena((-2.5, -1.5, -0.001), (2.5, 1.5, 2.0))
+    custom = track_from_lsy_toml(sample("level2.toml"), gate_border_m=0.09, pole_radius_m=0.05)
+    pole = custom.obstacles[0]
+    assert custom.gates[0].border_m == 0.09 and isinstance(pole, Pole) and pole.radius_m == 0.05
+
+
+def test_lsy_shared_level2_gives_the_same_track() -> None:
+    shared = SHARED / "lsy" / "level2.toml"
+    if not shared.exists():
+        pytest.skip("no shared level2.toml")
+    assert track_from_lsy_toml(shared.read_text()) == track_from_lsy_toml(sample("level2.toml"))
+
+
+@pytest.mark.parametrize(("text", "kwargs", "path"), [
+    (GATE + "[[env.track.obstacles]]\nrpy = [0, 0, 0]\n", {}, "env.track.obstacles[0].pos"),
+    (GATE + "[[env.track.obstacles]]\npos = [0, 0]\n", {}, "env.track.obstacles[0].pos"),
+    (GATE + "[[env.track.obstacles]]\npos = [0, 0, -1.0]\n", {},
+     "env.track.obstacles[0].position[2]"),
+    (GATE + "[env.track]\nobstacles = 3\n", {}, "env.track.obstacles"),
+    (GATE + "[env.track.safety_limits]\npos_limit_low = [0, 0, 0]\n", {},
+     "env.track.safety_limits.pos_limit_high"),
+    (GATE + "[env.track.safety_limits]\npos_limit_low = [0, 0, 0]\n"
+            "pos_limit_high = [1, 1, 'a']\n", {}, "env.track.safety_limits.pos_limit_high[2]"),
+    (GATE + "[env.track.safety_limits]\npos_limit_low = [0, 0, 0]\n"
+            "pos_limit_high = [1, -1, 1]\n", {}, "env.track.safety_limits.pos_limit_high[1]"),
+    (GATE, {"gate_border_m": 0.0}, "gate_border_m"),
+    (GATE, {"pole_radius_m": -1.0}, "pole_radius_m"),
+])
+def test_lsy_new_errors_name_the_key(text: str, kwargs: dict[str, object], path: str) -> None:
+    with pytest.raises(InvalidTrackError) as info:
+        track_from_lsy_toml(text, **kwargs)  # type: ignore[arg-type]
+    assert info.value.path == path, str(info.value)
+
+
+def test_flightgoggles_gates_keep_the_default_border() -> None:
+    track = track_from_flightgoggles(sample("challenge_hard.yaml"),
+                                     sample("nominal_gate_locations.yaml"))
+    assert all(g.border_m == 0.1 and g.shape == "rectangle" for g in track.gates)
+    assert track.obstacles == () and track.arena is None

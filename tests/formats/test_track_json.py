@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
-from trackdesigner.core.track.model import Gate, StartPose, Track
+from trackdesigner.core.track.model import Arena, Box, Gate, Pole, StartPose, Track
 from trackdesigner.io.files import track_schema
 from trackdesigner.io.formats.track_json import (
     TRACK_FORMAT,
@@ -315,3 +315,171 @@ def test_packaged_default_track_is_valid() -> None:
     SCHEMA.validate(json.loads(text))
     track = track_from_json_text(text)
     assert_tracks_close(track, track_from_json_text(track_to_json_text(track)))
+
+
+# ---- frames, waypoints, obstacles and the arena (additive keys) -----------------------------
+
+def extended_doc() -> dict[str, Any]:
+    doc = base_doc()
+    doc["gates"][0]["border"] = 0.16
+    doc["gates"][2] = {"name": "W", "position": [7.0, 8.0, 9.0], "shape": "sphere",
+                       "radius": 0.3}
+    doc["obstacles"] = [
+        {"kind": "pole", "position": [1.0, 2.0, 1.5], "radius": 0.05},
+        {"kind": "box", "position": [3.0, 0.0, 0.5], "size": [1.0, 2.0, 1.0], "yaw_deg": 30.0},
+    ]
+    doc["arena"] = {"lower": [-10.0, -10.0, 0.0], "upper": [10.0, 10.0, 12.0]}
+    return doc
+
+
+def test_new_keys_read_and_written_only_when_not_default() -> None:
+    track = track_from_dict(extended_doc())
+    g0, g1, g2 = track.gates[:3]
+    assert (g0.border_m, g0.shape, g0.radius_m) == (0.16, "rectangle", None)
+    assert (g1.border_m, g1.shape) == (0.1, "rectangle")
+    assert (g2.shape, g2.radius_m, g2.is_sphere) == ("sphere", 0.3, True)
+    assert track.obstacles == (Pole((1.0, 2.0, 1.5), 0.05),
+                               Box((3.0, 0.0, 0.5), (1.0, 2.0, 1.0), math.radians(30.0)))
+    assert track.arena == Arena((-10.0, -10.0, 0.0), (10.0, 10.0, 12.0))
+    out = track_to_dict(track)
+    assert list(out) == ["format", "name", "closed", "laps", "start", "gates", "obstacles",
+                         "arena"]
+    assert out["gates"][0]["border"] == 0.16 and "border" not in out["gates"][1]
+    assert "shape" not in out["gates"][0] and "radius" not in out["gates"][0]
+    assert out["gates"][2] == {"name": "W", "position": [7.0, 8.0, 9.0], "shape": "sphere",
+                               "radius": 0.3}
+    assert out["obstacles"] == extended_doc()["obstacles"]
+    assert out["arena"] == extended_doc()["arena"]
+    assert track_from_dict(out) == track
+    SCHEMA.validate(out)
+    SCHEMA.validate(extended_doc())
+
+
+def test_documents_without_the_new_keys_are_written_as_before() -> None:
+    old_gate_keys = {"name", "position", "yaw_deg", "pitch_deg", "roll_deg", "width", "height"}
+    for name in ("five-gate-loop", "flightgoggles-hard", "lsy-2025"):
+        track = track_from_json_text((DATA / f"{name}.json").read_text())
+        assert track.obstacles == () and track.arena is None
+        assert all(g.border_m == 0.1 and g.shape == "rectangle" for g in track.gates)
+        text = track_to_json_text(track)
+        doc = json.loads(text)
+        assert set(doc) <= {"format", "name", "closed", "laps", "start", "gates"}
+        assert all(set(g) <= old_gate_keys for g in doc["gates"])
+        # stable (as values: a fitted pitch may come back as -0.0, a quirk older than these keys)
+        assert json.loads(track_to_json_text(track_from_json_text(text))) == doc
+
+
+def test_sphere_accepts_and_keeps_orientation_sizes_and_border() -> None:
+    doc = {"name": "s", "gates": [{"position": [0, 0, 1], "shape": "sphere", "radius": 0.5,
+                                   "yaw_deg": 30.0, "width": 2.0, "height": 2.0,
+                                   "border": 0.2}]}
+    track = track_from_dict(doc)
+    out = track_to_dict(track)["gates"][0]
+    assert out["yaw_deg"] == 30.0 and out["width"] == 2.0 and out["border"] == 0.2
+    assert track_from_dict(track_to_dict(track)) == track
+    explicit = {"name": "r", "gates": [{"position": [0, 0, 1], "shape": "rectangle"}]}
+    assert "shape" not in track_to_dict(track_from_dict(explicit))["gates"][0]
+
+
+# (id, mutation of extended_doc, expected path, expressible in JSON Schema)
+NEW_BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], str, bool]] = [
+    ("zero border", _set("gates[0].border", 0.0), "gates[0].border", True),
+    ("huge border", _set("gates[0].border", 101.0), "gates[0].border", True),
+    ("string border", _set("gates[0].border", "0.1"), "gates[0].border", True),
+    ("unknown shape", _set("gates[0].shape", "circle"), "gates[0].shape", True),
+    ("number shape", _set("gates[0].shape", 1), "gates[0].shape", True),
+    ("radius on a rectangle", _set("gates[0].radius", 0.3), "gates[0].radius", True),
+    ("sphere without radius", _delete("gates[2].radius"), "gates[2].radius", True),
+    ("zero radius", _set("gates[2].radius", 0.0), "gates[2].radius", True),
+    ("bool radius", _set("gates[2].radius", True), "gates[2].radius", True),
+    ("obstacles not a list", _set("obstacles", {"kind": "pole"}), "obstacles", True),
+    ("too many obstacles", _set("obstacles", [{"kind": "pole", "position": [0, 0, 1],
+                                               "radius": 0.1}] * 1001), "obstacles", True),
+    ("obstacle not an object", _set("obstacles[0]", [1, 2, 3]), "obstacles[0]", True),
+    ("obstacle without kind", _delete("obstacles[0].kind"), "obstacles[0].kind", True),
+    ("unknown kind", _set("obstacles[0].kind", "tree"), "obstacles[0].kind", True),
+    ("unknown pole key", _set("obstacles[0].size", [1, 1, 1]), "obstacles[0].size", True),
+    ("pole without radius", _delete("obstacles[0].radius"), "obstacles[0].radius", True),
+    ("negative pole radius", _set("obstacles[0].radius", -1.0), "obstacles[0].radius", True),
+    ("pole top below ground", _set("obstacles[0].position[2]", -0.5),
+     "obstacles[0].position[2]", True),
+    ("short pole position", _set("obstacles[0].position", [1, 2]), "obstacles[0].position",
+     True),
+    ("unknown box key", _set("obstacles[1].radius", 1.0), "obstacles[1].radius", True),
+    ("box without size", _delete("obstacles[1].size"), "obstacles[1].size", True),
+    ("zero box size", _set("obstacles[1].size[2]", 0.0), "obstacles[1].size[2]", True),
+    ("string box yaw", _set("obstacles[1].yaw_deg", "30"), "obstacles[1].yaw_deg", True),
+    ("nan box centre", _set("obstacles[1].position[0]", float("nan")),
+     "obstacles[1].position[0]", False),
+    ("arena not an object", _set("arena", [0, 0, 0]), "arena", True),
+    ("unknown arena key", _set("arena.centre", [0, 0, 0]), "arena.centre", True),
+    ("arena without upper", _delete("arena.upper"), "arena.upper", True),
+    ("arena upper below lower", _set("arena.upper[2]", -1.0), "arena.upper[2]", False),
+    ("arena flat", _set("arena.upper[0]", -10.0), "arena.upper[0]", False),
+]
+
+
+@pytest.mark.parametrize(("mutate", "path"), [(m, p) for _, m, p, _ in NEW_BAD_CASES],
+                         ids=[c[0] for c in NEW_BAD_CASES])
+def test_bad_new_fields_name_the_field(mutate: Callable[[dict[str, Any]], None],
+                                       path: str) -> None:
+    doc = extended_doc()
+    mutate(doc)
+    with pytest.raises(InvalidTrackError) as info:
+        track_from_dict(doc)
+    assert info.value.path == path, str(info.value)
+
+
+@pytest.mark.parametrize("mutate", [m for _, m, _, s in NEW_BAD_CASES if s],
+                         ids=[c[0] for c in NEW_BAD_CASES if c[3]])
+def test_schema_rejects_bad_new_fields(mutate: Callable[[dict[str, Any]], None]) -> None:
+    doc = extended_doc()
+    mutate(doc)
+    assert not SCHEMA.is_valid(doc)
+
+
+def test_null_arena_is_no_arena() -> None:
+    doc = extended_doc()
+    doc["arena"] = None
+    assert track_from_dict(doc).arena is None
+    SCHEMA.validate(doc)
+
+
+spheres = st.builds(Gate, position=st.tuples(coords, coords, coords),
+                    quaternion_wxyz=st.just((1.0, 0.0, 0.0, 0.0)) | unit_quats,
+                    border_m=st.floats(1e-3, 100.0), shape=st.just("sphere"),
+                    radius_m=st.floats(1e-3, 100.0), name=st.none() | names)
+framed = st.builds(Gate, position=st.tuples(coords, coords, coords), quaternion_wxyz=unit_quats,
+                   width_m=st.floats(1e-3, 100.0), border_m=st.just(0.1) | st.floats(1e-3, 100.0))
+obstacle_items = st.one_of(
+    st.builds(Pole, position=st.tuples(coords, coords, st.floats(1e-3, 1e5)),
+              radius_m=st.floats(1e-3, 100.0)),
+    st.builds(Box, center=st.tuples(coords, coords, coords),
+              size=st.tuples(*[st.floats(1e-3, 1e5)] * 3), yaw_rad=st.floats(-60.0, 60.0)))
+small = st.floats(-9e4, 9e4)
+arenas = st.none() | st.tuples(small, small, small).map(
+    lambda lo: Arena(lo, (lo[0] + 1.0, lo[1] + 2.0, lo[2] + 3.0)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(spheres | framed, min_size=1, max_size=5), st.lists(obstacle_items, max_size=4),
+       arenas)
+def test_random_extended_tracks_round_trip_exactly(gate_list: list[Gate],
+                                                   obstacle_list: list[Pole | Box],
+                                                   arena: Arena | None) -> None:
+    track = Track("x", tuple(gate_list), obstacles=tuple(obstacle_list), arena=arena)
+    doc = json.loads(track_to_json_text(track))
+    SCHEMA.validate(doc)
+    back = track_from_dict(doc)
+    assert back.arena == track.arena
+    for p, q in zip(back.obstacles, track.obstacles, strict=True):  # a yaw to ~1 ulp of degrees
+        assert type(p) is type(q)
+        if isinstance(p, Box) and isinstance(q, Box):
+            assert (p.center, p.size) == (q.center, q.size)
+            assert p.yaw_rad == pytest.approx(q.yaw_rad, abs=1e-12)
+        else:
+            assert p == q
+    for a, b in zip(back.gates, track.gates, strict=True):
+        assert (a.shape, a.radius_m, a.border_m, a.width_m) == (b.shape, b.radius_m, b.border_m,
+                                                                b.width_m)
+        np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-9, rtol=0)

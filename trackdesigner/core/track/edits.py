@@ -76,7 +76,8 @@ def add_gate_after(track: Track, i: int) -> Track:
         wxyz = np.array(g.quaternion_wxyz)
     new = Gate(position=_vec3(position),
                quaternion_wxyz=_quat(wxyz), width_m=g.width_m,
-               height_m=g.height_m, name=unique_gate_name(track))
+               height_m=g.height_m, name=unique_gate_name(track), border_m=g.border_m,
+               shape=g.shape, radius_m=g.radius_m)
     gates = list(track.gates)
     gates.insert(i + 1, new)
     return _with_gates(track, gates)

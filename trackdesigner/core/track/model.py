@@ -1,7 +1,10 @@
-"""The race track: ordered gates, each a pose and a rectangular opening.
+"""The race track: ordered gates (each a pose and a rectangular opening with a frame, or a
+waypoint sphere), obstacles (ground poles, boxes) and an optional arena (the flight volume).
 
-Frames: world z-up. A gate's local +x axis is the direction of flight through it, local y spans
-its width and local z its height. Orientation is stored as a unit quaternion (wxyz).
+Frames: world z-up, the ground at z = 0. A gate's local +x axis is the direction of flight
+through it, local y spans its width and local z its height. Orientation is stored as a unit
+quaternion (wxyz). A sphere gate (``shape="sphere"``) is passed by coming within ``radius_m``
+of its centre; it has no frame and no direction (its orientation and sizes are unused).
 """
 
 from __future__ import annotations
@@ -20,10 +23,13 @@ from trackdesigner.core.geometry.frames import (
     quat_normalize,
     rotmat_from_quat,
 )
-from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.geometry.types import FloatArray, Vec3
 
 MAX_NAME_CHARS = 200
 MAX_GATES = 1000
+MAX_OBSTACLES = 1000
+DEFAULT_BORDER_M = 0.1
+GATE_SHAPES = ("rectangle", "sphere")
 MAX_LAPS = 100
 MAX_COORDINATE_M = 1.0e5  # 100 km from the origin: anything larger is a typo or an attack
 MAX_GATE_SIZE_M = 100.0
@@ -83,15 +89,28 @@ def error_prefix(prefix: str) -> Iterator[None]:
         raise InvalidTrackError(path, exc.reason) from None
 
 
+def check_positive(path: str, value: object, limit: float) -> float:
+    """``value`` as float, refused unless finite and ``0 < value <= limit``."""
+    v = check_finite(path, value, limit)
+    if v <= 0:
+        raise InvalidTrackError(path, f"must be positive, got {v:g}")
+    return v
+
+
 @dataclass(frozen=True)
 class Gate:
-    """A gate: centre ``position`` (m, world), orientation ``quaternion_wxyz``, opening size (m)."""
+    """A gate: centre ``position`` (m, world), orientation ``quaternion_wxyz``, opening size (m),
+    ``border_m``: the frame's width around the opening (m). With ``shape="sphere"`` a waypoint
+    passed within ``radius_m`` (m) of the centre, no frame, no direction."""
 
     position: tuple[float, float, float]
     quaternion_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     width_m: float = 1.5
     height_m: float = 1.5
     name: str | None = None
+    border_m: float = DEFAULT_BORDER_M
+    shape: Literal["rectangle", "sphere"] = "rectangle"
+    radius_m: float | None = None
     _rotation: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -109,6 +128,17 @@ class Gate:
                 raise InvalidTrackError(key, f"must be positive, got {v:g}")
             object.__setattr__(self, attr, v)
         object.__setattr__(self, "name", check_name("name", self.name, required=False))
+        object.__setattr__(self, "border_m", check_positive("border", self.border_m,
+                                                            MAX_GATE_SIZE_M))
+        if self.shape not in GATE_SHAPES:
+            raise InvalidTrackError("shape", f"must be one of {', '.join(GATE_SHAPES)}")
+        if self.shape == "sphere":
+            if self.radius_m is None:
+                raise InvalidTrackError("radius", "a sphere gate needs a radius")
+            object.__setattr__(self, "radius_m", check_positive("radius", self.radius_m,
+                                                                MAX_GATE_SIZE_M))
+        elif self.radius_m is not None:
+            raise InvalidTrackError("radius", "only a sphere gate (shape: sphere) has a radius")
         rot = rotmat_from_quat(self.quaternion_wxyz)
         rot.setflags(write=False)
         object.__setattr__(self, "_rotation", rot)
@@ -132,6 +162,72 @@ class Gate:
     def yaw_pitch_roll_deg(self) -> tuple[float, float, float]:
         yaw, pitch, roll = euler_zyx_from_quat(self.quaternion_wxyz)
         return math.degrees(yaw), math.degrees(pitch), math.degrees(roll)
+
+    @property
+    def is_sphere(self) -> bool:
+        """A waypoint sphere (no frame, no direction) rather than a framed rectangle."""
+        return self.shape == "sphere"
+
+
+@dataclass(frozen=True)
+class Pole:
+    """A vertical cylinder from the ground (z = 0) up to ``position[2]`` (its top), axis at
+    ``position[:2]``, radius ``radius_m``; metres, world."""
+
+    position: Vec3
+    radius_m: float
+
+    def __post_init__(self) -> None:
+        p = check_vector("position", self.position, 3, MAX_COORDINATE_M)
+        if p[2] <= 0:
+            raise InvalidTrackError("position[2]", f"the top of a pole must be above the "
+                                                   f"ground (z > 0), got {p[2]:g}")
+        object.__setattr__(self, "position", p)
+        object.__setattr__(self, "radius_m", check_positive("radius", self.radius_m,
+                                                            MAX_GATE_SIZE_M))
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box: ``center`` (m, world), edge lengths ``size`` (m) along its own x, y, z, turned by
+    ``yaw_rad`` about world z (its z stays vertical)."""
+
+    center: Vec3
+    size: Vec3
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", check_vector("position", self.center, 3,
+                                                        MAX_COORDINATE_M))
+        size = check_vector("size", self.size, 3, MAX_COORDINATE_M)
+        for i, v in enumerate(size):
+            if v <= 0:
+                raise InvalidTrackError(f"size[{i}]", f"must be positive, got {v:g}")
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "yaw_rad", math.radians(
+            check_finite("yaw_deg", math.degrees(self.yaw_rad), MAX_ANGLE_DEG)))
+
+
+Obstacle = Pole | Box
+
+
+@dataclass(frozen=True)
+class Arena:
+    """The flight volume, an axis-aligned box ``lower`` .. ``upper`` (m, world); the ground
+    z = 0 holds inside it too."""
+
+    lower: Vec3
+    upper: Vec3
+
+    def __post_init__(self) -> None:
+        lo = check_vector("lower", self.lower, 3, MAX_COORDINATE_M)
+        hi = check_vector("upper", self.upper, 3, MAX_COORDINATE_M)
+        for i in range(3):
+            if not lo[i] < hi[i]:
+                raise InvalidTrackError(f"upper[{i}]", f"must exceed lower[{i}] = {lo[i]:g}, "
+                                                       f"got {hi[i]:g}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
 
 
 @dataclass(frozen=True)
@@ -158,6 +254,8 @@ class Track:
     closed: bool = False
     laps: int = 1
     start: StartPose | None = None
+    obstacles: tuple[Obstacle, ...] = ()
+    arena: Arena | None = None
     _passages: tuple[int, ...] = field(init=False, repr=False, compare=False)
     _arrays: dict[str, FloatArray] = field(init=False, repr=False, compare=False)
 
@@ -171,6 +269,15 @@ class Track:
         for i, g in enumerate(self.gates):
             if not isinstance(g, Gate):
                 raise InvalidTrackError(f"gates[{i}]", "must be a Gate")
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        if len(self.obstacles) > MAX_OBSTACLES:
+            raise InvalidTrackError("obstacles", f"at most {MAX_OBSTACLES} obstacles, got "
+                                                 f"{len(self.obstacles)}")
+        for i, o in enumerate(self.obstacles):
+            if not isinstance(o, Pole | Box):
+                raise InvalidTrackError(f"obstacles[{i}]", "must be a Pole or a Box")
+        if self.arena is not None and not isinstance(self.arena, Arena):
+            raise InvalidTrackError("arena", "must be an Arena or None")
         if not isinstance(self.closed, bool):
             raise InvalidTrackError("closed", "must be true or false")
         if isinstance(self.laps, bool) or not isinstance(self.laps, int):
@@ -185,6 +292,7 @@ class Track:
             "centres": np.array([g.position for g in self.gates], dtype=float),
             "rotations": np.array([g.rotation for g in self.gates]),
             "sizes": np.array([(g.width_m, g.height_m) for g in self.gates], dtype=float),
+            "borders": np.array([g.border_m for g in self.gates], dtype=float),
         }
         passages = np.array(self._passages)
         pts = arrays["centres"][passages]
@@ -210,6 +318,11 @@ class Track:
     def gate_sizes(self) -> FloatArray:
         """(width, height) of each opening, shape (n_gates, 2), metres."""
         return self._arrays["sizes"]
+
+    @property
+    def gate_borders(self) -> FloatArray:
+        """Frame width of each gate around its opening, shape (n_gates,), metres."""
+        return self._arrays["borders"]
 
     @property
     def passage_array(self) -> np.ndarray:

@@ -12,6 +12,9 @@ The challenge YAML holds ``gate_names`` (course order), ``flightgoggles_uav_dyna
 * width/height = extents of the corners along local y/z;
 * direction of flight (local +x = ± normal): the sign for which +x points from the previous gate
   (the start, for the first gate) to the next one; for the last gate, from the previous gate to it.
+
+The gate library gives the four corners of the opening (IR markers) and no frame width, so every
+gate keeps the default ``border_m`` (0.1 m); FlightGoggles has no obstacles or arena file either.
 """
 
 from __future__ import annotations

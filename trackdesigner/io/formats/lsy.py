@@ -5,7 +5,16 @@ lsy_drone_racing (``envs/utils.py: load_track``) builds each gate's orientation 
 which equals intrinsic z-y'-x'' with yaw = rpy[2], pitch = rpy[1], roll = rpy[0] (radians).
 Gates are crossed from their local -x side to +x (``gate_passed``), the same convention as ours.
 The start pose is the first ``[[env.track.drones]]`` entry (``pos``; heading = ``rpy[2]``).
-Obstacles (``[[env.track.obstacles]]``) are not part of a trackdesigner track and are ignored.
+
+Geometry of the current season (lsy_drone_racing since 23415dc, Oct 2025; see
+``trackdesigner/data/tracks/SOURCES.md``, row ``lsy_drone_racing_2025_26.json``):
+
+* gates: opening 0.4 m x 0.4 m, frame border 0.16 m (outer frame 0.72 m: ``assets/gate.xml``'s
+  ``col_*`` boxes at +-0.20 ... +-0.36);
+* obstacles (``[[env.track.obstacles]]``): ``pos`` is the top of a capsule of radius 0.015 m
+  hanging 1.6 m below it (``assets/obstacle.xml``), i.e. down to the ground: a pole with top
+  [x, y, pos_z] and radius 0.015 m;
+* ``[env.track.safety_limits]`` ``pos_limit_low`` / ``pos_limit_high``, where present: the arena.
 """
 
 from __future__ import annotations
@@ -21,7 +30,10 @@ from trackdesigner.core.track.model import (
     MAX_COORDINATE_M,
     MAX_GATE_SIZE_M,
     MAX_GATES,
+    MAX_OBSTACLES,
+    Arena,
     Gate,
+    Pole,
     StartPose,
     Track,
     check_name,
@@ -30,6 +42,8 @@ from trackdesigner.core.track.model import (
 from trackdesigner.io.formats._common import MAX_TEXT_CHARS, array, join, mapping, number, vector
 
 LSY_GATE_SIZE_M = 0.4  # the opening of lsy's gates (outer frame 0.72 m)
+LSY_GATE_BORDER_M = 0.16  # (0.72 - 0.4) / 2: assets/gate.xml, the col_* boxes
+LSY_POLE_RADIUS_M = 0.015  # assets/obstacle.xml: capsule radius
 DEFAULT_NAME = "lsy"
 MAX_ANGLE_RAD = math.radians(MAX_ANGLE_DEG)
 
@@ -57,13 +71,18 @@ def _rpy(path: str, table: Any, *, required: bool) -> tuple[float, float, float]
 
 def track_from_lsy_toml(text: str, *, name: str | None = None,
                         gate_width_m: float = LSY_GATE_SIZE_M,
-                        gate_height_m: float = LSY_GATE_SIZE_M) -> Track:
-    """An open one-lap :class:`Track` from an lsy_drone_racing level TOML.
+                        gate_height_m: float = LSY_GATE_SIZE_M,
+                        gate_border_m: float = LSY_GATE_BORDER_M,
+                        pole_radius_m: float = LSY_POLE_RADIUS_M) -> Track:
+    """An open one-lap :class:`Track` from an lsy_drone_racing level TOML: gates, obstacles
+    (as poles), start pose and, from the safety limits, the arena.
 
     Args:
         text: A full level file (track under ``[env.track]``) or just a track section.
         name: Track name (default "lsy"; the file has no name field).
         gate_width_m, gate_height_m: Opening of every gate, metres (lsy's gates: 0.4 x 0.4).
+        gate_border_m: Frame width around the opening, metres (lsy's gates: 0.16).
+        pole_radius_m: Radius of every obstacle pole, metres (lsy's: 0.015).
 
     Raises:
         InvalidTrackError: naming the key, e.g. ``env.track.gates[2].pos[1]``.
@@ -84,7 +103,8 @@ def track_from_lsy_toml(text: str, *, name: str | None = None,
         raise InvalidTrackError(gates_path, "missing: no [[env.track.gates]] in the file")
     raw_gates = array(gates_path, track["gates"], MAX_GATES, min_len=1)
     name = check_name("name", DEFAULT_NAME if name is None else name, required=True)
-    for key, size in (("gate_width_m", gate_width_m), ("gate_height_m", gate_height_m)):
+    for key, size in (("gate_width_m", gate_width_m), ("gate_height_m", gate_height_m),
+                      ("gate_border_m", gate_border_m), ("pole_radius_m", pole_radius_m)):
         if number(key, size, MAX_GATE_SIZE_M) <= 0.0:
             raise InvalidTrackError(key, f"must be positive, got {size:g}")
 
@@ -99,7 +119,36 @@ def track_from_lsy_toml(text: str, *, name: str | None = None,
         with error_prefix(path):
             gates.append(Gate(position=pos,
                               quaternion_wxyz=tuple(quat_from_euler_zyx(yaw, pitch, roll)),
-                              width_m=gate_width_m, height_m=gate_height_m, name=f"Gate{i + 1}"))
+                              width_m=gate_width_m, height_m=gate_height_m, name=f"Gate{i + 1}",
+                              border_m=gate_border_m))
+
+    obstacles = []
+    if "obstacles" in track:
+        obstacles_path = join(base, "obstacles")
+        for i, raw in enumerate(array(obstacles_path, track["obstacles"], MAX_OBSTACLES)):
+            path = join(obstacles_path, i)
+            o = mapping(path, raw)
+            if "pos" not in o:
+                raise InvalidTrackError(join(path, "pos"), "missing required key")
+            top = vector(join(path, "pos"), o["pos"], 3, MAX_COORDINATE_M)  # the pole's top
+            with error_prefix(path):
+                obstacles.append(Pole(position=top, radius_m=pole_radius_m))
+
+    arena = None
+    if "safety_limits" in track:
+        limits_path = join(base, "safety_limits")
+        limits = mapping(limits_path, track["safety_limits"])
+        ends = []
+        for key in ("pos_limit_low", "pos_limit_high"):
+            if key not in limits:
+                raise InvalidTrackError(join(limits_path, key), "missing required key")
+            ends.append(vector(join(limits_path, key), limits[key], 3, MAX_COORDINATE_M))
+        try:
+            arena = Arena(lower=ends[0], upper=ends[1])
+        except InvalidTrackError as exc:  # upper[i] -> pos_limit_high[i]
+            raise InvalidTrackError(join(limits_path, exc.path.replace("upper",
+                                                                       "pos_limit_high")),
+                                    exc.reason.replace("lower", "pos_limit_low")) from None
 
     start = None
     if track.get("drones"):
@@ -113,4 +162,5 @@ def track_from_lsy_toml(text: str, *, name: str | None = None,
         yaw = _rpy(path, d0, required=False)[2]  # at rest: only the heading is kept
         with error_prefix(path):
             start = StartPose(position=pos, yaw_rad=yaw)
-    return Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start)
+    return Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start,
+                 obstacles=tuple(obstacles), arena=arena)

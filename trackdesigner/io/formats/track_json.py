@@ -3,7 +3,10 @@ and writing.
 
 Frames and units: positions in metres in the world frame (z up); gate orientation either as
 intrinsic z-y'-x'' Euler angles in degrees (``yaw_deg``, ``pitch_deg``, ``roll_deg``) or as a
-``quaternion`` [w, x, y, z]; the gate's local +x is the direction of flight. See
+``quaternion`` [w, x, y, z]; the gate's local +x is the direction of flight. Optional per gate:
+``border`` (the frame's width), ``shape: "sphere"`` with ``radius`` (a waypoint); optional at
+the top: ``obstacles`` (poles and boxes) and ``arena`` (the flight volume). The writer writes
+these keys only when they differ from the defaults, so older files round-trip unchanged. See
 ``docs/track-format.md``.
 """
 
@@ -26,7 +29,12 @@ from trackdesigner.core.track.model import (
     MAX_GATE_SIZE_M,
     MAX_GATES,
     MAX_LAPS,
+    MAX_OBSTACLES,
+    Arena,
+    Box,
     Gate,
+    Obstacle,
+    Pole,
     StartPose,
     Track,
     check_name,
@@ -45,12 +53,18 @@ from trackdesigner.io.formats._common import (
 
 TRACK_FORMAT: Final = "trackdesigner/track@1"
 DEFAULT_GATE_SIZE_M = 1.5
+DEFAULT_BORDER_M = 0.1
 MAX_QUATERNION_COMPONENT = 1.0e6
+IDENTITY_WXYZ = (1.0, 0.0, 0.0, 0.0)
 
-TRACK_KEYS = ("format", "name", "closed", "laps", "start", "gates")
+TRACK_KEYS = ("format", "name", "closed", "laps", "start", "gates", "obstacles", "arena")
 GATE_KEYS = ("name", "position", "yaw_deg", "pitch_deg", "roll_deg", "quaternion", "width",
-             "height")
+             "height", "border", "shape", "radius")
+GATE_SHAPES = ("rectangle", "sphere")
 START_KEYS = ("position", "yaw_deg")
+POLE_KEYS = ("kind", "position", "radius")
+BOX_KEYS = ("kind", "position", "size", "yaw_deg")
+ARENA_KEYS = ("lower", "upper")
 EULER_KEYS = ("yaw_deg", "pitch_deg", "roll_deg")
 
 
@@ -98,9 +112,29 @@ def short_degrees(angle_rad: float) -> float:
     return exact
 
 
+def _positive(path: str, value: object, limit: float) -> float:
+    v = number(path, value, limit)
+    if v <= 0.0:
+        raise InvalidTrackError(path, f"must be positive, got {v:g}")
+    return v
+
+
 def _gate_from_dict(path: str, doc: object) -> Gate:
     g = mapping(path, doc)
     check_keys(path, g, GATE_KEYS, required=("position",))
+    shape = g.get("shape", "rectangle")
+    if shape not in GATE_SHAPES:
+        shown = repr(shape)[:40] if isinstance(shape, str) else type_name(shape)
+        raise InvalidTrackError(f"{path}.shape", f"must be \"rectangle\" or \"sphere\", "
+                                                 f"got {shown}")
+    radius = None
+    if shape == "sphere":
+        if "radius" not in g:
+            raise InvalidTrackError(f"{path}.radius", "missing: a sphere gate needs a radius")
+        radius = _positive(f"{path}.radius", g["radius"], MAX_GATE_SIZE_M)
+    elif "radius" in g:
+        raise InvalidTrackError(f"{path}.radius",
+                                "only a sphere gate (\"shape\": \"sphere\") has a radius")
     position = vector(f"{path}.position", g["position"], 3, MAX_COORDINATE_M)
     if "quaternion" in g:
         given = [k for k in EULER_KEYS if k in g]
@@ -118,16 +152,14 @@ def _gate_from_dict(path: str, doc: object) -> Gate:
         yaw, pitch, roll = (math.radians(number(f"{path}.{k}", g.get(k, 0.0), MAX_ANGLE_DEG))
                             for k in EULER_KEYS)
         quat = tuple(float(x) for x in quat_from_euler_zyx(yaw, pitch, roll))
-    sizes = []
-    for key in ("width", "height"):
-        v = number(f"{path}.{key}", g.get(key, DEFAULT_GATE_SIZE_M), MAX_GATE_SIZE_M)
-        if v <= 0.0:
-            raise InvalidTrackError(f"{path}.{key}", f"must be positive, got {v:g}")
-        sizes.append(v)
+    sizes = [_positive(f"{path}.{key}", g.get(key, DEFAULT_GATE_SIZE_M), MAX_GATE_SIZE_M)
+             for key in ("width", "height")]
+    border = _positive(f"{path}.border", g.get("border", DEFAULT_BORDER_M), MAX_GATE_SIZE_M)
     name = check_name(f"{path}.name", g.get("name"), required=False)
     with error_prefix(path):
         return Gate(position=position, quaternion_wxyz=quat4(quat),
-                    width_m=sizes[0], height_m=sizes[1], name=name)
+                    width_m=sizes[0], height_m=sizes[1], name=name, border_m=border,
+                    shape="sphere" if shape == "sphere" else "rectangle", radius_m=radius)
 
 
 def _start_from_dict(doc: object) -> StartPose:
@@ -137,6 +169,40 @@ def _start_from_dict(doc: object) -> StartPose:
     yaw_deg = number("start.yaw_deg", s.get("yaw_deg", 0.0), MAX_ANGLE_DEG)
     with error_prefix("start"):
         return StartPose(position=position, yaw_rad=math.radians(yaw_deg))
+
+
+def _obstacle_from_dict(path: str, doc: object) -> Obstacle:
+    o = mapping(path, doc)
+    if "kind" not in o:
+        raise InvalidTrackError(f"{path}.kind", "missing required key (\"pole\" or \"box\")")
+    kind = o["kind"]
+    if kind == "pole":
+        check_keys(path, o, POLE_KEYS, required=POLE_KEYS)
+        top = vector(f"{path}.position", o["position"], 3, MAX_COORDINATE_M)
+        radius = _positive(f"{path}.radius", o["radius"], MAX_GATE_SIZE_M)
+        with error_prefix(path):
+            return Pole(position=top, radius_m=radius)
+    if kind == "box":
+        check_keys(path, o, BOX_KEYS, required=("kind", "position", "size"))
+        centre = vector(f"{path}.position", o["position"], 3, MAX_COORDINATE_M)
+        size = vector(f"{path}.size", o["size"], 3, MAX_COORDINATE_M)
+        for i, v in enumerate(size):
+            if v <= 0.0:
+                raise InvalidTrackError(f"{path}.size[{i}]", f"must be positive, got {v:g}")
+        yaw_deg = number(f"{path}.yaw_deg", o.get("yaw_deg", 0.0), MAX_ANGLE_DEG)
+        with error_prefix(path):
+            return Box(center=centre, size=size, yaw_rad=math.radians(yaw_deg))
+    shown = repr(kind)[:40] if isinstance(kind, str) else type_name(kind)
+    raise InvalidTrackError(f"{path}.kind", f"must be \"pole\" or \"box\", got {shown}")
+
+
+def _arena_from_dict(doc: object) -> Arena:
+    a = mapping("arena", doc)
+    check_keys("arena", a, ARENA_KEYS, required=ARENA_KEYS)
+    lower = vector("arena.lower", a["lower"], 3, MAX_COORDINATE_M)
+    upper = vector("arena.upper", a["upper"], 3, MAX_COORDINATE_M)
+    with error_prefix("arena"):
+        return Arena(lower=lower, upper=upper)
 
 
 def track_from_dict(doc: object) -> Track:
@@ -163,19 +229,43 @@ def track_from_dict(doc: object) -> Track:
     start = _start_from_dict(d["start"]) if d.get("start") is not None else None
     raw_gates = array("gates", d["gates"], MAX_GATES, min_len=1)
     gates = tuple(_gate_from_dict(f"gates[{i}]", g) for i, g in enumerate(raw_gates))
+    raw_obstacles = array("obstacles", d.get("obstacles", []), MAX_OBSTACLES)
+    obstacles = tuple(_obstacle_from_dict(f"obstacles[{i}]", o)
+                      for i, o in enumerate(raw_obstacles))
+    arena = _arena_from_dict(d["arena"]) if d.get("arena") is not None else None
     return Track(name=name, gates=gates, closed=closed, laps=laps,
-                 start=start)
+                 start=start, obstacles=obstacles, arena=arena)
 
 
 def gate_to_dict(gate: Gate) -> dict[str, Any]:
-    """One gate as written in track@1: orientation as yaw/pitch/roll in degrees."""
+    """One gate as written in track@1: orientation as yaw/pitch/roll in degrees; ``border``
+    only when not the default. A sphere gate as ``shape``, ``radius``, and its (unused)
+    orientation, sizes and border only where they differ from the defaults."""
     yaw, pitch, roll = short_angles_deg(gate.quaternion_wxyz)
     out: dict[str, Any] = {}
     if gate.name is not None:
         out["name"] = gate.name
-    out.update(position=[float(x) for x in gate.position], yaw_deg=yaw, pitch_deg=pitch,
-               roll_deg=roll, width=float(gate.width_m), height=float(gate.height_m))
+    out["position"] = [float(x) for x in gate.position]
+    sphere = gate.shape == "sphere"
+    if sphere:
+        out.update(shape="sphere", radius=float(gate.radius_m or 0.0))
+    if not sphere or tuple(gate.quaternion_wxyz) != IDENTITY_WXYZ:
+        out.update(yaw_deg=yaw, pitch_deg=pitch, roll_deg=roll)
+    if not sphere or (gate.width_m, gate.height_m) != (DEFAULT_GATE_SIZE_M, DEFAULT_GATE_SIZE_M):
+        out.update(width=float(gate.width_m), height=float(gate.height_m))
+    if gate.border_m != DEFAULT_BORDER_M:
+        out["border"] = float(gate.border_m)
     return out
+
+
+def obstacle_to_dict(obstacle: Obstacle) -> dict[str, Any]:
+    """One obstacle as written in track@1 (a box's yaw in degrees, always written)."""
+    if isinstance(obstacle, Pole):
+        return {"kind": "pole", "position": [float(x) for x in obstacle.position],
+                "radius": float(obstacle.radius_m)}
+    return {"kind": "box", "position": [float(x) for x in obstacle.center],
+            "size": [float(x) for x in obstacle.size],
+            "yaw_deg": short_degrees(obstacle.yaw_rad)}
 
 
 def track_to_dict(track: Track) -> dict[str, Any]:
@@ -187,6 +277,11 @@ def track_to_dict(track: Track) -> dict[str, Any]:
         out["start"] = {"position": [float(x) for x in track.start.position],
                         "yaw_deg": short_degrees(track.start.yaw_rad)}
     out["gates"] = [gate_to_dict(g) for g in track.gates]
+    if track.obstacles:
+        out["obstacles"] = [obstacle_to_dict(o) for o in track.obstacles]
+    if track.arena is not None:
+        out["arena"] = {"lower": [float(x) for x in track.arena.lower],
+                        "upper": [float(x) for x in track.arena.upper]}
     return out
 
 
