@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.feasibility import (
     FeasibilityReport,
     ViolationKind,
@@ -21,6 +22,7 @@ from trackdesigner.core.planning.feasibility import (
     stretch_factor_estimate,
 )
 from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import Gate, Pole, Track
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits, get_vehicle
 
 G = GRAVITY_MPS2
@@ -307,3 +309,63 @@ def test_thirty_second_trajectory_checks_fast() -> None:
 def test_bad_dt_refused(dt: float) -> None:
     with pytest.raises(InvalidOptionError, match="dt_s"):
         check_feasibility(_line(1.0), LOOSE, dt_s=dt)
+
+
+# --- with a track: the clearance joins the report ----------------------------------------
+_OLD_REPORT_KEYS = {"feasible", "violations", "max_thrust_mps2", "min_thrust_mps2",
+                    "max_tilt_rad", "max_body_rate_rad_s", "max_yaw_rate_rad_s",
+                    "max_speed_mps", "max_ratio", "ratios", "stretch_factor", "limits",
+                    "n_samples"}
+
+
+def _gate_track(z: float, *, obstacles: tuple[Pole, ...] = ()) -> Track:
+    """A gate facing +x at x = 7, its centre at height ``z`` (the lines fly at z = 1)."""
+    return Track("t", (Gate((7.0, 0.0, z), name="G1"),), obstacles=obstacles)
+
+
+def test_without_a_track_nothing_changes() -> None:
+    report = check_feasibility(_line(5.0), _limits(max_speed_mps=4.0))
+    assert report.flyable is None and not report.within_limits
+    assert set(report.to_dict()) == _OLD_REPORT_KEYS | {"within_limits", "flyable"}
+    assert report.to_dict()["flyable"] is None
+
+
+def test_a_clear_track_keeps_the_report_feasible() -> None:
+    report = check_feasibility(_line(5.0), LOOSE, track=_gate_track(1.0))
+    assert report.feasible and report.flyable and report.within_limits
+    assert report.violations == ()
+
+
+def test_a_frame_contact_makes_the_plan_infeasible_within_the_limits() -> None:
+    report = check_feasibility(_line(5.0), LOOSE, track=_gate_track(1.8))  # bottom bar z 1
+    assert not report.feasible and report.within_limits and report.flyable is False
+    (v,) = report.violations
+    assert v.kind is ViolationKind.GATE_FRAME and (v.gate, v.name) == (0, "G1")
+    assert v.segment == 1 and v.units == "m"
+    d = v.to_dict()
+    assert {"kind", "t_start_s", "t_end_s", "segment", "worst", "limit", "units"} <= set(d)
+    assert d["kind"] == "gate_frame" and d["name"] == "G1" and d["gate"] == 0
+    assert d["depth_m"] == pytest.approx(0.2 + 0.025, abs=1e-5)
+    assert d["description"].startswith("clips the frame of G1 by 0.22 m in segment 1")
+    assert stretch_factor_estimate(report) == 1.0  # slowing down does not mend a contact
+    json.dumps(report.to_dict())
+
+
+def test_limits_and_clearances_are_reported_together() -> None:
+    track = _gate_track(1.0, obstacles=(Pole((12.0, 0.1, 3.0), 0.05),))
+    report = check_feasibility(_line(5.0), _limits(max_speed_mps=4.0), track=track,
+                               clearance=ClearanceConfig(drone_radius_m=0.1, margin_m=0.02))
+    kinds = [v.kind for v in report.violations]
+    assert kinds == [ViolationKind.SPEED, ViolationKind.OBSTACLE]  # sorted by start time
+    hit = report.violations[1]
+    assert (hit.obstacle, hit.obstacle_kind) == (0, "pole")
+    assert hit.limit == pytest.approx(0.12) and hit.worst_value == pytest.approx(0.05)
+    assert not report.within_limits and report.flyable is False
+    assert stretch_factor_estimate(report) == pytest.approx(1.25 * 1.02)
+    assert report.violations[0].describe() == (
+        "speed 5 m/s over the limit 4 in segment 0 (t 0.00-3.00 s)")
+
+
+def test_a_clearance_config_needs_a_track() -> None:
+    with pytest.raises(InvalidOptionError, match="track"):
+        check_feasibility(_line(1.0), LOOSE, clearance=ClearanceConfig())

@@ -14,6 +14,11 @@ Sampling: every ``dt_s`` over the whole flight, plus both ends of every segment 
 limits at each boundary), plus every interior stationary point of the speed (real roots of
 ``v . a`` per segment), so the maximum speed is exact and the other maxima are accurate to
 O(dt^2) of their curvature.
+
+Geometry: given a ``track``, :func:`check_feasibility` also checks that the drone sphere keeps
+clear of the ground, the arena, every gate's frame and every obstacle in continuous time
+(``core/planning/clearance.py``); those violations join the report, and ``feasible`` then means
+flyable *and* within the limits.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from enum import Enum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +35,10 @@ from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
+if TYPE_CHECKING:
+    from trackdesigner.core.planning.clearance import ClearanceConfig
+    from trackdesigner.core.track.model import Track
+
 _REL_TOL = 1e-9  # a value counts as breaking a limit when beyond it by more than this, relatively
 _MAX_SAMPLES = 5_000_000
 _MIN_SPEED_SCALE = 1e-3  # stretch search range: up to 1000x slower
@@ -37,18 +46,31 @@ _BISECT_STEPS = 24  # lambda to 1e-5 relative over [1, 1000]
 
 
 class ViolationKind(Enum):
-    """Which limit a violation breaks."""
+    """Which limit a violation breaks: a vehicle limit, or (with a track) a clearance."""
 
     THRUST = "thrust"
     TILT = "tilt"
     BODY_RATE = "body_rate"
     YAW_RATE = "yaw_rate"
     SPEED = "speed"
+    GROUND = "ground"
+    ARENA = "arena"
+    GATE_FRAME = "gate_frame"
+    OBSTACLE = "obstacle"
 
+    @property
+    def is_geometric(self) -> bool:
+        """A clearance (ground, arena, gate frame, obstacle) rather than a vehicle limit."""
+        return self in GEOMETRIC_KINDS
+
+
+GEOMETRIC_KINDS = frozenset({ViolationKind.GROUND, ViolationKind.ARENA, ViolationKind.GATE_FRAME,
+                             ViolationKind.OBSTACLE})
 
 UNITS: dict[ViolationKind, str] = {
     ViolationKind.THRUST: "m/s^2", ViolationKind.TILT: "rad", ViolationKind.BODY_RATE: "rad/s",
-    ViolationKind.YAW_RATE: "rad/s", ViolationKind.SPEED: "m/s"}
+    ViolationKind.YAW_RATE: "rad/s", ViolationKind.SPEED: "m/s", ViolationKind.GROUND: "m",
+    ViolationKind.ARENA: "m", ViolationKind.GATE_FRAME: "m", ViolationKind.OBSTACLE: "m"}
 
 
 @dataclass(frozen=True)
@@ -57,11 +79,18 @@ class Violation:
 
     Attributes:
         kind: The limit broken.
-        t_start_s, t_end_s: First and last sample time beyond the limit, seconds.
+        t_start_s, t_end_s: First and last sample time beyond the limit, seconds (for a
+            clearance: the contact's start and end, refined by bisection).
         segment: Segment index of the worst sample.
-        worst_value: Worst value in the interval (the minimum for a minimum-thrust breach).
-        limit: The limit it breaks (max, or min thrust), in ``units``.
+        worst_value: Worst value in the interval (the minimum for a minimum-thrust breach;
+            for a clearance the smallest distance of the drone's centre from the body, m).
+        limit: The limit it breaks (max, or min thrust; for a clearance the distance required,
+            drone radius + margin), in ``units``.
         units: Units of ``worst_value`` and ``limit``.
+        gate, name: For a gate frame: the gate's index in ``track.gates`` and its name (or
+            ``"gate i"`` when it has none).
+        obstacle, obstacle_kind: For an obstacle: its index in ``track.obstacles`` and
+            ``"pole"`` or ``"box"``.
     """
 
     kind: ViolationKind
@@ -71,12 +100,62 @@ class Violation:
     worst_value: float
     limit: float
     units: str
+    gate: int | None = None
+    name: str | None = None
+    obstacle: int | None = None
+    obstacle_kind: str | None = None
+
+    @property
+    def depth_m(self) -> float:
+        """For a clearance: how far the drone came inside the required distance (m, > 0)."""
+        return self.limit - self.worst_value
+
+    def describe(self) -> str:
+        """One line for people, e.g. ``clips the frame of G4 by 0.12 m in segment 3 (t
+        8.30 s)``."""
+        t0, t1 = f"{self.t_start_s:.2f}", f"{self.t_end_s:.2f}"
+        when = f"t {t0} s" if t0 == t1 else f"t {t0}-{t1} s"
+        where = f"in segment {self.segment} ({when})"
+        kind, w = self.kind, self.worst_value
+        if kind is ViolationKind.GROUND:
+            what = (f"dips {_metres(-w)} below the ground" if w < 0 else
+                    f"flies too low: {_metres(w)} above the ground, needs {_metres(self.limit)}")
+        elif kind is ViolationKind.ARENA:
+            what = (f"leaves the arena by {_metres(-w)}" if w < 0 else
+                    f"comes within {_metres(w)} of the arena's boundary, needs "
+                    f"{_metres(self.limit)}")
+        elif kind is ViolationKind.GATE_FRAME:
+            what = f"clips the frame of {self.name} by {_metres(self.depth_m)}"
+        elif kind is ViolationKind.OBSTACLE:
+            what = (f"hits {self.obstacle_kind} obstacle {self.obstacle} by "
+                    f"{_metres(self.depth_m)}")
+        else:
+            label = kind.value.replace("_", " ")
+            if kind is ViolationKind.THRUST and w < self.limit:
+                what = f"thrust {w:.3g} {self.units} below the minimum {self.limit:.3g}"
+            else:
+                what = f"{label} {w:.3g} {self.units} over the limit {self.limit:.3g}"
+        return f"{what} {where}"
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-friendly values."""
-        return {"kind": self.kind.value, "t_start_s": self.t_start_s, "t_end_s": self.t_end_s,
-                "segment": self.segment, "worst": self.worst_value, "limit": self.limit,
-                "units": self.units}
+        """Plain JSON-friendly values (a clearance adds ``depth_m`` and, for a gate frame,
+        ``gate`` and ``name``, for an obstacle ``obstacle`` and ``obstacle_kind``)."""
+        out: dict[str, Any] = {
+            "kind": self.kind.value, "t_start_s": self.t_start_s, "t_end_s": self.t_end_s,
+            "segment": self.segment, "worst": self.worst_value, "limit": self.limit,
+            "units": self.units}
+        if self.kind.is_geometric:
+            out["depth_m"] = self.depth_m
+            for key in ("gate", "name", "obstacle", "obstacle_kind"):
+                if getattr(self, key) is not None:
+                    out[key] = getattr(self, key)
+            out["description"] = self.describe()
+        return out
+
+
+def _metres(x: float) -> str:
+    """A length for people: centimetres and up in metres, smaller in millimetres."""
+    return f"{x:.2f} m" if abs(x) >= 0.005 else f"{x * 1e3:.1f} mm"
 
 
 @dataclass(frozen=True)
@@ -84,7 +163,8 @@ class FeasibilityReport:
     """Result of :func:`check_feasibility`.
 
     Attributes:
-        feasible: True when no limit is broken anywhere.
+        feasible: True when no limit is broken anywhere (and, when a track was given, the
+            drone keeps clear of everything: flyable).
         violations: Every broken interval, sorted by start time.
         max_thrust_mps2, min_thrust_mps2: Extremes of the collective thrust ``|f|``, m/s^2.
         max_tilt_rad: Largest tilt of the thrust axis from world z, rad.
@@ -95,6 +175,7 @@ class FeasibilityReport:
         required_stretch: Per kind, the duration scale factor at which every violating sample
             of this trajectory, uniformly slowed down, meets the limit (1.0 if none violate).
         n_samples: How many time points were checked.
+        flyable: None when no track was given; else True when no clearance is broken.
     """
 
     feasible: bool
@@ -108,6 +189,12 @@ class FeasibilityReport:
     limits: VehicleLimits
     required_stretch: tuple[tuple[ViolationKind, float], ...]
     n_samples: int
+    flyable: bool | None = None
+
+    @property
+    def within_limits(self) -> bool:
+        """True when no vehicle limit is broken (clearances aside)."""
+        return not any(not v.kind.is_geometric for v in self.violations)
 
     @property
     def ratios(self) -> dict[ViolationKind, float]:
@@ -154,6 +241,8 @@ class FeasibilityReport:
             "stretch_factor": num(stretch_factor_estimate(self)),
             "limits": asdict(self.limits),
             "n_samples": self.n_samples,
+            "within_limits": self.within_limits,
+            "flyable": self.flyable,
         }
 
 
@@ -163,11 +252,12 @@ def stretch_factor_estimate(report: FeasibilityReport, *, margin: float = 1.02) 
     Uniformly scaling time by lambda scales velocity by 1/lambda, acceleration by 1/lambda^2
     and jerk by 1/lambda^3; gravity does not scale, so the thrust, tilt and body-rate limits are
     solved for exactly per violating sample (see ``FeasibilityReport.required_stretch``) rather
-    than from a power of the ratio. Returns 1.0 for a feasible report, else the largest required
-    factor times ``margin``. Re-time, re-solve and re-check in a loop: a re-solved trajectory is
-    only approximately the scaled one.
+    than from a power of the ratio. Returns 1.0 for a report within the limits (clearance
+    violations are not mended by slowing down), else the largest required factor times
+    ``margin``. Re-time, re-solve and re-check in a loop: a re-solved trajectory is only
+    approximately the scaled one.
     """
-    if report.feasible:
+    if report.within_limits:
         return 1.0
     needed = max((lam for _, lam in report.required_stretch), default=1.0)
     return max(1.0, needed) * margin
@@ -216,15 +306,22 @@ class _Flat:
         return out
 
 
-def check_feasibility(traj: Trajectory, limits: VehicleLimits, *,
-                      dt_s: float = 0.01) -> FeasibilityReport:
+def check_feasibility(traj: Trajectory, limits: VehicleLimits, *, dt_s: float = 0.01,
+                      track: Track | None = None,
+                      clearance: ClearanceConfig | None = None) -> FeasibilityReport:
     """Check ``traj`` against ``limits`` everywhere (see the module docstring for the model).
 
     Args:
         traj: The trajectory (world frame, z up).
         limits: Vehicle limits, e.g. ``get_vehicle("racer").limits``.
         dt_s: Dense sampling step, seconds (segment ends and speed extrema are added).
+        track: The track flown; given, the drone's clearance from the ground, the arena, the
+            gate frames and the obstacles is checked too (``check_clearance``).
+        clearance: The clearance check's geometry (default ``ClearanceConfig()``); only with
+            ``track``.
     """
+    if clearance is not None and track is None:
+        raise InvalidOptionError("a clearance configuration needs the track (track=...)")
     if isinstance(dt_s, bool) or not (isinstance(dt_s, int | float) and math.isfinite(dt_s)
                                       and dt_s > 0):
         raise InvalidOptionError(f"dt_s must be a positive finite number, got {dt_s!r}")
@@ -258,6 +355,13 @@ def check_feasibility(traj: Trajectory, limits: VehicleLimits, *,
         violations += _intervals(kind, too_low, val, low, t, seg, worst_is_max=False)
         bad = np.flatnonzero(too_high | too_low)
         stretch.append((kind, _required_stretch(flat.take(bad), kind, low, high)))
+    flyable: bool | None = None
+    if track is not None:
+        from trackdesigner.core.planning.clearance import check_clearance  # imports this module
+
+        contacts = check_clearance(track, traj, clearance)
+        flyable = not contacts
+        violations += contacts
     violations.sort(key=lambda v: (v.t_start_s, v.kind.value))
 
     thrust = values[ViolationKind.THRUST]
@@ -273,6 +377,7 @@ def check_feasibility(traj: Trajectory, limits: VehicleLimits, *,
         limits=limits,
         required_stretch=tuple(stretch),
         n_samples=int(t.size),
+        flyable=flyable,
     )
 
 
