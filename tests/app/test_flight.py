@@ -14,6 +14,7 @@ from trackdesigner.app.flight import (
     Plan,
     build_controller,
     checked,
+    clearance_for,
     drone_radius_m,
     flight_duration_s,
     new_simulation,
@@ -42,7 +43,7 @@ SHORT: dict[str, Any] = {
               {"name": "B", "position": [12.0, 2.0, 1.5], "yaw_deg": 0.0}]}
 GET_LIVE_KEYS = {"controller", "speed", "vehicle", "wind", "seed", "drag_compensation",
                  "stretch_to_limits", "planner", "optimize", "alpha", "lap_time_s",
-                 "mpc_horizon", "mpc_rate_hz"}
+                 "mpc_horizon", "mpc_rate_hz", "timing", "limit_margin"}
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +132,7 @@ def test_the_drone_radius_is_two_arm_lengths(name: str) -> None:
 
 
 def test_checked_adds_the_feasibility_once(track: Track) -> None:
-    spec = FlightSpec(speed_mps=4.0)
+    spec = FlightSpec(speed_mps=4.0, timing_mode="speed")
     v = get_vehicle(spec.vehicle)
     plan = plan_flight(track, spec, check=False)
     assert isinstance(plan, Plan) and plan.feasibility is None
@@ -139,15 +140,16 @@ def test_checked_adds_the_feasibility_once(track: Track) -> None:
     assert full.feasibility is not None and checked(full) is full
     result = plan_trajectory_for(track, spec, v.limits, check=False)
     assert result.feasibility is None
-    assert checked(result, v.limits).feasibility == full.feasibility
+    assert checked(result, v.limits, track=track,
+                   clearance=clearance_for(v)).feasibility == full.feasibility
     with pytest.raises(TypeError):
-        checked(result)
+        checked(result, v.limits)  # a PlanResult needs the track too
     # --feasible needs the check to stretch the timing, whatever ``check`` says
     assert plan_flight(track, replace(spec, feasible=True), check=False).feasibility is not None
 
 
 def test_the_flight_length_limit(track: Track) -> None:
-    slow = FlightSpec(speed_mps=0.05)
+    slow = FlightSpec(speed_mps=0.05, timing_mode="speed")
     with pytest.raises(InvalidOptionError, match=f"at most {MAX_FLIGHT_S:.0f} s"):
         plan_flight(track, slow)
     plan = plan_flight(track, slow, max_flight_s=None)

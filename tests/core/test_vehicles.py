@@ -234,3 +234,21 @@ def test_load_vehicle_errors_name_the_file(tmp_path) -> None:
         load_vehicle(str(wrong))
     with pytest.raises(InvalidVehicleError, match="racer"):
         load_vehicle("blimp")
+
+
+def test_cpc_preset_is_rpg_time_optimal_quad() -> None:
+    """uzh-rpg/rpg_time_optimal quads/quad.yaml: 0.85 kg, TWR 3.3, 15/15/0.3 rad/s."""
+    import math
+
+    from trackdesigner.core.vehicle.params import PRESET_SOURCES, PRESETS, get_vehicle
+    from trackdesigner.server.api.schemas import VEHICLES
+
+    cpc = get_vehicle("cpc")
+    assert cpc.mass_kg == 0.85 and cpc.inertia_kg_m2 == (0.001, 0.001, 0.0017)
+    assert math.isclose(cpc.arm_length_m * math.sqrt(2.0), 0.15)
+    assert math.isclose(cpc.thrust_to_weight, 3.3)
+    assert math.isclose(cpc.max_thrust_n / 4.0, 6.879, rel_tol=1e-3)
+    assert math.isclose(cpc.torque_coefficient_nm_s2 / cpc.thrust_coefficient_n_s2, 0.05)
+    assert cpc.max_body_rates_rad_s == (15.0, 15.0, 0.3)
+    assert set(PRESET_SOURCES["cpc"]) == {f for f in vars(cpc) if f != "name"}
+    assert "cpc" in PRESETS and "cpc" in VEHICLES

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import viser
 
-from trackdesigner.app.flight import FlightSpec, Plan, build_controller, new_simulation
+from trackdesigner.app.flight import FlightSpec, Plan, build_controller, new_simulation, plan_flight
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.sim.retime import BLEND_S, closest_time, retime
 from trackdesigner.core.track.edits import move_gate
@@ -52,10 +52,10 @@ def designer_threads() -> list[str]:
 
 
 def expected_spline(track: Track) -> np.ndarray:
-    """The spline geometry of ``track`` planned from scratch (a fresh planner)."""
-    v = get_vehicle("racer")
-    res = plan_trajectory(track, timing=TimingSpec(8.0), limits=v.limits)
-    return spline_geometry(res.trajectory, res.feasibility)[0]
+    """The spline geometry of ``track`` planned from scratch (a fresh planner, the designer's
+    default spec: timing within the racer's limits)."""
+    plan = plan_flight(track, FlightSpec())
+    return spline_geometry(plan.trajectory, plan.feasibility)[0]
 
 
 @pytest.fixture
@@ -110,7 +110,9 @@ def test_a_gizmo_move_replans_and_changes_the_spline(designer: Designer) -> None
     drag(designer, 7, target)
     assert designer.editor.wait_idle()
     snap = designer.editor.latest()
-    assert snap.error is None and snap.version == 3  # the geometry, then its limits check
+    # Within the limits (the default timing): the spline on the old durations at once, then
+    # the re-timed plan with its check.
+    assert snap.error is None and snap.version == 3
     assert snap.feasibility is not None
     np.testing.assert_allclose(snap.track.gates[7].position, target)
     after = designer.scene.spline.points

@@ -14,7 +14,13 @@ import pytest
 
 from trackdesigner.io.builtin import default_track
 from trackdesigner.server.designer import Designer
-from trackdesigner.server.designer.panel import PLOT_POINTS, TIMING_MODES, Panel, status_text
+from trackdesigner.server.designer.panel import (
+    LIMITS_MODE,
+    PLOT_POINTS,
+    TIMING_MODES,
+    Panel,
+    status_text,
+)
 
 from .test_designer import drag
 
@@ -68,7 +74,7 @@ def test_the_panel_shows_the_design_spec(designer) -> None:
     spec = d.editor.spec
     assert p.controller.value == "MPC" and p.mpc_horizon.value == spec.mpc_horizon == 10
     assert p.speed.value == spec.speed_mps and p.degree.value == "5"
-    assert p.minimize.value == "snap" and p.timing.value == TIMING_MODES[0]
+    assert p.minimize.value == "snap" and p.timing.value == LIMITS_MODE  # the default timing
     assert p.track_name.value == d.track.name
     assert len(p.gate.options) == len(d.track.gates)
     assert p.gate_position.value == pytest.approx(d.track.gates[0].position)
@@ -144,6 +150,8 @@ def test_a_refused_setting_is_named_and_reverted(designer) -> None:
     settle(d)
     assert notes.items and "horizon" in notes.items[-1][1]
     assert p.mpc_horizon.value == 10 and d.editor.spec.mpc_horizon == 10
+    p.timing.value = TIMING_MODES[0]  # constant speed
+    settle(d)
     p.speed.value = 0.6  # plans, but the flight would be far too long for the server
     settle(d)
     assert d.errors and "would last" in d.errors[-1]
@@ -362,6 +370,7 @@ def test_colour_by_speed_keeps_the_red_parts(designer) -> None:
     from trackdesigner.server.designer.scene import GREEN, RED
 
     d, p, _ = designer
+    p.timing.value = TIMING_MODES[0]  # constant speed
     p.speed.value = 14.0  # breaks the racer's limits somewhere
     settle(d)
     snap = d.editor.latest()

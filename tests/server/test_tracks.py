@@ -152,7 +152,8 @@ BAD_DOCS = {
     "3-quaternion": (with_gate(quaternion=[1, 0, 0]), "gates.1.quaternion", "4"),
     "position not an array": (with_gate(position={"x": 1}), "gates.1.position", "list"),
     "unknown top-level key": (body(colour="red"), "colour", "extra"),
-    "unknown gate key": (with_gate(radius=1), "gates.1.radius", "extra"),
+    "unknown gate key": (with_gate(colour=1), "gates.1.colour", "extra"),
+    "radius on a rectangle": (with_gate(radius=1), "gates[1].radius", "only a sphere"),
     "unknown start key": (body(start={"position": [0, 0, 0], "z": 1}), "start.z", "extra"),
     "missing gates": ({"name": "x"}, "gates", "required"),
     "missing position": (body(gates=[{"name": "g"}]), "gates.0.position", "required"),
@@ -295,7 +296,6 @@ def test_plan_with_time_optimisation_and_options(client: TestClient) -> None:
 
 
 BAD_PLANS = {
-    "empty": ({}, "speed", "give speed"),
     "speed and optimize": ({"speed": 5, "optimize_time": True, "alpha": 1}, "speed", "not both"),
     "alpha without optimize": ({"alpha": 1.0}, "alpha", "optimize_time"),
     "lap_time without optimize": ({"speed": 5, "lap_time": 9.0}, "lap_time", "optimize_time"),

@@ -22,9 +22,11 @@ import numpy as np
 from trackdesigner.core.control.lqr import LQR_RATE_HZ, LQRController
 from trackdesigner.core.control.mpc import MPCConfig, MPCController
 from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.feasibility import FeasibilityReport, check_feasibility
 from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
 from trackdesigner.core.planning.pipeline import (
+    DEFAULT_LIMIT_MARGIN,
     DEFAULT_SPEED_MPS,
     PlanResult,
     TimingSpec,
@@ -48,9 +50,12 @@ Controller = LQRController | MPCController
 class FlightSpec:
     """What to fly, as plain values (no pydantic or argparse past the interfaces).
 
-    The REST API sets ``controller`` to ``feasible``; the designer's panel also sets the
-    planner options, the timing (``optimize`` with at most one of ``alpha`` / ``lap_time_s``;
-    with neither, ``speed_mps`` is the target mean speed) and the MPC's horizon (steps) and
+    ``timing_mode`` is ``"limits"`` by default (the fastest durations, segment by segment,
+    within ``limit_margin`` of the vehicle's limits), ``"speed"`` (constant ``speed_mps``, the
+    paper's) or ``"optimize"`` (``optimize=True`` sets it). The REST API sets ``controller`` to
+    ``feasible`` and the timing; the designer's panel also sets the planner options, the
+    timing (``optimize`` with at most one of ``alpha`` / ``lap_time_s``; with neither,
+    ``speed_mps`` is the target mean speed) and the MPC's horizon (steps) and
     rate (Hz). The command line sets every field: also the LQR's rate, the state noise, the
     time limit (``duration_s``; None: the trajectory's duration plus
     ``SimConfig.extra_time_s``) and the gates' frame border. ``vehicle`` names a preset (the
@@ -73,12 +78,22 @@ class FlightSpec:
     lqr_rate_hz: float = LQR_RATE_HZ
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     duration_s: float | None = None
-    frame_border_m: float = RaceConfig.frame_border_m
+    frame_border_m: float | None = RaceConfig.frame_border_m
+    timing_mode: str = "limits"
+    limit_margin: float = DEFAULT_LIMIT_MARGIN
+
+    def __post_init__(self) -> None:
+        if self.optimize and self.timing_mode != "optimize":
+            object.__setattr__(self, "timing_mode", "optimize")
+        elif self.timing_mode == "optimize":
+            object.__setattr__(self, "optimize", True)
 
     def timing(self) -> TimingSpec:
         """The planner's timing (raises InvalidOptionError naming a bad combination)."""
         return TimingSpec(speed_mps=self.speed_mps, optimize=self.optimize, alpha=self.alpha,
-                          lap_time_s=self.lap_time_s)
+                          lap_time_s=self.lap_time_s,
+                          mode="optimize" if self.optimize else self.timing_mode,
+                          limit_margin=self.limit_margin)
 
     def mpc_config(self) -> MPCConfig:
         """The MPC's settings (its weights are MPCConfig's; raises InvalidOptionError)."""
@@ -102,7 +117,8 @@ class FlightSpec:
                 "planner": {"degree": o.degree, "minimize": DERIVATIVE_LABELS[o.minimize],
                             "within_opening": o.within_opening},
                 "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
-                "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz}
+                "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz,
+                "timing": self.timing_mode, "limit_margin": self.limit_margin}
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,15 +134,17 @@ class Plan:
 
 
 def plan_trajectory_for(track: Track, spec: FlightSpec, limits: VehicleLimits, *,
-                        planner: MinSnapPlanner | None = None, check: bool = True
-                        ) -> PlanResult:
+                        planner: MinSnapPlanner | None = None, check: bool = True,
+                        clearance: ClearanceConfig | None = None) -> PlanResult:
     """The planner's run for ``spec`` (its options and timing; with ``spec.feasible`` the
     timing stretched to ``limits``). ``check=False`` leaves the feasibility check to
-    :func:`checked` unless the stretch needs it; ``planner``: a kept planner to warm-start
-    (its options must be ``spec.planner``)."""
+    :func:`checked` unless the stretch or the ``"limits"`` timing needs it; ``planner``: a
+    kept planner to warm-start (its options must be ``spec.planner``)."""
     return plan_trajectory(track, spec.planner, spec.timing(),
-                           limits=limits if check or spec.feasible else None,
-                           make_feasible=spec.feasible, planner=planner)
+                           limits=limits if check or spec.feasible
+                           or spec.timing_mode == "limits" else None,
+                           make_feasible=spec.feasible, planner=planner,
+                           clearance=clearance)
 
 
 def flight_duration_s(spec: FlightSpec, trajectory: Trajectory) -> float:
@@ -149,7 +167,8 @@ def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX
     ``spec.vehicle`` names).
     """
     vehicle = vehicle if vehicle is not None else get_vehicle(spec.vehicle)
-    result = plan_trajectory_for(track, spec, vehicle.limits, planner=planner, check=check)
+    result = plan_trajectory_for(track, spec, vehicle.limits, planner=planner, check=check,
+                                 clearance=clearance_for(vehicle))
     duration = flight_duration_s(spec, result.trajectory)
     if max_flight_s is not None and not duration <= max_flight_s:
         raise InvalidOptionError(
@@ -161,16 +180,26 @@ def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX
 _Planned = TypeVar("_Planned", Plan, PlanResult)
 
 
-def checked(plan: _Planned, limits: VehicleLimits | None = None) -> _Planned:
-    """``plan`` (a :class:`Plan`, or a planner's ``PlanResult`` with the ``limits`` to check)
-    with its feasibility report: itself if it has one."""
+def checked(plan: _Planned, limits: VehicleLimits | None = None, *, track: Track | None = None,
+            clearance: ClearanceConfig | None = None) -> _Planned:
+    """``plan`` with its feasibility report (the limits and the track's geometry): itself if
+    it has one. A :class:`Plan` knows its vehicle and track; a planner's ``PlanResult`` needs
+    the ``limits`` and the ``track`` (and the ``clearance``, default the racer-size one)."""
     if plan.feasibility is not None:
         return plan
-    if limits is None:
-        if not isinstance(plan, Plan):
-            raise TypeError("a PlanResult is checked against given limits")
-        limits = plan.vehicle.limits
-    return replace(plan, feasibility=check_feasibility(plan.trajectory, limits))
+    if isinstance(plan, Plan):
+        limits = plan.vehicle.limits if limits is None else limits
+        track = plan.track
+        clearance = clearance or clearance_for(plan.vehicle)
+    elif limits is None or track is None:
+        raise TypeError("a PlanResult is checked against given limits and track")
+    return replace(plan, feasibility=check_feasibility(plan.trajectory, limits, track=track,
+                                                       clearance=clearance))
+
+
+def clearance_for(vehicle: Vehicle) -> ClearanceConfig:
+    """The geometric check's drone: the referee's radius (:func:`drone_radius_m`)."""
+    return ClearanceConfig(drone_radius_m=drone_radius_m(vehicle))
 
 
 def build_controller(vehicle: Vehicle, spec: FlightSpec) -> Controller:

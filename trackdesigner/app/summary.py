@@ -48,4 +48,6 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
         out["timing"] = {"iterations": result.timing.iterations,
                          "converged": result.timing.converged, "reason": result.timing.reason,
                          "alpha": result.timing.alpha}
+    if result.limits_timing is not None:
+        out["within_limits"] = result.limits_timing.to_dict()
     return out

@@ -45,7 +45,7 @@ def plural(n: int, word: str) -> str:
 # --- solve ------------------------------------------------------------------------------------
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from trackdesigner.app.flight import checked, plan_trajectory_for
+    from trackdesigner.app.flight import checked, clearance_for, plan_trajectory_for
     from trackdesigner.app.summary import plan_summary
     from trackdesigner.core.planning.minsnap import MinSnapPlanner
     from trackdesigner.io.files import TRAJECTORY_SUFFIXES, save_trajectory
@@ -60,16 +60,18 @@ def cmd_solve(args: argparse.Namespace) -> int:
                              f"write .json)")
     track = load_track_argument(args)
     spec.timing()  # a bad combination is refused before the vehicle file is read
-    limits = load_vehicle(args.vehicle).limits
+    vehicle = load_vehicle(args.vehicle)
+    limits, clearance = vehicle.limits, clearance_for(vehicle)
     times, result = [], None
     for _ in range(args.repeat):
         # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
         result = plan_trajectory_for(track, spec, limits, planner=MinSnapPlanner(spec.planner),
-                                     check=False)
+                                     check=False, clearance=clearance)
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None
-    summary = plan_summary(track, checked(result, limits), statistics.median(times))
+    summary = plan_summary(track, checked(result, limits, track=track, clearance=clearance),
+                           statistics.median(times))
     if args.out:
         save_trajectory(args.out, result.trajectory)
         summary["out"] = str(args.out)
@@ -98,7 +100,18 @@ def print_summary(s: dict[str, Any]) -> None:
         tm = s["timing"]
         lines.append(f"time optimiser {tm['iterations']} iterations, "
                      f"{'converged' if tm['converged'] else 'NOT converged'}: {tm['reason']}")
+    if "within_limits" in s:
+        wl = s["within_limits"]
+        how = (f"constant {wl['constant_speed_mps']:.2f} m/s kept" if wl["used_constant_speed"]
+               else f"per segment; best constant speed {wl['constant_speed_mps']:.2f} m/s: "
+                    f"{wl['constant_lap_time_s']:.3f} s")
+        lines.append(f"timing         within {wl['margin']:.0%} of the limits, {how}")
+        lines.append(f"               {wl['iterations']} rounds, "
+                     f"{'converged' if wl['converged'] else 'NOT converged'}: {wl['reason']}")
     for v in s["violations"][:20]:
+        if "description" in v:  # a geometric contact, in words
+            lines.append(f"  {v['kind']:<9}      {v['description']}")
+            continue
         lines.append(f"  breaks {v['kind']:<9} t {v['t_start_s']:7.2f}-{v['t_end_s']:7.2f} s "
                      f"segment {v['segment']:3d}: {v['worst']:.3g} > {v['limit']:.3g} {v['units']}")
     if len(s["violations"]) > 20:
@@ -200,9 +213,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     notice_if_compiling(quiet=args.json)
     runs = run_experiment(plan)
     out = Path(args.out)
+    timing = {"optimize": f"optimised {spec.speed_mps:g} m/s",
+              "speed": f"constant speed {spec.speed_mps:g} m/s",
+              "limits": f"within {spec.limit_margin:.0%} of the limits"}[spec.timing_mode]
     settings = {"track": track.name, "vehicle": plan.vehicle.name,
-                "timing": ("optimised" if spec.optimize else "constant speed")
-                + f" {spec.speed_mps:g} m/s", "lap_s": round(traj.duration_s, 3),
+                "timing": timing, "lap_s": round(traj.duration_s, 3),
                 "LQR": f"{spec.lqr_rate_hz:g} Hz",
                 "MPC": f"N = {spec.mpc_horizon} at {spec.mpc_rate_hz:g} Hz", "wind": args.wind,
                 "noise": args.noise, "seed": spec.seed}

@@ -20,7 +20,7 @@ from trackdesigner.core.control.mpc import MPCConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.polynomial import hermite_order
 from trackdesigner.core.planning.minsnap import SUPPORTED_DEGREES, PlannerOptions
-from trackdesigner.core.planning.pipeline import DEFAULT_SPEED_MPS
+from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN, DEFAULT_SPEED_MPS
 from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.reader import DEFAULT_GATE_LIBRARY, FLIGHTGOGGLES_SUFFIXES
@@ -206,12 +206,21 @@ def add_track_arguments(p: argparse.ArgumentParser) -> None:
 def add_planner_arguments(p: argparse.ArgumentParser) -> None:
     """Timing and planner options, shared by solve, simulate and experiment."""
     t = p.add_argument_group("timing")
-    t.add_argument("--speed", type=positive_up_to(MAX_SPEED_MPS), default=DEFAULT_SPEED_MPS,
-                   metavar="MPS",
+    t.add_argument("--speed", type=positive_up_to(MAX_SPEED_MPS), metavar="MPS",
                    help="constant speed along the straight lines between gates (paper); with "
-                        "--optimize-time alone: the target mean speed (default %(default)s)")
+                        "--optimize-time alone: the target mean speed (default "
+                        f"{DEFAULT_SPEED_MPS:g}). Without --speed and --optimize-time the "
+                        "timing is --within-limits")
     t.add_argument("--optimize-time", action="store_true",
                    help="optimise segment durations: cost + alpha * total time (paper eq. 13)")
+    t.add_argument("--within-limits", action="store_true",
+                   help="the fastest durations, segment by segment, within --limit-margin of "
+                        "the vehicle's limits (thrust, tilt, body rates, yaw rate, speed); "
+                        "never slower than the fastest feasible constant speed (the default "
+                        "timing)")
+    t.add_argument("--limit-margin", type=positive_up_to(1.0), default=DEFAULT_LIMIT_MARGIN,
+                   metavar="F", help="fraction of every limit --within-limits plans to, "
+                                     "0 < F <= 1 (default %(default)s)")
     knob = t.add_mutually_exclusive_group()
     knob.add_argument("--alpha", type=positive_up_to(MAX_ALPHA), metavar="A",
                       help="time weight for --optimize-time (cost units per second)")
@@ -240,7 +249,7 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
                    help="forward: psi = atan2(vy, vx); zero: psi = 0 (the paper) (default forward)")
     v = p.add_argument_group("vehicle")
     v.add_argument("--vehicle", default="racer", metavar="NAME|FILE",
-                   help="vehicle preset (racer, crazyflie) or a vehicle .json file "
+                   help="vehicle preset (racer, crazyflie, cpc) or a vehicle .json file "
                         "(default %(default)s)")
     v.add_argument("--feasible", action="store_true",
                    help="stretch the timing until the trajectory meets the vehicle's limits")
@@ -275,9 +284,10 @@ def add_disturbance_arguments(f: argparse._ArgumentGroup) -> None:
                         "(default %(default)s)")
     f.add_argument("--duration", type=positive_up_to(MAX_DURATION_S), metavar="S",
                    help="time limit (default: the trajectory's duration + 5 s)")
-    f.add_argument("--frame-border", type=positive_up_to(100.0), default=0.1, metavar="M",
-                   help="width of each gate's frame around its opening; touching it is a "
-                        "crash (default %(default)s)")
+    f.add_argument("--frame-border", type=positive_up_to(100.0), metavar="M",
+                   help="width of every gate's frame around its opening, overriding the "
+                        "track's (default: each gate's border, 0.1 m unless the track says); "
+                        "touching a frame is a crash")
 
 
 # --- from the options to the inputs -----------------------------------------------------------
@@ -324,9 +334,23 @@ def planning_spec(args: argparse.Namespace) -> FlightSpec:
     options, the rest at FlightSpec's defaults."""
     from trackdesigner.app.flight import FlightSpec
 
-    return FlightSpec(speed_mps=args.speed, vehicle=args.vehicle, feasible=args.feasible,
+    return FlightSpec(speed_mps=DEFAULT_SPEED_MPS if args.speed is None else args.speed,
+                      vehicle=args.vehicle, feasible=args.feasible,
                       planner=planner_options(args), optimize=args.optimize_time,
-                      alpha=args.alpha, lap_time_s=args.lap_time)
+                      alpha=args.alpha, lap_time_s=args.lap_time,
+                      timing_mode=timing_mode(args), limit_margin=args.limit_margin)
+
+
+def timing_mode(args: argparse.Namespace) -> str:
+    """``"optimize"`` with --optimize-time, ``"speed"`` with --speed alone, else ``"limits"``
+    (--within-limits, or no timing option: the default); --within-limits with --speed or
+    --optimize-time is refused."""
+    if args.within_limits and (args.speed is not None or args.optimize_time):
+        raise UsageError("--within-limits chooses the timing itself: give it without --speed "
+                         "and --optimize-time")
+    if args.optimize_time:
+        return "optimize"
+    return "speed" if args.speed is not None else "limits"
 
 
 def flight_spec(args: argparse.Namespace, controller: str | None = None) -> FlightSpec:

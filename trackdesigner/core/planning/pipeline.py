@@ -12,6 +12,7 @@ import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.feasibility import (
     FeasibilityReport,
     check_feasibility,
@@ -19,10 +20,13 @@ from trackdesigner.core.planning.feasibility import (
 )
 from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions, Solution
 from trackdesigner.core.planning.timing import (
+    DEFAULT_LIMIT_MARGIN,
+    LimitsTimingResult,
     TimingResult,
     constant_speed_durations,
     optimize_durations,
     segment_lengths,
+    within_limits_durations,
 )
 from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
 from trackdesigner.core.track.model import Track
@@ -30,6 +34,9 @@ from trackdesigner.core.vehicle.params import VehicleLimits
 
 DEFAULT_SPEED_MPS = 8.0
 MAX_STRETCH_ROUNDS = 20
+TIMING_MODES = ("speed", "optimize", "limits")
+__all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "TIMING_MODES", "PlanResult", "TimingSpec",
+           "choose_durations", "plan_trajectory"]
 
 
 @dataclass(frozen=True)
@@ -39,19 +46,39 @@ class TimingSpec:
     Attributes:
         speed_mps: Constant speed along the straight lines (the paper); with ``optimize`` and
             neither ``alpha`` nor ``lap_time_s`` it is the target mean speed along the path.
-        optimize: Optimise the durations (``cost + alpha * total time``).
+        optimize: Optimise the durations (``cost + alpha * total time``); the same as
+            ``mode="optimize"``.
         alpha: Time weight of the optimisation (cost units per second).
         lap_time_s: Target total flight time of the optimisation.
+        mode: ``"speed"`` (constant speed, the default), ``"optimize"`` or ``"limits"``: the
+            fastest durations, segment by segment, within ``limit_margin`` of the vehicle's
+            limits (:func:`~.timing.within_limits_durations`; ``plan_trajectory`` needs the
+            limits). ``optimize=True`` sets ``"optimize"``.
+        limit_margin: Fraction of every limit the ``"limits"`` mode plans to, in (0, 1].
     """
 
     speed_mps: float = DEFAULT_SPEED_MPS
     optimize: bool = False
     alpha: float | None = None
     lap_time_s: float | None = None
+    mode: str = "speed"
+    limit_margin: float = DEFAULT_LIMIT_MARGIN
 
     def __post_init__(self) -> None:
+        if self.mode not in TIMING_MODES:
+            raise InvalidOptionError(
+                f"timing mode must be one of {', '.join(TIMING_MODES)}, got {self.mode!r}")
+        if self.optimize and self.mode == "limits":
+            raise InvalidOptionError("give mode='limits' or optimize, not both")
+        if self.optimize or self.mode == "optimize":
+            object.__setattr__(self, "optimize", True)
+            object.__setattr__(self, "mode", "optimize")
         if not (np.isfinite(self.speed_mps) and self.speed_mps > 0):
             raise InvalidOptionError(f"speed must be positive and finite, got {self.speed_mps}")
+        margin = self.limit_margin
+        if isinstance(margin, bool) or not (isinstance(margin, int | float)
+                                            and np.isfinite(margin) and 0 < margin <= 1):
+            raise InvalidOptionError(f"limit_margin must be in (0, 1], got {margin!r}")
         if self.alpha is not None and self.lap_time_s is not None:
             raise InvalidOptionError("give alpha or lap_time_s, not both")
         if (self.alpha is not None or self.lap_time_s is not None) and not self.optimize:
@@ -68,6 +95,7 @@ class PlanResult:
         timing: The optimisation's record (None for constant speed).
         feasibility: The check against the vehicle's limits (None without limits).
         stretch: Factor by which the timing was stretched for feasibility (1.0: none).
+        limits_timing: The ``"limits"`` mode's record (None for the other modes).
     """
 
     trajectory: Trajectory
@@ -75,6 +103,7 @@ class PlanResult:
     timing: TimingResult | None
     feasibility: FeasibilityReport | None
     stretch: float
+    limits_timing: LimitsTimingResult | None = None
 
     @property
     def durations_s(self) -> FloatArray:
@@ -107,17 +136,22 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
 
 def plan_trajectory(track: Track, options: PlannerOptions | None = None,
                     timing: TimingSpec | None = None, *, limits: VehicleLimits | None = None,
-                    make_feasible: bool = False, planner: MinSnapPlanner | None = None
-                    ) -> PlanResult:
+                    make_feasible: bool = False, planner: MinSnapPlanner | None = None,
+                    clearance: ClearanceConfig | None = None) -> PlanResult:
     """Plan the minimum-derivative trajectory through ``track``.
 
     Args:
         track: The course.
         options: Planner options (degree, derivative, continuity, opening, yaw).
         timing: How durations are chosen (default: constant 8 m/s).
-        limits: Vehicle limits to check the result against.
+        limits: Vehicle limits to check the result against (and, for the ``"limits"`` timing,
+            to plan to; that mode refuses to run without them).
         make_feasible: Stretch the timing uniformly until ``limits`` are met.
         planner: A planner to reuse (keeps its warm-started workspaces); its options win.
+        clearance: The drone's radius and margin for the geometric check (ground, arena,
+            gate frames, obstacles) that joins the limits check (default
+            :class:`~.clearance.ClearanceConfig`): ``feasible`` means flyable AND within the
+            limits.
     """
     if planner is None:
         planner = MinSnapPlanner(options)
@@ -126,16 +160,28 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
     timing = timing or TimingSpec()
     if make_feasible and limits is None:
         raise InvalidOptionError("make_feasible needs vehicle limits")
-    T, timing_result = choose_durations(planner, track, timing)
+    limits_result = None
+    if timing.mode == "limits":
+        if limits is None:
+            raise InvalidOptionError("the timing mode 'limits' (within the vehicle's limits) "
+                                     "needs the vehicle's limits")
+        limits_result = within_limits_durations(planner, track, limits,
+                                                margin=timing.limit_margin)
+        T, timing_result = limits_result.durations_s, None
+    else:
+        T, timing_result = choose_durations(planner, track, timing)
     sol = planner.solve(track, T)
-    report = check_feasibility(sol.trajectory, limits) if limits is not None else None
+    clearance = clearance if clearance is not None else ClearanceConfig()
+    report = (check_feasibility(sol.trajectory, limits, track=track, clearance=clearance)
+              if limits is not None else None)
     stretch = 1.0
     if make_feasible and report is not None and limits is not None:
         for _ in range(MAX_STRETCH_ROUNDS):
-            if report.feasible:
+            if report.within_limits:  # slowing down does not move a path off a frame
                 break
             lam = stretch_factor_estimate(report)
             stretch *= lam
             sol = planner.solve(track, T * stretch)
-            report = check_feasibility(sol.trajectory, limits)
-    return PlanResult(sol.trajectory, sol, timing_result, report, stretch)
+            report = check_feasibility(sol.trajectory, limits, track=track,
+                                       clearance=clearance)
+    return PlanResult(sol.trajectory, sol, timing_result, report, stretch, limits_result)

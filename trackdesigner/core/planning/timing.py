@@ -14,13 +14,18 @@ re-scaling alpha, ``alpha' = alpha (sum T / lap)^(2r)``, and a Newton polish.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.linalg.lapack
 
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
 from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.planning.feasibility import (
+    check_feasibility,
+)
 from trackdesigner.core.planning.layout import fix_in_band
 from trackdesigner.core.planning.minsnap import (
     MAX_DURATION_S,
@@ -29,7 +34,9 @@ from trackdesigner.core.planning.minsnap import (
     Solution,
     check_durations,
 )
+from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
 from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
 MIN_SEPARATION_M = 1e-3
 
@@ -134,9 +141,9 @@ def _newton(planner: MinSnapPlanner, track: Track, T0: FloatArray, alpha: float 
     """Minimise :func:`_objective` over log-durations within the duration limits.
 
     A trial point whose QP fails counts as a rejected step (the line search halves it)."""
-    lo, hi = np.log(MIN_DURATION_S), np.log(MAX_DURATION_S)
+    lo_s, hi = np.log(MIN_DURATION_S), np.log(MAX_DURATION_S)
     r2m1 = 2 * planner.options.minimize - 1
-    theta = np.clip(np.log(T0), lo, hi)
+    theta = np.clip(np.log(T0), lo_s, hi)
 
     def evaluate(th: FloatArray) -> tuple[Solution, float]:
         sol = planner.solve(track, np.exp(th), yaw=False, speed_bounds=speed_bounds)
@@ -158,7 +165,7 @@ def _newton(planner: MinSnapPlanner, track: Track, T0: FloatArray, alpha: float 
             grad_T = grad_T + alpha
         g = T * grad_T
         H = T[:, None] * hess_T * T[None, :] + np.diag(g)
-        free = ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+        free = ~(((theta <= lo_s) & (g > 0)) | ((theta >= hi) & (g < 0)))
         if not free.any():
             return T, sol, it, True, "every duration is at its limit"
         if not np.all(np.isfinite(H)):
@@ -176,7 +183,7 @@ def _newton(planner: MinSnapPlanner, track: Track, T0: FloatArray, alpha: float 
         slope = float(g @ step)
         t = 1.0
         while True:
-            trial = np.clip(theta + t * step, lo, hi)
+            trial = np.clip(theta + t * step, lo_s, hi)
             try:
                 sol_t, f_t = evaluate(trial)
             except PlanningError:
@@ -266,3 +273,270 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
     if not np.all(np.isfinite(T)):
         raise PlanningError("time optimisation produced non-finite durations")
     return TimingResult(T, float(a), total_iter, ok, reason, sol.cost, float(T.sum()))
+
+
+# --- within the vehicle's limits ------------------------------------------------------------
+
+DEFAULT_LIMIT_MARGIN = 0.9
+SEGMENT_SAMPLES = 24  # per segment, ends included, for the per-segment ratios
+LIMITS_MAX_ITER = 40
+SHRINK_TOLERANCE = 0.03  # a segment within 3 % of a limit is not shrunk further
+CONSTANT_SPEED_REL_TOL = 0.005
+MAX_CONSTANT_SPEED_MPS = 100.0  # the bisection's upper end when the vehicle's is higher
+LIMITS_TARGET = 0.995  # the loop aims each segment just inside the margin
+STALL_TOLERANCE = 0.002
+STALL_ROUNDS = 4
+
+
+def margin_limits(limits: VehicleLimits, margin: float) -> VehicleLimits:
+    """``limits`` with every maximum (thrust, tilt, rates, speed) times ``margin`` in (0, 1];
+    the minimum thrust is raised to ``min / margin`` and the drag is kept."""
+    if isinstance(margin, bool) or not (isinstance(margin, int | float) and math.isfinite(margin)
+                                        and 0.0 < margin <= 1.0):
+        raise InvalidOptionError(f"limit_margin must be in (0, 1], got {margin!r}")
+    thrust = limits.max_thrust_mps2 * margin
+    if not thrust > GRAVITY_MPS2:
+        raise InvalidOptionError(
+            f"limit_margin {margin:g}: {margin:g} x the max thrust "
+            f"{limits.max_thrust_mps2:.3g} m/s^2 does not exceed g; the vehicle could not hover "
+            "within the margin (use a larger limit_margin)")
+    return replace(limits, max_thrust_mps2=thrust, max_tilt_rad=limits.max_tilt_rad * margin,
+                      max_body_rate_rad_s=limits.max_body_rate_rad_s * margin,
+                      max_yaw_rate_rad_s=limits.max_yaw_rate_rad_s * margin,
+                      max_speed_mps=limits.max_speed_mps * margin,
+                      min_thrust_mps2=min(limits.min_thrust_mps2 / margin, 0.5 * GRAVITY_MPS2)
+                      if limits.min_thrust_mps2 > 0 else 0.0)
+
+
+def segment_ratios(traj: Trajectory, limits: VehicleLimits,
+                   samples: int = SEGMENT_SAMPLES) -> FloatArray:
+    """Per segment, the factor ``q`` by which it is too fast for ``limits`` (> 1: too fast,
+    < 1: slack), shape (S,), from ``samples`` points per segment.
+
+    Each quantity is turned into a time-scale ratio by the power law it follows when a segment
+    is slowed down: the thrust beyond gravity and the tangent of the tilt scale with 1/T^2
+    (square root), the body rates about as 1/T^1.5-1/T^2 (taken as 1/T^2, square root), the yaw
+    rate and the speed with 1/T. The flat map is as :mod:`~.feasibility`'s, drag included.
+    """
+    n = traj.degree + 1
+    u = np.linspace(0.0, 1.0, samples)
+    tau = traj.durations_s[:, None] * u[None, :]  # (S, K)
+    powers = tau[..., None] ** np.arange(n)  # (S, K, n)
+    c = traj.coefficients  # (S, 3, n)
+
+    def deriv(k: int) -> FloatArray:
+        ff = falling_factorials(n - 1, k)[k:]
+        return np.einsum("sai,ski->ska", c[..., k:] * ff, powers[..., : n - k])
+
+    vel, acc, jerk = deriv(1), deriv(2), deriv(3) if n > 3 else np.zeros_like(c[:, None, :, 0])
+    speed = np.sqrt(np.einsum("ska,ska->sk", vel, vel))
+    kq, kl = limits.quadratic_drag_per_m, limits.linear_drag_per_s
+    f = acc + kl * vel
+    fdot = jerk + kl * acc
+    if kq > 0:
+        along = np.divide(np.einsum("ska,ska->sk", vel, acc), speed,
+                          out=np.zeros_like(speed), where=speed > 0)
+        f = f + kq * speed[..., None] * vel
+        fdot = fdot + kq * (speed[..., None] * acc + along[..., None] * vel)
+    f[..., 2] += GRAVITY_MPS2
+    thrust = np.sqrt(np.einsum("ska,ska->sk", f, f))
+    safe = np.maximum(thrust, 1e-9)
+    g = GRAVITY_MPS2
+    q = np.sqrt(np.maximum(thrust - g, 0.0) / (limits.max_thrust_mps2 - g))
+    if limits.min_thrust_mps2 > 0:
+        q = np.maximum(q, np.sqrt(np.maximum(g - thrust, 0.0) / (g - limits.min_thrust_mps2)))
+    horiz = np.hypot(f[..., 0], f[..., 1])
+    tan_tilt = np.where(f[..., 2] > 1e-9, horiz / np.maximum(f[..., 2], 1e-9), 1e3)
+    q = np.maximum(q, np.sqrt(tan_tilt / math.tan(limits.max_tilt_rad)))
+    ft = np.einsum("ska,ska->sk", f, fdot) / (safe * safe)
+    perp = fdot - ft[..., None] * f
+    rate = np.sqrt(np.einsum("ska,ska->sk", perp, perp)) / safe
+    q = np.maximum(q, np.sqrt(rate / limits.max_body_rate_rad_s))
+    if n > 1 and np.any(traj.yaw_coefficients):
+        yc = traj.yaw_coefficients[:, 1:] * np.arange(1, n)  # (S, n-1)
+        psi_rate = np.einsum("si,ski->sk", yc, powers[..., : n - 1])
+        yaw_rate = np.abs(psi_rate * f[..., 2] / safe)
+        q = np.maximum(q, yaw_rate / limits.max_yaw_rate_rad_s)
+    q = np.maximum(q, speed / limits.max_speed_mps)
+    out: FloatArray = q.max(axis=1)
+    return out
+
+
+@dataclass(frozen=True)
+class ConstantSpeedResult:
+    """The fastest constant speed (the paper's timing) within some limits, by bisection.
+
+    Attributes:
+        speed_mps: The fastest feasible constant speed found (to ``rel_tol``).
+        durations_s: Its durations, shape (S,).
+        feasible: Whether ``speed_mps`` passed :func:`~.feasibility.check_feasibility` (False:
+            even ``min_speed_mps`` broke a limit; then ``speed_mps`` is that speed).
+        probes: Plans solved.
+    """
+
+    speed_mps: float
+    durations_s: FloatArray
+    feasible: bool
+    probes: int
+
+
+def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: VehicleLimits, *,
+                           rel_tol: float = CONSTANT_SPEED_REL_TOL,
+                           min_speed_mps: float = 0.05) -> ConstantSpeedResult:
+    """The fastest constant speed whose plan meets ``limits``, by bisection on the speed.
+
+    The bisection runs on the quick per-segment check (:func:`segment_ratios`), bracketed
+    from the vehicle's top speed; its answer is then confirmed by
+    :func:`~.feasibility.check_feasibility` (the dense check), slowing down by ``rel_tol``
+    steps until that passes too. At a constant speed the plans at two speeds are time-scalings
+    of each other (exactly while no gate-speed bound is active), so the ratio at one speed
+    predicts the next probe closely.
+    """
+    probes = 0
+
+    def ratio(v: float) -> tuple[float, Solution]:
+        nonlocal probes
+        probes += 1
+        sol = planner.solve(track, constant_speed_durations(track, v))
+        return float(segment_ratios(sol.trajectory, limits).max()), sol
+
+    hi = min(limits.max_speed_mps, MAX_CONSTANT_SPEED_MPS)
+    q, _ = ratio(hi)
+    lo = hi
+    while q > 1.0:  # walk down by the predicted factor until a probe is within the limits
+        hi = lo
+        if lo <= min_speed_mps:
+            break
+        lo = max(lo / min(max(q, 1.0 + rel_tol) * 1.01, 10.0), min_speed_mps)
+        q, _ = ratio(lo)
+    while hi / lo > 1.0 + rel_tol:
+        mid = math.sqrt(lo * hi)
+        if ratio(mid)[0] <= 1.0:
+            lo = mid
+        else:
+            hi = mid
+    for _ in range(50):  # the dense check has the last word
+        sol = planner.solve(track, constant_speed_durations(track, lo))
+        probes += 1
+        if check_feasibility(sol.trajectory, limits).feasible:
+            return ConstantSpeedResult(lo, constant_speed_durations(track, lo), True, probes)
+        if lo <= min_speed_mps:
+            break
+        lo = max(lo / (1.0 + 2 * rel_tol), min_speed_mps)
+    return ConstantSpeedResult(lo, constant_speed_durations(track, lo), False, probes)
+
+
+@dataclass(frozen=True)
+class LimitsTimingResult:
+    """Outcome of :func:`within_limits_durations`.
+
+    Attributes:
+        durations_s: The durations, shape (S,).
+        margin: The fraction of the vehicle's limits planned to.
+        iterations: Rounds of the per-segment loop (plan, check, re-time).
+        converged: True when the plan meets the margin and no segment can shrink by more than
+            ``SHRINK_TOLERANCE`` without it or a neighbour breaking it; False: the iteration
+            cap was reached (the fastest feasible iterate is kept).
+        reason: Why it stopped, and whether the constant-speed timing was chosen.
+        lap_time_s: Sum of the durations.
+        constant_speed_mps: The fastest feasible constant speed (the fallback).
+        constant_lap_time_s: Its lap time.
+        used_constant_speed: True when the constant speed was at least as fast and is returned.
+        feasible: Whether the returned durations passed the dense check within the margin.
+    """
+
+    durations_s: FloatArray
+    margin: float
+    iterations: int
+    converged: bool
+    reason: str
+    lap_time_s: float
+    constant_speed_mps: float
+    constant_lap_time_s: float
+    used_constant_speed: bool
+    feasible: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-friendly values (no durations)."""
+        return {"margin": self.margin, "iterations": self.iterations,
+                "converged": self.converged, "reason": self.reason,
+                "lap_time_s": self.lap_time_s, "constant_speed_mps": self.constant_speed_mps,
+                "constant_lap_time_s": self.constant_lap_time_s,
+                "used_constant_speed": self.used_constant_speed, "feasible": self.feasible}
+
+
+def _neighbours(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Each segment's predecessor's and successor's value (0 past the ends)."""
+    left = np.concatenate(([0.0], q[:-1]))
+    right = np.concatenate((q[1:], [0.0]))
+    return left, right
+
+
+def within_limits_durations(planner: MinSnapPlanner, track: Track, limits: VehicleLimits, *,
+                            margin: float = DEFAULT_LIMIT_MARGIN,
+                            max_iter: int = LIMITS_MAX_ITER) -> LimitsTimingResult:
+    """The fastest durations, segment by segment, whose plan stays within ``margin`` of
+    ``limits`` (thrust, tilt, body rates, yaw rate, speed).
+
+    Starts from the fastest feasible constant speed (:func:`fastest_constant_speed`, also the
+    fallback: the result is never slower). Each round solves the fixed-time QP (warm), measures
+    per segment how much too fast or too slow it is (:func:`segment_ratios`, a power law per
+    quantity) and re-times every segment by that ratio. A segment is stretched where it or,
+    more weakly, a neighbour breaks a limit (a violation near a gate belongs to both sides: the
+    gate speed they share is what is too high), and shrunk (by at most 5 % a round) only where
+    it and both neighbours have slack; a segment whose step changes direction has its gain
+    halved, which damps the coupling. It stops when no segment breaks the margin and every
+    segment is within ``SHRINK_TOLERANCE`` of a limit or next to one that is (converged), or
+    at ``max_iter``. Each iterate that the quick check passes is confirmed by the dense
+    :func:`~.feasibility.check_feasibility`; the fastest confirmed one is returned.
+    """
+    lim = margin_limits(limits, margin)
+    const = fastest_constant_speed(planner, track, lim)
+    const_lap = float(const.durations_s.sum())
+    T = const.durations_s.copy()
+    gain = np.ones_like(T)
+    last = np.zeros_like(T)
+    best_T, best_lap = (const.durations_s, const_lap) if const.feasible else (None, math.inf)
+    converged, reason, rounds, stalled = False, f"iteration cap ({max_iter}) reached", 0, 0
+    while rounds < max_iter:
+        rounds += 1
+        sol = planner.solve(track, T)
+        q = segment_ratios(sol.trajectory, lim) / LIMITS_TARGET
+        lap = float(T.sum())
+        if q.max() <= 1.0 / LIMITS_TARGET and lap < best_lap * (1.0 - 1e-4):
+            if check_feasibility(sol.trajectory, lim).feasible:
+                stalled = 0 if lap < best_lap * (1.0 - STALL_TOLERANCE) else stalled + 1
+                best_T, best_lap = T.copy(), lap
+            else:  # a peak between the quick check's samples: ask for a little more room
+                q = q * 1.01
+        left, right = _neighbours(q)
+        nearby = np.maximum(np.maximum(left, right), q)
+        up = np.maximum(q, np.sqrt(np.maximum(np.maximum(left, right), 0.0)))
+        blocked = (q >= 1.0 - SHRINK_TOLERANCE) | (nearby >= 1.0 - SHRINK_TOLERANCE)
+        if q.max() <= 1.0 / LIMITS_TARGET and blocked.all() and best_lap <= lap:
+            converged = True
+            reason = (f"every segment within {SHRINK_TOLERANCE:.0%} of a limit or next to one "
+                      "that is, none beyond")
+            break
+        if stalled >= STALL_ROUNDS:
+            converged = True
+            reason = f"the lap time improved by < {STALL_TOLERANCE:.1%} in {STALL_ROUNDS} rounds"
+            break
+        shrink = np.where(np.maximum(left, right) < 1.0, 0.5 * np.log(np.maximum(q, 0.9)), 0.0)
+        log_step = np.where(up > 1.0, np.log(np.minimum(up, 1.5)), shrink)
+        flipped = np.sign(log_step) * np.sign(last) < 0
+        gain = np.where(flipped, gain * 0.5, np.minimum(gain * 1.25, 1.0))
+        last = log_step
+        T = np.clip(T * np.exp(gain * log_step), MIN_DURATION_S, MAX_DURATION_S)
+    if best_T is None:
+        return LimitsTimingResult(const.durations_s, margin, rounds, converged,
+                                  "no timing met the margin, not even the slowest constant "
+                                  f"speed tried ({const.speed_mps:.3g} m/s)", const_lap,
+                                  const.speed_mps, const_lap, True, False)
+    if best_lap >= const_lap:
+        return LimitsTimingResult(const.durations_s, margin, rounds, converged,
+                                  f"{reason}; the constant speed {const.speed_mps:.3g} m/s is "
+                                  "as fast, kept", const_lap, const.speed_mps, const_lap,
+                                  True, True)
+    return LimitsTimingResult(best_T, margin, rounds, converged, reason, best_lap,
+                              const.speed_mps, const_lap, False, True)

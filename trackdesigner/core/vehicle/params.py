@@ -294,8 +294,33 @@ CRAZYFLIE = Vehicle(
     linear_drag_coefficient_kg_s=9.1785e-7 * 4.0 * _CF_HOVER_W,  # 5.6e-3
 )
 
+_CPC = ("rpg_time_optimal quads/quad.yaml (uzh-rpg/rpg_time_optimal, commit "
+        "f5541b6d9d3dee563e01a64ec1994b8ed6c0076c; the quadrotor of Foehn et al. 2021, "
+        "'Time-optimal planning for quadrotor waypoint flight', Science Robotics)")
+_CPC_MASS_KG = 0.85
+_CPC_TWR = 3.3
+_CPC_MAX_ROTOR_W = 3000.0  # rad/s; only k_f w_max^2 (6.879 N per rotor) is given
+_CPC_KF = _CPC_TWR * _CPC_MASS_KG * GRAVITY_MPS2 / 4.0 / _CPC_MAX_ROTOR_W**2  # 7.64e-7
+
+CPC = Vehicle(
+    name="cpc",
+    mass_kg=_CPC_MASS_KG,
+    inertia_kg_m2=(0.001, 0.001, 0.0017),
+    arm_length_m=0.15 / math.sqrt(2.0),
+    thrust_coefficient_n_s2=_CPC_KF,
+    torque_coefficient_nm_s2=0.05 * _CPC_KF,
+    motor_time_constant_s=0.02,
+    rotor_inertia_kg_m2=0.0,
+    max_rotor_speed_rad_s=_CPC_MAX_ROTOR_W,
+    drag_coefficient_kg_m=0.0,
+    aero_moment_coefficient_nm_s2=(0.0, 0.0, 0.0),
+    max_tilt_rad=math.radians(60.0),
+    max_body_rates_rad_s=(15.0, 15.0, 0.3),
+    max_speed_mps=30.0,
+)
+
 PRESETS: MappingProxyType[str, Vehicle] = MappingProxyType(
-    {"racer": RACER, "crazyflie": CRAZYFLIE})
+    {"racer": RACER, "crazyflie": CRAZYFLIE, "cpc": CPC})
 
 PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxyType({
     "racer": MappingProxyType({
@@ -344,6 +369,33 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
         "linear_drag_coefficient_kg_s": f"{_FORSTER}: drag_coeff_xy 9.1785e-7 kg/rad times the "
                                         "summed hover rotor speed (4 x 1516 rad/s) = 5.6e-3",
         "min_rotor_speed_rad_s": "rotor speeds clamped at 0 (as gym-pybullet-drones)",
+    }),
+    "cpc": MappingProxyType({
+        "mass_kg": f"{_CPC}: mass 0.85",
+        "inertia_kg_m2": f"{_CPC}: inertia diag(0.001, 0.001, 0.0017)",
+        "arm_length_m": f"{_CPC}: arm_length 0.15 m is centre to motor (diagonal), i.e. "
+                        "0.15/sqrt(2) = 0.106 m per axis",
+        "thrust_coefficient_n_s2": f"{_CPC}: TWR_max 3.3 -> 3.3 x 0.85 x 9.81 / 4 = 6.879 N per "
+                                   "rotor = k_f w_max^2; k_f = 6.879 / 3000^2 = 7.64e-7 with "
+                                   "the w_max chosen below",
+        "torque_coefficient_nm_s2": f"{_CPC}: torque_coeff 0.05 (m, torque / thrust per rotor) "
+                                    "x k_f = 3.82e-8",
+        "motor_time_constant_s": "not in the yaml (its model commands thrusts directly); "
+                                 f"{_FG}: motor_time_constant 0.02 s, a drone of the same class",
+        "rotor_inertia_kg_m2": f"{_CPC}: the model has no rotor inertia (0; FlightGoggles' "
+                               "6.62e-6 made this light airframe sag 0.47 m in the simulator)",
+        "max_rotor_speed_rad_s": "design choice: 3000 rad/s (28,600 rpm, a 5-inch racing motor's "
+                                 "range); only the product k_f w_max^2 is given, the choice "
+                                 "only scales the motor-speed variables",
+        "drag_coefficient_kg_m": f"{_CPC}: the model has no drag (0)",
+        "aero_moment_coefficient_nm_s2": f"{_CPC}: the model has no aerodynamic moment (0)",
+        "max_tilt_rad": "design choice: 60 deg (the yaml bounds thrust and body rates only); "
+                        "level flight at the limit needs 2 g, 61% of the 3.3 g max thrust",
+        "max_body_rates_rad_s": f"{_CPC}: omega_max_xy 15, omega_max_z 0.3 rad/s",
+        "max_speed_mps": "design choice: 30 m/s (the yaml has no speed limit; the paper's "
+                         "time-optimal laps peak near 20 m/s)",
+        "linear_drag_coefficient_kg_s": f"{_CPC}: no drag (0)",
+        "min_rotor_speed_rad_s": f"{_CPC}: thrust_min 0 N per rotor",
     }),
 })
 

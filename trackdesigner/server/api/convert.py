@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from fastapi.exceptions import RequestValidationError
 
-from trackdesigner.app.flight import checked
+from trackdesigner.app.flight import checked, clearance_for
 from trackdesigner.app.summary import plan_summary
 from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
@@ -32,6 +32,7 @@ from trackdesigner.server.api.schemas import TrackIn, TrajectoryRequest
 
 MAX_PLAN_PASSAGES = 10_000  # gates x laps the API plans in one request
 MAX_OPTIMIZE_PASSAGES = 1_000  # the time optimiser's Newton steps are dense: O(passages^3)
+MAX_LIMITS_PASSAGES = 2_000  # the "limits" timing plans and checks up to ~50 times
 log = logging.getLogger(__name__)
 # The 422 ``type`` of a problem with an uploaded file itself (TrackFileError.kind), and what the
 # client does about a missing gate library.
@@ -96,8 +97,10 @@ def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, 
                              opening_fraction=req.opening_fraction, yaw=req.yaw)
     if req.optimize_time:
         timing = TimingSpec(optimize=True, alpha=req.alpha, lap_time_s=req.lap_time)
+    elif req.within_limits:
+        timing = TimingSpec(mode="limits", limit_margin=req.limit_margin)
     else:
-        assert req.speed is not None  # the schema requires speed without optimize_time
+        assert req.speed is not None
         timing = TimingSpec(speed_mps=req.speed)
     return options, timing, get_vehicle(req.vehicle)
 
@@ -121,6 +124,10 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
                                        f"{MAX_OPTIMIZE_PASSAGES} passages (gates x laps), the "
                                        f"track has {len(track.passages)}: give speed instead",
                       "too_large")
+    if req.within_limits and len(track.passages) > MAX_LIMITS_PASSAGES:
+        raise invalid("timing", f"the timing within the limits takes at most "
+                                f"{MAX_LIMITS_PASSAGES} passages (gates x laps), the track has "
+                                f"{len(track.passages)}: give speed instead", "too_large")
     if req.lap_time is not None:
         segments = len(track.waypoint_positions()) - 1
         low, high = segments * MIN_DURATION_S, segments * MAX_DURATION_S
@@ -130,8 +137,10 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
     options, timing, vehicle = planner_inputs(req)
     t0 = time.perf_counter()
     try:
-        result = plan_trajectory(track, options, timing, limits=vehicle.limits if req.feasible
-                                 else None, make_feasible=req.feasible)
+        result = plan_trajectory(track, options, timing,
+                                 limits=vehicle.limits if req.feasible or req.within_limits
+                                 else None, make_feasible=req.feasible,
+                                 clearance=clearance_for(vehicle))
     except TrackDesignerError:
         raise
     except (np.linalg.LinAlgError, ArithmeticError, ValueError) as exc:
@@ -140,7 +149,7 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
         log.exception("planner failed on track %r", track.name)
         raise PlanningError(f"the planner failed: {type(exc).__name__}: {exc}") from None
     solve_ms = (time.perf_counter() - t0) * 1e3
-    return checked(result, vehicle.limits), solve_ms
+    return checked(result, vehicle.limits, track=track, clearance=clearance_for(vehicle)), solve_ms
 
 
 def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result: PlanResult,
@@ -149,5 +158,6 @@ def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result
     assert result.feasibility is not None
     summary = finite_json(plan_summary(track, result, solve_ms))
     summary.setdefault("timing", None)
+    summary.setdefault("within_limits", None)
     return {"trajectory": trajectory_to_dict(result.trajectory), **summary,
             "track_id": ident, "vehicle": req.vehicle}

@@ -11,8 +11,17 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    ValidationInfo,
+    field_validator,
+    model_serializer,
+)
 
+from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN
 from trackdesigner.core.track.model import (
     MAX_ANGLE_DEG,
     MAX_COORDINATE_M,
@@ -70,6 +79,37 @@ class GateIn(BaseModel):
     quaternion: Quaternion | None = None
     width: Size = DEFAULT_GATE_SIZE_M
     height: Size = DEFAULT_GATE_SIZE_M
+    border: Size = Field(0.1, description="width of the frame around the opening, m")
+    shape: Literal["rectangle", "sphere"] = Field(
+        "rectangle", description="sphere: a waypoint to pass within radius (no frame)")
+    radius: Size | None = Field(None, description="the sphere's radius, m (sphere only)")
+
+
+class PoleIn(BaseModel):
+    """A vertical cylinder from the ground up to ``position[2]``."""
+
+    model_config = STRICT
+    kind: Literal["pole"]
+    position: Position = Field(description="[x, y, top z], m")
+    radius: Size
+
+
+class BoxIn(BaseModel):
+    """An upright box turned by ``yaw_deg`` about world z."""
+
+    model_config = STRICT
+    kind: Literal["box"]
+    position: Position = Field(description="centre [x, y, z], m")
+    size: Position = Field(description="[sx, sy, sz], m")
+    yaw_deg: Angle = 0.0
+
+
+class ArenaIn(BaseModel):
+    """The flight volume (the ground z = 0 always holds)."""
+
+    model_config = STRICT
+    lower: Position
+    upper: Position
 
 
 class TrackIn(BaseModel):
@@ -86,11 +126,24 @@ class TrackIn(BaseModel):
     laps: Annotated[int, Field(ge=1, le=MAX_LAPS, description="> 1 needs closed: true")] = 1
     start: StartIn | None = None
     gates: Annotated[list[GateIn], Field(min_length=1, max_length=MAX_GATES)]
+    obstacles: Annotated[list[Annotated[PoleIn | BoxIn, Field(discriminator="kind")]],
+                         Field(max_length=MAX_GATES)] = []
+    arena: ArenaIn | None = None
 
 
 class StartOut(BaseModel):
     position: list[float]
     yaw_deg: float
+
+
+def _without_absent(handler: SerializerFunctionWrapHandler, value: BaseModel,
+                    keys: tuple[str, ...]) -> dict[str, Any]:
+    """The model's dict without the optional ``keys`` it does not have (as the writer)."""
+    out: dict[str, Any] = handler(value)
+    for key in keys:
+        if out.get(key) is None:
+            out.pop(key, None)
+    return out
 
 
 class GateOut(BaseModel):
@@ -101,6 +154,30 @@ class GateOut(BaseModel):
     roll_deg: float
     width: float
     height: float
+    border: float | None = Field(None, description="written when not 0.1")
+    shape: Literal["sphere"] | None = Field(None, description="written for spheres only")
+    radius: float | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_defaults(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        return _without_absent(handler, self, ("border", "shape", "radius"))
+
+
+class ObstacleOut(BaseModel):
+    kind: Literal["pole", "box"]
+    position: list[float]
+    radius: float | None = None
+    size: list[float] | None = None
+    yaw_deg: float | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_absent(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        return _without_absent(handler, self, ("radius", "size", "yaw_deg"))
+
+
+class ArenaOut(BaseModel):
+    lower: list[float]
+    upper: list[float]
 
 
 class TrackPublic(BaseModel):
@@ -114,6 +191,12 @@ class TrackPublic(BaseModel):
     laps: int
     start: StartOut | None = None
     gates: list[GateOut]
+    obstacles: list[ObstacleOut] | None = None
+    arena: ArenaOut | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_absent(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        return _without_absent(handler, self, ("obstacles", "arena"))
 
 
 class TrackSummary(BaseModel):
@@ -144,21 +227,39 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 # --- trajectories ------------------------------------------------------------------------------
 
 def _timing_variant(knob: str, optimize: bool) -> dict[str, Any]:
-    """One of the three request shapes, for the OpenAPI schema (the validators enforce it)."""
-    others = [{"required": [k]} for k in ("speed", "alpha", "lap_time") if k != knob]
+    """One of the request shapes, for the OpenAPI schema (the validators enforce it)."""
+    others = [{"required": [k]} for k in ("speed", "alpha", "lap_time", "timing") if k != knob]
     return {"required": [knob, "optimize_time"] if optimize else [knob],
             "properties": {"optimize_time": {"const": optimize}}, "not": {"anyOf": others}}
 
 
+def _default_timing_variant() -> dict[str, Any]:
+    """No timing given: within the vehicle's limits (the default)."""
+    return {"properties": {"optimize_time": {"const": False}},
+            "not": {"anyOf": [{"required": [k]} for k in ("speed", "alpha", "lap_time",
+                                                          "timing")]}}
+
+
 class TrajectoryRequest(BaseModel):
-    """How to plan: either ``speed`` (constant speed along the straight lines) or
-    ``optimize_time: true`` with exactly one of ``alpha`` and ``lap_time``."""
+    """How to plan: ``speed`` (constant speed along the straight lines), ``optimize_time:
+    true`` with exactly one of ``alpha`` and ``lap_time``, or ``timing: "limits"`` (the
+    fastest durations, segment by segment, within ``limit_margin`` of the vehicle's limits;
+    also what a request with none of them gets)."""
 
     model_config = ConfigDict(**STRICT, json_schema_extra={
-        "examples": [{"speed": 8.0}, {"optimize_time": True, "lap_time": 20.0}],
+        "examples": [{"timing": "limits"}, {"speed": 8.0},
+                     {"optimize_time": True, "lap_time": 20.0}],
         "oneOf": [_timing_variant("speed", False), _timing_variant("alpha", True),
-                  _timing_variant("lap_time", True)]})
+                  _timing_variant("lap_time", True), _timing_variant("timing", False),
+                  _default_timing_variant()]})
     # Field order matters: each validator sees the fields declared before it.
+    timing: Literal["limits"] | None = Field(
+        None, description="\"limits\": the fastest durations, segment by segment, within "
+                          "limit_margin of the vehicle's limits (the default without speed "
+                          "and optimize_time)")
+    limit_margin: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        DEFAULT_LIMIT_MARGIN, description="fraction of every limit the \"limits\" timing "
+                                          "plans to")
     optimize_time: bool = Field(False, description="optimise the segment durations: "
                                                    "cost + alpha * total time")
     alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA)] | None = Field(
@@ -199,6 +300,13 @@ class TrajectoryRequest(BaseModel):
                 raise ValueError("optimize_time needs alpha or lap_time")
         return value
 
+    @field_validator("optimize_time")
+    @classmethod
+    def _optimize_or_limits(cls, value: bool, info: ValidationInfo) -> bool:
+        if value and info.data.get("timing") == "limits":
+            raise ValueError("give optimize_time or timing: \"limits\", not both")
+        return value
+
     @field_validator("speed")
     @classmethod
     def _speed_or_optimize(cls, value: float | None, info: ValidationInfo) -> float | None:
@@ -206,9 +314,14 @@ class TrajectoryRequest(BaseModel):
         if optimize and value is not None:
             raise ValueError("give speed or optimize_time, not both (with optimize_time the "
                              "timing comes from alpha or lap_time)")
-        if not optimize and value is None and "optimize_time" in info.data:
-            raise ValueError("give speed (m/s), or optimize_time: true with alpha or lap_time")
+        if value is not None and info.data.get("timing") == "limits":
+            raise ValueError("give speed or timing: \"limits\", not both")
         return value
+
+    @property
+    def within_limits(self) -> bool:
+        """The ``"limits"`` timing: asked for, or no timing given."""
+        return self.timing == "limits" or (not self.optimize_time and self.speed is None)
 
     @field_validator("minimize")
     @classmethod
@@ -265,6 +378,20 @@ class TimingOut(BaseModel):
     alpha: float | None
 
 
+class LimitsTimingOut(BaseModel):
+    """The ``"limits"`` timing's record."""
+
+    margin: float
+    iterations: int
+    converged: bool
+    reason: str
+    lap_time_s: float
+    constant_speed_mps: float = Field(description="the fastest feasible constant speed")
+    constant_lap_time_s: float = Field(description="its lap time")
+    used_constant_speed: bool = Field(description="the constant speed was as fast and is used")
+    feasible: bool = Field(description="the durations met the margin in the check")
+
+
 class TrajectoryResponse(BaseModel):
     """The planned trajectory and the ``trackdesigner solve --json`` summary."""
 
@@ -288,3 +415,4 @@ class TrajectoryResponse(BaseModel):
     stretch: float | None
     start_position: list[float]
     timing: TimingOut | None = None
+    within_limits: LimitsTimingOut | None = None

@@ -17,6 +17,7 @@ from pydantic import (
     Discriminator,
     Field,
     Tag,
+    ValidationInfo,
     field_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -24,7 +25,7 @@ from pydantic_core import PydanticCustomError
 from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import vec3
-from trackdesigner.core.planning.pipeline import DEFAULT_SPEED_MPS
+from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN, DEFAULT_SPEED_MPS
 from trackdesigner.core.sim.disturbances import MAX_GUST_TIME_CONSTANT_S, MAX_WIND_MPS, WindConfig
 from trackdesigner.core.vehicle.params import PRESETS
 from trackdesigner.server.api.live import MAX_TIME_SCALE, MIN_TIME_SCALE
@@ -90,8 +91,16 @@ class FlightRequest(BaseModel):
     model_config = _STRICT
 
     controller: Literal["lqr", "mpc"] = Field("mpc", description="outer controller")
-    speed: Annotated[float, Field(gt=0.0, le=MAX_SPEED_MPS, allow_inf_nan=False)] = Field(
-        DEFAULT_SPEED_MPS, description="planning speed along the straight lines, m/s")
+    timing: Literal["limits"] | None = Field(
+        None, description="\"limits\": the fastest durations, segment by segment, within "
+                          "limit_margin of the vehicle's limits (also the default without "
+                          "speed)")
+    limit_margin: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = Field(
+        DEFAULT_LIMIT_MARGIN, description="fraction of every limit the \"limits\" timing "
+                                          "plans to")
+    speed: Annotated[float, Field(gt=0.0, le=MAX_SPEED_MPS, allow_inf_nan=False)] | None = \
+        Field(None, description="constant planning speed along the straight lines, m/s "
+                                "(without it: the \"limits\" timing)")
     vehicle: Annotated[str, Field(min_length=1, max_length=64)] = Field(
         "racer", description=f"vehicle preset ({', '.join(sorted(PRESETS))})")
     wind: Wind | None = Field(None, description="[vx, vy, vz] m/s, or mean plus gusts")
@@ -101,6 +110,14 @@ class FlightRequest(BaseModel):
                                                       "velocity to the command")
     feasible: bool = Field(False, description="stretch the timing until the trajectory meets "
                                               "the vehicle's limits")
+
+    @field_validator("speed")
+    @classmethod
+    def _speed_or_limits(cls, value: float | None, info: ValidationInfo) -> float | None:
+        if value is not None and info.data.get("timing") == "limits":
+            raise PydanticCustomError("timing_conflict",
+                                      'give speed or timing: "limits", not both')
+        return value
 
     @field_validator("vehicle")
     @classmethod
@@ -123,9 +140,12 @@ class FlightRequest(BaseModel):
         return _wind_config(self.wind)
 
     def to_spec(self) -> FlightSpec:
-        return FlightSpec(controller=self.controller, speed_mps=self.speed,
+        speed = DEFAULT_SPEED_MPS if self.speed is None else self.speed
+        return FlightSpec(controller=self.controller, speed_mps=speed,
                           vehicle=self.vehicle, wind=self.wind_config(), seed=self.seed,
-                          drag_compensation=self.drag_compensation, feasible=self.feasible)
+                          drag_compensation=self.drag_compensation, feasible=self.feasible,
+                          timing_mode="speed" if self.speed is not None else "limits",
+                          limit_margin=self.limit_margin)
 
 
 class SimulationRequest(FlightRequest):
@@ -179,7 +199,12 @@ class LiveStatus(BaseModel):
     track_id: str | None = Field(description="null: the built-in track")
     track_name: str
     controller: str
-    speed: float
+    speed: float = Field(description="the constant speed (timing \"speed\"), or the target "
+                                     "mean speed of the optimised timing")
+    timing: Literal["speed", "optimize", "limits"] = Field(
+        "limits", description="how the durations are chosen")
+    limit_margin: float = Field(DEFAULT_LIMIT_MARGIN, description="fraction of the limits the "
+                                                                  "\"limits\" timing plans to")
     vehicle: str
     wind: dict[str, Any]
     seed: int

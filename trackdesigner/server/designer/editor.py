@@ -35,6 +35,7 @@ from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.minsnap import MinSnapPlanner
+from trackdesigner.core.planning.timing import segment_lengths
 from trackdesigner.core.track.edits import move_gate
 from trackdesigner.core.track.model import Track
 
@@ -299,6 +300,11 @@ class Editor:
                 error = f"{what}: {exc}"
                 break
         new_spec = spec if spec is not None else old.plan.spec
+        if error is None and moves and not edits and spec is None \
+                and new_spec.timing_mode == "limits" and self._preview(old, track, t0):
+            if self._has_work():
+                return  # a newer move waits: its own preview comes next, the re-timing later
+            old, t0 = self._snapshot, time.perf_counter()
         if error is None:
             try:
                 plan = self._solve(track, new_spec, check=False)
@@ -324,6 +330,22 @@ class Editor:
             snap = self._snapshot
             self._publish(dataclasses.replace(snap, version=snap.version + 1,
                                               plan=checked(plan)))
+
+    def _preview(self, old: DesignSnapshot, track: Track, t0: float) -> bool:
+        """A gizmo move under the "within limits" timing: the moved track on the previous
+        durations first (one fixed-time solve, a fraction of a millisecond), so the spline
+        follows the drag at once; the re-timing to the limits (tens of ms) comes after it,
+        unless a newer move is already waiting. False if that solve fails (the caller plans
+        the usual way)."""
+        try:
+            segment_lengths(track)  # coincident gates are refused here, as the planner does
+            sol = self._planner.solve(track, old.plan.trajectory.durations_s)
+        except TrackDesignerError:
+            return False
+        preview = Plan(track, old.plan.vehicle, sol.trajectory, old.plan.spec)
+        ms = (time.perf_counter() - t0) * 1e3
+        self._publish(DesignSnapshot(old.version + 1, track, preview, None, ms, old.layout))
+        return True
 
     def _has_work(self) -> bool:
         with self._cond:

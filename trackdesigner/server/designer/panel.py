@@ -47,11 +47,23 @@ Notify = Callable[[viser.ClientHandle | None, str, str, bool], None]
 TIME_SCALES = ("0.25x", "0.5x", "1x", "2x", "4x", "8x")
 CONTROLLERS = {"MPC": "mpc", "LQR": "lqr"}
 TIMING_MODES = ("Constant speed", "Optimised: mean speed", "Optimised: lap time",
-                "Optimised: time weight")
+                "Optimised: time weight", "Within limits")
+LIMITS_MODE = TIMING_MODES[4]
 DEGREES = ("3", "5", "7", "9")
 MINIMIZE = {v: k for k, v in DERIVATIVE_NAMES.items() if v >= 1}  # order -> name
 PLOT_WINDOW_S = 20.0
 PLOT_POINTS = 400  # ring buffer length per series (20 s at 20 Hz)
+
+
+def timing_label(spec: FlightSpec) -> str:
+    """The Timing dropdown's entry for ``spec``'s timing."""
+    if spec.timing_mode == "limits":
+        return LIMITS_MODE
+    if not spec.optimize:
+        return TIMING_MODES[0]
+    if spec.lap_time_s is not None:
+        return TIMING_MODES[2]
+    return TIMING_MODES[3] if spec.alpha is not None else TIMING_MODES[1]
 
 
 def gate_label(i: int, name: str | None) -> str:
@@ -155,7 +167,12 @@ class Panel:
 
     def _build_planner(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
         with gui.add_folder("Timing & planner", order=2):
-            self.timing = gui.add_dropdown("Timing", TIMING_MODES, initial_value=TIMING_MODES[0])
+            self.timing = gui.add_dropdown("Timing", TIMING_MODES,
+                                           initial_value=timing_label(spec))
+            self.limit_margin = gui.add_number(
+                "Limit margin", spec.limit_margin, min=0.05, max=1.0, step=0.05,
+                visible=spec.timing_mode == "limits",
+                hint="Fraction of the vehicle's limits the timing within limits plans to")
             self.speed = gui.add_number("Speed (m/s)", spec.speed_mps, min=0.5, max=40.0,
                                         step=0.5, hint="Constant speed, or the mean speed "
                                                        "the optimised timing aims for")
@@ -178,7 +195,8 @@ class Panel:
                                              hint="The spline on viridis by speed (red where "
                                                   "it breaks the limits)")
         self.by_speed.on_update(self._on_by_speed)
-        for h in (self.timing, self.speed, self.lap_time, self.alpha, self.feasible,
+        for h in (self.timing, self.limit_margin, self.speed, self.lap_time, self.alpha,
+                  self.feasible,
                   self.degree, self.minimize, self.within):
             h.on_update(self._on_spec)
 
@@ -244,17 +262,14 @@ class Panel:
         s(self.wind, "value", tuple(spec.wind.mean_mps))
         s(self.gusts, "value", spec.wind.gust_std_mps)
         s(self.vehicle, "value", spec.vehicle)
-        if not spec.optimize:
-            mode = TIMING_MODES[0]
-        elif spec.lap_time_s is not None:
-            mode = TIMING_MODES[2]
+        mode = timing_label(spec)
+        if mode == TIMING_MODES[2]:
             s(self.lap_time, "value", spec.lap_time_s)
-        elif spec.alpha is not None:
-            mode = TIMING_MODES[3]
+        elif mode == TIMING_MODES[3]:
             s(self.alpha, "value", spec.alpha)
-        else:
-            mode = TIMING_MODES[1]
         s(self.timing, "value", mode)
+        s(self.limit_margin, "visible", mode == LIMITS_MODE)
+        s(self.limit_margin, "value", spec.limit_margin)
         s(self.speed, "visible", mode in TIMING_MODES[:2])
         s(self.lap_time, "visible", mode == TIMING_MODES[2])
         s(self.alpha, "visible", mode == TIMING_MODES[3])
@@ -357,7 +372,9 @@ class Panel:
             base, controller=CONTROLLERS[self.controller.value],
             speed_mps=float(self.speed.value), vehicle=self.vehicle.value, wind=wind,
             drag_compensation=bool(self.drag.value), feasible=bool(self.feasible.value),
-            planner=planner, optimize=mode != TIMING_MODES[0],
+            planner=planner, optimize=mode in TIMING_MODES[1:4],
+            timing_mode={TIMING_MODES[0]: "speed", LIMITS_MODE: "limits"}.get(mode, "optimize"),
+            limit_margin=float(self.limit_margin.value),
             lap_time_s=float(self.lap_time.value) if mode == TIMING_MODES[2] else None,
             alpha=float(self.alpha.value) if mode == TIMING_MODES[3] else None,
             mpc_horizon=round(horizon) if math.isfinite(horizon) else horizon,
