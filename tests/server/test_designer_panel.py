@@ -256,11 +256,27 @@ def test_plots_are_ring_buffers_and_crashes_are_notified_once(designer) -> None:
     assert np.all(np.diff(t) > 0) and np.allclose(err, 0.01)
     assert p.plot_speed.data[1][-1] == 5.0 and p.plot_thrust.data[1][-1] == 10.0
     for _ in range(3):
-        p.update_live(_message(80.0, crashed=True, crash_reason="gate_frame"))
+        p.update_live(_message(80.0, crashed=True, crash_reason="gate_frame",
+                               crash_detail="the frame of G4"))
     crashes = [n for n in notes.items if n[0] == "Crash"]
-    assert len(crashes) == 1 and "gate_frame" in crashes[0][1] and crashes[0][2]
+    assert len(crashes) == 1 and crashes[0][2]  # once, as an error
+    assert crashes[0][1].startswith("Hit the frame of G4 at 80.0 s")
+    assert "gate_frame" not in crashes[0][1]  # in words, not the raw name
     p.update_live(_message(0.1, flight=2))  # a new flight: the plots start over
     assert len(p._plot) == 1
+
+
+def test_crash_words_say_what_happened() -> None:
+    from trackdesigner.server.designer.panel import crash_words
+
+    assert crash_words({"crash_reason": "obstacle", "crash_detail": "pole 2"}) == "hit pole 2"
+    assert crash_words({"crash_reason": "ground", "crash_detail": "the ground"}) == \
+        "hit the ground"
+    assert crash_words({"crash_reason": "out_of_bounds",
+                        "crash_detail": "the arena's bounds"}) == "left the arena's bounds"
+    text = status_text(_message(3.0, crashed=True, crash_reason="gate_frame",
+                                crash_detail="the frame of G1"))
+    assert "crashed: hit the frame of G1" in text
 
 
 def test_status_text_shows_lap_timer_and_gates() -> None:

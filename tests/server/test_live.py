@@ -27,7 +27,8 @@ TINY_TRACK: dict[str, Any] = {  # finishes after about 2 s at 4 m/s
     "name": "tiny", "start": {"position": [0.0, 0.0, 1.0], "yaw_deg": 0.0},
     "gates": [{"name": "A", "position": [4.0, 0.0, 1.2], "yaw_deg": 0.0}]}
 STREAM_KEYS = {"t", "position", "velocity", "attitude_wxyz", "reference_position", "predicted",
-               "reference_horizon", "gates_passed", "lap", "crashed"}
+               "reference_horizon", "gates_passed", "lap", "crashed", "crash_reason",
+               "crash_detail"}
 LIVE_KEYS = {"track_id", "track_name", "controller", "speed", "running", "state"}
 
 

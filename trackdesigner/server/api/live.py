@@ -149,6 +149,7 @@ def flight_message(flight: Flight, out: ControlOutput | None, *, paused: bool = 
         "lap_times_s": tuple(_num(v) for v in r.lap_times_s),
         "crashed": r.crashed,
         "crash_reason": r.crash_reason.value if r.crash_reason is not None else None,
+        "crash_detail": r.crash_detail,
         "finished": r.finished,
         "done": sim.done or flight.failed,
         "track_id": flight.track_id,

@@ -510,13 +510,26 @@ class Panel:
             self._show_run_state(bool(data["paused"]), float(data["time_scale"]))
         if data["crashed"] and self._crash_flight != number:
             self._crash_flight = number
-            self.notify(None, "Crash", f"{data['crash_reason'] or 'crashed'} at t = "
-                        f"{(t or 0.0):.2f} s after {data['gates_passed']} gates", True)
+            words = crash_words(data)
+            self.notify(None, "Crash", f"{words[:1].upper()}{words[1:]} at {(t or 0.0):.1f} s "
+                        f"after {data['gates_passed']} of {data['gates_total']} gates", True)
         elif data["finished"] and self._finish_flight != number:
             self._finish_flight = number
             laps = ", ".join(f"{v:.2f}" for v in data["lap_times_s"] if v is not None)
             self.notify(None, "Finished", f"all {data['gates_total']} gates; lap times "
                         f"{laps} s", False)
+
+
+def crash_words(data: Any) -> str:
+    """What happened, in words: "hit the frame of G4", "hit pole 2", "hit the ground",
+    "left the track's bounds" (from a /live/stream message's crash_reason and crash_detail)."""
+    reason, detail = data.get("crash_reason"), data.get("crash_detail")
+    if reason == "out_of_bounds":
+        return f"left {detail or 'the track'}"
+    if detail:
+        return f"hit {detail}"
+    return {"ground": "hit the ground", "gate_frame": "hit a gate's frame",
+            "obstacle": "hit an obstacle"}.get(reason or "", "crashed")
 
 
 def status_text(data: Any) -> str:
@@ -525,7 +538,7 @@ def status_text(data: Any) -> str:
     laps = [v for v in data["lap_times_s"] if v is not None]
     lap_t = t - sum(laps) if not data["finished"] else (laps[-1] if laps else t)
     state = "paused" if data.get("paused") else (
-        "crashed: " + (data["crash_reason"] or "?") if data["crashed"] else
+        "crashed: " + crash_words(data) if data["crashed"] else
         "finished" if data["finished"] else "flying")
     lines = [
         f"**{data['track_name']}** · {data['controller'].upper()} · flight {data['flight']}"
