@@ -11,7 +11,9 @@ a. the built-in 15-gate track through the gate centres with direction constraint
    and cold (a new planner each time), with ``yaw="zero"`` and, for information, ``"forward"``;
 b. the within-opening variant: cold, and warm re-solves alternating between the track and
    the track with gate 5 moved 10 cm in x (durations recomputed each time);
-c. time optimisation to the lap time of 8 m/s (``rel_tol`` 1e-4), and the alpha mode;
+c. time optimisation to the lap time of 8 m/s (``rel_tol`` 1e-4), and the alpha mode; the
+   timing within the racer's limits (``plan_trajectory`` with ``TimingSpec(mode="limits")``,
+   for information);
 d. synthetic tracks of 10, 100 and 1000 gates (closed Lissajous curve, gates ~10 m apart);
 e. ``Trajectory.evaluate_up_to(t, 4)`` at 10,000 times.
 
@@ -35,8 +37,10 @@ from common import start  # benchmarks/common.py
 
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx
 from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions, Solution
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.planning.timing import constant_speed_durations, optimize_durations
 from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.core.vehicle.params import get_vehicle
 from trackdesigner.io.builtin import default_track
 
 SPEED_MPS = 8.0
@@ -171,6 +175,18 @@ def run(quick: bool) -> tuple[list[Case], Solution]:
                       f"{res_a.iterations} iterations, lap {res_a.lap_time_s:.2f} s; for "
                       "information", {"iterations": res_a.iterations,
                                       "converged": res_a.converged}))
+    racer, limits_spec = get_vehicle("racer"), TimingSpec(mode="limits")
+    wl = plan_trajectory(track, timing=limits_spec, limits=racer.limits).limits_timing
+    assert wl is not None
+    cases.append(Case("limits_racer", "15 gates, within limits (racer)",
+                      median_ms(lambda: plan_trajectory(track, timing=limits_spec,
+                                                        limits=racer.limits),
+                                reps(100), warm(3)), None, None,
+                      f"{wl.iterations} rounds, lap {wl.lap_time_s:.2f} s (best constant speed "
+                      f"{wl.constant_lap_time_s:.2f} s); for information",
+                      {"iterations": wl.iterations, "converged": wl.converged,
+                       "lap_time_s": wl.lap_time_s,
+                       "constant_lap_time_s": wl.constant_lap_time_s}))
 
     # d. scaling with the number of gates.
     for n in SCALING_SIZES:

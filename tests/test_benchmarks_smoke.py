@@ -20,7 +20,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_planner.py"
 EXACT_CASES = ("exact_zero_kept", "exact_zero_cold", "exact_forward_kept", "exact_forward_cold",
                "scaling_10", "scaling_100", "scaling_1000")
 OPENING_CASES = ("opening_cold", "opening_warm")
-OTHER_CASES = ("timeopt_lap", "timeopt_alpha", "sampling_10k")
+OTHER_CASES = ("timeopt_lap", "timeopt_alpha", "limits_racer", "sampling_10k")
 TARGETED = ("exact_zero_kept", "exact_zero_cold", "opening_cold", "opening_warm", "timeopt_lap",
             "scaling_1000", "sampling_10k")
 
@@ -56,6 +56,10 @@ def test_targets_and_extras_are_reported(report: dict[str, Any]) -> None:
         assert isinstance(cases[key]["passed"], bool), key
     for key in ("timeopt_lap", "timeopt_alpha"):
         assert cases[key]["iterations"] >= 1 and cases[key]["converged"] is True, key
+    limits = cases["limits_racer"]
+    assert limits["target_ms"] is None and limits["passed"] is None
+    assert limits["iterations"] >= 1 and limits["converged"] is True
+    assert 0 < limits["lap_time_s"] <= limits["constant_lap_time_s"]
     for n in (10, 100, 1000):
         case = cases[f"scaling_{n}"]
         assert case["n_gates"] == n and case["us_per_gate"] > 0 and case["cold_ms"] > 0

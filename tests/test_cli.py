@@ -123,3 +123,27 @@ def test_unwritable_output_names_the_file(capsys: pytest.CaptureFixture[str],
     err = capsys.readouterr().err
     assert f"--out {target}: the directory {target.parent} does not exist" in err
     assert ".tmp" not in err
+
+
+def test_solve_defaults_to_the_timing_within_the_limits(capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    out = run_json(capsys)
+    wl = out["within_limits"]
+    assert {"margin", "iterations", "converged", "reason", "lap_time_s", "constant_speed_mps",
+            "constant_lap_time_s", "used_constant_speed", "feasible"} <= wl.keys()
+    assert wl["feasible"] is True and wl["margin"] == pytest.approx(0.9)
+    assert out["lap_time_s"] == pytest.approx(wl["lap_time_s"])
+    assert wl["lap_time_s"] <= wl["constant_lap_time_s"]
+    constant = run_json(capsys, "--speed", "8")
+    assert "within_limits" not in constant
+    assert out["lap_time_s"] < constant["lap_time_s"]
+
+
+def test_within_limits_with_a_speed_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    try:
+        code = main(["solve", "--within-limits", "--speed", "8"])
+    except SystemExit as exc:  # refused by argparse, before any work
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--within-limits" in err and "Traceback" not in err

@@ -78,3 +78,10 @@ def test_simulate_with_the_mpc(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["simulate", "--controller", "mpc", "--paper", "--horizon", "99", "--speed",
                  "6", "--duration", "3", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["controller"] == "mpc"
+
+
+def test_simulate_the_cpc_quadrotor_passes_every_gate(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "--vehicle", "cpc", "--speed", "6", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert not m["crashed"] and m["crash_reason"] is None
+    assert m["gates_total"] == 15 and m["gates_passed"] == 15 and m["completed"]
