@@ -320,9 +320,12 @@ def test_a_browser_gizmo_update_over_the_websocket(designer: Designer) -> None:
             lat = []
             for k in range(15):
                 before = scene.spline.points.copy()
+                target = gate + np.array([0.0, 0.1 * (k + 1), 0.0])
                 t0 = time.perf_counter()
-                await ws.send(update(6, gate + np.array([0.0, 0.1 * (k + 1), 0.0])))
-                while np.array_equal(scene.spline.points, before):
+                await ws.send(update(6, target))
+                # this move's spline (not the previous move's re-timing, which may land now)
+                while np.array_equal(scene.spline.points, before) or not np.allclose(
+                        editor.latest().track.gates[6].position, target):
                     assert time.perf_counter() - t0 < 5.0, "no re-plan"
                     await asyncio.sleep(0.0005)
                 lat.append((time.perf_counter() - t0) * 1e3)
@@ -387,3 +390,28 @@ def test_put_live_switches_the_designer_and_its_flight(flying: Designer, tmp_pat
         drag(flying, 2, np.array(short.gates[2].position) + np.array([0.0, 0.0, 1.0]))
         assert flying.editor.wait_idle()
         assert not np.allclose(np.array(flying.scene.spline.points), before)
+
+
+def test_the_scene_draws_the_ground_obstacles_arena_and_waypoints() -> None:
+    """A published indoor course (poles, the arena) and a waypoint task (spheres)."""
+    from pathlib import Path
+
+    from trackdesigner.io.files import load_track
+
+    tracks = Path(__file__).resolve().parents[2] / "trackdesigner" / "data" / "tracks"
+    lsy = load_track(tracks / "lsy_drone_racing_2025_26.json")
+    d = Designer(lsy, port=0, fly=False)
+    d.start()
+    try:
+        names = node_names(d.server)
+        assert "/ground/plane" in names and "/arena" in names
+        assert {f"/obstacles/{i}" for i in range(len(lsy.obstacles))} <= names
+        assert f"{gizmo_name(0)}/frame/border" in names  # the frame's outer edge
+        cpc = load_track(tracks / "uzh_split_s_cpc_waypoints.json")
+        assert d.scene is not None
+        d.scene.set_track(cpc)  # no obstacles, no arena: both go
+        names = node_names(d.server)
+        assert not any(n.startswith("/obstacles/") for n in names) and "/arena" not in names
+        assert f"{gizmo_name(0)}/sphere" in names and f"{gizmo_name(0)}/arrow" not in names
+    finally:
+        d.stop()

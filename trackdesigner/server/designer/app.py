@@ -83,6 +83,7 @@ class Designer:
         self.editor: Editor | None = None
         self.flight: LiveSession | None = None
         self.errors: deque[str] = deque(maxlen=100)  # failed re-plans, newest last
+        self._notices: dict[tuple[int, str], Any] = {}  # (client, title) -> shown notification
         self._stop = threading.Event()
         self._render: threading.Thread | None = None
         self._status: Any = None
@@ -144,15 +145,21 @@ class Designer:
 
     def notify(self, client: viser.ClientHandle | None, title: str, message: str,
                error: bool) -> None:
-        """A notification to ``client`` (None: every browser)."""
+        """A notification to ``client`` (None: every browser). A new one replaces the same
+        browser's shown notification of the same title (repeated crashes do not pile up)."""
         server = self.server
         if server is None:
             return
         clients = [client] if client is not None else list(server.get_clients().values())
         for c in clients:
+            key = (c.client_id, title)
             try:
-                c.add_notification(title, message, auto_close_seconds=8.0 if error else 4.0,
-                                   color="red" if error else "green")
+                old = self._notices.pop(key, None)
+                if old is not None:
+                    old.remove()
+                self._notices[key] = c.add_notification(
+                    title, message, auto_close_seconds=8.0 if error else 4.0,
+                    color="red" if error else "green")
             except Exception:  # a client that just left
                 log.debug("notification to a client failed", exc_info=True)
 

@@ -3,9 +3,12 @@
 Frames: the viser world is the track's world frame (z-up, metres); poses are wxyz quaternions
 (the track's and viser's order). Scene node names (findable with ``server.scene``):
 
-* ``/ground`` the ground grid; ``/start`` the start pose (a frame);
+* ``/ground`` the ground grid and ``/ground/plane`` the ground as a surface (a path below it
+  is hidden, as underground); ``/start`` the start pose (a frame); ``/arena`` the flight volume
+  (a wireframe box, if the track has one); ``/obstacles/{i}`` the track's poles and boxes;
 * ``/gates/G{i}/gizmo`` gate ``i``'s transform gizmo (translate + rotate, its pose IS the gate's
-  pose); its children ``frame`` (the opening, line segments in the gate's y-z plane),
+  pose); its children ``frame`` (the opening, line segments in the gate's y-z plane, and the
+  outer edge of the frame ``border``; a sphere waypoint is a translucent ``sphere``),
   ``arrow`` (direction of flight, local +x) and ``label`` (the gate's name) move with it in the
   browser without a round trip;
 * ``/spline`` the planned trajectory, green (or coloured by speed), red where it breaks
@@ -29,16 +32,18 @@ from trackdesigner.core.geometry.frames import quat_from_euler_zyx
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.trajectory import Trajectory
-from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.core.track.model import Gate, Pole, Track
 
 SPLINE_SAMPLES = 600  # polyline points of the spline (constant: handles keep their shape)
 TRAIL_POINTS = 90  # 3 s at 30 Hz
 HORIZON_MAX = 200
 GREEN, RED, BLUE = (40, 200, 70), (230, 40, 40), (40, 90, 240)
 GATE_COLOUR, ARROW_COLOUR, TRAIL_COLOUR = (255, 140, 0), (255, 200, 0), (120, 120, 120)
+GROUND_COLOUR, OBSTACLE_COLOUR, ARENA_COLOUR = (110, 140, 110), (150, 60, 160), (90, 90, 200)
 ARROW_LENGTH_M = 1.0
 SPLINE_PX, GATE_PX = 3.0, 3.0  # line widths in screen pixels: visible from across the track
 ARM_M = 0.15
+POLE_UP = (1.0, 0.0, 0.0, 0.0)  # viser's cylinder axis is its local z (checked in the browser)
 
 GateMoved = Callable[[int, FloatArray, FloatArray], None]
 
@@ -48,9 +53,10 @@ def gizmo_name(i: int) -> str:
     return f"/gates/G{i}/gizmo"
 
 
-def gate_outline(gate: Gate) -> FloatArray:
-    """The opening's four edges in the gate frame (y width, z height), shape (4, 2, 3)."""
-    hw, hh = gate.width_m / 2.0, gate.height_m / 2.0
+def gate_outline(gate: Gate, grow_m: float = 0.0) -> FloatArray:
+    """The opening's four edges in the gate frame (y width, z height), grown by ``grow_m`` on
+    every side (the frame's outer edge: ``gate.border_m``), shape (4, 2, 3)."""
+    hw, hh = gate.width_m / 2.0 + grow_m, gate.height_m / 2.0 + grow_m
     c = np.array([[0, -hw, -hh], [0, hw, -hh], [0, hw, hh], [0, -hw, hh]], dtype=float)
     return np.stack([c, np.roll(c, -1, axis=0)], axis=1)
 
@@ -114,6 +120,9 @@ class DesignerScene:
         size = float(max(hi[0] - lo[0], hi[1] - lo[1]))
         self.ground = scene.add_grid("/ground", size, size, plane="xy", cell_size=1.0,
                                      section_size=5.0, position=(centre[0], centre[1], 0.0))
+        scene.add_box("/ground/plane", color=GROUND_COLOUR, dimensions=(size, size, 0.002),
+                      opacity=0.55, position=(0.0, 0.0, -0.002), cast_shadow=False)
+        self._environment: list[Any] = []
         self.gizmos: list[viser.TransformControlsHandle] = []
         self._drawn: Trajectory | None = None
         self.colour_by_speed = False  # the panel's choice: green, or viridis by speed
@@ -144,15 +153,27 @@ class DesignerScene:
     def _add_gate(self, i: int, gate: Gate) -> viser.TransformControlsHandle:
         scene = self.server.scene
         name = gizmo_name(i)
+        size = 2.0 * gate.radius_m if gate.is_sphere and gate.radius_m else max(gate.width_m,
+                                                                                 gate.height_m)
         gizmo = scene.add_transform_controls(
-            name, scale=max(gate.width_m, gate.height_m) * 0.8, position=gate.position,
+            name, scale=size * 0.8, position=gate.position,
             wxyz=gate.quaternion_wxyz, disable_sliders=True, depth_test=False)
-        scene.add_line_segments(f"{name}/frame", gate_outline(gate), GATE_COLOUR,
-                                thickness=GATE_PX, thickness_units="screen")
-        scene.add_arrows(f"{name}/arrow", np.array([[[0.0, 0, 0], [ARROW_LENGTH_M, 0, 0]]]),
-                         ARROW_COLOUR, shaft_radius=0.03, head_radius=0.08, head_length=0.2)
+        if gate.is_sphere and gate.radius_m:  # a waypoint: pass within the sphere, any way
+            scene.add_icosphere(f"{name}/sphere", radius=gate.radius_m, color=GATE_COLOUR,
+                                opacity=0.35, cast_shadow=False)
+            top = gate.radius_m
+        else:
+            scene.add_line_segments(f"{name}/frame", gate_outline(gate), GATE_COLOUR,
+                                    thickness=GATE_PX, thickness_units="screen")
+            scene.add_line_segments(f"{name}/frame/border", gate_outline(gate, gate.border_m),
+                                    GATE_COLOUR, thickness=1.0, thickness_units="screen")
+            scene.add_arrows(f"{name}/arrow",
+                             np.array([[[0.0, 0, 0], [ARROW_LENGTH_M, 0, 0]]]),
+                             ARROW_COLOUR, shaft_radius=0.03, head_radius=0.08,
+                             head_length=0.2)
+            top = gate.height_m / 2.0 + gate.border_m
         scene.add_label(f"{name}/label", gate.name or f"G{i}",
-                        position=(0.0, 0.0, gate.height_m / 2.0 + 0.3), anchor="bottom-center")
+                        position=(0.0, 0.0, top + 0.3), anchor="bottom-center")
 
         def moved(event: viser.TransformControlsEvent, index: int = i) -> None:
             # viser's thread pool: only post the command (never plan here)
@@ -167,10 +188,12 @@ class DesignerScene:
     # -- updates (called from the designer's threads) --
 
     def set_track(self, track: Track) -> None:
-        """(Re)draw every gate with its gizmo, and the start pose, for ``track``."""
+        """(Re)draw every gate with its gizmo, the start pose, the obstacles and the arena,
+        for ``track``."""
         for gizmo in self.gizmos:
             gizmo.remove()
         self.gizmos = [self._add_gate(i, gate) for i, gate in enumerate(track.gates)]
+        self._draw_environment(track)
         if self._start is not None:
             self._start.remove()
             self._start = None
@@ -179,6 +202,32 @@ class DesignerScene:
             self._start = self.server.scene.add_frame(
                 "/start", axes_length=0.6, axes_radius=0.03, position=start.position,
                 wxyz=quat_from_euler_zyx(start.yaw_rad, 0.0, 0.0))
+
+    def _draw_environment(self, track: Track) -> None:
+        """The obstacles (poles: cylinders from the ground to their top; boxes, turned about z)
+        and the arena (a wireframe box)."""
+        for handle in self._environment:
+            handle.remove()
+        scene = self.server.scene
+        drawn: list[Any] = []
+        for i, obstacle in enumerate(track.obstacles):
+            name = f"/obstacles/{i}"
+            if isinstance(obstacle, Pole):
+                x, y, top = obstacle.position
+                drawn.append(scene.add_cylinder(
+                    name, radius=obstacle.radius_m, height=top, color=OBSTACLE_COLOUR,
+                    position=(x, y, top / 2.0), wxyz=POLE_UP))
+            else:
+                drawn.append(scene.add_box(
+                    name, color=OBSTACLE_COLOUR, dimensions=obstacle.size,
+                    position=obstacle.center,
+                    wxyz=quat_from_euler_zyx(obstacle.yaw_rad, 0.0, 0.0)))
+        if track.arena is not None:
+            lo, hi = np.array(track.arena.lower), np.array(track.arena.upper)
+            drawn.append(scene.add_box("/arena", color=ARENA_COLOUR,
+                                       dimensions=hi - lo,
+                                       position=(lo + hi) / 2.0, wireframe=True))
+        self._environment = drawn
 
     def set_gate_poses(self, track: Track) -> None:
         """Move the gizmos to the track's gate poses (not while a browser drags them)."""
