@@ -415,3 +415,22 @@ def test_the_scene_draws_the_ground_obstacles_arena_and_waypoints() -> None:
         assert f"{gizmo_name(0)}/sphere" in names and f"{gizmo_name(0)}/arrow" not in names
     finally:
         d.stop()
+
+
+def test_the_status_names_the_first_broken_rule_and_what_to_try() -> None:
+    from pathlib import Path
+
+    from trackdesigner.io.files import load_track
+
+    tracks = Path(__file__).resolve().parents[2] / "trackdesigner" / "data" / "tracks"
+    d = Designer(load_track(tracks / "lsy_drone_racing_2025_26.json"), port=0, fly=False)
+    d.start()
+    try:
+        assert d.editor is not None and d.editor.wait_idle()
+        snap = d.editor.latest()
+        assert snap.feasibility is not None and not snap.feasibility.feasible
+        text = d._status_text(snap)
+        first = snap.feasibility.violations[0]
+        assert f"First: {first.describe()}" in text and "Try " in text
+    finally:
+        d.stop()

@@ -58,6 +58,16 @@ def default_flight(track: Track, spec: FlightSpec, store: Store | None) -> LiveS
     return LiveSession(store, track=track, spec=spec, run=True)
 
 
+def what_to_try(kind: str) -> str:
+    """A suggestion for the first broken rule of a plan (a violation kind's value)."""
+    if kind in ("gate_frame", "obstacle"):
+        return ("Try moving the gates apart or turning the one before it, or Within opening "
+                "(Timing & planner).")
+    if kind in ("ground", "arena"):
+        return "Try raising the gates there, or a lower speed through the turn."
+    return "Try the Within limits timing or a lower speed (Timing & planner)."
+
+
 class Designer:
     """The designer of ``track`` on a viser server at ``host``:``port`` (0: any free port).
 
@@ -252,10 +262,13 @@ class Designer:
     def _status_text(self, snap: DesignSnapshot) -> str:
         traj = snap.plan.trajectory
         feas = snap.feasibility
-        ok = ("checking the limits" if feas is None else "feasible" if feas.feasible else
-              f"{len(feas.violations)} limit violation(s) (red)")
+        ok = ("checking the limits" if feas is None else "flyable, within the limits"
+              if feas.feasible else f"{len(feas.violations)} problem(s) (red)")
         text = (f"**{snap.track.name}**: {len(snap.track.gates)} gates, "
                 f"{traj.duration_s:.2f} s, {ok}; solve {snap.solve_ms:.1f} ms")
+        if feas is not None and feas.violations:
+            first = feas.violations[0]
+            text += f"\n\nFirst: {first.describe()}. {what_to_try(first.kind.value)}"
         if snap.error is not None:
             text += f"\n\n**Re-plan failed** (keeping the last good spline): {snap.error}"
         return text
