@@ -109,13 +109,17 @@ class Layout:
     the maps below are computed on first use). The warm-start state of its solves is
     :attr:`warm`, a :class:`WarmStart`.
 
+    Knots: the start (``has_start``: at rest, position given), the gate passages, and the
+    hover at the end (``has_end``: at rest, position given, every derivative 1..k zero).
+
     Slots: knot i owns ``B`` consecutive slots: 3 per shared derivative 0..c, then 3 per
     segment-owned derivative c+1..k at the start and at the end of segment i. A segment touches
     its start knot's block and the shared slots of its end knot: ``L`` consecutive slots. Each
     Hermite value group p (end, derivative) of a segment reads 3 consecutive slots.
     """
 
-    def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions) -> None:
+    def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions,
+                 has_end: bool = False) -> None:
         k, c = hermite_order(opts.degree), opts.continuity
         self.k, self.c, self.K, self.S = k, c, n_knots, n_knots - 1
         self.nh = 2 * (k + 1)
@@ -139,12 +143,14 @@ class Layout:
                        + np.arange(3)[None, None, :])  # (S, nh, 3) slots
 
         used = np.zeros((self.K, B), dtype=bool)
-        first_gate = int(has_start)
-        used[first_gate:, 3] = True  # speed along the gate axis
-        used[first_gate:, 6:self.shared] = True  # free shared derivatives 2..c
+        gates = slice(int(has_start), self.K - int(has_end))  # the gate passages' knots
+        used[gates, 3] = True  # speed along the gate axis
+        used[gates, 6:self.shared] = True  # free shared derivatives 2..c
         if opts.within_opening:
-            used[first_gate:, 0:2] = True  # in-plane offsets
+            used[gates, 0:2] = True  # in-plane offsets
         used[:-1, self.shared:] = True  # segment-owned derivatives
+        if has_end:  # at rest at the end: the last segment's own end derivatives c+1..k zero
+            used[-2, self.shared + 3 * (k - c):] = False
         # Variables are the used slots, in slot order (which keeps the matrix banded).
         compact = np.full(self.n, -1)
         compact[used.ravel()] = np.arange(int(used.sum()))

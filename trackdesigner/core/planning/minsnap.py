@@ -11,7 +11,9 @@ The QP of the paper (eq. 4-12) is solved in its reduced form. Every segment of o
   in-plane offsets (the paper's "nonzero acceptable radius" as inequalities);
 * a gate's velocity is ``s * axis`` with one scalar speed ``s`` (the direction constraint of
   eq. 12, eliminated by substitution), bounded below by ``min_gate_speed_mps``;
-* a start pose is at rest: position given, derivatives 1..c zero.
+* a start pose is at rest: position given, derivatives 1..c zero;
+* the hover at the end (``hover``: a braking segment after the last passage to
+  :func:`hover_point`) is at rest: position given, derivatives 1..k zero.
 
 The cost is block-banded in these variables. With no active inequality it is an unconstrained
 quadratic solved by a banded Cholesky factorisation (LAPACK pbtrf via scipy); with inequalities it
@@ -51,13 +53,72 @@ from trackdesigner.core.planning.trajectory import (
     Trajectory,
 )
 from trackdesigner.core.planning.yaw import forward_yaw_coefficients
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import (
+    EFFECTIVE_START_ARENA_MARGIN_M,
+    EFFECTIVE_START_MIN_Z_M,
+    Track,
+    with_effective_start,
+)
 
 TIE_BREAK = 1e-9
 MIN_DURATION_S = 0.01
 MAX_DURATION_S = 1000.0
 SUPPORTED_DEGREES = (3, 5, 7, 9)
 SCHUR_MAX_BOUNDED = 400
+HOVER_MIN_M = 4.0  # the hover is at least this far past the last gate ...
+HOVER_SIZES = 4.0  # ... and at least this many times its opening's larger side
+
+
+def exit_direction(track: Track) -> FloatArray:
+    """Unit direction in which the flight leaves the last passage, shape (3,): a rectangular
+    gate's axis; for a sphere waypoint the direction from the point before it (the previous
+    passage, or the start) to it (its own local x if they coincide)."""
+    last = track.gates[track.passages[-1]]
+    if not last.is_sphere:
+        return last.axis
+    pts = with_effective_start(track).waypoint_positions()
+    d = pts[-1] - pts[-2]
+    n = float(np.linalg.norm(d))
+    return d / n if n > 1e-9 else last.axis
+
+
+def hover_point(track: Track) -> FloatArray:
+    """Where the flight comes to rest after the last passage, shape (3,), metres: along
+    :func:`exit_direction`, ``max(HOVER_MIN_M, HOVER_SIZES x the opening's larger side)`` past
+    the last gate's centre (a sphere: its diameter), at least ``EFFECTIVE_START_MIN_Z_M`` above
+    the ground and ``EFFECTIVE_START_ARENA_MARGIN_M`` inside an arena (the start's rule)."""
+    last = track.gates[track.passages[-1]]
+    side = 2.0 * float(last.radius_m or 0.0) if last.is_sphere else max(last.width_m,
+                                                                        last.height_m)
+    pos = last.center + max(HOVER_MIN_M, HOVER_SIZES * side) * exit_direction(track)
+    pos[2] = max(pos[2], EFFECTIVE_START_MIN_Z_M)
+    if track.arena is not None:
+        lo = np.array(track.arena.lower) + EFFECTIVE_START_ARENA_MARGIN_M
+        hi = np.array(track.arena.upper) - EFFECTIVE_START_ARENA_MARGIN_M
+        lo[2] = max(lo[2], EFFECTIVE_START_MIN_Z_M)
+        pos = np.clip(pos, lo, np.maximum(lo, hi))
+    return pos
+
+
+def knot_positions(track: Track, hover: bool = False) -> FloatArray:
+    """The QP's knots: the start (if any), every passage's gate centre and, with ``hover``,
+    the :func:`hover_point`; shape (K, 3), metres."""
+    pts = track.waypoint_positions()
+    return np.vstack([pts, hover_point(track)[None]]) if hover else pts
+
+
+def segment_count(track: Track, hover: bool = False) -> int:
+    """Segments of ``track`` as given (its start, if any), plus the hover's with ``hover``."""
+    return len(track.passages) - 1 + int(track.start is not None) + int(hover)
+
+
+def planned_course(track: Track, n_segments: int, hover: bool = False) -> Track:
+    """The track that ``n_segments`` durations belong to: ``track`` as given, or, for a track
+    without a start pose and one duration more, the track from its
+    :func:`~trackdesigner.core.track.model.effective_start` (what the pipeline plans)."""
+    if track.start is None and n_segments == segment_count(track, hover) + 1:
+        return with_effective_start(track)
+    return track
 
 
 @dataclass(frozen=True)
@@ -75,6 +136,9 @@ class PlannerOptions:
         opening_fraction: Usable fraction of width and height with ``within_opening``.
         min_gate_speed_mps: Lower bound of the speed along each gate's axis (> 0: positive).
         yaw: ``"forward"``: psi = atan2(vy, vx), unwrapped; ``"zero"``: psi = 0 (the paper).
+        hover: End at rest: a last segment brakes from the last passage to the
+            :func:`hover_point` (position given, velocity and every higher derivative zero);
+            False: the trajectory ends at the last passage, at speed (the paper).
     """
 
     degree: int = 5
@@ -84,6 +148,7 @@ class PlannerOptions:
     opening_fraction: float = 0.5
     min_gate_speed_mps: float = 0.1
     yaw: Literal["forward", "zero"] = "forward"
+    hover: bool = False
 
     def __post_init__(self) -> None:
         if self.degree not in SUPPORTED_DEGREES:
@@ -107,6 +172,8 @@ class PlannerOptions:
         if not (np.isfinite(self.min_gate_speed_mps) and self.min_gate_speed_mps > 0.0):
             raise InvalidOptionError(
                 f"min_gate_speed_mps must be positive, got {self.min_gate_speed_mps}")
+        if not isinstance(self.hover, bool):
+            raise InvalidOptionError(f"hover must be true or false, got {self.hover!r}")
         if self.yaw not in ("forward", "zero"):
             raise InvalidOptionError(f"yaw must be 'forward' or 'zero', got {self.yaw!r}")
 
@@ -169,16 +236,19 @@ class MinSnapPlanner:
         self._expo = np.concatenate([np.arange(k + 1), np.arange(k + 1)]).astype(float)
 
     def layout(self, track: Track) -> Layout:
-        n_knots = len(track.passages) + int(track.start is not None)
+        """The index layout of ``track`` (its start if any, its passages, the hover with the
+        option ``hover``), kept per structure."""
+        hover = self.options.hover
+        n_knots = len(track.passages) + int(track.start is not None) + int(hover)
         if n_knots < 2:
             raise PlanningError(
                 "a trajectory needs at least two points: add a gate or a start pose")
-        key = (n_knots, track.start is not None)
+        key = (n_knots, track.start is not None)  # the hover is the planner's option
         lay = self._layouts.get(key)
         if lay is None:
             if len(self._layouts) > 16:
                 self._layouts.clear()
-            lay = self._layouts[key] = Layout(n_knots, key[1], self.options)
+            lay = self._layouts[key] = Layout(n_knots, key[1], self.options, hover)
         return lay
 
     def segment_weights(self, durations: FloatArray, deriv: int = 0) -> FloatArray:
@@ -198,19 +268,20 @@ class MinSnapPlanner:
     def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> QPSystem:
         o, k, c = self.options, lay.k, lay.c
         off = int(track.start is not None)
+        gates = slice(off, off + len(track.passages))
         rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
         G = np.zeros((lay.K, c + 1, 3, 3))
-        G[off:, 1, :, 0] = rot[:, :, 0]
-        G[off:, 2:] = np.eye(3)
+        G[gates, 1, :, 0] = rot[:, :, 0]
+        G[gates, 2:] = np.eye(3)
         half = np.zeros((lay.K, 2))
         if o.within_opening:
-            G[off:, 0, :, 0:2] = rot[:, :, 1:3]
-            half[off:] = 0.5 * o.opening_fraction * track.gate_sizes[track.passage_array]
+            G[gates, 0, :, 0:2] = rot[:, :, 1:3]
+            half[gates] = 0.5 * o.opening_fraction * track.gate_sizes[track.passage_array]
         M = np.broadcast_to(lay.private, (lay.S, *lay.private.shape)).copy()
         M[:, :c + 1] = G[:-1]
         M[:, k + 1:k + 2 + c] = G[1:]
         e = np.zeros((lay.S, lay.nh, 3))
-        pts = track.waypoint_positions()
+        pts = knot_positions(track, o.hover)
         e[:, 0], e[:, k + 1] = pts[:-1], pts[1:]
 
         W = self.segment_weights(T)
@@ -231,9 +302,15 @@ class MinSnapPlanner:
         """Optimal trajectory for fixed segment ``durations_s`` (shape (S,), seconds).
 
         ``yaw=False`` skips the yaw post-processing and ``speed_bounds=False`` ignores the
-        minimum gate speed (both for the time optimiser's inner solves)."""
-        lay = self.layout(track)
+        minimum gate speed (both for the time optimiser's inner solves).
+
+        A track without a start pose begins free at its first passage with
+        ``segment_count(track, hover)`` durations, and at rest at its
+        :func:`~trackdesigner.core.track.model.effective_start` (before gate 1: what
+        :func:`~.pipeline.plan_trajectory` plans) with one more (:func:`planned_course`)."""
         T = np.asarray(durations_s, dtype=float)
+        track = planned_course(track, T.size if T.ndim == 1 else -1, self.options.hover)
+        lay = self.layout(track)
         check_durations(T, lay.S)
         sys_ = self._assemble(track, lay, T)
         method, iters, active = "banded", 0, np.zeros(0, dtype=int)
@@ -415,7 +492,7 @@ class MinSnapPlanner:
             yaw_coef = forward_yaw_coefficients(coef_tau, T, yaw0)
         off = int(track.start is not None)
         starts = np.concatenate(([0.0], np.cumsum(T)))
-        traj = Trajectory(T, coef, starts[off:], yaw_coef, cost)
+        traj = Trajectory(T, coef, starts[off:off + len(track.passages)], yaw_coef, cost)
         return Solution(traj, cost, method, h, z, active, iters, sys_)
 
 

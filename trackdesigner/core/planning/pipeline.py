@@ -29,7 +29,7 @@ from trackdesigner.core.planning.timing import (
     within_limits_durations,
 )
 from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import Track, with_effective_start
 from trackdesigner.core.vehicle.params import VehicleLimits
 
 DEFAULT_SPEED_MPS = 8.0
@@ -114,13 +114,13 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
                      ) -> tuple[FloatArray, TimingResult | None]:
     """Segment durations by ``timing`` (constant speed, alpha, lap time or mean speed)."""
     if not timing.optimize:
-        return constant_speed_durations(track, timing.speed_mps), None
+        return constant_speed_durations(track, timing.speed_mps, planner.options.hover), None
     if timing.alpha is not None or timing.lap_time_s is not None:
         res = optimize_durations(planner, track, alpha=timing.alpha, lap_time_s=timing.lap_time_s)
         return res.durations_s, res
     # Target mean speed: lap time = path length / speed; the path length depends on the
     # timing, so iterate (it settles to < 0.1 % in two or three rounds).
-    lap = float(segment_lengths(track).sum()) / timing.speed_mps
+    lap = float(segment_lengths(track, planner.options.hover).sum()) / timing.speed_mps
     res = optimize_durations(planner, track, lap_time_s=lap)
     iterations = res.iterations
     for _ in range(4):
@@ -140,6 +140,12 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
                     clearance: ClearanceConfig | None = None) -> PlanResult:
     """Plan the minimum-derivative trajectory through ``track``.
 
+    A track without a start pose is planned from its
+    :func:`~trackdesigner.core.track.model.effective_start`: at rest a short way before the
+    first gate (the simulator starts there too, so the referee sees the first passage). With
+    the planner option ``hover`` the trajectory ends at rest at
+    :func:`~.minsnap.hover_point`, a braking segment after the last passage.
+
     Args:
         track: The course.
         options: Planner options (degree, derivative, continuity, opening, yaw).
@@ -158,6 +164,7 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
     elif options is not None and options != planner.options:
         raise InvalidOptionError("options differ from the given planner's options")
     timing = timing or TimingSpec()
+    track = with_effective_start(track)
     if make_feasible and limits is None:
         raise InvalidOptionError("make_feasible needs vehicle limits")
     limits_result = None

@@ -33,6 +33,9 @@ from trackdesigner.core.planning.minsnap import (
     MinSnapPlanner,
     Solution,
     check_durations,
+    knot_positions,
+    planned_course,
+    segment_count,
 )
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
 from trackdesigner.core.track.model import Track
@@ -50,7 +53,8 @@ def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution
     adds the response of the optimum: ``diag(J_TT) - G^T (2 P_ff)^-1 G`` with
     ``G = d(grad_z J)/dT`` over the free variables (active bounds held fixed).
     """
-    lay, sys_ = planner.layout(track), sol.system
+    course = planned_course(track, sol.trajectory.n_segments, planner.options.hover)
+    lay, sys_ = planner.layout(course), sol.system
     assert sys_ is not None
     T, h = sys_.T, sol.hermite
     W1h = np.matmul(planner.segment_weights(T, 1), h)
@@ -75,9 +79,10 @@ def duration_derivatives(planner: MinSnapPlanner, track: Track, sol: Solution
     return grad, 0.5 * (hess + hess.T)
 
 
-def segment_lengths(track: Track) -> FloatArray:
-    """Straight-line length of every segment, shape (S,), metres; refuses coincident points."""
-    pts = track.waypoint_positions()
+def segment_lengths(track: Track, hover: bool = False) -> FloatArray:
+    """Straight-line length of every segment, shape (S,), metres (with ``hover``, the last is
+    the braking segment's to :func:`~.minsnap.hover_point`); refuses coincident points."""
+    pts = knot_positions(track, hover)
     d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     close = np.flatnonzero(d < MIN_SEPARATION_M)
     if close.size:
@@ -85,21 +90,27 @@ def segment_lengths(track: Track) -> FloatArray:
         off = int(track.start is not None)
         what = (f"passages {i - off + 1} and {i - off + 2}" if i >= off
                 else "the start and the first gate")
+        if hover and i == d.size - 1:
+            what = "the last gate and the hover after it (an arena wall?)"
         raise PlanningError(f"{what} coincide (closer than {MIN_SEPARATION_M} m); "
                             "consecutive points of the course must be apart")
     return d
 
 
-def constant_speed_durations(track: Track, speed_mps: float) -> FloatArray:
+def constant_speed_durations(track: Track, speed_mps: float, hover: bool = False
+                             ) -> FloatArray:
     """Durations at ``speed_mps`` along the straight lines (the paper's assumption); the first
     segment from a start at rest takes twice as long (the mean speed of a uniform
-    acceleration from rest to ``speed_mps``)."""
+    acceleration from rest to ``speed_mps``), and so does, with ``hover``, the last: the
+    braking to the hover (a uniform deceleration, ``2 d_end / speed``)."""
     if not (np.isfinite(speed_mps) and speed_mps > 0):
         raise InvalidOptionError(f"speed must be positive and finite, got {speed_mps}")
     with np.errstate(over="ignore"):  # a tiny speed gives inf, refused just below
-        T = segment_lengths(track) / speed_mps
+        T = segment_lengths(track, hover) / speed_mps
     if track.start is not None:
         T[0] *= 2.0
+    if hover:
+        T[-1] *= 2.0
     check_durations(T, T.size)
     return T
 
@@ -221,7 +232,8 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
     if lap_time_s is not None and not (np.isfinite(lap_time_s) and lap_time_s > 0):
         raise InvalidOptionError(f"lap time must be positive and finite, got {lap_time_s}")
     r2 = 2 * planner.options.minimize
-    n_seg = len(track.passages) - 1 + int(track.start is not None)
+    hover = planner.options.hover
+    n_seg = segment_count(track, hover)
     if lap_time_s is not None and not (n_seg * MIN_DURATION_S <= lap_time_s
                                        <= n_seg * MAX_DURATION_S):
         raise InvalidOptionError(
@@ -232,7 +244,8 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
         centre = MinSnapPlanner(replace(planner.options, within_opening=False))
         initial_s = optimize_durations(centre, track, alpha=alpha, lap_time_s=lap_time_s,
                                        rel_tol=rel_tol, max_iter=max_iter).durations_s
-    T = constant_speed_durations(track, 1.0) if initial_s is None else np.array(initial_s, float)
+    T = (constant_speed_durations(track, 1.0, hover) if initial_s is None
+         else np.array(initial_s, float))
     if lap_time_s is not None:
         T = T * (lap_time_s / T.sum())
     # The bounds only bind far from the optimum, where they would make every trial point an
@@ -393,11 +406,12 @@ def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: Vehicl
     predicts the next probe closely.
     """
     probes = 0
+    hover = planner.options.hover
 
     def ratio(v: float) -> tuple[float, Solution]:
         nonlocal probes
         probes += 1
-        sol = planner.solve(track, constant_speed_durations(track, v))
+        sol = planner.solve(track, constant_speed_durations(track, v, hover))
         return float(segment_ratios(sol.trajectory, limits).max()), sol
 
     hi = min(limits.max_speed_mps, MAX_CONSTANT_SPEED_MPS)
@@ -416,14 +430,14 @@ def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: Vehicl
         else:
             hi = mid
     for _ in range(50):  # the dense check has the last word
-        sol = planner.solve(track, constant_speed_durations(track, lo))
+        sol = planner.solve(track, constant_speed_durations(track, lo, hover))
         probes += 1
         if check_feasibility(sol.trajectory, limits).feasible:
-            return ConstantSpeedResult(lo, constant_speed_durations(track, lo), True, probes)
+            return ConstantSpeedResult(lo, constant_speed_durations(track, lo, hover), True, probes)
         if lo <= min_speed_mps:
             break
         lo = max(lo / (1.0 + 2 * rel_tol), min_speed_mps)
-    return ConstantSpeedResult(lo, constant_speed_durations(track, lo), False, probes)
+    return ConstantSpeedResult(lo, constant_speed_durations(track, lo, hover), False, probes)
 
 
 @dataclass(frozen=True)

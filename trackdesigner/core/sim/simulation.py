@@ -24,7 +24,7 @@ from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.sim.disturbances import NoiseConfig, StateNoise, Wind, WindConfig
 from trackdesigner.core.sim.referee import CrashReason, RaceConfig, Referee
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import Track, effective_start
 from trackdesigner.core.vehicle import dynamics as dyn
 from trackdesigner.core.vehicle.inner import (
     LOG_COLUMNS,
@@ -132,15 +132,22 @@ class SimResult:
     predicted_reference: FloatArray
 
 
+START_MATCH_M = 1e-6  # a trajectory beginning this close to the effective start starts there
+
+
 def initial_state(track: Track, traj: Trajectory, vehicle: Vehicle) -> FloatArray:
-    """At rest at the start pose (hovering, or resting on the ground), else on the trajectory's
-    initial state with the attitude its acceleration needs."""
-    if track.start is not None:
-        pos = np.array(track.start.position)
-        if pos[2] <= GROUND_START_M:
-            return dyn.resting_state(vehicle, pos, track.start.yaw_rad)
-        return dyn.hover_state(vehicle, pos, track.start.yaw_rad)
+    """At rest at the start pose (hovering, or resting on the ground); for a track without one,
+    at rest at its :func:`~trackdesigner.core.track.model.effective_start` (before gate 1,
+    where the planner begins) if the trajectory begins there, else on the trajectory's
+    initial state with the attitude its acceleration needs (a trajectory from elsewhere)."""
+    start = effective_start(track)
+    pos = np.array(start.position)
     p, v, a = traj.evaluate_up_to(0.0, 2)
+    if track.start is not None or (np.linalg.norm(p - pos) <= START_MATCH_M
+                                   and np.linalg.norm(v) <= START_MATCH_M):
+        if pos[2] <= GROUND_START_M:
+            return dyn.resting_state(vehicle, pos, start.yaw_rad)
+        return dyn.hover_state(vehicle, pos, start.yaw_rad)
     psi, _ = traj.yaw(0.0)
     x = dyn.hover_state(vehicle, p, float(psi))
     x[dyn.VEL:dyn.VEL + 3] = v

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, cast, overload
 
 import numpy as np
@@ -343,3 +343,60 @@ class Track:
         pts = np.array([g.position for g in self.gates]
                        + ([self.start.position] if self.start else []))
         return pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+
+
+EFFECTIVE_START_MIN_M = 2.0  # the start is at least this far behind gate 1 ...
+EFFECTIVE_START_SIZES = 3.0  # ... and at least this many times its opening's larger side
+EFFECTIVE_START_MIN_Z_M = 0.5  # above the ground (the drone's radius with a wide margin)
+EFFECTIVE_START_ARENA_MARGIN_M = 0.5  # inside the arena's walls and ceiling
+
+
+def approach_direction(track: Track) -> FloatArray:
+    """Unit direction in which the flight enters the first passage, shape (3,): a rectangular
+    gate's axis; for a sphere waypoint (no axis) the direction from it towards the next
+    passage (its own local x if there is none or it coincides)."""
+    first = track.gates[track.passages[0]]
+    if not first.is_sphere:
+        return first.axis
+    if len(track.passages) > 1:
+        d = track.gate_centres[track.passages[1]] - first.center
+        n = float(np.linalg.norm(d))
+        if n > 1e-9:
+            return d / n
+    return first.axis
+
+
+def effective_start(track: Track) -> StartPose:
+    """Where the flight starts, at rest: ``track.start`` if given, else the rule for a track
+    without a start pose (docs/track-format.md, "Laps and passages").
+
+    The rule: on the line through the first passage's gate along :func:`approach_direction`,
+    ``d = max(2 m, 3 x the opening's larger side)`` behind its centre (a sphere waypoint:
+    ``max(2 m, 3 x its diameter)``), raised to at least ``EFFECTIVE_START_MIN_Z_M`` above the
+    ground and kept ``EFFECTIVE_START_ARENA_MARGIN_M`` inside an arena; heading along the
+    approach direction. The drone is thus behind gate 1's plane and crosses it, so the
+    referee counts the first passage like every other."""
+    if track.start is not None:
+        return track.start
+    first = track.gates[track.passages[0]]
+    axis = approach_direction(track)
+    side = 2.0 * float(first.radius_m or 0.0) if first.is_sphere else max(first.width_m,
+                                                                          first.height_m)
+    d = max(EFFECTIVE_START_MIN_M, EFFECTIVE_START_SIZES * side)
+    pos = first.center - d * axis
+    pos[2] = max(pos[2], EFFECTIVE_START_MIN_Z_M)
+    if track.arena is not None:
+        lo = np.array(track.arena.lower) + EFFECTIVE_START_ARENA_MARGIN_M
+        hi = np.array(track.arena.upper) - EFFECTIVE_START_ARENA_MARGIN_M
+        lo[2] = max(lo[2], EFFECTIVE_START_MIN_Z_M)
+        pos = np.clip(pos, lo, np.maximum(lo, hi))
+    yaw = math.atan2(float(axis[1]), float(axis[0])) if np.hypot(axis[0], axis[1]) > 1e-9 else 0.0
+    return StartPose((float(pos[0]), float(pos[1]), float(pos[2])), yaw)
+
+
+def with_effective_start(track: Track) -> Track:
+    """``track`` with its start pose made explicit by :func:`effective_start` (itself if it has
+    one): what the planner plans."""
+    if track.start is not None:
+        return track
+    return replace(track, start=effective_start(track))
