@@ -21,7 +21,13 @@ from trackdesigner.server.api.app import create_app
 from trackdesigner.server.api.live import LiveSession
 from trackdesigner.server.api.settings import Settings
 
-from .test_simulations import ONE_GATE, SHORT_TRACK, leaked_threads, post_track
+from .test_simulations import (
+    SHORT_TRACK,
+    UNPLANNABLE,
+    UNPLANNABLE_REASON,
+    leaked_threads,
+    post_track,
+)
 
 TINY_TRACK: dict[str, Any] = {  # finishes after about 2 s at 4 m/s
     "name": "tiny", "start": {"position": [0.0, 0.0, 1.0], "yaw_deg": 0.0},
@@ -71,9 +77,9 @@ def test_put_live_unknown_track_and_planner_failure_keep_the_flight(client: Test
     before = client.put("/live", json={"track_id": tid, "speed": 4}).json()
     r = client.put("/live", json={"track_id": "0" * 32})
     assert r.status_code == 404 and "no track" in r.json()["detail"][0]["msg"]
-    bad = post_track(client, ONE_GATE)
+    bad = post_track(client, UNPLANNABLE)
     r = client.put("/live", json={"track_id": bad})
-    assert r.status_code == 422 and "at least two points" in r.json()["detail"][0]["msg"]
+    assert r.status_code == 422 and UNPLANNABLE_REASON in r.json()["detail"][0]["msg"]
     assert client.get("/live").json() == before
 
 

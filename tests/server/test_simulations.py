@@ -27,7 +27,10 @@ SHORT_TRACK: dict[str, Any] = {
     "gates": [{"name": "A", "position": [6.0, 0.0, 1.5], "yaw_deg": 0.0},
               {"name": "B", "position": [12.0, 2.0, 1.5], "yaw_deg": 0.0},
               {"name": "C", "position": [18.0, 0.0, 1.5], "yaw_deg": 0.0}]}
-ONE_GATE: dict[str, Any] = {"name": "one", "gates": [{"position": [0.0, 0.0, 1.0]}]}
+# Two gates in one place: the planner refuses it (a single gate plans, from its start rule).
+UNPLANNABLE: dict[str, Any] = {"name": "twins", "gates": [{"position": [0.0, 0.0, 1.0]},
+                                                         {"position": [0.0, 0.0, 1.0]}]}
+UNPLANNABLE_REASON = "coincide"
 HEX32 = re.compile(r"^[0-9a-f]{32}$")
 TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_solve_ms_p50",
                "controller_solve_ms_p99"}
@@ -132,12 +135,12 @@ def test_lqr_with_gusty_wind_and_options(client: TestClient) -> None:
 
 
 def test_planner_failure_fails_the_job_with_the_reason(client: TestClient) -> None:
-    tid = post_track(client, ONE_GATE)
+    tid = post_track(client, UNPLANNABLE)
     r = client.post(f"/tracks/{tid}/simulations", json={})
     assert r.status_code == 202
     body = wait_finished(client, r.json()["id"])
     assert body["status"] == "failed" and body["metrics"] is None
-    assert "at least two points" in body["error"]
+    assert UNPLANNABLE_REASON in body["error"]
     log = client.get(f"/simulations/{r.json()['id']}/log.csv")
     assert log.status_code == 409 and "failed" in log.json()["detail"][0]["msg"]
 

@@ -268,7 +268,8 @@ def test_plan_at_constant_speed(client: TestClient) -> None:
     out = r.json()
     traj = trajectory_from_dict(out["trajectory"])
     assert out["lap_time_s"] == pytest.approx(traj.duration_s)
-    assert out["segments"] == traj.n_segments == 14 and out["passages"] == 15
+    # 15 passages of a closed loop without a start: 15 segments from the effective start
+    assert out["segments"] == traj.n_segments == 15 and out["passages"] == 15
     assert out["solve_ms"] > 0 and isinstance(out["feasible"], bool)
     assert isinstance(out["violations"], list) and out["track_id"] == ident
     assert out["vehicle"] == "racer" and out["timing"] is None
@@ -332,9 +333,10 @@ def test_an_unsolvable_track_is_422_and_the_server_keeps_running(client: TestCli
     ident = post(client, far)
     assert_error(client.post(f"/tracks/{ident}/trajectory", json={"speed": 1.0}), 422,
                  "trajectory", "durations must be")
-    lonely = post(client, body(closed=False, laps=1, gates=gates(1)))
-    assert_error(client.post(f"/tracks/{lonely}/trajectory", json={"speed": 5.0}), 422,
-                 "trajectory", "")
+    twins = post(client, body(closed=False, laps=1, gates=[{"position": [0, 0, 1]},
+                                                           {"position": [0, 0, 1]}]))
+    assert_error(client.post(f"/tracks/{twins}/trajectory", json={"speed": 5.0}), 422,
+                 "trajectory", "coincide")
     assert client.get("/health").status_code == 200
     ok = client.post(f"/tracks/{post(client, LOOP)}/trajectory", json={"speed": 5.0})
     assert ok.status_code == 200
@@ -387,3 +389,23 @@ def test_tracks_survive_an_app_restart(settings: Settings) -> None:
         assert {name for name, _ in store.skipped} == {"garbage.json", f"{'f' * 32}.json"}
         assert not list(directory.glob("*.tmp"))
         assert second.get(f"/tracks/{post(second, LOOP)}").status_code == 200
+
+
+def test_sphere_waypoints_obstacles_and_the_arena_round_trip(client: TestClient) -> None:
+    doc = {"name": "new keys",
+           "gates": [{"position": [0, 0, 1], "shape": "sphere", "radius": 0.3},
+                     {"position": [5, 0, 1], "border": 0.2}],
+           "obstacles": [{"kind": "pole", "position": [2.5, 2, 3], "radius": 0.2},
+                         {"kind": "box", "position": [2.5, -3, 1], "size": [1, 1, 1],
+                          "yaw_deg": 10}],
+           "arena": {"lower": [-5, -5, 0], "upper": [10, 5, 4]}}
+    r = client.post("/tracks", json=doc)
+    assert r.status_code == 201, r.text
+    out = r.json()
+    assert out["gates"][0] == {"position": [0.0, 0.0, 1.0], "shape": "sphere", "radius": 0.3}
+    assert out["gates"][1]["border"] == 0.2 and "shape" not in out["gates"][1]
+    assert [o["kind"] for o in out["obstacles"]] == ["pole", "box"]
+    assert out["arena"] == {"lower": [-5.0, -5.0, 0.0], "upper": [10.0, 5.0, 4.0]}
+    assert client.get(f"/tracks/{out['id']}").json() == out
+    plan = client.post(f"/tracks/{out['id']}/trajectory", json={})
+    assert plan.status_code == 200, plan.text

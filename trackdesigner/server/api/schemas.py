@@ -147,20 +147,24 @@ def _without_absent(handler: SerializerFunctionWrapHandler, value: BaseModel,
 
 
 class GateOut(BaseModel):
+    """A gate as the writer writes it: a rectangle with its pose and opening (and its border
+    when not 0.1), or a sphere waypoint with its position and radius only."""
+
     name: str | None = None
     position: list[float]
-    yaw_deg: float
-    pitch_deg: float
-    roll_deg: float
-    width: float
-    height: float
+    yaw_deg: float | None = None
+    pitch_deg: float | None = None
+    roll_deg: float | None = None
+    width: float | None = None
+    height: float | None = None
     border: float | None = Field(None, description="written when not 0.1")
     shape: Literal["sphere"] | None = Field(None, description="written for spheres only")
     radius: float | None = None
 
     @model_serializer(mode="wrap")
     def _drop_defaults(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
-        return _without_absent(handler, self, ("border", "shape", "radius"))
+        return _without_absent(handler, self, ("yaw_deg", "pitch_deg", "roll_deg", "width",
+                                               "height", "border", "shape", "radius"))
 
 
 class ObstacleOut(BaseModel):
