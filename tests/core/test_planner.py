@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
 from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
 from trackdesigner.core.planning.timing import constant_speed_durations
-from trackdesigner.core.track.model import Gate, Track
+from trackdesigner.core.track.model import Gate, StartPose, Track
 
 from .helpers import curve_track, dense_kkt_cost, random_track, reference_qp
 
@@ -259,3 +259,24 @@ def test_an_unverified_osqp_answer_still_meets_every_bound() -> None:
     track = Track(name="found", gates=gates)
     planner = MinSnapPlanner(PlannerOptions(within_opening=True))
     check_constraints(track, planner, np.array([6.406050792777296]))
+
+
+def test_a_sphere_waypoint_is_passed_at_its_centre_in_any_direction() -> None:
+    """A waypoint (shape sphere) has no axis: the velocity there is free, not along +x."""
+    gates = (Gate((5.0, 0.0, 2.0), quaternion_wxyz=(0.7071068, 0.0, 0.0, 0.7071068)),
+             Gate((5.0, 5.0, 2.0), shape="sphere", radius_m=0.3),
+             Gate((0.0, 5.0, 2.0), quaternion_wxyz=(0.0, 0.0, 0.0, 1.0)))
+    track = Track(name="corner", gates=gates, start=StartPose((0.0, 0.0, 2.0)))
+    planner = MinSnapPlanner()
+    sol = planner.solve(track, constant_speed_durations(track, 3.0))
+    traj = sol.trajectory
+    p = traj.evaluate(traj.gate_times_s)
+    v = traj.evaluate(traj.gate_times_s, 1)
+    np.testing.assert_allclose(p[1], gates[1].position, atol=1e-9)
+    # the corner is taken diagonally: the velocity has both x and y, and it is not along the
+    # sphere's own (unused) +x axis
+    assert abs(v[1][0]) > 0.1 and abs(v[1][1]) > 0.1
+    assert np.linalg.norm(np.cross(v[1], gates[1].axis)) > 0.1
+    # the other gates keep their direction constraint
+    for i in (0, 2):
+        assert np.linalg.norm(np.cross(v[i], gates[i].axis)) < 1e-6 * np.linalg.norm(v[i])

@@ -119,7 +119,9 @@ class Layout:
     """
 
     def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions,
-                 has_end: bool = False) -> None:
+                 has_end: bool = False, free_velocity: tuple[bool, ...] = ()) -> None:
+        """``free_velocity[i]``: knot ``i`` is a sphere waypoint whose velocity is free (three
+        variables, no direction, no minimum speed); other gates fly along their axis."""
         k, c = hermite_order(opts.degree), opts.continuity
         self.k, self.c, self.K, self.S = k, c, n_knots, n_knots - 1
         self.nh = 2 * (k + 1)
@@ -144,10 +146,16 @@ class Layout:
 
         used = np.zeros((self.K, B), dtype=bool)
         gates = slice(int(has_start), self.K - int(has_end))  # the gate passages' knots
-        used[gates, 3] = True  # speed along the gate axis
+        free = np.zeros(self.K, dtype=bool)
+        free[:len(free_velocity)] = free_velocity
+        framed = np.zeros(self.K, dtype=bool)
+        framed[gates] = True
+        framed &= ~free
+        used[gates, 3] = True  # speed along the gate axis (a sphere's: velocity x ...)
+        used[free, 4:6] = True  # (... y, z: a sphere waypoint's velocity is free)
         used[gates, 6:self.shared] = True  # free shared derivatives 2..c
         if opts.within_opening:
-            used[gates, 0:2] = True  # in-plane offsets
+            used[framed, 0:2] = True  # in-plane offsets (gates with an opening)
         used[:-1, self.shared:] = True  # segment-owned derivatives
         if has_end:  # at rest at the end: the last segment's own end derivatives c+1..k zero
             used[-2, self.shared + 3 * (k - c):] = False
@@ -167,7 +175,7 @@ class Layout:
         self.q_select = np.flatnonzero(self.var_index.ravel() >= 0)
         self.q_flat = self.var_index.ravel()[self.q_select]
         self.z_index = np.where(self.var_index >= 0, self.var_index, self.nv)  # nv -> a zero
-        self.speed_vars = compact[np.arange(self.K)[used[:, 3]] * B + 3]
+        self.speed_vars = compact[np.arange(self.K)[used[:, 3] & ~free] * B + 3]
         plane = np.arange(self.K)[used[:, 0]]
         self.plane_vars = compact[np.stack([plane * B, plane * B + 1], axis=1).ravel()]
         self.plane_knot = np.repeat(plane, 2)

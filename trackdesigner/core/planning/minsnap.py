@@ -107,6 +107,13 @@ def knot_positions(track: Track, hover: bool = False) -> FloatArray:
     return np.vstack([pts, hover_point(track)[None]]) if hover else pts
 
 
+def free_velocity_knots(track: Track) -> tuple[bool, ...]:
+    """Per knot (the start, if any, then the passages): True where the knot is a sphere
+    waypoint, passed at its centre with any velocity (no direction, no minimum speed)."""
+    lead = (False,) if track.start is not None else ()
+    return lead + tuple(track.gates[i].is_sphere for i in track.passages)
+
+
 def segment_count(track: Track, hover: bool = False) -> int:
     """Segments of ``track`` as given (its start, if any), plus the hover's with ``hover``."""
     return len(track.passages) - 1 + int(track.start is not None) + int(hover)
@@ -225,7 +232,7 @@ class MinSnapPlanner:
 
     def __init__(self, options: PlannerOptions | None = None) -> None:
         self.options = options or PlannerOptions()
-        self._layouts: dict[tuple[int, bool], Layout] = {}
+        self._layouts: dict[tuple[int, bool, tuple[bool, ...]], Layout] = {}
         o = self.options
         h = hermite_cost_matrix(o.degree, o.minimize).copy()
         for lower in range(1, o.minimize):
@@ -243,12 +250,14 @@ class MinSnapPlanner:
         if n_knots < 2:
             raise PlanningError(
                 "a trajectory needs at least two points: add a gate or a start pose")
-        key = (n_knots, track.start is not None)  # the hover is the planner's option
+        free = free_velocity_knots(track)
+        key = (n_knots, track.start is not None, free)  # the hover is the planner's option
         lay = self._layouts.get(key)
         if lay is None:
             if len(self._layouts) > 16:
                 self._layouts.clear()
-            lay = self._layouts[key] = Layout(n_knots, key[1], self.options, hover)
+            lay = self._layouts[key] = Layout(n_knots, track.start is not None, self.options,
+                                              hover, free)
         return lay
 
     def segment_weights(self, durations: FloatArray, deriv: int = 0) -> FloatArray:
@@ -272,6 +281,8 @@ class MinSnapPlanner:
         rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
         G = np.zeros((lay.K, c + 1, 3, 3))
         G[gates, 1, :, 0] = rot[:, :, 0]
+        spheres = np.flatnonzero(free_velocity_knots(track))
+        G[spheres, 1] = np.eye(3)  # a sphere waypoint: the velocity itself, any direction
         G[gates, 2:] = np.eye(3)
         half = np.zeros((lay.K, 2))
         if o.within_opening:
