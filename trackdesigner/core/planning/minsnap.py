@@ -54,9 +54,8 @@ from trackdesigner.core.planning.trajectory import (
 )
 from trackdesigner.core.planning.yaw import forward_yaw_coefficients
 from trackdesigner.core.track.model import (
-    EFFECTIVE_START_ARENA_MARGIN_M,
-    EFFECTIVE_START_MIN_Z_M,
     Track,
+    clear_of_bounds,
     with_effective_start,
 )
 
@@ -90,14 +89,8 @@ def hover_point(track: Track) -> FloatArray:
     last = track.gates[track.passages[-1]]
     side = 2.0 * float(last.radius_m or 0.0) if last.is_sphere else max(last.width_m,
                                                                         last.height_m)
-    pos = last.center + max(HOVER_MIN_M, HOVER_SIZES * side) * exit_direction(track)
-    pos[2] = max(pos[2], EFFECTIVE_START_MIN_Z_M)
-    if track.arena is not None:
-        lo = np.array(track.arena.lower) + EFFECTIVE_START_ARENA_MARGIN_M
-        hi = np.array(track.arena.upper) - EFFECTIVE_START_ARENA_MARGIN_M
-        lo[2] = max(lo[2], EFFECTIVE_START_MIN_Z_M)
-        pos = np.clip(pos, lo, np.maximum(lo, hi))
-    return pos
+    return clear_of_bounds(
+        track, last.center + max(HOVER_MIN_M, HOVER_SIZES * side) * exit_direction(track))
 
 
 def knot_positions(track: Track, hover: bool = False) -> FloatArray:

@@ -366,6 +366,20 @@ def approach_direction(track: Track) -> FloatArray:
     return first.axis
 
 
+def clear_of_bounds(track: Track, position: FloatArray) -> FloatArray:
+    """``position`` (world, m, shape (3,)) moved at least ``EFFECTIVE_START_MIN_Z_M`` above
+    the ground and ``EFFECTIVE_START_ARENA_MARGIN_M`` inside the track's arena, if any (where
+    the planner puts its own points: the effective start, the hover point)."""
+    pos = np.array(position, dtype=float)
+    pos[2] = max(pos[2], EFFECTIVE_START_MIN_Z_M)
+    if track.arena is not None:
+        lo = np.array(track.arena.lower) + EFFECTIVE_START_ARENA_MARGIN_M
+        hi = np.array(track.arena.upper) - EFFECTIVE_START_ARENA_MARGIN_M
+        lo[2] = max(lo[2], EFFECTIVE_START_MIN_Z_M)
+        pos = np.clip(pos, lo, np.maximum(lo, hi))
+    return pos
+
+
 def effective_start(track: Track) -> StartPose:
     """Where the flight starts, at rest: ``track.start`` if given, else the rule for a track
     without a start pose (docs/track-format.md, "Laps and passages").
@@ -383,13 +397,7 @@ def effective_start(track: Track) -> StartPose:
     side = 2.0 * float(first.radius_m or 0.0) if first.is_sphere else max(first.width_m,
                                                                           first.height_m)
     d = max(EFFECTIVE_START_MIN_M, EFFECTIVE_START_SIZES * side)
-    pos = first.center - d * axis
-    pos[2] = max(pos[2], EFFECTIVE_START_MIN_Z_M)
-    if track.arena is not None:
-        lo = np.array(track.arena.lower) + EFFECTIVE_START_ARENA_MARGIN_M
-        hi = np.array(track.arena.upper) - EFFECTIVE_START_ARENA_MARGIN_M
-        lo[2] = max(lo[2], EFFECTIVE_START_MIN_Z_M)
-        pos = np.clip(pos, lo, np.maximum(lo, hi))
+    pos = clear_of_bounds(track, first.center - d * axis)
     yaw = math.atan2(float(axis[1]), float(axis[0])) if np.hypot(axis[0], axis[1]) > 1e-9 else 0.0
     return StartPose((float(pos[0]), float(pos[1]), float(pos[2])), yaw)
 
