@@ -171,3 +171,12 @@ def test_the_test_client_imports_without_a_deprecation_warning() -> None:
                           capture_output=True, text=True, check=False,
                           env={**os.environ, "PYTHONWARNINGS": "error"})
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_a_crash_says_what_was_hit(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["simulate", "--wind", "0,30,0", "--duration", "8", "--json"])
+    m = json.loads(capsys.readouterr().out)
+    assert code == 3 and m["crash_reason"] == "out_of_bounds"
+    assert m["crash_detail"] == "the track's bounds"
+    main(["simulate", "--wind", "0,30,0", "--duration", "8"])
+    assert "CRASHED (out_of_bounds: left the track's bounds)" in capsys.readouterr().out

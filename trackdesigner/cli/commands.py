@@ -184,7 +184,11 @@ def run_with_progress(sim: Simulation, show: bool) -> SimResult:
 
 
 def print_flight(m: dict[str, Any]) -> None:
-    status = {"finished": "finished", "crashed": f"CRASHED ({m['crash_reason']})",
+    detail = m.get("crash_detail")
+    crash = (f"CRASHED ({m['crash_reason']}: "
+             f"{'left' if m['crash_reason'] == 'out_of_bounds' else 'hit'} {detail})"
+             if detail else f"CRASHED ({m['crash_reason']})")
+    status = {"finished": "finished", "crashed": crash,
               "missed_gate": "MISSED A GATE", "time_limit": "time limit"}[m["outcome"]]
     laps = ", ".join(f"{x:.2f}" for x in m["lap_times_s"]) or "-"
     print("\n".join([

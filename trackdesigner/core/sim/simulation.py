@@ -383,6 +383,7 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         "completed": term is Termination.FINISHED,
         "crashed": term is Termination.CRASHED,
         "crash_reason": r.crash_reason.value if r.crash_reason is not None else None,
+        "crash_detail": r.crash_detail,
         "gates_passed": r.gates_passed,
         "gates_total": r.gates_total,
         "lap_times_s": [float(x) for x in r.lap_times_s],
