@@ -103,8 +103,7 @@ def knot_positions(track: Track, hover: bool = False) -> FloatArray:
 def free_velocity_knots(track: Track) -> tuple[bool, ...]:
     """Per knot (the start, if any, then the passages): True where the knot is a sphere
     waypoint, passed at its centre with any velocity (no direction, no minimum speed)."""
-    lead = (False,) if track.start is not None else ()
-    return lead + tuple(track.gates[i].is_sphere for i in track.passages)
+    return ((False,) if track.start is not None else ()) + track.passage_spheres
 
 
 def segment_count(track: Track, hover: bool = False) -> int:
@@ -226,6 +225,9 @@ class MinSnapPlanner:
     def __init__(self, options: PlannerOptions | None = None) -> None:
         self.options = options or PlannerOptions()
         self._layouts: dict[tuple[int, bool, tuple[bool, ...]], Layout] = {}
+        # The last (track, segment count) -> planned course: a start-less track re-solved many
+        # times (the time optimiser, a drag) builds its effective-start track once.
+        self._course: tuple[Track, int, Track] | None = None
         o = self.options
         h = hermite_cost_matrix(o.degree, o.minimize).copy()
         for lower in range(1, o.minimize):
@@ -267,6 +269,15 @@ class MinSnapPlanner:
         weight = scale[:, None, None] * tp[:, :, None] * tp[:, None, :]
         return (coef * self._h_solve)[None] * weight
 
+    def _planned_course(self, track: Track, n_segments: int) -> Track:
+        """:func:`planned_course`, kept for the last track given (compared by identity)."""
+        last = self._course
+        if last is not None and last[0] is track and last[1] == n_segments:
+            return last[2]
+        course = planned_course(track, n_segments, self.options.hover)
+        self._course = (track, n_segments, course)
+        return course
+
     def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> QPSystem:
         o, k, c = self.options, lay.k, lay.c
         off = int(track.start is not None)
@@ -274,8 +285,9 @@ class MinSnapPlanner:
         rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
         G = np.zeros((lay.K, c + 1, 3, 3))
         G[gates, 1, :, 0] = rot[:, :, 0]
-        spheres = np.flatnonzero(free_velocity_knots(track))
-        G[spheres, 1] = np.eye(3)  # a sphere waypoint: the velocity itself, any direction
+        free = free_velocity_knots(track)
+        if any(free):
+            G[np.flatnonzero(free), 1] = np.eye(3)  # a sphere waypoint: the velocity itself
         G[gates, 2:] = np.eye(3)
         half = np.zeros((lay.K, 2))
         if o.within_opening:
@@ -313,7 +325,7 @@ class MinSnapPlanner:
         :func:`~trackdesigner.core.track.model.effective_start` (before gate 1: what
         :func:`~.pipeline.plan_trajectory` plans) with one more (:func:`planned_course`)."""
         T = np.asarray(durations_s, dtype=float)
-        track = planned_course(track, T.size if T.ndim == 1 else -1, self.options.hover)
+        track = self._planned_course(track, T.size if T.ndim == 1 else -1)
         lay = self.layout(track)
         check_durations(T, lay.S)
         sys_ = self._assemble(track, lay, T)

@@ -257,6 +257,7 @@ class Track:
     obstacles: tuple[Obstacle, ...] = ()
     arena: Arena | None = None
     _passages: tuple[int, ...] = field(init=False, repr=False, compare=False)
+    _passage_spheres: tuple[bool, ...] = field(init=False, repr=False, compare=False)
     _arrays: dict[str, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -288,6 +289,8 @@ class Track:
             raise InvalidTrackError("laps", "laps > 1 needs a closed track (closed: true)")
         n = len(self.gates)
         object.__setattr__(self, "_passages", tuple(i % n for i in range(n * self.laps)))
+        spheres = tuple(g.is_sphere for g in self.gates)
+        object.__setattr__(self, "_passage_spheres", tuple(spheres[i] for i in self._passages))
         arrays = {
             "centres": np.array([g.position for g in self.gates], dtype=float),
             "rotations": np.array([g.rotation for g in self.gates]),
@@ -328,6 +331,11 @@ class Track:
     def passage_array(self) -> np.ndarray:
         """Gate index of each passage as an int array, shape (P,)."""
         return self._arrays["passages"]
+
+    @property
+    def passage_spheres(self) -> tuple[bool, ...]:
+        """For each passage, whether its gate is a sphere waypoint (computed once)."""
+        return self._passage_spheres
 
     @property
     def passages(self) -> tuple[int, ...]:
