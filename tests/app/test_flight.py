@@ -162,7 +162,7 @@ def test_the_flight_length_limit(track: Track) -> None:
 def test_to_dict_keeps_the_live_keys() -> None:
     d = FlightSpec().to_dict()
     assert set(d) == GET_LIVE_KEYS
-    assert set(d["planner"]) == {"degree", "minimize", "within_opening"}
+    assert set(d["planner"]) == {"degree", "minimize", "within_opening", "yaw", "hover"}
 
 
 def test_a_change_of_any_flight_setting_restarts_the_flight() -> None:

@@ -33,6 +33,7 @@ from trackdesigner.core.planning.pipeline import (
     plan_trajectory,
 )
 from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES, Trajectory
+from trackdesigner.core.planning.yaw import resolve_yaw
 from trackdesigner.core.sim.disturbances import NoiseConfig, WindConfig
 from trackdesigner.core.sim.referee import RaceConfig
 from trackdesigner.core.sim.simulation import SimConfig, Simulation
@@ -81,6 +82,7 @@ class FlightSpec:
     frame_border_m: float | None = RaceConfig.frame_border_m
     timing_mode: str = "limits"
     limit_margin: float = DEFAULT_LIMIT_MARGIN
+    auto_yaw: bool = True
 
     def __post_init__(self) -> None:
         if self.optimize and self.timing_mode != "optimize":
@@ -94,6 +96,16 @@ class FlightSpec:
                           lap_time_s=self.lap_time_s,
                           mode="optimize" if self.optimize else self.timing_mode,
                           limit_margin=self.limit_margin)
+
+    def planner_options(self, limits: VehicleLimits) -> PlannerOptions:
+        """The planner options to fly with ``limits``: ``planner``, whose ``"forward"`` yaw
+        becomes ``"zero"`` (a fixed heading) with ``auto_yaw`` where the vehicle cannot turn
+        its heading fast enough (:func:`~trackdesigner.core.planning.yaw.resolve_yaw`)."""
+        o = self.planner
+        if not self.auto_yaw or o.yaw != "forward":
+            return o
+        yaw = resolve_yaw("auto", limits.max_yaw_rate_rad_s)
+        return o if yaw == o.yaw else replace(o, yaw=yaw)
 
     def mpc_config(self) -> MPCConfig:
         """The MPC's settings (its weights are MPCConfig's; raises InvalidOptionError)."""
@@ -115,7 +127,9 @@ class FlightSpec:
                 "seed": self.seed, "drag_compensation": self.drag_compensation,
                 "stretch_to_limits": self.feasible,
                 "planner": {"degree": o.degree, "minimize": DERIVATIVE_LABELS[o.minimize],
-                            "within_opening": o.within_opening},
+                            "within_opening": o.within_opening,
+                            "yaw": "auto" if self.auto_yaw and o.yaw == "forward" else o.yaw,
+                            "hover": o.hover},
                 "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
                 "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz,
                 "timing": self.timing_mode, "limit_margin": self.limit_margin}
@@ -139,8 +153,8 @@ def plan_trajectory_for(track: Track, spec: FlightSpec, limits: VehicleLimits, *
     """The planner's run for ``spec`` (its options and timing; with ``spec.feasible`` the
     timing stretched to ``limits``). ``check=False`` leaves the feasibility check to
     :func:`checked` unless the stretch or the ``"limits"`` timing needs it; ``planner``: a
-    kept planner to warm-start (its options must be ``spec.planner``)."""
-    return plan_trajectory(track, spec.planner, spec.timing(),
+    kept planner to warm-start (its options must be ``spec.planner_options(limits)``)."""
+    return plan_trajectory(track, spec.planner_options(limits), spec.timing(),
                            limits=limits if check or spec.feasible
                            or spec.timing_mode == "limits" else None,
                            make_feasible=spec.feasible, planner=planner,
@@ -161,7 +175,8 @@ def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX
     options) with the reason.
 
     ``max_flight_s``: the longest flight allowed (None: any; the default is the server's);
-    ``planner``: a kept planner to warm-start (its options must be ``spec.planner``);
+    ``planner``: a kept planner to warm-start (its options must be
+    ``spec.planner_options(vehicle.limits)``);
     ``check=False`` leaves the feasibility check to :func:`checked` (unless ``spec.feasible``
     needs it to stretch the timing); ``vehicle``: the vehicle to fly (default: the preset
     ``spec.vehicle`` names).

@@ -66,7 +66,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     for _ in range(args.repeat):
         # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
-        result = plan_trajectory_for(track, spec, limits, planner=MinSnapPlanner(spec.planner),
+        planner = MinSnapPlanner(spec.planner_options(limits))
+        result = plan_trajectory_for(track, spec, limits, planner=planner,
                                      check=False, clearance=clearance)
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None

@@ -245,8 +245,10 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
     q.add_argument("--min-gate-speed", type=positive_up_to(MAX_SPEED_MPS), default=0.1,
                    metavar="MPS",
                    help="minimum speed along each gate's axis (default %(default)s)")
-    q.add_argument("--yaw", choices=("forward", "zero"), default="forward",
-                   help="forward: psi = atan2(vy, vx); zero: psi = 0 (the paper) (default forward)")
+    q.add_argument("--yaw", choices=("auto", "forward", "zero"), default="auto",
+                   help="forward: psi = atan2(vy, vx); zero: psi = 0 (the paper); auto: forward "
+                        "unless the vehicle's yaw-rate limit is below 1 rad/s (the cpc "
+                        "quadrotor's 0.3), then zero (default auto)")
     v = p.add_argument_group("vehicle")
     v.add_argument("--vehicle", default="racer", metavar="NAME|FILE",
                    help="vehicle preset (racer, crazyflie, cpc) or a vehicle .json file "
@@ -326,7 +328,8 @@ def planner_options(args: argparse.Namespace) -> PlannerOptions:
     return PlannerOptions(degree=degree, minimize=minimize, continuity=continuity,
                           within_opening=args.within_opening,
                           opening_fraction=args.opening_fraction,
-                          min_gate_speed_mps=args.min_gate_speed, yaw=args.yaw)
+                          min_gate_speed_mps=args.min_gate_speed,
+                          yaw="forward" if args.yaw == "auto" else args.yaw)
 
 
 def planning_spec(args: argparse.Namespace) -> FlightSpec:
@@ -338,7 +341,8 @@ def planning_spec(args: argparse.Namespace) -> FlightSpec:
                       vehicle=args.vehicle, feasible=args.feasible,
                       planner=planner_options(args), optimize=args.optimize_time,
                       alpha=args.alpha, lap_time_s=args.lap_time,
-                      timing_mode=timing_mode(args), limit_margin=args.limit_margin)
+                      timing_mode=timing_mode(args), limit_margin=args.limit_margin,
+                      auto_yaw=args.yaw == "auto")
 
 
 def timing_mode(args: argparse.Namespace) -> str:

@@ -13,13 +13,32 @@ first and after the last well-defined heading.
 from __future__ import annotations
 
 from functools import cache
+from typing import Literal
 
 import numpy as np
 
+from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
 
 BLEND_SPEED_MPS = 0.5
 SAMPLES_PER_SEGMENT = 24
+# Facing the velocity turns the heading at about speed / turn radius (8 m/s round a 4 m
+# radius: 2 rad/s). A vehicle whose yaw-rate limit is below this holds a fixed heading
+# instead (``"auto"``): rpg_time_optimal's quadrotor (the ``cpc`` preset, 0.3 rad/s) would
+# otherwise be timed by its heading, not by its thrust (laps of 300-1600 s instead of 20 s).
+FORWARD_YAW_MIN_RATE_RAD_S = 1.0
+YAW_POLICIES = ("auto", "forward", "zero")
+
+
+def resolve_yaw(policy: str, max_yaw_rate_rad_s: float) -> Literal["forward", "zero"]:
+    """The planner's yaw for ``policy``: ``"auto"`` faces the velocity (``"forward"``) unless
+    the vehicle's yaw-rate limit is below ``FORWARD_YAW_MIN_RATE_RAD_S``, then ``"zero"``
+    (a fixed heading); ``"forward"`` and ``"zero"`` are themselves."""
+    if policy == "auto":
+        return "forward" if max_yaw_rate_rad_s >= FORWARD_YAW_MIN_RATE_RAD_S else "zero"
+    if policy not in ("forward", "zero"):
+        raise InvalidOptionError(f"yaw must be one of {', '.join(YAW_POLICIES)}, got {policy!r}")
+    return "forward" if policy == "forward" else "zero"
 
 
 @cache

@@ -17,6 +17,7 @@ from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
 from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec, plan_trajectory
 from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES
+from trackdesigner.core.planning.yaw import resolve_yaw
 from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 from trackdesigner.io.formats import finite_json
@@ -92,9 +93,11 @@ def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, 
     minimize = DERIVATIVE_NAMES[req.minimize] if req.minimize else min(4, req.degree - 1)
     continuity = (DERIVATIVE_NAMES[req.continuity] if req.continuity
                   else min(ACCELERATION, (req.degree - 1) // 2))
+    vehicle = get_vehicle(req.vehicle)
     options = PlannerOptions(degree=req.degree, minimize=minimize, continuity=continuity,
                              within_opening=req.within_opening,
-                             opening_fraction=req.opening_fraction, yaw=req.yaw)
+                             opening_fraction=req.opening_fraction,
+                             yaw=resolve_yaw(req.yaw, vehicle.limits.max_yaw_rate_rad_s))
     if req.optimize_time:
         timing = TimingSpec(optimize=True, alpha=req.alpha, lap_time_s=req.lap_time)
     elif req.within_limits:
@@ -102,7 +105,7 @@ def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, 
     else:
         assert req.speed is not None
         timing = TimingSpec(speed_mps=req.speed)
-    return options, timing, get_vehicle(req.vehicle)
+    return options, timing, vehicle
 
 
 def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
