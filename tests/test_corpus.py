@@ -31,7 +31,7 @@ FACTS: dict[str, tuple[int, float | None, bool, int, int, int, bool]] = {
     "iros2022_safe_control_gym.json": (5, None, False, 1, 4, 4, True),
     "alphapilot_2019_final_challenge.json": (11, None, False, 1, 0, 0, False),
     "flightgoggles_challenge_hard.json": (4, None, False, 1, 0, 0, False),
-    "bit_fast_fly_n7_loop.json": (7, 0.01, True, 3, 0, 0, False),
+    "bit_fast_fly_n7_loop.json": (7, 0.35, True, 3, 0, 0, False),
 }
 
 

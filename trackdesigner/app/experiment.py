@@ -75,7 +75,7 @@ def sharpest_turn_time(traj: Trajectory) -> float:
     sp = np.hypot(v[:, 0], v[:, 1])
     curv = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(sp, 1e-9) ** 3
     curv[sp < max(1.0, 0.5 * float(np.median(sp)))] = 0.0
-    starts = traj.segment_start_times_s
+    starts = traj.segment_starts_s
     if starts.size > 2:  # the first and last segments end free or start at rest
         curv[(t < starts[1]) | (t > starts[-1])] = 0.0
     return float(t[int(np.argmax(curv))])

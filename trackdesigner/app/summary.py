@@ -28,7 +28,8 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
     rep = result.feasibility
     out: dict[str, Any] = {
         "track": track.name,
-        "segments": traj.n_segments,
+        "segments": traj.segment_durations_s.size,
+        "pieces": traj.n_segments,
         "lap_time_s": traj.duration_s,
         "max_speed_mps": max(speed, rep.max_speed_mps if rep else 0.0),
         "max_accel_mps2": accel,

@@ -9,7 +9,10 @@ flyable when every body keeps a *clearance* (distance from the sphere's centre) 
 * ground: ``z``.
 * arena (``Track.arena``, optional): the distance to the nearest wall or ceiling from inside,
   ``min(x - lo_x, hi_x - x, y - lo_y, hi_y - y, hi_z - z)``; its floor is the ground (as for
-  the referee).
+  the referee). A track without an arena has the referee's bounds instead: the box of its
+  gates and start, widened by ``TRACK_BOUNDS_MARGIN_M``. A start closer than ``R`` to a wall
+  gets the ground's take-off rule for the walls; a gate closer than ``R`` to a wall (which the
+  path must pass through) lowers the walls' requirement to that gate's clearance.
 * gate frame (every rectangle gate; a sphere gate has none): the Chebyshev (L-infinity)
   distance, in the gate's frame, to its four bars, the slab ``|x| <= depth/2`` times the
   outer rectangle (half size + ``border_m``) minus the opening. ``clearance < R`` is exactly
@@ -55,7 +58,7 @@ from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import Violation, ViolationKind
 from trackdesigner.core.planning.trajectory import Trajectory
-from trackdesigner.core.track.model import Box, Pole, Track
+from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Box, Pole, Track
 
 CHUNK_SAMPLES = 32  # sample steps per broad-phase chunk
 PIECES = 4  # speed bounds on quarters of every segment (tighter than one per segment)
@@ -282,6 +285,35 @@ def _takeoff_waiver(track: Track, traj: Trajectory, floor_z: float, required: fl
     return hi, z_start
 
 
+def _start_waiver(track: Track, traj: Trajectory, lower: FloatArray, upper: FloatArray,
+                  required: float, v_bound: FloatArray, spacing: float,
+                  slack: float = 0.0) -> Clearance:
+    """The walls' clearance (plus ``slack``: what a gate placed near a wall waives), with the
+    take-off rule of the ground applied to a start closer than ``required`` to a wall (a
+    published start 0.1 m inside a safety box): until the path first keeps ``required`` from
+    the walls (or the first segment ends), only coming closer than the start counts."""
+    def plain(p: FloatArray, t: FloatArray, _j: np.ndarray) -> FloatArray:
+        out: FloatArray = arena_clearance(p, lower, upper) + slack
+        return out
+    if track.start is None:
+        return plain
+    c_start = float(arena_clearance(np.array(track.start.position), lower, upper)) + slack
+    if c_start >= required:
+        return plain
+    t_seg = float(traj.durations_s[0])
+    n = max(2, math.ceil(t_seg * float(v_bound[0]) / spacing) + 1)
+    t = np.linspace(0.0, t_seg, n)
+    far = arena_clearance(traj.evaluate(t), lower, upper) >= required
+    t_end = float(t[int(np.argmax(far))]) if far.any() else t_seg
+
+    def waived(p: FloatArray, t: FloatArray, _j: np.ndarray) -> FloatArray:
+        c = arena_clearance(p, lower, upper) + slack
+        out: FloatArray = np.where(t < t_end, np.maximum(c, required + c - c_start
+                                                         + _WAIVER_TOL_M), c)
+        return out
+    return waived
+
+
 def _track_bodies(track: Track, traj: Trajectory, config: ClearanceConfig,
                   v_bound: FloatArray) -> list[_Bodies]:
     required, spacing = config.required_m, config.spacing_m
@@ -291,9 +323,16 @@ def _track_bodies(track: Track, traj: Trajectory, config: ClearanceConfig,
     arena = track.arena
     if arena is not None:
         lower, upper = np.array(arena.lower), np.array(arena.upper)
-        bodies.append(_Bodies(ViolationKind.ARENA,
-                              lambda p, t, j: arena_clearance(p, lower, upper),
-                              (None,), (None,), (None,), (None,)))
+    else:  # the referee's bounds without an arena: the track's box, widened
+        lower, upper = track.bounds(TRACK_BOUNDS_MARGIN_M)  # (its floor: the ground's body)
+    # A gate the track itself puts closer than R to a wall: the walls ask only for that gate's
+    # clearance (the path must pass its centre; IROS 2022 has a gate 0.10 m inside its box).
+    near = arena_clearance(track.gate_centres[track.passage_array], lower, upper)
+    near = near[near >= 0.0]  # (a gate outside the walls is the track's error: reported)
+    slack = max(0.0, required - float(near.min())) if near.size else 0.0
+    walls = _start_waiver(track, traj, lower, upper, required, v_bound, spacing, slack)
+    bodies.append(_Bodies(ViolationKind.ARENA, walls, (None,), (None,), (None,), (None,),
+                          lambda p, t, j: arena_clearance(p, lower, upper)))
     framed = [i for i, g in enumerate(track.gates) if not g.is_sphere]
     if framed:
         idx = np.array(framed)
@@ -505,8 +544,140 @@ def _violations(traj: Trajectory, bodies: list[_Bodies], required: float,
         body, jj = bodies[int(f.cls[k])], int(f.j[k])
         out.append(Violation(
             kind=body.kind, t_start_s=float(ends[k]), t_end_s=float(ends[n + k]),
-            segment=int(f.seg[k]), worst_value=float(lowest[k]), limit=required, units="m",
+            segment=int(traj.segment_of_piece[f.seg[k]]), worst_value=float(lowest[k]),
+            limit=required, units="m",
             gate=body.gate[jj], name=body.name[jj], obstacle=body.obstacle[jj],
             obstacle_kind=body.obstacle_kind[jj]))
     out.sort(key=lambda v: (v.t_start_s, v.kind.value, v.gate or 0, v.obstacle or 0))
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Linearised contacts (the repair's half-spaces).
+
+_GRAD_STEP_M = 1e-4
+_PUSH_STEP_M = 0.05  # the search for how far a sample must move, in these steps ...
+_PUSH_MAX_M = 6.0  # ... up to this far
+_PUSH_DIRECTIONS = 8  # candidate directions across the path where the gradient runs along it
+
+
+def _distance_along(clearance: Clearance, pts: FloatArray, t: FloatArray, j: np.ndarray,
+                    dirs: FloatArray, target_m: float) -> FloatArray:
+    """How far each sample ``pts`` (R, 3) must move along each of its directions ``dirs``
+    (R, D, 3) until the clearance reaches ``target_m``, searched in ``_PUSH_STEP_M`` steps up
+    to ``_PUSH_MAX_M``: shape (R, D), inf where it does not within that."""
+    r, nd = dirs.shape[:2]
+    steps = _PUSH_STEP_M * np.arange(0, int(_PUSH_MAX_M / _PUSH_STEP_M) + 1)
+    probe = pts[:, None, None] + steps[None, None, :, None] * dirs[:, :, None]
+    k = nd * steps.size
+    c = clearance(probe.reshape(r, k, 3), np.repeat(t[:, None], k, axis=1),
+                  np.repeat(j[:, None], k, axis=1)).reshape(r, nd, steps.size)
+    clear = c >= target_m
+    first = np.argmax(clear, axis=2)
+    out: FloatArray = np.where(clear.any(axis=2), steps[first], np.inf)
+    return out
+
+
+def _push_direction(clearance: Clearance, velocity: FloatArray, p: FloatArray, t: float,
+                    j: int, target_m: float) -> FloatArray:
+    """One unit direction (3,) to move a contact's deepest sample ``p`` off its body: across
+    the path (perpendicular to ``velocity``), the one of ``_PUSH_DIRECTIONS`` (and the
+    gradient's part across the path) that clears soonest; the clearance's gradient itself
+    where none across the path clears (a steep dive into the ground).
+
+    Moving a sample along the path only re-times it, and the samples of one contact pushed
+    by their own nearest faces point opposite ways where the path crosses a body (in front
+    of a bar, then behind it): no smooth path keeps both. One direction across the path for
+    the whole contact goes round the body."""
+    grad = np.empty(3)
+    for a in range(3):
+        step = np.zeros(3)
+        step[a] = _GRAD_STEP_M
+        pair = np.stack([p + step, p - step])
+        c = clearance(pair, np.full(2, t), np.full(2, j))
+        grad[a] = (c[0] - c[1]) / (2 * _GRAD_STEP_M)
+    g = grad / max(float(np.linalg.norm(grad)), 1e-12)
+    speed = float(np.linalg.norm(velocity))
+    if speed < 1e-6:
+        return g
+    v = velocity / speed
+    helper = np.array([0.0, 0.0, 1.0]) if abs(v[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = helper - (helper @ v) * v
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(v, e1)
+    ang = 2 * np.pi * np.arange(_PUSH_DIRECTIONS) / _PUSH_DIRECTIONS
+    cand = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+    across = g - (g @ v) * v
+    if np.linalg.norm(across) > 1e-6:
+        cand = np.vstack([across / np.linalg.norm(across), cand])
+    dist = _distance_along(clearance, p[None], np.array([t]), np.array([j]), cand[None],
+                           target_m)[0]
+    if not np.isfinite(dist).any():
+        return g
+    out: FloatArray = cand[int(np.argmin(dist))]
+    return out
+
+
+def contact_half_spaces(track: Track, traj: Trajectory, config: ClearanceConfig,
+                        violations: list[Violation], times_s: list[FloatArray],
+                        target_m: float
+                        ) -> tuple[np.ndarray, FloatArray, FloatArray, FloatArray]:
+    """Half-spaces that keep the path ``target_m`` from the body of each violation: one row
+    per sample time of ``times_s[i]`` (over violation ``i``) where the path is closer than
+    that to violation ``i``'s body.
+
+    Each row moves the sample ``p0`` off the body: the path at the same normalised time must
+    satisfy ``n . p >= n . p0 + s``, with one direction ``n`` for all of a contact's samples
+    (:func:`_push_direction`: across the path at its deepest sample) and ``s`` how far along
+    ``n`` that sample's clearance reaches ``target_m`` (a search, not a linearisation).
+    Only the violated bodies get rows (a row for a body the path merely passes near, say the
+    ground under a take-off, would demand the buffer where the track itself does not allow
+    it).
+
+    Returns (segment (R,), tau (R,) in [0, 1] over the whole segment (all its pieces), normal
+    (R, 3), offset (R,)) in world metres.
+    """
+    empty = np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    if not violations:
+        return empty
+    bounds = speed_bounds(traj, PIECES)
+    bodies = _track_bodies(track, traj, config, bounds.max(axis=1))
+    # Segments (not pieces): the rows are kept on segments, in tau over the whole segment.
+    of = traj.segment_of_piece
+    n_seg = int(of[-1]) + 1
+    first = np.searchsorted(of, np.arange(n_seg))
+    starts = traj.segment_start_times_s[first]
+    lengths = np.bincount(of, traj.durations_s, minlength=n_seg)
+    segs, taus, normals, offsets = [], [], [], []
+    for v, times in zip(violations, times_s, strict=True):
+        match = [(body, j) for body in bodies for j in range(body.n)
+                 if body.kind is v.kind and body.gate[j] == v.gate
+                 and body.obstacle[j] == v.obstacle]
+        if not match:
+            continue
+        body, j = match[0]
+        t = np.clip(np.asarray(times, dtype=float), 0.0, traj.duration_s)
+        jj = np.full(t.size, j)
+        pts = traj.evaluate(t)
+        c0 = body.clearance(pts, t, jj)
+        close = c0 < target_m
+        if not close.any():
+            continue
+        pts, t, jj, c0 = pts[close], t[close], jj[close], c0[close]
+        deep = int(np.argmin(c0))
+        n = _push_direction(body.clearance, traj.evaluate(t[deep], 1), pts[deep],
+                            float(t[deep]), j, target_m)
+        shift = _distance_along(body.clearance, pts, t, jj,
+                                np.broadcast_to(n, (t.size, 1, 3)), target_m)[:, 0]
+        ok = np.isfinite(shift)
+        if not ok.any():
+            continue
+        seg = np.clip(np.searchsorted(starts, t[ok], side="right") - 1, 0, n_seg - 1)
+        segs.append(seg)
+        taus.append(np.clip((t[ok] - starts[seg]) / lengths[seg], 0.0, 1.0))
+        normals.append(np.broadcast_to(n, (int(ok.sum()), 3)))
+        offsets.append(pts[ok] @ n + shift[ok])
+    if not segs:
+        return empty
+    return (np.concatenate(segs), np.concatenate(taus), np.concatenate(normals),
+            np.concatenate(offsets))

@@ -351,8 +351,9 @@ def check_feasibility(traj: Trajectory, limits: VehicleLimits, *, dt_s: float = 
         val = values[kind]
         too_high = val > high * (1 + _REL_TOL)
         too_low = val < low * (1 - _REL_TOL) if low > 0 else np.zeros_like(too_high)
-        violations += _intervals(kind, too_high, val, high, t, seg, worst_is_max=True)
-        violations += _intervals(kind, too_low, val, low, t, seg, worst_is_max=False)
+        of = traj.segment_of_piece[seg]  # reported by segment (a segment may have pieces)
+        violations += _intervals(kind, too_high, val, high, t, of, worst_is_max=True)
+        violations += _intervals(kind, too_low, val, low, t, of, worst_is_max=False)
         bad = np.flatnonzero(too_high | too_low)
         stretch.append((kind, _required_stretch(flat.take(bad), kind, low, high)))
     flyable: bool | None = None

@@ -119,9 +119,13 @@ class Layout:
     """
 
     def __init__(self, n_knots: int, has_start: bool, opts: PlannerOptions,
-                 has_end: bool = False, free_velocity: tuple[bool, ...] = ()) -> None:
+                 has_end: bool = False, free_velocity: tuple[bool, ...] = (),
+                 free_position: tuple[bool, ...] = ()) -> None:
         """``free_velocity[i]``: knot ``i`` is a sphere waypoint whose velocity is free (three
-        variables, no direction, no minimum speed); other gates fly along their axis."""
+        variables, no direction, no minimum speed); other gates fly along their axis.
+        ``free_position[i]``: knot ``i`` is a free junction between two pieces of one gate
+        segment (its position, velocity and shared derivatives are all variables; it must
+        also be in ``free_velocity``)."""
         k, c = hermite_order(opts.degree), opts.continuity
         self.k, self.c, self.K, self.S = k, c, n_knots, n_knots - 1
         self.nh = 2 * (k + 1)
@@ -154,6 +158,9 @@ class Layout:
         used[gates, 3] = True  # speed along the gate axis (a sphere's: velocity x ...)
         used[free, 4:6] = True  # (... y, z: a sphere waypoint's velocity is free)
         used[gates, 6:self.shared] = True  # free shared derivatives 2..c
+        loose = np.zeros(self.K, dtype=bool)
+        loose[:len(free_position)] = free_position
+        used[loose, 0:3] = True  # a junction's position is free
         if opts.within_opening:
             used[framed, 0:2] = True  # in-plane offsets (gates with an opening)
         used[:-1, self.shared:] = True  # segment-owned derivatives
@@ -176,7 +183,7 @@ class Layout:
         self.q_flat = self.var_index.ravel()[self.q_select]
         self.z_index = np.where(self.var_index >= 0, self.var_index, self.nv)  # nv -> a zero
         self.speed_vars = compact[np.arange(self.K)[used[:, 3] & ~free] * B + 3]
-        plane = np.arange(self.K)[used[:, 0]]
+        plane = np.arange(self.K)[used[:, 0] & ~loose]
         self.plane_vars = compact[np.stack([plane * B, plane * B + 1], axis=1).ravel()]
         self.plane_knot = np.repeat(plane, 2)
         self.plane_axis = np.tile([0, 1], plane.size)

@@ -25,11 +25,13 @@ less than 1e-9 relative.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
+import scipy.linalg
 import scipy.linalg.lapack
+import scipy.optimize
 
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
 from trackdesigner.core.geometry.polynomial import (
@@ -104,6 +106,41 @@ def free_velocity_knots(track: Track) -> tuple[bool, ...]:
     """Per knot (the start, if any, then the passages): True where the knot is a sphere
     waypoint, passed at its centre with any velocity (no direction, no minimum speed)."""
     return ((False,) if track.start is not None else ()) + track.passage_spheres
+
+
+def expand_knots(free_velocity: tuple[bool, ...], pieces: tuple[int, ...]
+                 ) -> tuple[np.ndarray, np.ndarray, tuple[bool, ...], tuple[bool, ...]]:
+    """The knots with ``pieces[s] - 1`` free junctions inside every segment ``s``.
+
+    ``free_velocity`` is per given knot (the start, the passages; not the hover), ``pieces``
+    per segment (the hover's included). Returns, per expanded piece, its segment and its
+    index within it (shapes (N,)), and per expanded knot (not the hover) the free-velocity
+    and junction flags."""
+    n_seg = len(pieces)
+    base = list(free_velocity) + [False] * (n_seg + 1 - len(free_velocity))
+    free: list[bool] = []
+    loose: list[bool] = []
+    for s in range(n_seg):
+        free.append(base[s])
+        loose.append(False)
+        free += [True] * (pieces[s] - 1)
+        loose += [True] * (pieces[s] - 1)
+    free.append(base[n_seg])
+    loose.append(False)
+    keep = len(free) - (n_seg + 1 - len(free_velocity))  # drop the hover knot's entry
+    seg = np.repeat(np.arange(n_seg), pieces)
+    within = np.concatenate([np.arange(k) for k in pieces]) if n_seg else np.zeros(0, int)
+    return seg, within, tuple(free[:keep]), tuple(loose[:keep])
+
+
+def _junction_positions(pts: FloatArray, pieces: tuple[int, ...], hover: bool) -> FloatArray:
+    """Knot positions (N+1, 3) with the junctions of ``pieces`` placed on the straight line
+    between their segment's ends (their reference: the junction's position is a variable)."""
+    out = [pts[0][None]]
+    for s, k in enumerate(pieces):
+        f = (np.arange(1, k + 1) / k)[:, None]
+        out.append((1.0 - f) * pts[s] + f * pts[s + 1])
+    return np.vstack(out)
 
 
 def segment_count(track: Track, hover: bool = False) -> int:
@@ -204,6 +241,35 @@ class Solution:
 
 
 @dataclass(frozen=True, eq=False)
+class HalfSpaces:
+    """Linear inequality rows on the position: ``normal[i] . p(tau[i]) >= offset[i]`` on
+    segment ``segment[i]`` at normalised time ``tau[i]`` in [0, 1] (world frame, metres).
+
+    What the clearance repair adds to the QP (:mod:`~.repair`): a half-space that keeps one
+    sample of the path off one body. Normalised time keeps a row meaningful when the
+    segment's duration changes. Shapes (R,), (R,), (R, 3), (R,)."""
+
+    segment: np.ndarray
+    tau: FloatArray
+    normal: FloatArray
+    offset: FloatArray
+
+    @property
+    def size(self) -> int:
+        return int(self.segment.size)
+
+    @staticmethod
+    def empty() -> HalfSpaces:
+        return HalfSpaces(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3)), np.zeros(0))
+
+    def joined(self, other: HalfSpaces) -> HalfSpaces:
+        return HalfSpaces(np.concatenate([self.segment, other.segment]),
+                          np.concatenate([self.tau, other.tau]),
+                          np.concatenate([self.normal, other.normal]),
+                          np.concatenate([self.offset, other.offset]))
+
+
+@dataclass(frozen=True, eq=False)
 class QPSystem:
     """One assembled fixed-time problem (what the time optimiser differentiates): the Hermite
     maps, the constants and the scaled banded system of the reduced QP."""
@@ -224,7 +290,7 @@ class MinSnapPlanner:
 
     def __init__(self, options: PlannerOptions | None = None) -> None:
         self.options = options or PlannerOptions()
-        self._layouts: dict[tuple[int, bool, tuple[bool, ...]], Layout] = {}
+        self._layouts: dict[tuple[int, bool, tuple[bool, ...], tuple[bool, ...]], Layout] = {}
         # The last (track, segment count) -> planned course: a start-less track re-solved many
         # times (the time optimiser, a drag) builds its effective-start track once.
         self._course: tuple[Track, int, Track] | None = None
@@ -236,23 +302,55 @@ class MinSnapPlanner:
         self._h_cost = hermite_cost_matrix(o.degree, o.minimize)
         k = hermite_order(o.degree)
         self._expo = np.concatenate([np.arange(k + 1), np.arange(k + 1)]).astype(float)
+        self._well_posed: MinSnapPlanner | None = None
 
-    def layout(self, track: Track) -> Layout:
+    def well_posed(self) -> MinSnapPlanner:
+        """This planner, or (kept) one minimising derivative ``continuity + 1`` where
+        ``minimize`` is higher: what free velocities (sphere waypoints, the junctions of
+        :meth:`solve`'s ``pieces``) need (see :meth:`for_track`)."""
+        o = self.options
+        if o.minimize <= o.continuity + 1:
+            return self
+        if self._well_posed is None:
+            self._well_posed = MinSnapPlanner(replace(o, minimize=o.continuity + 1))
+        return self._well_posed
+
+    def for_track(self, track: Track) -> MinSnapPlanner:
+        """The planner to plan ``track`` with: this one, or, where the track has sphere
+        waypoints and ``minimize > continuity + 1``, one (kept) that minimises derivative
+        ``continuity + 1`` instead.
+
+        A sphere waypoint's velocity is free, and then the paper's cost is degenerate: every
+        piecewise polynomial of degree ``minimize - 1`` with ``continuity`` continuous
+        derivatives has zero cost, and for the paper's quintics (C2, snap) such splines (C2
+        cubics) pass through any points. The solver picks one whose velocities grow
+        geometrically along the course (a 49 km lap on the 7-waypoint UZH arena).
+        Minimising derivative ``continuity + 1`` leaves only single polynomials in the null
+        space, which do not pass through the waypoints: the problem is well posed again
+        (jerk for the paper's quintics)."""
+        return self.well_posed() if any(track.passage_spheres) else self
+
+    def layout(self, track: Track, pieces: tuple[int, ...] | None = None) -> Layout:
         """The index layout of ``track`` (its start if any, its passages, the hover with the
-        option ``hover``), kept per structure."""
+        option ``hover``; with ``pieces``, that many pieces per segment joined at free
+        junctions), kept per structure."""
         hover = self.options.hover
         n_knots = len(track.passages) + int(track.start is not None) + int(hover)
         if n_knots < 2:
             raise PlanningError(
                 "a trajectory needs at least two points: add a gate or a start pose")
         free = free_velocity_knots(track)
-        key = (n_knots, track.start is not None, free)  # the hover is the planner's option
+        loose: tuple[bool, ...] = ()
+        if pieces is not None:
+            _, _, free, loose = expand_knots(free, pieces)
+            n_knots = len(free) + int(hover)
+        key = (n_knots, track.start is not None, free, loose)  # hover: the planner's option
         lay = self._layouts.get(key)
         if lay is None:
             if len(self._layouts) > 16:
                 self._layouts.clear()
             lay = self._layouts[key] = Layout(n_knots, track.start is not None, self.options,
-                                              hover, free)
+                                              hover, free, loose)
         return lay
 
     def segment_weights(self, durations: FloatArray, deriv: int = 0) -> FloatArray:
@@ -278,17 +376,29 @@ class MinSnapPlanner:
         self._course = (track, n_segments, course)
         return course
 
-    def _assemble(self, track: Track, lay: Layout, T: FloatArray) -> QPSystem:
+    def _assemble(self, track: Track, lay: Layout, T: FloatArray,
+                  pieces: tuple[int, ...] | None = None) -> QPSystem:
         o, k, c = self.options, lay.k, lay.c
         off = int(track.start is not None)
-        gates = slice(off, off + len(track.passages))
+        pts = knot_positions(track, o.hover)
+        free_t = free_velocity_knots(track)
+        if pieces is None:
+            gates: slice | np.ndarray = slice(off, off + len(track.passages))
+            free, loose = np.array(free_t, dtype=bool), np.zeros(0, dtype=bool)
+        else:
+            _, _, free_x, loose_x = expand_knots(free_t, pieces)
+            pts = _junction_positions(pts, pieces, o.hover)
+            gates = np.flatnonzero(~np.array(loose_x))[off:off + len(track.passages)]
+            free, loose = np.array(free_x, dtype=bool), np.array(loose_x, dtype=bool)
         rot = track.gate_rotations[track.passage_array]  # (P, 3, 3)
         G = np.zeros((lay.K, c + 1, 3, 3))
         G[gates, 1, :, 0] = rot[:, :, 0]
-        free = free_velocity_knots(track)
-        if any(free):
+        if free.any():
             G[np.flatnonzero(free), 1] = np.eye(3)  # a sphere waypoint: the velocity itself
         G[gates, 2:] = np.eye(3)
+        if loose.any():
+            G[np.flatnonzero(loose), 0] = np.eye(3)  # a junction: the position offset ...
+            G[np.flatnonzero(loose), 2:] = np.eye(3)  # ... and its shared derivatives
         half = np.zeros((lay.K, 2))
         if o.within_opening:
             G[gates, 0, :, 0:2] = rot[:, :, 1:3]
@@ -297,7 +407,6 @@ class MinSnapPlanner:
         M[:, :c + 1] = G[:-1]
         M[:, k + 1:k + 2 + c] = G[1:]
         e = np.zeros((lay.S, lay.nh, 3))
-        pts = knot_positions(track, o.hover)
         e[:, 0], e[:, k + 1] = pts[:-1], pts[1:]
 
         W = self.segment_weights(T)
@@ -314,11 +423,16 @@ class MinSnapPlanner:
         return QPSystem(T, M, e, ab, q, half)
 
     def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True,
-              speed_bounds: bool = True) -> Solution:
+              speed_bounds: bool = True, rows: HalfSpaces | None = None,
+              pieces: tuple[int, ...] | None = None) -> Solution:
         """Optimal trajectory for fixed segment ``durations_s`` (shape (S,), seconds).
 
         ``yaw=False`` skips the yaw post-processing and ``speed_bounds=False`` ignores the
-        minimum gate speed (both for the time optimiser's inner solves).
+        minimum gate speed (both for the time optimiser's inner solves). ``rows``: half-spaces
+        the path must keep (the clearance repair's; method ``"rows"``). ``pieces``: per
+        segment, the polynomial pieces it is made of, joined at free junctions (equal shares of
+        its duration); the trajectory then has ``sum(pieces)`` pieces and knows which segment
+        each belongs to (``Trajectory.pieces``).
 
         A track without a start pose begins free at its first passage with
         ``segment_count(track, hover)`` durations, and at rest at its
@@ -326,11 +440,30 @@ class MinSnapPlanner:
         :func:`~.pipeline.plan_trajectory` plans) with one more (:func:`planned_course`)."""
         T = np.asarray(durations_s, dtype=float)
         track = self._planned_course(track, T.size if T.ndim == 1 else -1)
-        lay = self.layout(track)
-        check_durations(T, lay.S)
-        sys_ = self._assemble(track, lay, T)
+        if pieces is not None and all(k == 1 for k in pieces):
+            pieces = None
+        if pieces is None:
+            lay = self.layout(track)
+            check_durations(T, lay.S)
+        else:
+            check_durations(T, segment_count(track, self.options.hover))
+            if len(pieces) != T.size or min(pieces) < 1:
+                raise InvalidOptionError(f"pieces must give a count >= 1 for each of the "
+                                         f"{T.size} segments, got {pieces}")
+            lay = self.layout(track, pieces)
+            T = np.repeat(T / np.array(pieces), pieces)
+        sys_ = self._assemble(track, lay, T, pieces)
         method, iters, active = "banded", 0, np.zeros(0, dtype=int)
         z = None
+        if rows is not None and rows.size:
+            n_seg = len(pieces) if pieces is not None else lay.S
+            if np.any(rows.segment >= n_seg) or np.any(rows.segment < 0):
+                raise InvalidOptionError("a half-space row names a segment the track lacks")
+            z, iters = self._solve_rows(lay, sys_, _rows_on_pieces(rows, pieces), speed_bounds)
+            return self._finish(track, lay, sys_, z, "rows", iters, active, yaw, pieces)
+        if pieces is not None:  # junctions have no bounds: the rows' solver does the rest
+            z, iters = self._solve_rows(lay, sys_, HalfSpaces.empty(), speed_bounds)
+            return self._finish(track, lay, sys_, z, "rows", iters, active, yaw, pieces)
         if not self.options.within_opening:
             _, z, info = scipy.linalg.lapack.dpbsv(sys_.ab, -sys_.q, lower=0)
             if info != 0:
@@ -345,6 +478,96 @@ class MinSnapPlanner:
         if not np.all(np.isfinite(z)):
             raise PlanningError("the solver returned non-finite values")
         return self._finish(track, lay, sys_, z, method, iters, active, yaw)
+
+    def row_matrix(self, lay: Layout, sys_: QPSystem, rows: HalfSpaces
+                   ) -> tuple[FloatArray, FloatArray]:
+        """``normal . p(tau)`` of every row as ``A @ z + const``: A (R, nv), const (R,).
+
+        p(tau) on segment s is ``sum_j w_j(tau) T_s^e_j h_sj`` (Hermite basis w, end
+        derivatives h = M zz + e in real time), linear in the slot values zz = z[z_index]."""
+        if not rows.size:
+            return np.zeros((0, lay.nv)), np.zeros(0)
+        n = self.options.degree + 1
+        w = (rows.tau[:, None] ** np.arange(n)) @ hermite_to_power(self.options.degree)
+        s = rows.segment
+        w = w * sys_.T[s, None] ** self._expo  # (R, nh)
+        nm = np.einsum("ra,rjab->rjb", rows.normal, sys_.M[s])  # (R, nh, 3)
+        coef = (w[:, :, None] * nm).reshape(rows.size, -1)
+        const = np.einsum("rj,rja,ra->r", w, sys_.e[s], rows.normal)
+        idx = lay.z_index[s].reshape(rows.size, -1)
+        A = np.zeros((rows.size, lay.nv + 1))
+        np.add.at(A, (np.repeat(np.arange(rows.size), idx.shape[1]), idx.ravel()), coef.ravel())
+        return A[:, :-1], const
+
+    def _solve_rows(self, lay: Layout, sys_: QPSystem, rows: HalfSpaces, speed_bounds: bool
+                    ) -> tuple[FloatArray, int]:
+        """The QP with the variable bounds and the half-space ``rows``, solved exactly as a
+        least-distance problem by non-negative least squares (Lawson & Hanson, "Solving Least
+        Squares Problems", ch. 23; scipy's NNLS).
+
+        With the Jacobi-scaled cost ``1/2 w'Hw + g'w``, ``H = L L'`` and ``y = L'w + L^-1 g``,
+        the constraints ``C w >= d`` become ``G y >= h`` (``G = C L^-T``) and the cost
+        ``|y|^2 / 2``: the point of the polyhedron nearest the origin, which NNLS finds by an
+        active-set method (finite, no tolerance to tune; OSQP took thousands of iterations on
+        these ill-conditioned snap costs). A zero NNLS residual means no point: infeasible."""
+        diag = sys_.ab[-1]
+        if not (np.all(np.isfinite(diag)) and np.all(diag > 0)):
+            raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
+        d = 1.0 / np.sqrt(diag)
+        u = lay.u
+        H = np.zeros((lay.nv, lay.nv))
+        for k in range(u + 1):
+            i = np.arange(lay.nv - k)
+            H[i, i + k] = sys_.ab[u - k, k:]
+            H[i + k, i] = sys_.ab[u - k, k:]
+        H *= d[:, None] * d[None, :]
+        try:
+            L = scipy.linalg.cholesky(H, lower=True)
+        except np.linalg.LinAlgError:
+            raise PlanningError("the cost matrix is not positive definite") from None
+        ns = lay.speed_vars.size
+        lo = np.full(lay.bounded.size, -np.inf)
+        hi = np.full(lay.bounded.size, np.inf)
+        if speed_bounds:
+            lo[:ns] = self.options.min_gate_speed_mps
+        hp = sys_.half[lay.plane_knot, lay.plane_axis]
+        lo[ns:], hi[ns:] = -hp, hp
+        A_rows, const = self.row_matrix(lay, sys_, rows)
+        C_parts, d_parts = [A_rows * d[None, :]], [rows.offset - const]
+        for sign, bound in ((1.0, lo), (-1.0, hi)):
+            fin = np.isfinite(bound)
+            if fin.any():
+                B = np.zeros((int(fin.sum()), lay.nv))
+                B[np.arange(B.shape[0]), lay.bounded[fin]] = sign * d[lay.bounded[fin]]
+                C_parts.append(B)
+                d_parts.append(sign * bound[fin])
+        C, dv = np.vstack(C_parts), np.concatenate(d_parts)
+        ug = scipy.linalg.solve_triangular(L, sys_.q * d, lower=True)  # L^-1 g
+        if not C.shape[0]:  # nothing bounds it: the unconstrained optimum y = 0
+            w = scipy.linalg.solve_triangular(L, -ug, lower=True, trans="T")
+            return w * d, 0
+        # A row at a fixed point (a start at rest, a gate's centre) has nothing to move: it
+        # is dropped (the clearance check still reports a contact there).
+        keep = np.abs(C).max(axis=1) > 1e-12 * max(1.0, float(np.abs(C).max()))
+        C, dv = C[keep], dv[keep]
+        G = scipy.linalg.solve_triangular(L, C.T, lower=True).T  # C L^-T
+        h = dv + G @ ug
+        scale = 1.0 / np.maximum(np.linalg.norm(G, axis=1), 1e-300)
+        G, h = G * scale[:, None], h * scale
+        E = np.vstack([G.T, h[None, :]])
+        f = np.zeros(E.shape[0])
+        f[-1] = 1.0
+        sol, _ = scipy.optimize.nnls(E, f, maxiter=50 * E.shape[1])
+        r = E @ sol - f
+        if abs(r[-1]) < 1e-10:
+            raise PlanningError("no path keeps the required clearance (infeasible rows)")
+        y = -r[:-1] / r[-1]
+        w = scipy.linalg.solve_triangular(L, y - ug, lower=True, trans="T")
+        # NNLS's residual does not always reveal an infeasible set; the rows themselves do.
+        slack = C @ w - dv
+        if np.any(slack < -1e-6 * (1.0 + np.abs(dv))):
+            raise PlanningError("no path keeps the required clearance (infeasible rows)")
+        return w * d, int(np.count_nonzero(sol))
 
     def _solve_osqp(self, lay: Layout, sys_: QPSystem) -> tuple[FloatArray, int, np.ndarray]:
         """Solve with the bounds (gate speeds, in-plane offsets) by OSQP.
@@ -492,7 +715,8 @@ class MinSnapPlanner:
         return z, iters, b[np.abs(y) > 1e-6 * max(1.0, ymax)]
 
     def _finish(self, track: Track, lay: Layout, sys_: QPSystem, z: FloatArray, method: str,
-                iters: int, active: np.ndarray, yaw: bool) -> Solution:
+                iters: int, active: np.ndarray, yaw: bool,
+                pieces: tuple[int, ...] | None = None) -> Solution:
         T = sys_.T
         zz = np.append(z, 0.0)[lay.z_index]  # (S, nh, 3) slot values, constants as 0
         h = np.matmul(sys_.M, zz[..., None])[..., 0] + sys_.e  # (S, nh, 3)
@@ -508,8 +732,24 @@ class MinSnapPlanner:
             yaw_coef = forward_yaw_coefficients(coef_tau, T, yaw0)
         off = int(track.start is not None)
         starts = np.concatenate(([0.0], np.cumsum(T)))
-        traj = Trajectory(T, coef, starts[off:off + len(track.passages)], yaw_coef, cost)
+        if pieces is None:
+            gate_times = starts[off:off + len(track.passages)]
+        else:
+            firsts = np.concatenate(([0], np.cumsum(pieces)))  # each segment's first piece
+            gate_times = starts[firsts][off:off + len(track.passages)]
+        traj = Trajectory(T, coef, gate_times, yaw_coef, cost, pieces=pieces)
         return Solution(traj, cost, method, h, z, active, iters, sys_)
+
+
+def _rows_on_pieces(rows: HalfSpaces, pieces: tuple[int, ...] | None) -> HalfSpaces:
+    """``rows`` given on segments (tau over the whole segment) moved onto ``pieces``."""
+    if pieces is None or not rows.size:
+        return rows
+    k = np.array(pieces)[rows.segment]
+    first = np.concatenate(([0], np.cumsum(pieces)))[rows.segment]
+    x = rows.tau * k
+    i = np.minimum(np.floor(x).astype(int), k - 1)
+    return HalfSpaces(first + i, x - i, rows.normal, rows.offset)
 
 
 def check_durations(durations_s: FloatArray, n_segments: int) -> None:

@@ -19,6 +19,7 @@ from trackdesigner.core.planning.feasibility import (
     stretch_factor_estimate,
 )
 from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions, Solution
+from trackdesigner.core.planning.repair import RepairingPlanner
 from trackdesigner.core.planning.timing import (
     DEFAULT_LIMIT_MARGIN,
     LimitsTimingResult,
@@ -34,6 +35,7 @@ from trackdesigner.core.vehicle.params import VehicleLimits
 
 DEFAULT_SPEED_MPS = 8.0
 MAX_STRETCH_ROUNDS = 20
+REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
 TIMING_MODES = ("speed", "optimize", "limits")
 __all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "TIMING_MODES", "PlanResult", "TimingSpec",
            "choose_durations", "plan_trajectory"]
@@ -107,7 +109,8 @@ class PlanResult:
 
     @property
     def durations_s(self) -> FloatArray:
-        return self.trajectory.durations_s
+        """Segment durations, shape (S,) (a repaired segment's pieces summed)."""
+        return self.trajectory.segment_durations_s
 
 
 def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
@@ -137,7 +140,8 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
 def plan_trajectory(track: Track, options: PlannerOptions | None = None,
                     timing: TimingSpec | None = None, *, limits: VehicleLimits | None = None,
                     make_feasible: bool = False, planner: MinSnapPlanner | None = None,
-                    clearance: ClearanceConfig | None = None) -> PlanResult:
+                    clearance: ClearanceConfig | None = None, repair: bool = True
+                    ) -> PlanResult:
     """Plan the minimum-derivative trajectory through ``track``.
 
     A track without a start pose is planned from its
@@ -153,7 +157,9 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
         limits: Vehicle limits to check the result against (and, for the ``"limits"`` timing,
             to plan to; that mode refuses to run without them).
         make_feasible: Stretch the timing uniformly until ``limits`` are met.
-        planner: A planner to reuse (keeps its warm-started workspaces); its options win.
+        planner: A planner to reuse (keeps its warm-started workspaces); its options win
+            (where the track's sphere waypoints make them degenerate, its
+            :meth:`~.minsnap.MinSnapPlanner.for_track` planner's).
         clearance: The drone's radius and margin for the geometric check (ground, arena,
             gate frames, obstacles) that joins the limits check (default
             :class:`~.clearance.ClearanceConfig`): ``feasible`` means flyable AND within the
@@ -165,20 +171,42 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
         raise InvalidOptionError("options differ from the given planner's options")
     timing = timing or TimingSpec()
     track = with_effective_start(track)
+    planner = planner.for_track(track)  # sphere waypoints: a well-posed cost (jerk)
     if make_feasible and limits is None:
         raise InvalidOptionError("make_feasible needs vehicle limits")
-    limits_result = None
-    if timing.mode == "limits":
-        if limits is None:
-            raise InvalidOptionError("the timing mode 'limits' (within the vehicle's limits) "
-                                     "needs the vehicle's limits")
-        limits_result = within_limits_durations(planner, track, limits,
-                                                margin=timing.limit_margin)
-        T, timing_result = limits_result.durations_s, None
-    else:
-        T, timing_result = choose_durations(planner, track, timing)
-    sol = planner.solve(track, T)
     clearance = clearance if clearance is not None else ClearanceConfig()
+    solver = RepairingPlanner(planner, track, clearance) if repair else planner
+    limits_result = None
+    # Timing and repair alternate: the durations are chosen with the rows and pieces found
+    # so far held fixed (frozen), then the path at those durations is repaired; again while
+    # the repair had to add something (a repaired path needs its own timing).
+    repairing = solver if isinstance(solver, RepairingPlanner) else None
+    for round_ in range(REPAIR_TIMING_ROUNDS + 1 if repairing is not None else 1):
+        if repairing is not None:
+            repairing.frozen = True
+        if timing.mode == "limits":
+            if limits is None:
+                raise InvalidOptionError("the timing mode 'limits' (within the vehicle's "
+                                         "limits) needs the vehicle's limits")
+            limits_result = within_limits_durations(solver, track, limits,
+                                                    margin=timing.limit_margin)
+            T, timing_result = limits_result.durations_s, None
+        elif timing.optimize:  # the optimiser differentiates the plain QP; repaired after
+            T, timing_result = choose_durations(planner, track, timing)
+        else:
+            T, timing_result = choose_durations(solver, track, timing)
+        if repairing is None or round_ == REPAIR_TIMING_ROUNDS:
+            sol = solver.solve(track, T)  # (frozen: the timing's own rows and pieces)
+            break
+        repairing.frozen = False
+        before = repairing.state()
+        sol = solver.solve(track, T)
+        last = repairing.last
+        if (last is None or last.rounds == 1 or timing.optimize
+                or repairing.state() == before):
+            break  # clean without new rows, nothing new to time (or a fixed optimum): done
+    if repairing is not None:
+        repairing.frozen = False
     report = (check_feasibility(sol.trajectory, limits, track=track, clearance=clearance)
               if limits is not None else None)
     stretch = 1.0
@@ -188,7 +216,7 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
                 break
             lam = stretch_factor_estimate(report)
             stretch *= lam
-            sol = planner.solve(track, T * stretch)
+            sol = solver.solve(track, T * stretch)
             report = check_feasibility(sol.trajectory, limits, track=track,
                                        clearance=clearance)
     return PlanResult(sol.trajectory, sol, timing_result, report, stretch, limits_result)

@@ -372,6 +372,8 @@ def segment_ratios(traj: Trajectory, limits: VehicleLimits,
         q = np.maximum(q, yaw_rate / limits.max_yaw_rate_rad_s)
     q = np.maximum(q, speed / limits.max_speed_mps)
     out: FloatArray = q.max(axis=1)
+    if traj.pieces is not None:  # per segment: the worst of its pieces
+        out = np.maximum.reduceat(out, np.concatenate(([0], np.cumsum(traj.pieces)[:-1])))
     return out
 
 

@@ -41,6 +41,9 @@ class Trajectory:
         yaw_coefficients: Yaw polynomial per segment, shape (S, degree+1), radians; given as
             ``NO_YAW`` (the default) or None, zeros.
         cost: The optimal value of the planner's objective (integral of the squared derivative).
+        pieces: Where the planner made segments of several polynomial pieces: the count per
+            segment (the polynomials above are the pieces, ``sum(pieces)`` of them); None: one
+            each.
     """
 
     durations_s: FloatArray
@@ -48,6 +51,7 @@ class Trajectory:
     gate_times_s: FloatArray
     yaw_coefficients: FloatArray = field(default_factory=lambda: NO_YAW)
     cost: float = float("nan")
+    pieces: tuple[int, ...] | None = None
     _start_times: FloatArray = field(init=False, repr=False)
     _derivative_tables: dict[int, FloatArray] = field(init=False, repr=False, compare=False)
 
@@ -74,6 +78,33 @@ class Trajectory:
         starts.setflags(write=False)
         object.__setattr__(self, "_start_times", starts)
         object.__setattr__(self, "_derivative_tables", {})
+        if self.pieces is not None and sum(self.pieces) != d.size:
+            raise ValueError(f"pieces {self.pieces} do not add up to {d.size} polynomials")
+
+    @property
+    def segment_of_piece(self) -> np.ndarray:
+        """The segment each polynomial belongs to, shape (n_segments,) (the identity unless
+        ``pieces``)."""
+        if self.pieces is None:
+            return np.arange(self.n_segments)
+        return np.repeat(np.arange(len(self.pieces)), self.pieces)
+
+    @property
+    def segment_durations_s(self) -> FloatArray:
+        """Duration of every segment (all its pieces), shape (S,), seconds."""
+        if self.pieces is None:
+            return self.durations_s
+        out: FloatArray = np.bincount(self.segment_of_piece,
+                                      self.durations_s).astype(np.float64, copy=False)
+        return out
+
+    @property
+    def segment_starts_s(self) -> FloatArray:
+        """Start time of every segment (its first piece), shape (S,), seconds."""
+        if self.pieces is None:
+            return self._start_times
+        out: FloatArray = self._start_times[np.concatenate(([0], np.cumsum(self.pieces)[:-1]))]
+        return out
 
     @property
     def degree(self) -> int:

@@ -47,7 +47,7 @@ import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
-from trackdesigner.core.track.model import Pole, Track
+from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Pole, Track
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
@@ -75,7 +75,7 @@ class RaceConfig:
     frame_border_m: float | None = None
     frame_depth_m: float = 0.05
     drone_radius_m: float = 0.15
-    bounds_margin_m: float = 10.0
+    bounds_margin_m: float = TRACK_BOUNDS_MARGIN_M
     ground_z_m: float = 0.0
     ground_epsilon_m: float = 0.02
     takeoff_height_m: float = 0.1

@@ -65,11 +65,12 @@ def retime(old: Simulation, new: Simulation, blend_s: float = BLEND_S) -> None:
     if t_old >= old_traj.duration_s:
         t_new = new_traj.duration_s + (t_old - old_traj.duration_s)
     else:
-        starts = new_traj.segment_start_times_s
+        starts = new_traj.segment_starts_s  # segments, not pieces (a repair adds pieces)
+        n_seg = starts.size
         ends = np.append(starts[1:], new_traj.duration_s)
-        s = int(np.searchsorted(old_traj.segment_start_times_s, t_old, side="right") - 1)
-        s = min(max(s, 0), new_traj.n_segments - 1)
-        lo, hi = starts[max(s - 1, 0)], ends[min(s + 1, new_traj.n_segments - 1)]
+        s = int(np.searchsorted(old_traj.segment_starts_s, t_old, side="right") - 1)
+        s = min(max(s, 0), n_seg - 1)
+        lo, hi = starts[max(s - 1, 0)], ends[min(s + 1, n_seg - 1)]
         t_new = closest_time(new_traj, q, float(lo), float(hi))
     k_new = min(int(np.floor(t_new / dt + 1e-9)), new.n_outer_max - 1)
     k_new = max(k_new, 0)

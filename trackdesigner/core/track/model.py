@@ -353,6 +353,7 @@ class Track:
         return pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
 
 
+TRACK_BOUNDS_MARGIN_M = 10.0  # without an arena: the flight stays this close to the track's box
 EFFECTIVE_START_MIN_M = 2.0  # the start is at least this far behind gate 1 ...
 EFFECTIVE_START_SIZES = 3.0  # ... and at least this many times its opening's larger side
 EFFECTIVE_START_MIN_Z_M = 0.5  # above the ground (the drone's radius with a wide margin)

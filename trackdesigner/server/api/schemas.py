@@ -284,7 +284,10 @@ class TrajectoryRequest(BaseModel):
     within_opening: bool = Field(False, description="pass anywhere in the central part of "
                                                     "each opening, not its centre")
     opening_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
-    yaw: Literal["forward", "zero"] = "forward"
+    yaw: Literal["auto", "forward", "zero"] = Field(
+        "auto", description="forward: facing the velocity; zero: yaw 0 (the paper); auto: "
+                            "forward unless the vehicle's yaw-rate limit is below 1 rad/s, "
+                            "then zero")
     vehicle: Annotated[str, Field(max_length=100, json_schema_extra={"enum": list(VEHICLES)})] = (
         Field("racer", description="vehicle preset whose limits the trajectory is checked "
                                    "against"))
@@ -408,6 +411,8 @@ class TrajectoryResponse(BaseModel):
     track_id: str
     vehicle: str
     segments: int
+    pieces: int | None = Field(None, description="polynomial pieces: more than segments where "
+                                                  "the planner split a segment to clear a body")
     gates: int
     passages: int
     path_length_m: float | None

@@ -38,6 +38,7 @@ from trackdesigner.core.planning.minsnap import MinSnapPlanner
 from trackdesigner.core.planning.timing import segment_lengths
 from trackdesigner.core.track.edits import move_gate
 from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.params import get_vehicle
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +86,7 @@ class Editor:
                  on_error: Callable[[DesignSnapshot], None] | None = None) -> None:
         spec = spec or FlightSpec()
         self.on_plan, self.on_error = on_plan, on_error
-        self._planner = MinSnapPlanner(spec.planner)  # the planner thread's, after start
+        self._planner = MinSnapPlanner(spec.planner)  # the planner thread's (re-made per vehicle)
         self._cond = threading.Condition()
         self._pending: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._edits: list[tuple[str, TrackEdit, bool]] = []  # (what, edit, undoable)
@@ -245,8 +246,9 @@ class Editor:
     # -- the planner thread --
 
     def _solve(self, track: Track, spec: FlightSpec, check: bool = True) -> Plan:
-        if spec.planner != self._planner.options:
-            self._planner = MinSnapPlanner(spec.planner)
+        options = spec.planner_options(get_vehicle(spec.vehicle).limits)
+        if options != self._planner.options:
+            self._planner = MinSnapPlanner(options)
         return plan_flight(track, spec, planner=self._planner, check=check)
 
     def _loop(self) -> None:
@@ -339,7 +341,7 @@ class Editor:
         the usual way)."""
         try:
             segment_lengths(track)  # coincident gates are refused here, as the planner does
-            sol = self._planner.solve(track, old.plan.trajectory.durations_s)
+            sol = self._planner.solve(track, old.plan.trajectory.segment_durations_s)
         except TrackDesignerError:
             return False
         preview = Plan(track, old.plan.vehicle, sol.trajectory, old.plan.spec)

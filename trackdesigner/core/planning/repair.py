@@ -1,0 +1,300 @@
+"""Repair of a path that hits something: half-spaces added to the fixed-time QP until the
+continuous-time clearance check (:mod:`~.clearance`) passes.
+
+The fast QP (:mod:`~.minsnap`) knows the gates' centres and directions, not the ground, the
+frames or the obstacles. :func:`repaired_solve` solves it, checks the result
+(:func:`~.clearance.check_clearance`) and, for every violation, samples the offending stretch
+of the path and adds one half-space per (sample, body) pair: the body's clearance linearised
+at the sample (:func:`~.clearance.contact_half_spaces`), asking for ``r + margin +
+buffer``. The QP with these rows goes to OSQP; the loop repeats (rows accumulate; a convex
+body's half-spaces stay valid as the path moves) until the check passes or ``max_rounds`` is
+reached. Rows are kept in normalised time (segment, tau), so a :class:`RepairingPlanner`
+carries them from one solve to the next while the timing loop changes the durations: its
+re-solves start from the contacts found so far.
+
+This is the "sampled inequality rows added iteratively, warm" repair of the issue; a stretch
+that no half-space set on its segment can clear (a segment whose end conditions force the
+contact) is reported by the check as still violating, and the pipeline refuses the plan
+naming the segment and the rule.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from trackdesigner.core.errors import InvalidOptionError, PlanningError
+from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.planning.clearance import (
+    ClearanceConfig,
+    arena_clearance,
+    check_clearance,
+    contact_half_spaces,
+)
+from trackdesigner.core.planning.feasibility import Violation, ViolationKind
+from trackdesigner.core.planning.minsnap import HalfSpaces, MinSnapPlanner, Solution
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Track
+
+REPAIR_ROUNDS = 8
+BUFFER_MARGINS = 1.0  # rows ask for r + margin + this many margins
+ROWS_PER_RUN_MIN, ROWS_PER_RUN_MAX = 6, 48
+PAD_FRACTION = 0.25  # each violation is sampled this fraction of its length beyond its ends
+MAX_ROWS = 4000
+MAX_PIECES = 8
+VOLUME_SAMPLES = 24  # rows per segment that keep the path above the ground and in the arena
+TAKEOFF_FRACTION = 0.3
+VOLUME_BAND_M = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class RepairResult:
+    """One repaired solve.
+
+    Attributes:
+        solution: The last solve (its trajectory keeps the clearance if ``violations`` is
+            empty).
+        rows: Every half-space used (to carry into the next solve).
+        pieces: The pieces per segment used.
+        rounds: Solves made (1: the plain QP was already clear).
+        violations: What the last check still found (empty: repaired, or nothing to repair).
+    """
+
+    solution: Solution
+    rows: HalfSpaces
+    pieces: tuple[int, ...]
+    rounds: int
+    violations: tuple[Violation, ...]
+
+
+def volume_rows(course: Track, traj: Trajectory, clearance: ClearanceConfig, target_m: float
+                ) -> HalfSpaces:
+    """The flight volume as exact half-spaces at ``VOLUME_SAMPLES`` points of every segment:
+    ``z >= target_m`` (the ground) and ``target_m`` inside every wall and the ceiling of the
+    arena (or the track's bounds without one; a gate the track puts nearer a wall lowers that
+    to the gate's clearance). The volume is convex, so these rows need no
+    linearisation; sampled densely they keep the path in where rows at the contacts alone let
+    it swing out between them. Only samples the path has within ``VOLUME_BAND_M`` of a face
+    get that face's row. A start closer than ``target_m`` to the ground or a wall (a
+    take-off) leaves that body's rows out of the first ``TAKEOFF_FRACTION`` of the first
+    segment, where the start holds the path."""
+    n_seg = int(traj.segment_of_piece[-1]) + 1
+    tau = (np.arange(VOLUME_SAMPLES) + 0.5) / VOLUME_SAMPLES
+    seg = np.repeat(np.arange(n_seg), tau.size)
+    tt = np.tile(tau, n_seg)
+    if course.arena is not None:
+        lower, upper = np.array(course.arena.lower), np.array(course.arena.upper)
+    else:
+        lower, upper = course.bounds(TRACK_BOUNDS_MARGIN_M)
+    start = np.array(course.start.position) if course.start is not None else None
+    faces = [(np.array([0.0, 0.0, 1.0]), target_m, start is not None and start[2] < target_m)]
+    centres = course.gate_centres[course.passage_array]  # a gate near a wall: its clearance
+    near = arena_clearance(centres, lower, upper)
+    near = near[near >= 0.0]
+    wall = min(target_m, float(near.min())) if near.size else target_m
+    for axis in range(3):
+        e = np.zeros(3)
+        e[axis] = 1.0
+        if axis < 2:
+            low = start is not None and start[axis] - lower[axis] < wall
+            faces.append((e, float(lower[axis]) + wall, low))
+        high = start is not None and upper[axis] - start[axis] < wall
+        faces.append((-e, -float(upper[axis]) + wall, high))
+    # Only where the path comes near a face (the rest would be inactive rows that slow the
+    # solve): its samples within VOLUME_BAND_M of the face's bound.
+    of = traj.segment_of_piece
+    first = np.searchsorted(of, np.arange(n_seg))
+    lengths = np.bincount(of, traj.durations_s, minlength=n_seg)
+    p = traj.evaluate(traj.segment_start_times_s[first][seg] + tt * lengths[seg])
+    parts = []
+    for normal, offset, near_start in faces:
+        keep = p @ normal - offset < VOLUME_BAND_M
+        if near_start:
+            keep &= ~((seg == 0) & (tt < TAKEOFF_FRACTION))
+        k = int(keep.sum())
+        parts.append(HalfSpaces(seg[keep], tt[keep], np.tile(normal, (k, 1)),
+                                np.full(k, offset)))
+    out = HalfSpaces.empty()
+    for part in parts:
+        out = out.joined(part)
+    return out
+
+
+def penetration(violations: list[Violation]) -> float:
+    """How badly a path hits things: the summed depth of its violations (m)."""
+    return float(sum(v.limit - v.worst_value for v in violations))
+
+
+def violation_times(traj: Trajectory, violations: list[Violation], spacing_m: float
+                    ) -> list[FloatArray]:
+    """Sample times (s) over each violation, padded by ``PAD_FRACTION`` of its length, about
+    ``spacing_m`` of path apart (``ROWS_PER_RUN_MIN``-``ROWS_PER_RUN_MAX`` per violation)."""
+    out = []
+    for v in violations:
+        length = max(v.t_end_s - v.t_start_s, 1e-3)
+        lo = max(0.0, v.t_start_s - PAD_FRACTION * length)
+        hi = min(traj.duration_s, v.t_end_s + PAD_FRACTION * length)
+        mid = 0.5 * (lo + hi)
+        speed = float(np.linalg.norm(traj.evaluate(mid, 1)))
+        n = math.ceil(speed * (hi - lo) / max(spacing_m, 1e-3)) + 1
+        out.append(np.linspace(lo, hi, int(np.clip(n, ROWS_PER_RUN_MIN, ROWS_PER_RUN_MAX))))
+    return out
+
+
+class SolveFn(Protocol):
+    """A fixed-time solve with half-space rows (:meth:`~.minsnap.MinSnapPlanner.solve`)."""
+
+    def __call__(self, track: Track, durations_s: FloatArray, *, yaw: bool = True,
+                 speed_bounds: bool = True, rows: HalfSpaces | None = None,
+                 pieces: tuple[int, ...] | None = None) -> Solution: ...
+
+
+def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s: FloatArray,
+                   clearance: ClearanceConfig, rows: HalfSpaces | None = None,
+                   pieces: tuple[int, ...] | None = None, *, yaw: bool = True,
+                   speed_bounds: bool = True, max_rounds: int = REPAIR_ROUNDS) -> RepairResult:
+    """Solve ``course`` (the planned course: its effective start included) for fixed
+    ``durations_s``, adding half-spaces and pieces until the path keeps ``clearance`` from
+    every body. ``plain`` solves while every segment is one piece (a planner's
+    :meth:`~.minsnap.MinSnapPlanner.solve`), ``jointed`` once one has several: the junctions'
+    free velocities make the paper's snap cost degenerate (C2 cubic pieces have zero snap,
+    and the solver picks wild ones), so that is the planner's
+    :meth:`~.minsnap.MinSnapPlanner.well_posed` one (jerk for the paper's quintics).
+
+    Each round checks the path, adds the half-spaces of every violation and doubles the
+    pieces of every segment that violates (up to ``MAX_PIECES``): a segment of the paper's
+    single quintic between two fixed gate states has almost no freedom to bend around a
+    frame (its only variables are the gate speeds and accelerations it shares with its
+    neighbours), a free junction gives it nine. ``rows`` and ``pieces`` from an earlier solve of
+    the same course are used from the first solve on. What it returns is the least-bad round
+    (:func:`penetration`): a repair that cannot clear the course does not hand out a path
+    worse than the one it started from."""
+    rows = rows if rows is not None else HalfSpaces.empty()
+    n_seg = int(np.asarray(durations_s).size)
+    split = list(pieces) if pieces is not None else [1] * n_seg
+    target = clearance.required_m + BUFFER_MARGINS * clearance.margin_m
+    spacing = 0.5 * clearance.required_m
+
+    def solve(course: Track, durations_s: FloatArray, *, yaw: bool, speed_bounds: bool,
+              rows: HalfSpaces | None, pieces: tuple[int, ...]) -> Solution:
+        fn = jointed if max(pieces, default=1) > 1 else plain
+        return fn(course, durations_s, yaw=yaw, speed_bounds=speed_bounds, rows=rows,
+                  pieces=pieces)
+
+    def checked(sol: Solution) -> list[Violation] | None:
+        """The violations, or None for a path too long to check (a solve gone wild)."""
+        try:
+            return check_clearance(course, sol.trajectory, clearance)
+        except InvalidOptionError:
+            return None
+
+    sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
+                rows=rows if rows.size else None, pieces=tuple(split))
+    first = checked(sol)
+    if first is None and rows.size:  # the kept rows do not suit these durations: start over
+        rows, split = HalfSpaces.empty(), [1] * n_seg
+        sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds, rows=None,
+                    pieces=tuple(split))
+        first = checked(sol)
+    if first is None:
+        raise PlanningError("the trajectory is too long to check its clearance: give longer "
+                            "durations or a lower speed")
+    found = first
+    best = (penetration(found), sol, rows, tuple(split), found)
+    rounds = 1
+    while found and rounds < max_rounds and rows.size < MAX_ROWS:
+        rounds += 1
+        t = violation_times(sol.trajectory, found, spacing)
+        seg, tau, normal, offset = contact_half_spaces(course, sol.trajectory, clearance,
+                                                       list(found), t, target)
+        fresh = HalfSpaces(seg, tau, normal, offset)
+        if any(v.kind in (ViolationKind.GROUND, ViolationKind.ARENA) for v in found):
+            fresh = fresh.joined(volume_rows(course, sol.trajectory, clearance, target))
+        grown = rows.joined(fresh)
+        more = list(split)
+        for v in found:
+            if v.segment is not None:
+                more[v.segment] = min(MAX_PIECES, 2 * split[v.segment])
+        if not seg.size and more == split:
+            break
+        try:
+            sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
+                        rows=grown, pieces=tuple(more))
+        except PlanningError:
+            # The rows kept from earlier rounds were anchored where the path was then; with
+            # this round's they may leave no room. Start over from this round's alone.
+            try:
+                sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
+                            rows=fresh if fresh.size else None, pieces=tuple(more))
+            except PlanningError:
+                if more == split:
+                    break  # no path keeps even these rows, and no segment can be split
+                split = more
+                continue
+            grown = fresh
+        rows, split = grown, more
+        now = checked(sol)
+        if now is None:
+            break  # gone wild: keep the best so far
+        found = now
+        score = penetration(found)
+        if score < best[0]:
+            best = (score, sol, rows, tuple(split), found)
+    _, sol, rows, kept_split, found = best
+    split = list(kept_split)
+    if yaw:
+        sol = solve(course, durations_s, yaw=True, speed_bounds=speed_bounds,
+                    rows=rows if rows.size else None, pieces=tuple(split))
+    return RepairResult(sol, rows, tuple(split), rounds, tuple(found))
+
+
+class RepairingPlanner(MinSnapPlanner):
+    """A :class:`~.minsnap.MinSnapPlanner` whose every solve is a :func:`repaired_solve`
+    of one course, carrying the half-spaces and pieces found so far from solve to solve (the
+    timing loop re-solves with new durations; the contacts stay). Not thread-safe, like its
+    base."""
+
+    def __init__(self, base: MinSnapPlanner, course: Track, clearance: ClearanceConfig
+                 ) -> None:
+        super().__init__(base.options)
+        self._layouts = base._layouts  # the base's layouts and warm starts, shared
+        self.course = course
+        self.clearance = clearance
+        self.rows = HalfSpaces.empty()
+        self.pieces: tuple[int, ...] | None = None
+        self.last: RepairResult | None = None
+        self.frozen = False  # True: solve with the kept rows and pieces, add none
+
+    def state(self) -> tuple[int, tuple[int, ...] | None]:
+        """What the kept repair is (rows kept, pieces; None for one piece each): a timing
+        loop re-times only when it changed."""
+        p = self.pieces
+        return self.rows.size, (p if p is not None and max(p, default=1) > 1 else None)
+
+    def solve(self, track: Track, durations_s: FloatArray, *, yaw: bool = True,
+              speed_bounds: bool = True, rows: HalfSpaces | None = None,
+              pieces: tuple[int, ...] | None = None) -> Solution:
+        """:func:`repaired_solve` of the kept course (``track`` must be it, or the track it
+        was made from); extra ``rows`` join the kept ones, ``pieces`` replace them."""
+        kept = self.rows if rows is None else self.rows.joined(rows)
+        jointed = self.well_posed()
+        if self.frozen:
+            split = pieces if pieces is not None else self.pieces
+            fn = (super().solve if jointed is self or split is None or max(split) == 1
+                  else jointed.solve)
+            try:
+                return fn(track, durations_s, yaw=yaw, speed_bounds=speed_bounds,
+                          rows=kept if kept.size else None, pieces=split)
+            except PlanningError:  # these durations leave the kept rows no room: without
+                return fn(track, durations_s, yaw=yaw, speed_bounds=speed_bounds,
+                          pieces=split)
+        result = repaired_solve(super().solve,
+                                super().solve if jointed is self else jointed.solve, self.course,
+                                durations_s, self.clearance,
+                                kept, pieces if pieces is not None else self.pieces,
+                                yaw=yaw, speed_bounds=speed_bounds)
+        self.rows, self.pieces, self.last = result.rows, result.pieces, result
+        return result.solution
