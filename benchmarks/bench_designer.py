@@ -11,7 +11,9 @@ render thread streaming at the same time (what a user has). The process (server 
 is pinned to one core. Reported: median, 90th
 percentile and max per set-up, the solves per update, and (with the flight) the rates at
 which the drone's pose and the MPC horizons were sent meanwhile. The issue's targets: median
-<= 20 ms on the built-in track, pose >= 30 Hz, horizons >= 10 Hz.
+<= 20 ms on the built-in track, pose >= 30 Hz, horizons >= 10 Hz; and <= 50 ms on a Split-S
+track where the clearance repair is active (the UZH TOGT Split-S with the cpc quadrotor,
+its split's upper gate dragged).
 """
 
 from __future__ import annotations
@@ -22,24 +24,31 @@ import json
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import viser
 from common import start  # benchmarks/common.py
 from websockets.asyncio.client import connect
 
+from trackdesigner.app.flight import FlightSpec
+from trackdesigner.core.track.model import Track
 from trackdesigner.io.builtin import default_track
+from trackdesigner.io.files import load_track
 from trackdesigner.server.designer import Designer, gizmo_name
 from trackdesigner.server.designer.protocol import camera_message, frame_payload, gizmo_update
 
 CAMERA = camera_message()
 GATE = 6
+SPLIT_S = (Path(__file__).resolve().parents[1] / "trackdesigner" / "data" / "tracks"
+           / "uzh_split_s_togt_gates.json")
+SPLIT_GATE = 3  # Gate4, the upper gate of the split (stacked over Gate5)
 
 
-async def measure(designer: Designer, moves: int) -> list[float]:
+async def measure(designer: Designer, moves: int, gate_index: int = GATE) -> list[float]:
     track = designer.track
-    gate = np.array(track.gates[GATE].position)
-    q = [float(x) for x in track.gates[GATE].quaternion_wxyz]
+    gate = np.array(track.gates[gate_index].position)
+    q = [float(x) for x in track.gates[gate_index].quaternion_wxyz]
     url = f"ws://127.0.0.1:{designer.port}"
     latencies: list[float] = []
     async with connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
@@ -61,7 +70,7 @@ async def measure(designer: Designer, moves: int) -> list[float]:
         await asyncio.sleep(1.0)  # the initial scene has arrived
         for k in range(moves):
             pos = gate + np.array([0.0, 0.05 * ((k % 20) + 1), 0.0])
-            msg = gizmo_update(gizmo_name(GATE), pos, q)
+            msg = gizmo_update(gizmo_name(gate_index), pos, q)
             arrived.clear()
             t0 = time.perf_counter()
             await ws.send(msg)
@@ -72,8 +81,10 @@ async def measure(designer: Designer, moves: int) -> list[float]:
     return latencies
 
 
-def run(fly: bool, moves: int) -> dict[str, float]:
-    designer = Designer(default_track(), port=0, fly=fly)
+def run(fly: bool, moves: int, track: Track | None = None, vehicle: str = "racer",
+        gate_index: int = GATE) -> dict[str, float]:
+    designer = Designer(track or default_track(), port=0, fly=fly,
+                        spec=FlightSpec(vehicle=vehicle))
     with contextlib.redirect_stdout(sys.stderr):  # viser's banner, not in the --json output
         designer.start()
     try:
@@ -81,7 +92,7 @@ def run(fly: bool, moves: int) -> dict[str, float]:
         solves0, frames0, horizons0 = (designer.editor.solves, designer.frames,
                                        designer.horizon_frames)
         t0 = time.perf_counter()
-        lat = asyncio.run(measure(designer, moves))
+        lat = asyncio.run(measure(designer, moves, gate_index))
         wall = time.perf_counter() - t0
         solves = designer.editor.solves - solves0
         pose_hz = (designer.frames - frames0) / wall
@@ -97,18 +108,21 @@ def run(fly: bool, moves: int) -> dict[str, float]:
 def main() -> int:
     args, _ = start(__doc__, "15 moves per set-up")
     moves = 15 if args.quick else 100
-    cases = {"scene + planner": run(False, moves), "with the live MPC flight": run(True, moves)}
+    cases = {"scene + planner": run(False, moves), "with the live MPC flight": run(True, moves),
+             "Split-S (repair active)": run(False, moves, load_track(SPLIT_S), "cpc",
+                                            SPLIT_GATE)}
     if args.json:
         print(json.dumps({"cases": cases}))
         return 0
-    print("drag -> new spline at the websocket client, built-in 15-gate track")
+    print("drag -> new spline at the websocket client, built-in 15-gate track (and the UZH "
+          "Split-S, cpc, dragging the split's upper gate)")
     for name, c in cases.items():
         print(f"  {name:26s} median {c['median_ms']:6.2f} ms   p90 {c['p90_ms']:6.2f} ms   "
               f"max {c['max_ms']:6.2f} ms   ({c['solves']} solves / {c['moves']} moves)")
     flight = cases["with the live MPC flight"]
     print(f"  drone pose sent at {flight['pose_hz']:.1f} Hz, MPC horizons at "
           f"{flight['horizon_hz']:.1f} Hz (during the drag)")
-    print("targets: median <= 20 ms; pose >= 30 Hz, horizons >= 10 Hz")
+    print("targets: median <= 20 ms; pose >= 30 Hz, horizons >= 10 Hz; Split-S median <= 50 ms")
     return 0
 
 

@@ -29,21 +29,25 @@ from trackdesigner.app.flight import (
     FlightSpec,
     Plan,
     checked,
+    clearance_for,
     plan_flight,
 )
 from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.minsnap import MinSnapPlanner
+from trackdesigner.core.planning.repair import RepairResult, repaired_solve
 from trackdesigner.core.planning.timing import segment_lengths
 from trackdesigner.core.track.edits import move_gate
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import Track, with_effective_start
 from trackdesigner.core.vehicle.params import get_vehicle
 
 log = logging.getLogger(__name__)
 
 PLANNER_THREAD = "trackdesigner-designer-planner"
 JOIN_TIMEOUT_S = 5.0
+PREVIEW_REPAIR_ROUNDS = 3  # repair rounds of a drag's preview (the re-plan does the rest)
+DRAG_SETTLE_S = 0.15  # the re-plan after a drag's preview waits this long for the next move
 UNDO_DEPTH = 100  # tracks kept for undo (and as many for redo)
 
 
@@ -87,6 +91,7 @@ class Editor:
         spec = spec or FlightSpec()
         self.on_plan, self.on_error = on_plan, on_error
         self._planner = MinSnapPlanner(spec.planner)  # the planner thread's (re-made per vehicle)
+        self._preview_repair: RepairResult | None = None  # the last preview's rows and pieces
         self._cond = threading.Condition()
         self._pending: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._edits: list[tuple[str, TrackEdit, bool]] = []  # (what, edit, undoable)
@@ -120,7 +125,7 @@ class Editor:
         with self._cond:
             self._pending[i] = (np.array(position, dtype=float), np.array(wxyz, dtype=float))
             self.posts += 1
-            self._cond.notify()
+            self._cond.notify_all()
 
     def post_edit(self, what: str, edit: TrackEdit) -> None:
         """Apply ``edit`` (Track -> Track; raises TrackDesignerError to refuse) to the newest
@@ -129,7 +134,7 @@ class Editor:
         with self._cond:
             self._edits.append((what, edit, True))
             self.posts += 1
-            self._cond.notify()
+            self._cond.notify_all()
 
     # -- undo / redo: the track's history (the spec is a setting, not history) --
 
@@ -159,7 +164,7 @@ class Editor:
             sink.append(self._snapshot.track)
             self._edits.append((what, lambda _track: target, False))
             self.posts += 1
-            self._cond.notify()
+            self._cond.notify_all()
         return True
 
     @property
@@ -175,7 +180,7 @@ class Editor:
         with self._cond:
             self._spec = spec
             self.posts += 1
-            self._cond.notify()
+            self._cond.notify_all()
 
     def reset(self, track: Track, spec: FlightSpec, timeout_s: float = 30.0) -> DesignSnapshot:
         """Design ``track`` with ``spec`` from now on (pending changes of the old track are
@@ -304,7 +309,7 @@ class Editor:
         new_spec = spec if spec is not None else old.plan.spec
         if error is None and moves and not edits and spec is None \
                 and new_spec.timing_mode == "limits" and self._preview(old, track, t0):
-            if self._has_work():
+            if self._wait_for_work(DRAG_SETTLE_S):
                 return  # a newer move waits: its own preview comes next, the re-timing later
             old, t0 = self._snapshot, time.perf_counter()
         if error is None:
@@ -341,13 +346,39 @@ class Editor:
         the usual way)."""
         try:
             segment_lengths(track)  # coincident gates are refused here, as the planner does
-            sol = self._planner.solve(track, old.plan.trajectory.segment_durations_s)
+            course = with_effective_start(track)
+            planner = self._planner.for_track(course)
+            # Repaired like the plan (a few rounds, from the old plan's pieces): the spline
+            # that follows the drag keeps off the frames and obstacles it is dragged past.
+            # The previous preview's rows carry over (a drag moves one gate a little: most
+            # contacts stay), so a drag past a frame is usually one solve and one check.
+            T = old.plan.trajectory.segment_durations_s
+            kept = self._preview_repair
+            if kept is not None and len(kept.pieces) != T.size:
+                kept = None
+            res = repaired_solve(planner.solve, planner.well_posed().solve, course, T,
+                                 clearance_for(old.plan.vehicle),
+                                 rows=kept.rows if kept is not None else None,
+                                 pieces=(kept.pieces if kept is not None
+                                         else old.plan.trajectory.pieces),
+                                 max_rounds=PREVIEW_REPAIR_ROUNDS)
+            self._preview_repair = res
+            sol = res.solution
         except TrackDesignerError:
             return False
         preview = Plan(track, old.plan.vehicle, sol.trajectory, old.plan.spec)
         ms = (time.perf_counter() - t0) * 1e3
         self._publish(DesignSnapshot(old.version + 1, track, preview, None, ms, old.layout))
         return True
+
+    def _wait_for_work(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for more work (a drag's next move); True if it came. The
+        re-timing after a preview (a full plan, up to a few hundred ms with the repair) waits
+        for the drag to pause, so it does not hold up the next move's preview."""
+        with self._cond:
+            return self._cond.wait_for(lambda: bool(
+                self._pending or self._edits or self._spec is not None
+                or self._reset is not None or self._stop), timeout_s)
 
     def _has_work(self) -> bool:
         with self._cond:
