@@ -28,10 +28,27 @@ def test_solve_builtin_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["solve_ms"] > 0 and out["lap_time_s"] > 0
 
 
-@pytest.mark.parametrize("name", ["challenge_hard.yaml", "level2.toml", "five-gate-loop.json"])
-def test_solve_each_format(capsys: pytest.CaptureFixture[str], name: str) -> None:
-    out = run_json(capsys, str(DATA / name), "--speed", "2")
-    assert out["segments"] >= 3
+@pytest.mark.parametrize(("name", "vehicle"), [("challenge_hard.yaml", "racer"),
+                                             ("level2.toml", "crazyflie"),
+                                             ("five-gate-loop.json", "racer")])
+def test_solve_each_format(capsys: pytest.CaptureFixture[str], name: str, vehicle: str) -> None:
+    out = run_json(capsys, str(DATA / name), "--speed", "2", "--vehicle", vehicle)
+    assert out["segments"] >= 3 and out["flyable"] is True
+
+
+def test_solve_refuses_a_path_it_cannot_repair(capsys: pytest.CaptureFixture[str],
+                                               tmp_path: Path) -> None:
+    """The racer in the crazyflie's 0.4 m gates: no repair clears its 0.21 m; exit 3, the
+    report printed, the message naming the contact and its segment, --out not written."""
+    out_file = tmp_path / "t.json"
+    code = main(["solve", str(DATA / "level2.toml"), "--speed", "2", "--json",
+                 "--out", str(out_file)])
+    captured = capsys.readouterr()
+    assert code == 3
+    report = json.loads(captured.out)
+    assert report["flyable"] is False and report["feasible"] is False
+    assert "not flyable" in captured.err and "in segment" in captured.err
+    assert "not written" in captured.err and not out_file.exists()
 
 
 def test_solve_options_and_outputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

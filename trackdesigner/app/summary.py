@@ -14,6 +14,27 @@ SUMMARY_DT_S = 0.002
 MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
 
 
+def unflyable_message(result: PlanResult) -> str | None:
+    """Why the plan is refused, naming the first broken rule, its gate or obstacle and its
+    segment, and what to try; None when the path keeps the clearance (or was not checked)."""
+    rep = result.feasibility
+    if rep is None or rep.flyable:
+        return None
+    first = next(v for v in rep.violations if v.kind.value in GEOMETRIC_KINDS)
+    others = sum(1 for v in rep.violations if v.kind.value in GEOMETRIC_KINDS) - 1
+    more = f" (and {others} more)" if others > 0 else ""
+    if first.kind.value in ("gate_frame", "obstacle"):
+        hint = ("move the gates apart or turn the one before it, move the obstacle, or pass "
+                "--within-opening")
+    else:
+        hint = "raise the gates there or move them inside the arena"
+    return (f"the planned path is not flyable, even repaired: it {first.describe()}{more}; "
+            f"{hint}")
+
+
+GEOMETRIC_KINDS = ("ground", "arena", "gate_frame", "obstacle")
+
+
 def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:
     """``track, segments, lap_time_s, max_speed_mps, max_accel_mps2, solve_ms, feasible,
     violations`` and more; maxima sampled every ``SUMMARY_DT_S`` (at most
@@ -35,6 +56,7 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
         "max_accel_mps2": accel,
         "solve_ms": solve_ms,
         "feasible": bool(rep.feasible) if rep else None,
+        "flyable": bool(rep.flyable) if rep else None,
         "violations": [v.to_dict() for v in rep.violations] if rep else [],
         "gates": len(track.gates),
         "passages": len(track.passages),

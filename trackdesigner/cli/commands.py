@@ -46,7 +46,7 @@ def plural(n: int, word: str) -> str:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from trackdesigner.app.flight import checked, clearance_for, plan_trajectory_for
-    from trackdesigner.app.summary import plan_summary
+    from trackdesigner.app.summary import plan_summary, unflyable_message
     from trackdesigner.core.planning.minsnap import MinSnapPlanner
     from trackdesigner.io.files import TRAJECTORY_SUFFIXES, save_trajectory
     from trackdesigner.io.vehicle_files import load_vehicle
@@ -71,15 +71,20 @@ def cmd_solve(args: argparse.Namespace) -> int:
                                      check=False, clearance=clearance)
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None
-    summary = plan_summary(track, checked(result, limits, track=track, clearance=clearance),
-                           statistics.median(times))
-    if args.out:
+    result = checked(result, limits, track=track, clearance=clearance)
+    summary = plan_summary(track, result, statistics.median(times))
+    refused = unflyable_message(result)
+    if args.out and refused is None:  # a path that hits something is not written
         save_trajectory(args.out, result.trajectory)
         summary["out"] = str(args.out)
     if args.json:
         print(json.dumps(finite_json(summary)))
     else:
         print_summary(summary)
+    if refused is not None:
+        not_written = f" ({args.out} not written)" if args.out else ""
+        print(f"trackdesigner solve: {refused}{not_written}", file=sys.stderr)
+        return EXIT_FLIGHT_FAILED
     return EXIT_OK
 
 

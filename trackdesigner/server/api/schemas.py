@@ -405,7 +405,10 @@ class TrajectoryResponse(BaseModel):
     trajectory: TrajectoryDoc
     lap_time_s: float
     solve_ms: float = Field(description="planning time (and, with feasible, the stretching)")
-    feasible: bool = Field(description="whether the trajectory meets the vehicle's limits")
+    feasible: bool = Field(description="flyable and within the vehicle's limits")
+    flyable: bool | None = Field(None, description="whether the path keeps clear of the "
+                                                   "ground, arena, frames and obstacles "
+                                                   "(repaired where the QP's did not)")
     violations: list[ViolationOut]
     track: str
     track_id: str
