@@ -44,7 +44,10 @@ def test_mpc_benchmark_reports_both_setups() -> None:
 
 def test_designer_benchmark_sees_every_drag_reach_the_client() -> None:
     cases = _run("bench_designer.py")["cases"]
-    assert set(cases) == {"scene + planner", "with the live MPC flight"}
+    assert set(cases) == {"scene + planner", "with the live MPC flight",
+                          "Split-S (repair active)"}
     for case in cases.values():
-        assert case["moves"] == 15 and 1 <= case["solves"] <= case["moves"]
+        # Every move's spline reached the client (the benchmark waits for each); the full
+        # re-plans wait for the drag to pause, so there are at most as many as moves.
+        assert case["moves"] == 15 and 0 <= case["solves"] <= case["moves"]
         assert math.isfinite(case["median_ms"]) and 0 < case["median_ms"] <= case["max_ms"]

@@ -228,6 +228,7 @@ class _Bodies:
     obstacle: tuple[int | None, ...]
     obstacle_kind: tuple[str | None, ...]
     distance: Clearance | None = None
+    spheres: tuple[FloatArray, FloatArray] | None = None  # (centres (n, 3), radii (n,))
 
     @property
     def n(self) -> int:
@@ -345,8 +346,11 @@ def _track_bodies(track: Track, traj: Trajectory, config: ClearanceConfig,
             return frame_clearance(local, half_open[j], borders[j], half_depth)
 
         names = tuple(track.gates[i].name or f"gate {i}" for i in framed)
+        outer = half_open + borders[:, None]
+        radii = np.sqrt(np.sum(outer**2, axis=1) + half_depth**2)
         bodies.append(_Bodies(ViolationKind.GATE_FRAME, frames, tuple(framed), names,
-                              (None,) * len(framed), (None,) * len(framed)))
+                              (None,) * len(framed), (None,) * len(framed),
+                              spheres=(centres, radii)))
     poles = [(i, o) for i, o in enumerate(track.obstacles) if isinstance(o, Pole)]
     if poles:
         pole_xy = np.array([o.position[:2] for _, o in poles])
@@ -408,9 +412,22 @@ def check_clearance(track: Track, traj: Trajectory,
     # Broad phase: (chunk, body) pairs that may come closer than required.
     pairs: list[tuple[int, np.ndarray, np.ndarray]] = []  # (class, chunk, body)
     for b, body in enumerate(bodies):
-        j = np.arange(body.n)
-        d = body.clearance(p_mid[:, None, :], t_mid[:, None], j[None, :])
-        c_idx, j_idx = np.nonzero(d < required + rho[:, None])
+        reach = required + rho[:, None]
+        if body.spheres is None:
+            j = np.arange(body.n)
+            d = body.clearance(p_mid[:, None, :], t_mid[:, None], j[None, :])
+            c_idx, j_idx = np.nonzero(d < reach)
+        else:
+            # Bounding spheres first: the Chebyshev clearance is at least the Euclidean
+            # distance to a body's bounding sphere over sqrt(3); only pairs that may be
+            # close get the exact (rotated) clearance.
+            centres, radii = body.spheres
+            gap = np.linalg.norm(p_mid[:, None, :] - centres[None], axis=-1) - radii[None]
+            c_idx, j_idx = np.nonzero(gap < math.sqrt(3.0) * reach)
+            if c_idx.size:
+                d = body.clearance(p_mid[c_idx], t_mid[c_idx], j_idx)
+                close = d < reach[c_idx, 0]
+                c_idx, j_idx = c_idx[close], j_idx[close]
         if c_idx.size:
             pairs.append((b, c_idx, j_idx))
     if not pairs:

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.linalg
 import scipy.linalg.lapack
 import scipy.optimize
+import scipy.sparse as sp
 
 from trackdesigner.core.errors import InvalidOptionError, PlanningError
 from trackdesigner.core.geometry.polynomial import (
@@ -495,9 +496,9 @@ class MinSnapPlanner:
         coef = (w[:, :, None] * nm).reshape(rows.size, -1)
         const = np.einsum("rj,rja,ra->r", w, sys_.e[s], rows.normal)
         idx = lay.z_index[s].reshape(rows.size, -1)
-        A = np.zeros((rows.size, lay.nv + 1))
-        np.add.at(A, (np.repeat(np.arange(rows.size), idx.shape[1]), idx.ravel()), coef.ravel())
-        return A[:, :-1], const
+        A = sp.coo_matrix((coef.ravel(), (np.repeat(np.arange(rows.size), idx.shape[1]),
+                                          idx.ravel())), shape=(rows.size, lay.nv + 1))
+        return A.toarray()[:, :-1], const  # (toarray sums the duplicates)
 
     def _solve_rows(self, lay: Layout, sys_: QPSystem, rows: HalfSpaces, speed_bounds: bool
                     ) -> tuple[FloatArray, int]:
@@ -505,7 +506,8 @@ class MinSnapPlanner:
         least-distance problem by non-negative least squares (Lawson & Hanson, "Solving Least
         Squares Problems", ch. 23; scipy's NNLS).
 
-        With the Jacobi-scaled cost ``1/2 w'Hw + g'w``, ``H = L L'`` and ``y = L'w + L^-1 g``,
+        With the Jacobi-scaled cost ``1/2 w'Hw + g'w``, ``H = L L'`` (banded Cholesky) and
+        ``y = L'w + L^-1 g``,
         the constraints ``C w >= d`` become ``G y >= h`` (``G = C L^-T``) and the cost
         ``|y|^2 / 2``: the point of the polyhedron nearest the origin, which NNLS finds by an
         active-set method (finite, no tolerance to tune; OSQP took thousands of iterations on
@@ -515,16 +517,27 @@ class MinSnapPlanner:
             raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
         d = 1.0 / np.sqrt(diag)
         u = lay.u
-        H = np.zeros((lay.nv, lay.nv))
-        for k in range(u + 1):
-            i = np.arange(lay.nv - k)
-            H[i, i + k] = sys_.ab[u - k, k:]
-            H[i + k, i] = sys_.ab[u - k, k:]
-        H *= d[:, None] * d[None, :]
+        # The scaled Hessian D H D in the same upper band storage, factorised banded
+        # (H = U'U, U upper banded: O(n u^2), and every solve with U below is banded too).
+        cols = np.arange(lay.nv)
+        rows_of = cols[None, :] - u + np.arange(u + 1)[:, None]  # row index of band entries
+        ab = sys_.ab * d[np.clip(rows_of, 0, lay.nv - 1)] * d[None, :]
         try:
-            L = scipy.linalg.cholesky(H, lower=True)
+            U = scipy.linalg.cholesky_banded(ab, lower=False)
         except np.linalg.LinAlgError:
             raise PlanningError("the cost matrix is not positive definite") from None
+
+        def solve_ut(b: FloatArray) -> FloatArray:  # U' x = b (x = L^-1 b with L = U')
+            x, info = scipy.linalg.lapack.dtbtrs(U, b, uplo="U", trans="T")
+            if info != 0:
+                raise PlanningError("the cost matrix is singular")
+            return np.asarray(x)
+
+        def solve_u(b: FloatArray) -> FloatArray:  # U x = b
+            x, info = scipy.linalg.lapack.dtbtrs(U, b, uplo="U", trans="N")
+            if info != 0:
+                raise PlanningError("the cost matrix is singular")
+            return np.asarray(x)
         ns = lay.speed_vars.size
         lo = np.full(lay.bounded.size, -np.inf)
         hi = np.full(lay.bounded.size, np.inf)
@@ -542,15 +555,15 @@ class MinSnapPlanner:
                 C_parts.append(B)
                 d_parts.append(sign * bound[fin])
         C, dv = np.vstack(C_parts), np.concatenate(d_parts)
-        ug = scipy.linalg.solve_triangular(L, sys_.q * d, lower=True)  # L^-1 g
+        ug = solve_ut((sys_.q * d)[:, None])[:, 0]  # L^-1 g
         if not C.shape[0]:  # nothing bounds it: the unconstrained optimum y = 0
-            w = scipy.linalg.solve_triangular(L, -ug, lower=True, trans="T")
+            w = solve_u(-ug[:, None])[:, 0]
             return w * d, 0
         # A row at a fixed point (a start at rest, a gate's centre) has nothing to move: it
         # is dropped (the clearance check still reports a contact there).
         keep = np.abs(C).max(axis=1) > 1e-12 * max(1.0, float(np.abs(C).max()))
         C, dv = C[keep], dv[keep]
-        G = scipy.linalg.solve_triangular(L, C.T, lower=True).T  # C L^-T
+        G = solve_ut(np.ascontiguousarray(C.T)).T  # C L^-T
         h = dv + G @ ug
         scale = 1.0 / np.maximum(np.linalg.norm(G, axis=1), 1e-300)
         G, h = G * scale[:, None], h * scale
@@ -562,7 +575,7 @@ class MinSnapPlanner:
         if abs(r[-1]) < 1e-10:
             raise PlanningError("no path keeps the required clearance (infeasible rows)")
         y = -r[:-1] / r[-1]
-        w = scipy.linalg.solve_triangular(L, y - ug, lower=True, trans="T")
+        w = solve_u((y - ug)[:, None])[:, 0]
         # NNLS's residual does not always reveal an infeasible set; the rows themselves do.
         slack = C @ w - dv
         if np.any(slack < -1e-6 * (1.0 + np.abs(dv))):

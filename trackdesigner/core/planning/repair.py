@@ -36,7 +36,7 @@ from trackdesigner.core.planning.clearance import (
 )
 from trackdesigner.core.planning.feasibility import Violation, ViolationKind
 from trackdesigner.core.planning.minsnap import HalfSpaces, MinSnapPlanner, Solution
-from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
 from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Track
 
 REPAIR_ROUNDS = 8
@@ -45,6 +45,7 @@ ROWS_PER_RUN_MIN, ROWS_PER_RUN_MAX = 6, 48
 PAD_FRACTION = 0.25  # each violation is sampled this fraction of its length beyond its ends
 MAX_ROWS = 4000
 MAX_PIECES = 8
+DETOUR_LIMIT = 1.5  # an unfinished repair's path may be at most this much longer
 VOLUME_SAMPLES = 24  # rows per segment that keep the path above the ground and in the arena
 TAKEOFF_FRACTION = 0.3
 VOLUME_BAND_M = 1.0
@@ -191,19 +192,23 @@ def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s:
         except InvalidOptionError:
             return None
 
-    sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
+    # The first solve computes the yaw too: when it is clear (the usual case) it is the
+    # answer, with no second solve.
+    sol = solve(course, durations_s, yaw=yaw, speed_bounds=speed_bounds,
                 rows=rows if rows.size else None, pieces=tuple(split))
+    first_sol = sol
     first = checked(sol)
     if first is None and rows.size:  # the kept rows do not suit these durations: start over
         rows, split = HalfSpaces.empty(), [1] * n_seg
-        sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds, rows=None,
-                    pieces=tuple(split))
+        sol = first_sol = solve(course, durations_s, yaw=yaw, speed_bounds=speed_bounds,
+                                rows=None, pieces=tuple(split))
         first = checked(sol)
     if first is None:
         raise PlanningError("the trajectory is too long to check its clearance: give longer "
                             "durations or a lower speed")
     found = first
     best = (penetration(found), sol, rows, tuple(split), found)
+    length0 = arc_length_m(sol.trajectory)
     rounds = 1
     while found and rounds < max_rounds and rows.size < MAX_ROWS:
         rounds += 1
@@ -241,11 +246,14 @@ def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s:
             break  # gone wild: keep the best so far
         found = now
         score = penetration(found)
-        if score < best[0]:
+        # A round that still hits something is kept only if it is not a detour: a path that
+        # half-clears a body by a loop three times as long is worse to show than the contact.
+        sane = not found or arc_length_m(sol.trajectory) <= DETOUR_LIMIT * length0
+        if score < best[0] and sane:
             best = (score, sol, rows, tuple(split), found)
     _, sol, rows, kept_split, found = best
     split = list(kept_split)
-    if yaw:
+    if yaw and sol is not first_sol:
         sol = solve(course, durations_s, yaw=True, speed_bounds=speed_bounds,
                     rows=rows if rows.size else None, pieces=tuple(split))
     return RepairResult(sol, rows, tuple(split), rounds, tuple(found))
