@@ -47,9 +47,14 @@ def vehicle_for(stem: str) -> str:
 
 def referee_on_reference(track: Any, traj: Any, radius_m: float) -> dict[str, Any]:
     """The referee's verdict on the planned path itself (no controller, no physics)."""
-    t = np.arange(0.0, traj.duration_s, 1e-3)
+    t = np.append(np.arange(0.0, traj.duration_s, 1e-3), traj.duration_s)
+    p = traj.evaluate(t)
+    # The trajectory ends ON the last gate's plane (the paper's: no braking after it); 10 ms
+    # more along the final velocity, as the flight goes on, lets the referee see it crossed.
+    p = np.vstack([p, p[-1] + 0.01 * traj.evaluate(traj.duration_s, 1)])
+    t = np.append(t, traj.duration_s + 0.01)
     ref = Referee(track, RaceConfig(drone_radius_m=radius_m))
-    ref.update(traj.evaluate(t), t)
+    ref.update(p, t)
     return {"passages": ref.gates_passed, "of": ref.gates_total,
             "contact": ref.crash_detail if ref.crashed else None}
 

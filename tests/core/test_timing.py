@@ -176,8 +176,10 @@ def test_within_limits_is_feasible_within_the_margin_and_never_slower(course: st
                                                                       vehicle: str) -> None:
     track, limits = _course(course), get_vehicle(vehicle).limits
     margin = 0.9
+    # The timing itself, on the paper's path (the repair re-times a repaired path, whose
+    # constant-speed bound is that path's: tests/core/test_repair.py).
     res = plan_trajectory(track, timing=TimingSpec(mode="limits", limit_margin=margin),
-                          limits=limits)
+                          limits=limits, repair=False)
     wl = res.limits_timing
     assert wl is not None and wl.feasible and wl.margin == margin
     assert np.array_equal(res.durations_s, wl.durations_s)

@@ -21,6 +21,7 @@ naming the segment and the rule.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -35,6 +36,7 @@ from trackdesigner.core.planning.clearance import (
     contact_half_spaces,
 )
 from trackdesigner.core.planning.feasibility import Violation, ViolationKind
+from trackdesigner.core.planning.guide import Grid, guide_path, occupancy
 from trackdesigner.core.planning.minsnap import HalfSpaces, MinSnapPlanner, Solution
 from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
 from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Track
@@ -124,6 +126,50 @@ def volume_rows(course: Track, traj: Trajectory, clearance: ClearanceConfig, tar
     return out
 
 
+GUIDE_BOX_M = 0.15  # the pieces pass within this (per axis) of the guide's points
+GUIDE_STEP_M = 0.4  # the guide's points, at most this far apart along it
+GUIDE_PIECE_M = 1.5  # a guided segment gets a piece per this much of its guide ...
+GUIDE_MAX_PIECES = 24  # ... up to this many
+
+
+def guide_rows(course: Track, traj: Trajectory, violations: list[Violation], grid: Grid,
+               target_m: float) -> tuple[HalfSpaces, dict[int, int]] | None:
+    """Box rows that make each violating segment follow the free path on ``grid`` between
+    its ends: points every ``GUIDE_STEP_M`` along the shortened guide, each at the segment's
+    normalised time of its share of the guide's length, within ``GUIDE_BOX_M`` per axis.
+    Returns the rows and, per segment guided, its pieces (one per ``GUIDE_PIECE_M`` of the
+    guide, at least ``MAX_PIECES``, at most ``GUIDE_MAX_PIECES``); None when no segment has
+    a guide that differs from the straight line."""
+    starts = traj.segment_starts_s
+    ends = np.append(starts[1:], traj.duration_s)
+    segs: dict[int, int] = {}
+    parts = []
+    for s in sorted({v.segment for v in violations if v.segment is not None}):
+        a, b = traj.evaluate(float(starts[s])), traj.evaluate(float(ends[s]))
+        path = guide_path(grid, a, b)
+        if path is None or len(path) <= 2:
+            continue
+        legs = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        total = float(legs.sum())
+        n = max(2, math.ceil(total / GUIDE_STEP_M))
+        f = np.linspace(0.0, 1.0, n + 1)[1:-1]
+        cum = np.concatenate(([0.0], np.cumsum(legs))) / total
+        pts = np.stack([np.interp(f, cum, path[:, k]) for k in range(3)], axis=1)
+        for axis in range(3):
+            e = np.zeros(3)
+            e[axis] = 1.0
+            for sign in (1.0, -1.0):
+                parts.append(HalfSpaces(np.full(f.size, s), f, np.tile(sign * e, (f.size, 1)),
+                                        sign * pts[:, axis] - GUIDE_BOX_M))
+        segs[s] = int(np.clip(math.ceil(total / GUIDE_PIECE_M), MAX_PIECES, GUIDE_MAX_PIECES))
+    if not parts:
+        return None
+    out = HalfSpaces.empty()
+    for part in parts:
+        out = out.joined(part)
+    return out, segs
+
+
 def penetration(violations: list[Violation]) -> float:
     """How badly a path hits things: the summed depth of its violations (m)."""
     return float(sum(v.limit - v.worst_value for v in violations))
@@ -156,7 +202,8 @@ class SolveFn(Protocol):
 def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s: FloatArray,
                    clearance: ClearanceConfig, rows: HalfSpaces | None = None,
                    pieces: tuple[int, ...] | None = None, *, yaw: bool = True,
-                   speed_bounds: bool = True, max_rounds: int = REPAIR_ROUNDS) -> RepairResult:
+                   speed_bounds: bool = True, max_rounds: int = REPAIR_ROUNDS,
+                   grid: Callable[[], Grid] | None = None) -> RepairResult:
     """Solve ``course`` (the planned course: its effective start included) for fixed
     ``durations_s``, adding half-spaces and pieces until the path keeps ``clearance`` from
     every body. ``plain`` solves while every segment is one piece (a planner's
@@ -172,7 +219,13 @@ def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s:
     neighbours), a free junction gives it nine. ``rows`` and ``pieces`` from an earlier solve of
     the same course are used from the first solve on. What it returns is the least-bad round
     (:func:`penetration`): a repair that cannot clear the course does not hand out a path
-    worse than the one it started from."""
+    worse than the one it started from.
+
+    ``grid``: the course's occupancy grid, on demand (:mod:`~.guide`). When the rounds leave
+    contacts, the segments still hit get a guide: the shortest free path between their ends
+    on the grid, which their pieces must follow (:func:`guide_rows`); the rounds then go on
+    from there. That reaches what bending cannot: a waypoint on the other storey of a
+    two-storey arena, through a hole in the floor."""
     rows = rows if rows is not None else HalfSpaces.empty()
     n_seg = int(np.asarray(durations_s).size)
     split = list(pieces) if pieces is not None else [1] * n_seg
@@ -210,47 +263,76 @@ def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s:
     best = (penetration(found), sol, rows, tuple(split), found)
     length0 = arc_length_m(sol.trajectory)
     rounds = 1
-    while found and rounds < max_rounds and rows.size < MAX_ROWS:
-        rounds += 1
-        t = violation_times(sol.trajectory, found, spacing)
-        seg, tau, normal, offset = contact_half_spaces(course, sol.trajectory, clearance,
-                                                       list(found), t, target)
-        fresh = HalfSpaces(seg, tau, normal, offset)
-        if any(v.kind in (ViolationKind.GROUND, ViolationKind.ARENA) for v in found):
-            fresh = fresh.joined(volume_rows(course, sol.trajectory, clearance, target))
-        grown = rows.joined(fresh)
-        more = list(split)
-        for v in found:
-            if v.segment is not None:
-                more[v.segment] = min(MAX_PIECES, 2 * split[v.segment])
-        if not seg.size and more == split:
-            break
-        try:
-            sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
-                        rows=grown, pieces=tuple(more))
-        except PlanningError:
-            # The rows kept from earlier rounds were anchored where the path was then; with
-            # this round's they may leave no room. Start over from this round's alone.
+    pinned = HalfSpaces.empty()  # the guide's rows: kept whatever else is dropped
+    for stage in range(2 if grid is not None else 1):
+        if stage == 1:  # the guide: a free path found on the grid, for what is still hit
+            found = list(best[4])
+            if not found:
+                break
+            assert grid is not None
+            guided = guide_rows(course, best[1].trajectory, found, grid(), target)
+            if guided is None:
+                break
+            pinned, segs = guided
+            split = [segs[s] if s in segs else k for s, k in enumerate(best[3])]
             try:
                 sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
-                            rows=fresh if fresh.size else None, pieces=tuple(more))
+                            rows=pinned, pieces=tuple(split))
             except PlanningError:
-                if more == split:
-                    break  # no path keeps even these rows, and no segment can be split
-                split = more
-                continue
-            grown = fresh
-        rows, split = grown, more
-        now = checked(sol)
-        if now is None:
-            break  # gone wild: keep the best so far
-        found = now
-        score = penetration(found)
-        # A round that still hits something is kept only if it is not a detour: a path that
-        # half-clears a body by a loop three times as long is worse to show than the contact.
-        sane = not found or arc_length_m(sol.trajectory) <= DETOUR_LIMIT * length0
-        if score < best[0] and sane:
-            best = (score, sol, rows, tuple(split), found)
+                break
+            rows = pinned
+            now = checked(sol)
+            if now is None:
+                break
+            found = now
+            length0 = max(length0, arc_length_m(sol.trajectory))
+            if penetration(found) < best[0]:
+                best = (penetration(found), sol, rows, tuple(split), found)
+            budget = rounds + max_rounds
+        else:
+            budget = max_rounds
+        while found and rounds < budget and rows.size < MAX_ROWS:
+            rounds += 1
+            t = violation_times(sol.trajectory, found, spacing)
+            seg, tau, normal, offset = contact_half_spaces(course, sol.trajectory, clearance,
+                                                           list(found), t, target)
+            fresh = HalfSpaces(seg, tau, normal, offset)
+            if any(v.kind in (ViolationKind.GROUND, ViolationKind.ARENA) for v in found):
+                fresh = fresh.joined(volume_rows(course, sol.trajectory, clearance, target))
+            grown = rows.joined(fresh)
+            more = list(split)
+            for v in found:
+                if v.segment is not None:
+                    more[v.segment] = max(split[v.segment], min(MAX_PIECES, 2 * split[v.segment]))
+            if not seg.size and more == split:
+                break
+            try:
+                sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
+                            rows=grown, pieces=tuple(more))
+            except PlanningError:
+                # The rows kept from earlier rounds were anchored where the path was then; with
+                # this round's they may leave no room. Start over from this round's alone.
+                try:
+                    alone = pinned.joined(fresh)
+                    sol = solve(course, durations_s, yaw=False, speed_bounds=speed_bounds,
+                                rows=alone if alone.size else None, pieces=tuple(more))
+                except PlanningError:
+                    if more == split:
+                        break  # no path keeps even these rows, and no segment can be split
+                    split = more
+                    continue
+                grown = alone
+            rows, split = grown, more
+            now = checked(sol)
+            if now is None:
+                break  # gone wild: keep the best so far
+            found = now
+            score = penetration(found)
+            # A round that still hits something is kept only if it is not a detour: a path that
+            # half-clears a body by a loop three times as long is worse to show than the contact.
+            sane = not found or arc_length_m(sol.trajectory) <= DETOUR_LIMIT * length0
+            if score < best[0] and sane:
+                best = (score, sol, rows, tuple(split), found)
     _, sol, rows, kept_split, found = best
     split = list(kept_split)
     if yaw and sol is not first_sol:
@@ -275,6 +357,15 @@ class RepairingPlanner(MinSnapPlanner):
         self.pieces: tuple[int, ...] | None = None
         self.last: RepairResult | None = None
         self.frozen = False  # True: solve with the kept rows and pieces, add none
+        self._grid: Grid | None = None
+
+    def grid(self) -> Grid:
+        """The course's occupancy grid at the repair's clearance (built once, on demand)."""
+        if self._grid is None:
+            c = self.clearance
+            self._grid = occupancy(self.course, c.required_m + BUFFER_MARGINS * c.margin_m,
+                                   c.frame_depth_m)
+        return self._grid
 
     def state(self) -> tuple[int, tuple[int, ...] | None]:
         """What the kept repair is (rows kept, pieces; None for one piece each): a timing
@@ -303,6 +394,6 @@ class RepairingPlanner(MinSnapPlanner):
                                 super().solve if jointed is self else jointed.solve, self.course,
                                 durations_s, self.clearance,
                                 kept, pieces if pieces is not None else self.pieces,
-                                yaw=yaw, speed_bounds=speed_bounds)
+                                yaw=yaw, speed_bounds=speed_bounds, grid=self.grid)
         self.rows, self.pieces, self.last = result.rows, result.pieces, result
         return result.solution
