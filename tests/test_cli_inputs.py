@@ -180,3 +180,11 @@ def test_a_crash_says_what_was_hit(capsys: pytest.CaptureFixture[str]) -> None:
     assert m["crash_detail"] == "the track's bounds"
     main(["simulate", "--wind", "0,30,0", "--duration", "8"])
     assert "CRASHED (out_of_bounds: left the track's bounds)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", ["solve", "simulate"])
+def test_a_limit_margin_too_low_to_hover_names_the_flag(capsys: pytest.CaptureFixture[str],
+                                                        command: str) -> None:
+    err = usage_error(capsys, [command, "--limit-margin", "0.2", "--vehicle", "crazyflie"])
+    assert "--limit-margin 0.2" in err and "could not hover" in err
+    assert "limit_margin" not in err.replace("--limit-margin", "")

@@ -409,3 +409,14 @@ def test_sphere_waypoints_obstacles_and_the_arena_round_trip(client: TestClient)
     assert client.get(f"/tracks/{out['id']}").json() == out
     plan = client.post(f"/tracks/{out['id']}/trajectory", json={})
     assert plan.status_code == 200, plan.text
+
+
+def test_lap_time_range_counts_the_segment_the_start_rule_adds(client: TestClient) -> None:
+    """Three gates and no start pose: the planner flies from the effective start before gate 1,
+    three segments, so 0.025 s (below 3 x 0.01 s) is out of reach, named as such."""
+    doc = {"format": "trackdesigner/track@1", "name": "three",
+           "gates": [{"position": [10.0 * k, 0.0, 2.0]} for k in (1, 2, 3)]}
+    ident = post(client, doc)
+    r = client.post(f"/tracks/{ident}/trajectory", json={"optimize_time": True,
+                                                          "lap_time": 0.025})
+    assert_error(r, 422, "lap_time", "3 segments")

@@ -27,6 +27,7 @@ from trackdesigner.cli.options import (
     flight_spec,
     load_track_argument,
     planning_spec,
+    timing_mode,
 )
 from trackdesigner.io.formats import finite_json
 
@@ -61,6 +62,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     track = load_track_argument(args)
     spec.timing()  # a bad combination is refused before the vehicle file is read
     vehicle = load_vehicle(args.vehicle)
+    check_limit_margin(args, vehicle.limits)
     limits, clearance = vehicle.limits, clearance_for(vehicle)
     times, result = [], None
     for _ in range(args.repeat):
@@ -86,6 +88,21 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(f"trackdesigner solve: {refused}{not_written}", file=sys.stderr)
         return EXIT_FLIGHT_FAILED
     return EXIT_OK
+
+
+def check_limit_margin(args: argparse.Namespace, limits: Any) -> None:
+    """Refuse a ``--limit-margin`` the vehicle cannot hover within, naming the flag (the
+    planner's own message names its parameter)."""
+    from trackdesigner.core.errors import InvalidOptionError
+    from trackdesigner.core.planning.timing import margin_limits
+
+    margin = getattr(args, "limit_margin", None)
+    if margin is None or timing_mode(args) != "limits":
+        return
+    try:
+        margin_limits(limits, margin)
+    except InvalidOptionError as exc:
+        raise UsageError(str(exc).replace("limit_margin", "--limit-margin")) from None
 
 
 def print_summary(s: dict[str, Any]) -> None:
@@ -138,6 +155,7 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
     spec = flight_spec(args, controller)
     track = load_track_argument(args)
     vehicle = load_vehicle(args.vehicle)
+    check_limit_margin(args, vehicle.limits)
     plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle)
     if flight_duration_s(spec, plan.trajectory) > MAX_DURATION_S:  # only without --duration
         raise UsageError(f"the trajectory lasts {plan.trajectory.duration_s:.0f} s; a flight "

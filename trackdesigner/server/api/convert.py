@@ -18,7 +18,7 @@ from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S, 
 from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec, plan_trajectory
 from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES
 from trackdesigner.core.planning.yaw import resolve_yaw
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import Track, with_effective_start
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 from trackdesigner.io.formats import finite_json
 from trackdesigner.io.formats.track_json import track_from_dict, track_to_dict
@@ -132,7 +132,7 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
                                 f"{MAX_LIMITS_PASSAGES} passages (gates x laps), the track has "
                                 f"{len(track.passages)}: give speed instead", "too_large")
     if req.lap_time is not None:
-        segments = len(track.waypoint_positions()) - 1
+        segments = len(with_effective_start(track).waypoint_positions()) - 1  # as planned
         low, high = segments * MIN_DURATION_S, segments * MAX_DURATION_S
         if segments > 0 and not low <= req.lap_time <= high:
             raise invalid("lap_time", f"must be {low:g}-{high:g} s for this track: {segments} "
