@@ -75,7 +75,8 @@ def fly_one(path: Path, quick: bool) -> dict[str, Any]:
     traj, report = plan.trajectory, plan.feasibility
     length = float(np.sum(np.linalg.norm(np.diff(traj.evaluate(
         np.linspace(0.0, traj.duration_s, 2000)), axis=0), axis=1)))
-    row.update(lap_s=traj.duration_s, mean_speed_mps=length / traj.duration_s,
+    row.update(lap_s=float(traj.gate_times_s[-1]), flight_s=traj.duration_s,
+               mean_speed_mps=length / traj.duration_s,
                within_limits=report.within_limits if report else None,
                flyable=report.flyable if report else None,
                first_problem=next((v.describe() for v in report.violations), None)
@@ -104,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"pinned": pinned, "tracks": rows}))
         return 0
     print(f"published tracks, default settings (within limits), one core: {pinned}")
-    print(f"{'track':<36} {'veh':<9} {'lap s':>7} {'m/s':>5} {'plan ms':>8} "
+    print("(lap: to the last passage; flight: with the braking to a hover after it)")
+    print(f"{'track':<36} {'veh':<9} {'lap s':>7} {'flight':>7} {'m/s':>5} {'plan ms':>8} "
           f"{'limits':>6} {'flyable':>7} {'ref path':>9} {'MPC flight':>22}")
     for r in rows:
         if "plan_error" in r:
@@ -114,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         refs = f"{ref['passages']}/{ref['of']}" + ("" if ref["contact"] is None else " hit")
         fl = r.get("flight")
         flight = "-" if fl is None else f"{fl['gates_passed']}/{fl['of']} {fl['outcome']}"
-        print(f"{r['track']:<36} {r['vehicle']:<9} {r['lap_s']:7.2f} "
+        print(f"{r['track']:<36} {r['vehicle']:<9} {r['lap_s']:7.2f} {r['flight_s']:7.2f} "
               f"{r['mean_speed_mps']:5.2f} {r['plan_ms']:8.1f} "
               f"{'yes' if r['within_limits'] else 'NO':>6} {'yes' if r['flyable'] else 'NO':>7} "
               f"{refs:>9} {flight:>22}")

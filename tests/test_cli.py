@@ -23,7 +23,7 @@ def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
 def test_solve_builtin_json(capsys: pytest.CaptureFixture[str]) -> None:
     out = run_json(capsys)
     assert SOLVE_KEYS <= out.keys()
-    assert out["track"] == "Lakeside 15" and out["segments"] == 15
+    assert out["track"] == "Lakeside 15" and out["segments"] == 16  # 15 and the brake
     assert out["feasible"] is True and out["violations"] == []
     assert out["solve_ms"] > 0 and out["lap_time_s"] > 0
 
@@ -149,7 +149,7 @@ def test_solve_defaults_to_the_timing_within_the_limits(capsys: pytest.CaptureFi
     assert {"margin", "iterations", "converged", "reason", "lap_time_s", "constant_speed_mps",
             "constant_lap_time_s", "used_constant_speed", "feasible"} <= wl.keys()
     assert wl["feasible"] is True and wl["margin"] == pytest.approx(0.9)
-    assert out["lap_time_s"] == pytest.approx(wl["lap_time_s"])
+    assert out["flight_time_s"] == pytest.approx(wl["lap_time_s"])  # (the durations' sum)
     assert wl["lap_time_s"] <= wl["constant_lap_time_s"]
     constant = run_json(capsys, "--speed", "8")
     assert "within_limits" not in constant

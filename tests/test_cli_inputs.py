@@ -97,7 +97,7 @@ def test_degree_3_alone_takes_the_highest_derivatives_it_has(
         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["solve", "--degree", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["segments"] == 15 and out["lap_time_s"] > 0
+    assert out["segments"] == 16 and out["lap_time_s"] > 0  # 15 and the braking to a hover
     err = usage_error(capsys, ["solve", "--degree", "3", "--minimize", "snap"])
     assert "--minimize snap" in err and "--minimize acceleration" in err
     err = usage_error(capsys, ["solve", "--degree", "3", "--continuity", "acceleration"])
@@ -110,7 +110,7 @@ def test_one_gate_is_not_gates(capsys: pytest.CaptureFixture[str], tmp_path: Pat
                                "gates": [{"position": [5, 0, 1]}]}))
     assert main(["solve", str(one)]) == 0
     out = capsys.readouterr().out
-    assert "1 gate, 1 passage, 1 segment\n" in out
+    assert "1 gate, 1 passage, 2 segments\n" in out  # to the gate, and the braking after it
     assert main(["convert", str(one), str(tmp_path / "copy.json")]) == 0
     assert capsys.readouterr().out.strip().endswith("one, 1 gate")
 

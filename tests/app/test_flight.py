@@ -64,7 +64,8 @@ def test_the_defaults_come_from_their_modules() -> None:
     assert spec.speed_mps == DEFAULT_SPEED_MPS
     assert spec.frame_border_m == RaceConfig.frame_border_m
     assert spec.wind == WindConfig() and spec.noise == NoiseConfig()
-    assert spec.planner == PlannerOptions() and spec.duration_s is None
+    # The planner's defaults, but a flight brakes to a hover after its last passage.
+    assert spec.planner == PlannerOptions(hover=True) and spec.duration_s is None
 
 
 def test_the_cli_and_rest_defaults_are_the_same_spec() -> None:

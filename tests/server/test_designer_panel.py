@@ -119,7 +119,9 @@ def test_optimised_timing_meets_the_lap_time_knob(designer) -> None:
     p.timing.value = TIMING_MODES[2]
     settle(d)
     assert d.editor.spec.optimize and d.editor.spec.lap_time_s == 33.0
-    assert d.editor.latest().plan.trajectory.duration_s == pytest.approx(33.0, rel=1e-6)
+    traj = d.editor.latest().plan.trajectory  # the lap: to the last passage (then it brakes)
+    assert traj.gate_times_s[-1] == pytest.approx(33.0, rel=1e-6)
+    assert traj.duration_s > traj.gate_times_s[-1]
     assert p.lap_time.visible and not p.speed.visible
     p.timing.value = TIMING_MODES[0]
     p.speed.value = 6.0

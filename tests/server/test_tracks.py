@@ -267,9 +267,11 @@ def test_plan_at_constant_speed(client: TestClient) -> None:
     assert r.status_code == 200, r.text
     out = r.json()
     traj = trajectory_from_dict(out["trajectory"])
-    assert out["lap_time_s"] == pytest.approx(traj.duration_s)
-    # 15 passages of a closed loop without a start: 15 segments from the effective start
-    assert out["segments"] == traj.n_segments == 15 and out["passages"] == 15
+    assert out["lap_time_s"] == pytest.approx(traj.gate_times_s[-1])  # the lap: to the last
+    assert out["flight_time_s"] == pytest.approx(traj.duration_s)  # passage, then the brake
+    # 15 passages of a closed loop without a start: 15 segments from the effective start, and
+    # the braking to a hover after the last passage
+    assert out["segments"] == traj.n_segments == 16 and out["passages"] == 15
     assert out["solve_ms"] > 0 and isinstance(out["feasible"], bool)
     assert isinstance(out["violations"], list) and out["track_id"] == ident
     assert out["vehicle"] == "racer" and out["timing"] is None
@@ -303,7 +305,7 @@ BAD_PLANS = {
     "optimize without knob": ({"optimize_time": True}, "lap_time", "alpha or lap_time"),
     "alpha and lap_time": ({"optimize_time": True, "alpha": 1, "lap_time": 9}, "lap_time",
                            "not both"),
-    "unreachable lap_time": ({"optimize_time": True, "lap_time": 1e5}, "lap_time", "14000"),
+    "unreachable lap_time": ({"optimize_time": True, "lap_time": 1e5}, "lap_time", "16000"),
     "speed string": ({"speed": "8"}, "speed", "number"),
     "speed bool": ({"speed": True}, "speed", "number"),
     "speed zero": ({"speed": 0}, "speed", "greater than 0"),
@@ -418,5 +420,8 @@ def test_lap_time_range_counts_the_segment_the_start_rule_adds(client: TestClien
            "gates": [{"position": [10.0 * k, 0.0, 2.0]} for k in (1, 2, 3)]}
     ident = post(client, doc)
     r = client.post(f"/tracks/{ident}/trajectory", json={"optimize_time": True,
-                                                          "lap_time": 0.025})
+                                                          "lap_time": 0.025, "hover": False})
     assert_error(r, 422, "lap_time", "3 segments")
+    r = client.post(f"/tracks/{ident}/trajectory", json={"optimize_time": True,
+                                                          "lap_time": 0.035})
+    assert_error(r, 422, "lap_time", "4 segments")  # and the hover's braking segment

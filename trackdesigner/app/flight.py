@@ -70,7 +70,7 @@ class FlightSpec:
     seed: int = 0
     drag_compensation: bool = True
     feasible: bool = False
-    planner: PlannerOptions = field(default_factory=PlannerOptions)
+    planner: PlannerOptions = field(default_factory=lambda: PlannerOptions(hover=True))
     optimize: bool = False
     alpha: float | None = None
     lap_time_s: float | None = None

@@ -7,11 +7,23 @@ from typing import Any
 import numpy as np
 
 from trackdesigner.core.planning.pipeline import PlanResult
-from trackdesigner.core.planning.trajectory import ACCELERATION, POSITION, VELOCITY, arc_length_m
+from trackdesigner.core.planning.trajectory import (
+    ACCELERATION,
+    POSITION,
+    VELOCITY,
+    Trajectory,
+    arc_length_m,
+)
 from trackdesigner.core.track.model import Track
 
 SUMMARY_DT_S = 0.002
 MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
+
+
+def lap_time_s(traj: Trajectory) -> float:
+    """The time of the last passage (what a race times); the trajectory's braking to a hover
+    after it is not in the lap (``flight_time_s`` has it)."""
+    return float(traj.gate_times_s[-1]) if traj.gate_times_s.size else traj.duration_s
 
 
 def unflyable_message(result: PlanResult) -> str | None:
@@ -51,7 +63,8 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
         "track": track.name,
         "segments": traj.segment_durations_s.size,
         "pieces": traj.n_segments,
-        "lap_time_s": traj.duration_s,
+        "lap_time_s": lap_time_s(traj),
+        "flight_time_s": traj.duration_s,
         "max_speed_mps": max(speed, rep.max_speed_mps if rep else 0.0),
         "max_accel_mps2": accel,
         "solve_ms": solve_ms,

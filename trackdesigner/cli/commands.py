@@ -110,8 +110,10 @@ def print_summary(s: dict[str, Any]) -> None:
     lines = [
         f"track          {s['track']}: {plural(s['gates'], 'gate')}, "
         f"{plural(s['passages'], 'passage')}, {plural(s['segments'], 'segment')}",
-        f"lap time       {s['lap_time_s']:.3f} s over {s['path_length_m']:.1f} m "
-        f"(mean {s['mean_speed_mps']:.2f} m/s)",
+        f"lap time       {s['lap_time_s']:.3f} s to the last passage"
+        + (f", {s['flight_time_s']:.3f} s with the braking to a hover"
+           if s["flight_time_s"] > s["lap_time_s"] + 1e-9 else "")
+        + f"; {s['path_length_m']:.1f} m (mean {s['mean_speed_mps']:.2f} m/s)",
         f"max speed      {s['max_speed_mps']:.2f} m/s",
         f"max accel      {s['max_accel_mps2']:.2f} m/s^2",
         f"cost           {s['cost']:.6g} ({s['method']})",

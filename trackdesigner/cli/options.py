@@ -245,6 +245,9 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
     q.add_argument("--min-gate-speed", type=positive_up_to(MAX_SPEED_MPS), default=0.1,
                    metavar="MPS",
                    help="minimum speed along each gate's axis (default %(default)s)")
+    q.add_argument("--no-hover", action="store_true",
+                   help="end at the last gate, at speed (the paper); default: brake to rest "
+                        "at a hover point after the last passage")
     q.add_argument("--yaw", choices=("auto", "forward", "zero"), default="auto",
                    help="forward: psi = atan2(vy, vx); zero: psi = 0 (the paper); auto: forward "
                         "unless the vehicle's yaw-rate limit is below 1 rad/s (the cpc "
@@ -329,7 +332,8 @@ def planner_options(args: argparse.Namespace) -> PlannerOptions:
                           within_opening=args.within_opening,
                           opening_fraction=args.opening_fraction,
                           min_gate_speed_mps=args.min_gate_speed,
-                          yaw="forward" if args.yaw == "auto" else args.yaw)
+                          yaw="forward" if args.yaw == "auto" else args.yaw,
+                          hover=not args.no_hover)
 
 
 def planning_spec(args: argparse.Namespace) -> FlightSpec:

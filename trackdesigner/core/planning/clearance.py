@@ -66,6 +66,7 @@ MAX_CHUNKS = 2_000_000  # about 800 km of path at the default spacing
 BISECT_STEPS = 16  # boundary times to 1.5e-5 of a sample step
 GOLDEN_STEPS = 24  # the worst clearance's time to 1e-5 of a sample step
 _WAIVER_TOL_M = 1e-6  # a take-off may not sink below its start by more than this
+NEAR_WALL_TOLERANCE = 0.1  # of the margin: how much nearer than a near-wall gate a path may go
 
 # (points (..., 3), times (...), object index (...)) -> clearance (...), metres
 Clearance = Callable[[FloatArray, FloatArray, np.ndarray], FloatArray]
@@ -330,7 +331,10 @@ def _track_bodies(track: Track, traj: Trajectory, config: ClearanceConfig,
     # clearance (the path must pass its centre; IROS 2022 has a gate 0.10 m inside its box).
     near = arena_clearance(track.gate_centres[track.passage_array], lower, upper)
     near = near[near >= 0.0]  # (a gate outside the walls is the track's error: reported)
-    slack = max(0.0, required - float(near.min())) if near.size else 0.0
+    # (less a tenth of the margin: a path leaving such a gate, or braking after it, cannot
+    # keep exactly its clearance at once)
+    slack = (max(0.0, required - float(near.min()) + NEAR_WALL_TOLERANCE * config.margin_m)
+             if near.size and float(near.min()) < required else 0.0)
     walls = _start_waiver(track, traj, lower, upper, required, v_bound, spacing, slack)
     bodies.append(_Bodies(ViolationKind.ARENA, walls, (None,), (None,), (None,), (None,),
                           lambda p, t, j: arena_clearance(p, lower, upper)))

@@ -51,7 +51,9 @@ class TimingSpec:
         optimize: Optimise the durations (``cost + alpha * total time``); the same as
             ``mode="optimize"``.
         alpha: Time weight of the optimisation (cost units per second).
-        lap_time_s: Target total flight time of the optimisation.
+        lap_time_s: Target lap time of the optimisation: the total flight time, or with the
+            planner's ``hover`` the time of the last passage (the braking after it not
+            counted).
         mode: ``"speed"`` (constant speed, the default), ``"optimize"`` or ``"limits"``: the
             fastest durations, segment by segment, within ``limit_margin`` of the vehicle's
             limits (:func:`~.timing.within_limits_durations`; ``plan_trajectory`` needs the
@@ -118,6 +120,22 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
     """Segment durations by ``timing`` (constant speed, alpha, lap time or mean speed)."""
     if not timing.optimize:
         return constant_speed_durations(track, timing.speed_mps, planner.options.hover), None
+    if timing.lap_time_s is not None and planner.options.hover:
+        # The lap is timed at the last passage; the braking segment after it is the
+        # optimiser's too, so its total is the lap plus that segment (a fixed point: two or
+        # three rounds).
+        brake = float(constant_speed_durations(track, timing.speed_mps, True)[-1])
+        res = optimize_durations(planner, track, lap_time_s=timing.lap_time_s + brake)
+        iterations = res.iterations
+        for _ in range(12):
+            new = float(res.durations_s[-1])
+            if abs(new - brake) <= 1e-8 * timing.lap_time_s:
+                break
+            brake = new
+            res = optimize_durations(planner, track, lap_time_s=timing.lap_time_s + brake,
+                                     initial_s=res.durations_s)
+            iterations += res.iterations
+        return res.durations_s, replace(res, iterations=iterations)
     if timing.alpha is not None or timing.lap_time_s is not None:
         res = optimize_durations(planner, track, alpha=timing.alpha, lap_time_s=timing.lap_time_s)
         return res.durations_s, res

@@ -96,7 +96,7 @@ def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, 
     vehicle = get_vehicle(req.vehicle)
     options = PlannerOptions(degree=req.degree, minimize=minimize, continuity=continuity,
                              within_opening=req.within_opening,
-                             opening_fraction=req.opening_fraction,
+                             opening_fraction=req.opening_fraction, hover=req.hover,
                              yaw=resolve_yaw(req.yaw, vehicle.limits.max_yaw_rate_rad_s))
     if req.optimize_time:
         timing = TimingSpec(optimize=True, alpha=req.alpha, lap_time_s=req.lap_time)
@@ -132,7 +132,8 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
                                 f"{MAX_LIMITS_PASSAGES} passages (gates x laps), the track has "
                                 f"{len(track.passages)}: give speed instead", "too_large")
     if req.lap_time is not None:
-        segments = len(with_effective_start(track).waypoint_positions()) - 1  # as planned
+        # as planned: from the effective start, and the hover's braking segment
+        segments = len(with_effective_start(track).waypoint_positions()) - 1 + int(req.hover)
         low, high = segments * MIN_DURATION_S, segments * MAX_DURATION_S
         if segments > 0 and not low <= req.lap_time <= high:
             raise invalid("lap_time", f"must be {low:g}-{high:g} s for this track: {segments} "

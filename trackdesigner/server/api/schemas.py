@@ -284,6 +284,9 @@ class TrajectoryRequest(BaseModel):
     within_opening: bool = Field(False, description="pass anywhere in the central part of "
                                                     "each opening, not its centre")
     opening_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    hover: bool = Field(True, description="after the last passage, brake to rest at a hover "
+                                          "point (false: end at the last gate, at speed, as "
+                                          "the paper)")
     yaw: Literal["auto", "forward", "zero"] = Field(
         "auto", description="forward: facing the velocity; zero: yaw 0 (the paper); auto: "
                             "forward unless the vehicle's yaw-rate limit is below 1 rad/s, "
@@ -403,7 +406,9 @@ class TrajectoryResponse(BaseModel):
     """The planned trajectory and the ``trackdesigner solve --json`` summary."""
 
     trajectory: TrajectoryDoc
-    lap_time_s: float
+    lap_time_s: float = Field(description="time of the last passage (the lap)")
+    flight_time_s: float | None = Field(None, description="the whole trajectory: the lap and "
+                                                          "the braking to a hover after it")
     solve_ms: float = Field(description="planning time (and, with feasible, the stretching)")
     feasible: bool = Field(description="flyable and within the vehicle's limits")
     flyable: bool | None = Field(None, description="whether the path keeps clear of the "

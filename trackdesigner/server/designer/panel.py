@@ -363,7 +363,7 @@ class Panel:
                                  within_opening=bool(self.within.value),
                                  opening_fraction=base.planner.opening_fraction,
                                  min_gate_speed_mps=base.planner.min_gate_speed_mps,
-                                 yaw=base.planner.yaw)
+                                 yaw=base.planner.yaw, hover=base.planner.hover)
         mode = self.timing.value
         wind = WindConfig(vec3(self.wind.value),
                           float(self.gusts.value), base.wind.gust_time_constant_s)
