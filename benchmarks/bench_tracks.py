@@ -75,6 +75,8 @@ def fly_one(path: Path, quick: bool) -> dict[str, Any]:
     traj, report = plan.trajectory, plan.feasibility
     length = float(np.sum(np.linalg.norm(np.diff(traj.evaluate(
         np.linspace(0.0, traj.duration_s, 2000)), axis=0), axis=1)))
+    lt = plan.limits_timing
+    row.update(constant_speed_flight_s=lt.constant_lap_time_s if lt is not None else None)
     row.update(lap_s=float(traj.gate_times_s[-1]), flight_s=traj.duration_s,
                mean_speed_mps=length / traj.duration_s,
                within_limits=report.within_limits if report else None,
@@ -106,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"published tracks, default settings (within limits), one core: {pinned}")
     print("(lap: to the last passage; flight: with the braking to a hover after it)")
-    print(f"{'track':<36} {'veh':<9} {'lap s':>7} {'flight':>7} {'m/s':>5} {'plan ms':>8} "
+    print("(const: the flight at the best constant speed within the same margin, the paper's "
+          "timing, bisected)")
+    print(f"{'track':<36} {'veh':<9} {'lap s':>7} {'flight':>7} {'const':>7} {'m/s':>5} "
+          f"{'plan ms':>8} "
           f"{'limits':>6} {'flyable':>7} {'ref path':>9} {'MPC flight':>22}")
     for r in rows:
         if "plan_error" in r:
@@ -116,8 +121,10 @@ def main(argv: list[str] | None = None) -> int:
         refs = f"{ref['passages']}/{ref['of']}" + ("" if ref["contact"] is None else " hit")
         fl = r.get("flight")
         flight = "-" if fl is None else f"{fl['gates_passed']}/{fl['of']} {fl['outcome']}"
+        const = r.get("constant_speed_flight_s")
+        const_s = f"{const:7.2f}" if const is not None else f"{'-':>7}"
         print(f"{r['track']:<36} {r['vehicle']:<9} {r['lap_s']:7.2f} {r['flight_s']:7.2f} "
-              f"{r['mean_speed_mps']:5.2f} {r['plan_ms']:8.1f} "
+              f"{const_s} {r['mean_speed_mps']:5.2f} {r['plan_ms']:8.1f} "
               f"{'yes' if r['within_limits'] else 'NO':>6} {'yes' if r['flyable'] else 'NO':>7} "
               f"{refs:>9} {flight:>22}")
     problems = [r for r in rows if r.get("first_problem")]

@@ -32,6 +32,7 @@ from trackdesigner.core.planning.pipeline import (
     TimingSpec,
     plan_trajectory,
 )
+from trackdesigner.core.planning.timing import LimitsTimingResult
 from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES, Trajectory
 from trackdesigner.core.planning.yaw import resolve_yaw
 from trackdesigner.core.sim.disturbances import NoiseConfig, WindConfig
@@ -137,14 +138,16 @@ class FlightSpec:
 
 @dataclass(frozen=True, eq=False)
 class Plan:
-    """A planned flight: the track, the vehicle, the trajectory to follow and its check
-    against the vehicle's limits."""
+    """A planned flight: the track, the vehicle, the trajectory to follow, its check against
+    the vehicle's limits and, with the "limits" timing, that timing's record (its lap against
+    the best constant speed's)."""
 
     track: Track
     vehicle: Vehicle
     trajectory: Trajectory
     spec: FlightSpec
     feasibility: FeasibilityReport | None = None
+    limits_timing: LimitsTimingResult | None = None
 
 
 def plan_trajectory_for(track: Track, spec: FlightSpec, limits: VehicleLimits, *,
@@ -189,7 +192,8 @@ def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX
         raise InvalidOptionError(
             f"the flight would last {duration:.0f} s; the server simulates at most "
             f"{max_flight_s:.0f} s (fly faster or fewer laps)")
-    return Plan(track, vehicle, result.trajectory, spec, result.feasibility)
+    return Plan(track, vehicle, result.trajectory, spec, result.feasibility,
+                result.limits_timing)
 
 
 _Planned = TypeVar("_Planned", Plan, PlanResult)
