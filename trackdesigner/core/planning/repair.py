@@ -1,21 +1,22 @@
-"""Repair of a path that hits something: half-spaces added to the fixed-time QP until the
-continuous-time clearance check (:mod:`~.clearance`) passes.
+"""Repair of a path that hits something: half-spaces and pieces added to the fixed-time QP
+until the continuous-time clearance check (:mod:`~.clearance`) passes.
 
 The fast QP (:mod:`~.minsnap`) knows the gates' centres and directions, not the ground, the
 frames or the obstacles. :func:`repaired_solve` solves it, checks the result
 (:func:`~.clearance.check_clearance`) and, for every violation, samples the offending stretch
-of the path and adds one half-space per (sample, body) pair: the body's clearance linearised
-at the sample (:func:`~.clearance.contact_half_spaces`), asking for ``r + margin +
-buffer``. The QP with these rows goes to OSQP; the loop repeats (rows accumulate; a convex
-body's half-spaces stay valid as the path moves) until the check passes or ``max_rounds`` is
-reached. Rows are kept in normalised time (segment, tau), so a :class:`RepairingPlanner`
-carries them from one solve to the next while the timing loop changes the durations: its
-re-solves start from the contacts found so far.
+and adds half-spaces that move those samples off the body (one direction across the path per
+contact, :func:`~.clearance.contact_half_spaces`; exact rows for the flight volume,
+:func:`volume_rows`), asking for ``r + margin + buffer``. The segments that violate are split
+into pieces joined at free junctions (a quintic between two fixed gate states has almost no
+freedom to bend). The QP with rows is solved exactly (:meth:`~.minsnap.MinSnapPlanner.solve`
+with ``rows``: a least-distance problem by NNLS). Where the rounds still leave contacts, a
+guide (:mod:`~.guide`: the shortest free path on an occupancy grid) is imposed on the
+segments still hit, and the rounds go on from there.
 
-This is the "sampled inequality rows added iteratively, warm" repair of the issue; a stretch
-that no half-space set on its segment can clear (a segment whose end conditions force the
-contact) is reported by the check as still violating, and the pipeline refuses the plan
-naming the segment and the rule.
+Rows are kept in normalised time (segment, tau), so a :class:`RepairingPlanner` carries them
+from one solve to the next while the timing loop changes the durations. What cannot be
+cleared is returned as the least-bad round with its violations; the pipeline reports them
+(``flyable: false``, the first one naming its segment and rule) and ``solve`` refuses it.
 """
 
 from __future__ import annotations
