@@ -188,3 +188,11 @@ def test_a_limit_margin_too_low_to_hover_names_the_flag(capsys: pytest.CaptureFi
     err = usage_error(capsys, [command, "--limit-margin", "0.2", "--vehicle", "crazyflie"])
     assert "--limit-margin 0.2" in err and "could not hover" in err
     assert "limit_margin" not in err.replace("--limit-margin", "")
+
+
+def test_an_unreachable_lap_time_names_the_users_value(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    """With the hover, the optimiser's total is the lap plus the braking; the error must name
+    the lap asked for, not that total."""
+    err = usage_error(capsys, ["solve", "--optimize-time", "--lap-time", "0.001"])
+    assert "lap time 0.001 s" in err and "15 segments" in err and "braking" in err

@@ -7,8 +7,8 @@ import itertools
 
 import numpy as np
 
-from trackdesigner.core.planning.clearance import ClearanceConfig, check_clearance
-from trackdesigner.core.planning.guide import guide_path, occupancy, static_clearance
+from trackdesigner.core.planning.clearance import ClearanceConfig, check_clearance, static_clearance
+from trackdesigner.core.planning.guide import guide_path, occupancy
 from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
 from trackdesigner.core.planning.repair import repaired_solve
 from trackdesigner.core.track.model import Arena, Box, Gate, StartPose, Track, with_effective_start
@@ -28,7 +28,7 @@ def _two_storeys() -> Track:
 
 def test_the_grid_marks_the_floor_and_the_guide_goes_through_the_hole() -> None:
     track = _two_storeys()
-    grid = occupancy(track, 0.2, CFG.frame_depth_m)
+    grid = occupancy(track, CFG, 0.2)
     assert not grid.is_free(np.array([[3.0, 0.0, 2.0]]))[0]  # in the floor
     assert grid.is_free(np.array([[7.5, 0.0, 2.0]]))[0]  # in the hole
     path = guide_path(grid, np.array([1.0, 0.0, 1.0]), np.array([1.0, 0.0, 3.0]))
@@ -38,7 +38,7 @@ def test_the_grid_marks_the_floor_and_the_guide_goes_through_the_hole() -> None:
     crossing = path[np.argmin(np.abs(path[:, 2] - 2.0))]
     dense = np.concatenate([np.linspace(a, b, 50) for a, b in itertools.pairwise(path)])
     assert np.any((dense[:, 0] > 6.5) & (dense[:, 0] < 8.5) & (np.abs(dense[:, 2] - 2.0) < 0.1))
-    assert static_clearance(track, dense[5:-5], CFG.frame_depth_m).min() > 0.1
+    assert static_clearance(track, dense[5:-5], CFG).min() > 0.1
     assert crossing is not None
 
 
@@ -46,7 +46,7 @@ def test_no_guide_where_no_free_path_exists() -> None:
     track = _two_storeys()
     closed = Track("closed", track.gates, start=track.start, arena=track.arena,
                    obstacles=(Box(center=(5.0, 0.0, 2.0), size=(10.0, 6.0, 0.1)),))
-    grid = occupancy(closed, 0.2, CFG.frame_depth_m)
+    grid = occupancy(closed, CFG, 0.2)
     assert guide_path(grid, np.array([1.0, 0.0, 1.0]), np.array([1.0, 0.0, 3.0])) is None
 
 
@@ -57,7 +57,7 @@ def test_the_repair_follows_the_guide_to_the_other_storey() -> None:
     plain = planner.solve(course, T)
     assert check_clearance(course, plain.trajectory, CFG)  # straight up through the floor
     bent = repaired_solve(planner.solve, planner.well_posed().solve, course, T, CFG)
-    grid = occupancy(course, CFG.required_m + CFG.margin_m, CFG.frame_depth_m)
+    grid = occupancy(course, CFG, CFG.required_m + CFG.margin_m)
     guided = repaired_solve(planner.solve, planner.well_posed().solve, course, T, CFG,
                             grid=lambda: grid)
     assert guided.violations == ()

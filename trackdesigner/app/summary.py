@@ -32,8 +32,8 @@ def unflyable_message(result: PlanResult) -> str | None:
     rep = result.feasibility
     if rep is None or rep.flyable:
         return None
-    first = next(v for v in rep.violations if v.kind.value in GEOMETRIC_KINDS)
-    others = sum(1 for v in rep.violations if v.kind.value in GEOMETRIC_KINDS) - 1
+    contacts = [v for v in rep.violations if v.kind.is_geometric]
+    first, others = contacts[0], len(contacts) - 1
     more = f" (and {others} more)" if others > 0 else ""
     if first.kind.value in ("gate_frame", "obstacle"):
         hint = ("move the gates apart or turn the one before it, move the obstacle, or pass "
@@ -43,8 +43,6 @@ def unflyable_message(result: PlanResult) -> str | None:
     return (f"the planned path is not flyable, even repaired: it {first.describe()}{more}; "
             f"{hint}")
 
-
-GEOMETRIC_KINDS = ("ground", "arena", "gate_frame", "obstacle")
 
 
 def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:

@@ -287,6 +287,14 @@ def _takeoff_waiver(track: Track, traj: Trajectory, floor_z: float, required: fl
     return hi, z_start
 
 
+def _offset_walls(lower: FloatArray, upper: FloatArray, slack: float) -> Clearance:
+    """The walls' clearance plus ``slack``."""
+    def walls(p: FloatArray, t: FloatArray, _j: np.ndarray) -> FloatArray:
+        out: FloatArray = arena_clearance(p, lower, upper) + slack
+        return out
+    return walls
+
+
 def _start_waiver(track: Track, traj: Trajectory, lower: FloatArray, upper: FloatArray,
                   required: float, v_bound: FloatArray, spacing: float,
                   slack: float = 0.0) -> Clearance:
@@ -294,9 +302,7 @@ def _start_waiver(track: Track, traj: Trajectory, lower: FloatArray, upper: Floa
     take-off rule of the ground applied to a start closer than ``required`` to a wall (a
     published start 0.1 m inside a safety box): until the path first keeps ``required`` from
     the walls (or the first segment ends), only coming closer than the start counts."""
-    def plain(p: FloatArray, t: FloatArray, _j: np.ndarray) -> FloatArray:
-        out: FloatArray = arena_clearance(p, lower, upper) + slack
-        return out
+    plain = _offset_walls(lower, upper, slack)
     if track.start is None:
         return plain
     c_start = float(arena_clearance(np.array(track.start.position), lower, upper)) + slack
@@ -316,26 +322,43 @@ def _start_waiver(track: Track, traj: Trajectory, lower: FloatArray, upper: Floa
     return waived
 
 
-def _track_bodies(track: Track, traj: Trajectory, config: ClearanceConfig,
-                  v_bound: FloatArray) -> list[_Bodies]:
+def flight_volume(track: Track) -> tuple[FloatArray, FloatArray]:
+    """The walls' box (lower, upper), shape (3,) each: the arena, or without one the referee's
+    bounds (the track's box widened by ``TRACK_BOUNDS_MARGIN_M``); its floor is the ground's
+    body, not a wall."""
+    if track.arena is not None:
+        return np.array(track.arena.lower), np.array(track.arena.upper)
+    return track.bounds(TRACK_BOUNDS_MARGIN_M)
+
+
+def nearest_gate_to_walls(track: Track, lower: FloatArray, upper: FloatArray) -> float | None:
+    """The smallest clearance from the walls of a passage's gate centre inside them (m), or
+    None without one inside (a gate outside the walls is the track's error: reported)."""
+    near = arena_clearance(track.gate_centres[track.passage_array], lower, upper)
+    near = near[near >= 0.0]
+    return float(near.min()) if near.size else None
+
+
+def _track_bodies(track: Track, traj: Trajectory | None, config: ClearanceConfig,
+                  v_bound: FloatArray | None) -> list[_Bodies]:
+    """The bodies of ``track``; ``traj`` (and its speed bounds ``v_bound``) sets the take-off
+    waivers, None: no waivers (the plain geometry)."""
     required, spacing = config.required_m, config.spacing_m
-    waiver = _takeoff_waiver(track, traj, 0.0, required, v_bound, spacing)
+    waiver = (_takeoff_waiver(track, traj, 0.0, required, v_bound, spacing)
+              if traj is not None and v_bound is not None else None)
     bodies = [_Bodies(ViolationKind.GROUND, _floor_clearance(0.0, waiver, required),
                       (None,), (None,), (None,), (None,), _height(0.0))]
-    arena = track.arena
-    if arena is not None:
-        lower, upper = np.array(arena.lower), np.array(arena.upper)
-    else:  # the referee's bounds without an arena: the track's box, widened
-        lower, upper = track.bounds(TRACK_BOUNDS_MARGIN_M)  # (its floor: the ground's body)
+    lower, upper = flight_volume(track)
     # A gate the track itself puts closer than R to a wall: the walls ask only for that gate's
-    # clearance (the path must pass its centre; IROS 2022 has a gate 0.10 m inside its box).
-    near = arena_clearance(track.gate_centres[track.passage_array], lower, upper)
-    near = near[near >= 0.0]  # (a gate outside the walls is the track's error: reported)
-    # (less a tenth of the margin: a path leaving such a gate, or braking after it, cannot
-    # keep exactly its clearance at once)
-    slack = (max(0.0, required - float(near.min()) + NEAR_WALL_TOLERANCE * config.margin_m)
-             if near.size and float(near.min()) < required else 0.0)
-    walls = _start_waiver(track, traj, lower, upper, required, v_bound, spacing, slack)
+    # clearance (the path must pass its centre; IROS 2022 has a gate 0.10 m inside its box),
+    # less a tenth of the margin (a path leaving such a gate, or braking after it, cannot keep
+    # exactly its clearance at once).
+    near = nearest_gate_to_walls(track, lower, upper)
+    slack = (required - near + NEAR_WALL_TOLERANCE * config.margin_m
+             if near is not None and near < required else 0.0)
+    walls = (_start_waiver(track, traj, lower, upper, required, v_bound, spacing, slack)
+             if traj is not None and v_bound is not None
+             else _offset_walls(lower, upper, slack))
     bodies.append(_Bodies(ViolationKind.ARENA, walls, (None,), (None,), (None,), (None,),
                           lambda p, t, j: arena_clearance(p, lower, upper)))
     framed = [i for i, g in enumerate(track.gates) if not g.is_sphere]
@@ -573,6 +596,26 @@ def _violations(traj: Trajectory, bodies: list[_Bodies], required: float,
     return out
 
 
+STATIC_CHUNK = 8192  # points per block of static_clearance (bounds its memory)
+
+
+def static_clearance(track: Track, points: FloatArray, config: ClearanceConfig) -> FloatArray:
+    """The smallest clearance (m) of ``points`` (N, 3) from every body of ``track``, the same
+    bodies the check uses, without the take-off waivers (no path, just positions), shape
+    (N,)."""
+    bodies = _track_bodies(track, None, config, None)
+    out = np.empty(points.shape[0])
+    for a in range(0, points.shape[0], STATIC_CHUNK):
+        p = points[a:a + STATIC_CHUNK]
+        t = np.zeros(p.shape[0])
+        c = np.full(p.shape[0], np.inf)
+        for body in bodies:
+            j = np.arange(body.n)
+            c = np.minimum(c, body.clearance(p[:, None, :], t[:, None], j[None, :]).min(axis=1))
+        out[a:a + STATIC_CHUNK] = c
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # Linearised contacts (the repair's half-spaces).
 
@@ -664,11 +707,8 @@ def contact_half_spaces(track: Track, traj: Trajectory, config: ClearanceConfig,
     bounds = speed_bounds(traj, PIECES)
     bodies = _track_bodies(track, traj, config, bounds.max(axis=1))
     # Segments (not pieces): the rows are kept on segments, in tau over the whole segment.
-    of = traj.segment_of_piece
-    n_seg = int(of[-1]) + 1
-    first = np.searchsorted(of, np.arange(n_seg))
-    starts = traj.segment_start_times_s[first]
-    lengths = np.bincount(of, traj.durations_s, minlength=n_seg)
+    starts, lengths = traj.segment_starts_s, traj.segment_durations_s
+    n_seg = starts.size
     segs, taus, normals, offsets = [], [], [], []
     for v, times in zip(violations, times_s, strict=True):
         match = [(body, j) for body in bodies for j in range(body.n)

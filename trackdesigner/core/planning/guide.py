@@ -4,11 +4,12 @@ a two-storey arena, reached only through a hole in the floor).
 
 The grid covers the flight volume (the arena, or the track's bounds) in cubic cells; a cell is
 free when its centre keeps ``clearance_m`` from the ground, the walls, every gate frame and
-every obstacle (the clearance functions of :mod:`~.clearance`). The shortest path between the
-cells of the two points along the free cells' 6-neighbour graph is found by Dijkstra's
-algorithm (scipy.sparse.csgraph), then shortened by line of sight: a point is dropped while
-the straight line from the last kept point to the next one stays in free cells. The result is
-a polyline (N, 3) in world metres; the repair asks the segment's pieces to follow it.
+every obstacle (the clearance check's own bodies, :func:`~.clearance.static_clearance`). The
+shortest path between the cells of the two points along the free cells' 6-neighbour graph is
+found by Dijkstra's algorithm (scipy.sparse.csgraph), then shortened by line of sight: a
+point is dropped while the straight line from the last kept point to the next one stays in
+free cells. The result is a polyline (N, 3) in world metres; the repair asks the segment's
+pieces to follow it.
 """
 
 from __future__ import annotations
@@ -22,39 +23,13 @@ import scipy.sparse.csgraph as csgraph
 
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.clearance import (
-    arena_clearance,
-    box_clearance,
-    frame_clearance,
-    gate_local,
-    pole_clearance,
+    ClearanceConfig,
+    flight_volume,
+    static_clearance,
 )
-from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Box, Pole, Track
+from trackdesigner.core.track.model import Track
 
 MAX_CELLS = 400_000  # the grid's cells at most (the cell grows to fit)
-
-
-def static_clearance(track: Track, points: FloatArray, frame_depth_m: float) -> FloatArray:
-    """The smallest clearance (m) of ``points`` (N, 3) from the ground, the arena's walls and
-    ceiling (or the track's bounds), every gate frame and every obstacle, shape (N,)."""
-    if track.arena is not None:
-        lower, upper = np.array(track.arena.lower), np.array(track.arena.upper)
-    else:
-        lower, upper = track.bounds(TRACK_BOUNDS_MARGIN_M)
-    c = np.minimum(points[:, 2], arena_clearance(points, lower, upper))
-    for i, g in enumerate(track.gates):
-        if g.is_sphere:
-            continue
-        local = gate_local(points, track.gate_centres[i], track.gate_rotations[i])
-        c = np.minimum(c, frame_clearance(local, track.gate_sizes[i] / 2.0,
-                                          track.gate_borders[i], frame_depth_m / 2.0))
-    for o in track.obstacles:
-        if isinstance(o, Pole):
-            c = np.minimum(c, pole_clearance(points, np.array(o.position[:2]), o.position[2],
-                                             o.radius_m))
-        elif isinstance(o, Box):
-            c = np.minimum(c, box_clearance(points, np.array(o.center), np.array(o.size),
-                                            o.yaw_rad))
-    return c
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,14 +64,12 @@ class Grid:
         return out
 
 
-def occupancy(track: Track, clearance_m: float, frame_depth_m: float,
+def occupancy(track: Track, config: ClearanceConfig, clearance_m: float,
               cell_m: float = 0.25) -> Grid:
     """The free cells of ``track``'s flight volume at ``cell_m`` (grown to keep at most
-    ``MAX_CELLS``)."""
-    if track.arena is not None:
-        lower, upper = np.array(track.arena.lower), np.array(track.arena.upper)
-    else:
-        lower, upper = track.bounds(TRACK_BOUNDS_MARGIN_M)
+    ``MAX_CELLS``): those whose centre keeps ``clearance_m`` from every body of the clearance
+    check (:func:`~.clearance.static_clearance` with ``config``'s frame depth)."""
+    lower, upper = flight_volume(track)
     lower = lower.copy()
     lower[2] = max(lower[2], 0.0)
     extent = np.maximum(upper - lower, cell_m)
@@ -105,7 +78,7 @@ def occupancy(track: Track, clearance_m: float, frame_depth_m: float,
     origin = lower + 0.5 * (extent - (shape - 1) * cell)
     ii = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1)
     pts = origin + ii.reshape(-1, 3) * cell
-    free = (static_clearance(track, pts, frame_depth_m) >= clearance_m).reshape(tuple(shape))
+    free = (static_clearance(track, pts, config) >= clearance_m).reshape(tuple(shape))
     return Grid(origin, cell, free)
 
 

@@ -263,11 +263,18 @@ class HalfSpaces:
     def empty() -> HalfSpaces:
         return HalfSpaces(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3)), np.zeros(0))
 
+    @staticmethod
+    def concat(parts: list[HalfSpaces]) -> HalfSpaces:
+        """All ``parts``' rows, in order (no parts: none)."""
+        if not parts:
+            return HalfSpaces.empty()
+        return HalfSpaces(np.concatenate([p.segment for p in parts]),
+                          np.concatenate([p.tau for p in parts]),
+                          np.concatenate([p.normal for p in parts]),
+                          np.concatenate([p.offset for p in parts]))
+
     def joined(self, other: HalfSpaces) -> HalfSpaces:
-        return HalfSpaces(np.concatenate([self.segment, other.segment]),
-                          np.concatenate([self.tau, other.tau]),
-                          np.concatenate([self.normal, other.normal]),
-                          np.concatenate([self.offset, other.offset]))
+        return HalfSpaces.concat([self, other])
 
 
 @dataclass(frozen=True, eq=False)
@@ -538,13 +545,7 @@ class MinSnapPlanner:
             if info != 0:
                 raise PlanningError("the cost matrix is singular")
             return np.asarray(x)
-        ns = lay.speed_vars.size
-        lo = np.full(lay.bounded.size, -np.inf)
-        hi = np.full(lay.bounded.size, np.inf)
-        if speed_bounds:
-            lo[:ns] = self.options.min_gate_speed_mps
-        hp = sys_.half[lay.plane_knot, lay.plane_axis]
-        lo[ns:], hi[ns:] = -hp, hp
+        lo, hi = self._variable_bounds(lay, sys_, speed_bounds)
         A_rows, const = self.row_matrix(lay, sys_, rows)
         C_parts, d_parts = [A_rows * d[None, :]], [rows.offset - const]
         for sign, bound in ((1.0, lo), (-1.0, hi)):
@@ -582,6 +583,19 @@ class MinSnapPlanner:
             raise PlanningError("no path keeps the required clearance (infeasible rows)")
         return w * d, int(np.count_nonzero(sol))
 
+    def _variable_bounds(self, lay: Layout, sys_: QPSystem, speed_bounds: bool
+                         ) -> tuple[FloatArray, FloatArray]:
+        """Bounds (lo, hi) of ``lay.bounded``: the gate speeds' minimum (unless not
+        ``speed_bounds``), then the in-plane offsets' half extents."""
+        ns = lay.speed_vars.size
+        lo = np.full(lay.bounded.size, -np.inf)
+        hi = np.full(lay.bounded.size, np.inf)
+        if speed_bounds:
+            lo[:ns] = self.options.min_gate_speed_mps
+        hp = sys_.half[lay.plane_knot, lay.plane_axis]
+        lo[ns:], hi[ns:] = -hp, hp
+        return lo, hi
+
     def _solve_osqp(self, lay: Layout, sys_: QPSystem) -> tuple[FloatArray, int, np.ndarray]:
         """Solve with the bounds (gate speeds, in-plane offsets) by OSQP.
 
@@ -594,12 +608,7 @@ class MinSnapPlanner:
         diag = sys_.ab[-1]
         if not (np.all(np.isfinite(diag)) and np.all(diag > 0)):
             raise PlanningError("degenerate cost: check for coincident gates or extreme durations")
-        ns = lay.speed_vars.size
-        lo = np.full(lay.bounded.size, -np.inf)
-        hi = np.full(lay.bounded.size, np.inf)
-        lo[:ns] = self.options.min_gate_speed_mps
-        hp = sys_.half[lay.plane_knot, lay.plane_axis]
-        lo[ns:], hi[ns:] = -hp, hp
+        lo, hi = self._variable_bounds(lay, sys_, True)
         guess = self._solve_active_set(lay, sys_, lo, hi)
         if guess is not None:
             return guess

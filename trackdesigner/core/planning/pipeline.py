@@ -18,7 +18,14 @@ from trackdesigner.core.planning.feasibility import (
     check_feasibility,
     stretch_factor_estimate,
 )
-from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions, Solution
+from trackdesigner.core.planning.minsnap import (
+    MAX_DURATION_S,
+    MIN_DURATION_S,
+    MinSnapPlanner,
+    PlannerOptions,
+    Solution,
+    segment_count,
+)
 from trackdesigner.core.planning.repair import RepairingPlanner
 from trackdesigner.core.planning.timing import (
     DEFAULT_LIMIT_MARGIN,
@@ -124,6 +131,13 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
         # The lap is timed at the last passage; the braking segment after it is the
         # optimiser's too, so its total is the lap plus that segment (a fixed point: two or
         # three rounds).
+        racing = segment_count(track, hover=False)  # the segments the lap is made of
+        lap = timing.lap_time_s
+        if not racing * MIN_DURATION_S <= lap <= racing * MAX_DURATION_S:
+            raise InvalidOptionError(
+                f"lap time {lap:g} s is outside what {racing} segments of "
+                f"{MIN_DURATION_S:g}-{MAX_DURATION_S:g} s can take (the lap ends at the last "
+                "passage; the braking to a hover after it is not in it)")
         brake = float(constant_speed_durations(track, timing.speed_mps, True)[-1])
         res = optimize_durations(planner, track, lap_time_s=timing.lap_time_s + brake)
         iterations = res.iterations

@@ -32,15 +32,16 @@ from trackdesigner.core.errors import InvalidOptionError, PlanningError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.clearance import (
     ClearanceConfig,
-    arena_clearance,
     check_clearance,
     contact_half_spaces,
+    flight_volume,
+    nearest_gate_to_walls,
 )
 from trackdesigner.core.planning.feasibility import Violation, ViolationKind
 from trackdesigner.core.planning.guide import Grid, guide_path, occupancy
 from trackdesigner.core.planning.minsnap import HalfSpaces, MinSnapPlanner, Solution
 from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
-from trackdesigner.core.track.model import TRACK_BOUNDS_MARGIN_M, Track
+from trackdesigner.core.track.model import Track
 
 REPAIR_ROUNDS = 8
 BUFFER_MARGINS = 1.0  # rows ask for r + margin + this many margins
@@ -74,8 +75,7 @@ class RepairResult:
     violations: tuple[Violation, ...]
 
 
-def volume_rows(course: Track, traj: Trajectory, clearance: ClearanceConfig, target_m: float
-                ) -> HalfSpaces:
+def volume_rows(course: Track, traj: Trajectory, target_m: float) -> HalfSpaces:
     """The flight volume as exact half-spaces at ``VOLUME_SAMPLES`` points of every segment:
     ``z >= target_m`` (the ground) and ``target_m`` inside every wall and the ceiling of the
     arena (or the track's bounds without one; a gate the track puts nearer a wall lowers that
@@ -85,20 +85,16 @@ def volume_rows(course: Track, traj: Trajectory, clearance: ClearanceConfig, tar
     get that face's row. A start closer than ``target_m`` to the ground or a wall (a
     take-off) leaves that body's rows out of the first ``TAKEOFF_FRACTION`` of the first
     segment, where the start holds the path."""
-    n_seg = int(traj.segment_of_piece[-1]) + 1
+    starts, lengths = traj.segment_starts_s, traj.segment_durations_s
+    n_seg = starts.size
     tau = (np.arange(VOLUME_SAMPLES) + 0.5) / VOLUME_SAMPLES
     seg = np.repeat(np.arange(n_seg), tau.size)
     tt = np.tile(tau, n_seg)
-    if course.arena is not None:
-        lower, upper = np.array(course.arena.lower), np.array(course.arena.upper)
-    else:
-        lower, upper = course.bounds(TRACK_BOUNDS_MARGIN_M)
+    lower, upper = flight_volume(course)
     start = np.array(course.start.position) if course.start is not None else None
     faces = [(np.array([0.0, 0.0, 1.0]), target_m, start is not None and start[2] < target_m)]
-    centres = course.gate_centres[course.passage_array]  # a gate near a wall: its clearance
-    near = arena_clearance(centres, lower, upper)
-    near = near[near >= 0.0]
-    wall = min(target_m, float(near.min())) if near.size else target_m
+    near = nearest_gate_to_walls(course, lower, upper)  # a gate near a wall: its clearance
+    wall = min(target_m, near) if near is not None else target_m
     for axis in range(3):
         e = np.zeros(3)
         e[axis] = 1.0
@@ -109,10 +105,7 @@ def volume_rows(course: Track, traj: Trajectory, clearance: ClearanceConfig, tar
         faces.append((-e, -float(upper[axis]) + wall, high))
     # Only where the path comes near a face (the rest would be inactive rows that slow the
     # solve): its samples within VOLUME_BAND_M of the face's bound.
-    of = traj.segment_of_piece
-    first = np.searchsorted(of, np.arange(n_seg))
-    lengths = np.bincount(of, traj.durations_s, minlength=n_seg)
-    p = traj.evaluate(traj.segment_start_times_s[first][seg] + tt * lengths[seg])
+    p = traj.evaluate(starts[seg] + tt * lengths[seg])
     parts = []
     for normal, offset, near_start in faces:
         keep = p @ normal - offset < VOLUME_BAND_M
@@ -121,10 +114,7 @@ def volume_rows(course: Track, traj: Trajectory, clearance: ClearanceConfig, tar
         k = int(keep.sum())
         parts.append(HalfSpaces(seg[keep], tt[keep], np.tile(normal, (k, 1)),
                                 np.full(k, offset)))
-    out = HalfSpaces.empty()
-    for part in parts:
-        out = out.joined(part)
-    return out
+    return HalfSpaces.concat(parts)
 
 
 GUIDE_BOX_M = 0.15  # the pieces pass within this (per axis) of the guide's points
@@ -133,8 +123,8 @@ GUIDE_PIECE_M = 1.5  # a guided segment gets a piece per this much of its guide 
 GUIDE_MAX_PIECES = 24  # ... up to this many
 
 
-def guide_rows(course: Track, traj: Trajectory, violations: list[Violation], grid: Grid,
-               target_m: float) -> tuple[HalfSpaces, dict[int, int]] | None:
+def guide_rows(traj: Trajectory, violations: list[Violation], grid: Grid
+               ) -> tuple[HalfSpaces, dict[int, int]] | None:
     """Box rows that make each violating segment follow the free path on ``grid`` between
     its ends: points every ``GUIDE_STEP_M`` along the shortened guide, each at the segment's
     normalised time of its share of the guide's length, within ``GUIDE_BOX_M`` per axis.
@@ -165,10 +155,7 @@ def guide_rows(course: Track, traj: Trajectory, violations: list[Violation], gri
         segs[s] = int(np.clip(math.ceil(total / GUIDE_PIECE_M), MAX_PIECES, GUIDE_MAX_PIECES))
     if not parts:
         return None
-    out = HalfSpaces.empty()
-    for part in parts:
-        out = out.joined(part)
-    return out, segs
+    return HalfSpaces.concat(parts), segs
 
 
 def penetration(violations: list[Violation]) -> float:
@@ -271,7 +258,7 @@ def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s:
             if not found:
                 break
             assert grid is not None
-            guided = guide_rows(course, best[1].trajectory, found, grid(), target)
+            guided = guide_rows(best[1].trajectory, found, grid())
             if guided is None:
                 break
             pinned, segs = guided
@@ -299,7 +286,7 @@ def repaired_solve(plain: SolveFn, jointed: SolveFn, course: Track, durations_s:
                                                            list(found), t, target)
             fresh = HalfSpaces(seg, tau, normal, offset)
             if any(v.kind in (ViolationKind.GROUND, ViolationKind.ARENA) for v in found):
-                fresh = fresh.joined(volume_rows(course, sol.trajectory, clearance, target))
+                fresh = fresh.joined(volume_rows(course, sol.trajectory, target))
             grown = rows.joined(fresh)
             more = list(split)
             for v in found:
@@ -364,8 +351,7 @@ class RepairingPlanner(MinSnapPlanner):
         """The course's occupancy grid at the repair's clearance (built once, on demand)."""
         if self._grid is None:
             c = self.clearance
-            self._grid = occupancy(self.course, c.required_m + BUFFER_MARGINS * c.margin_m,
-                                   c.frame_depth_m)
+            self._grid = occupancy(self.course, c, c.required_m + BUFFER_MARGINS * c.margin_m)
         return self._grid
 
     def state(self) -> tuple[int, tuple[int, ...] | None]:

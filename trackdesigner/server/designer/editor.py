@@ -376,14 +376,16 @@ class Editor:
         re-timing after a preview (a full plan, up to a few hundred ms with the repair) waits
         for the drag to pause, so it does not hold up the next move's preview."""
         with self._cond:
-            return self._cond.wait_for(lambda: bool(
-                self._pending or self._edits or self._spec is not None
-                or self._reset is not None or self._stop), timeout_s)
+            return self._cond.wait_for(self._work_locked, timeout_s)
+
+    def _work_locked(self) -> bool:
+        """Whether anything waits for the planner thread (call with the lock held)."""
+        return bool(self._pending or self._edits or self._spec is not None
+                    or self._reset is not None or self._stop)
 
     def _has_work(self) -> bool:
         with self._cond:
-            return bool(self._pending or self._edits or self._spec is not None
-                        or self._reset is not None or self._stop)
+            return self._work_locked()
 
     def _publish(self, snap: DesignSnapshot) -> None:
         self._snapshot = snap
