@@ -71,6 +71,8 @@ def test_no_server_errors(api: schemathesis.schemas.BaseSchema, seeded: dict[str
             if params and isinstance(params.get("id"), str) and method != "DELETE" \
                     and zlib.crc32(f"{params['id']}{case.body!r}".encode()) % 2 == 0:
                 params["id"] = seeded["PUT" if method == "PUT" else "other"]
+            if isinstance(case.body, dict) and case.body.get("timing") == "race":
+                case.body["pieces"] = 1  # the quick preview: a full race line takes seconds
             case.call_and_validate(checks=[not_a_server_error])
 
         try:

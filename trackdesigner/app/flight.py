@@ -32,6 +32,7 @@ from trackdesigner.core.planning.pipeline import (
     TimingSpec,
     plan_trajectory,
 )
+from trackdesigner.core.planning.race import RACE_PIECES, Progress, RaceLine
 from trackdesigner.core.planning.timing import LimitsTimingResult
 from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES, Trajectory
 from trackdesigner.core.planning.yaw import resolve_yaw
@@ -54,7 +55,9 @@ class FlightSpec:
 
     ``timing_mode`` is ``"limits"`` by default (the fastest durations, segment by segment,
     within ``limit_margin`` of the vehicle's limits), ``"speed"`` (constant ``speed_mps``, the
-    paper's) or ``"optimize"`` (``optimize=True`` sets it). The REST API sets ``controller`` to
+    paper's), ``"optimize"`` (``optimize=True`` sets it) or ``"race"`` (the race line, with
+    ``pieces`` per gate segment and the gates as sets or, ``race_gates="centre"``, their
+    centres). The REST API sets ``controller`` to
     ``feasible`` and the timing; the designer's panel also sets the planner options, the
     timing (``optimize`` with at most one of ``alpha`` / ``lap_time_s``; with neither,
     ``speed_mps`` is the target mean speed) and the MPC's horizon (steps) and
@@ -84,6 +87,8 @@ class FlightSpec:
     timing_mode: str = "limits"
     limit_margin: float = DEFAULT_LIMIT_MARGIN
     auto_yaw: bool = True
+    pieces: int = RACE_PIECES
+    race_gates: str = "set"
 
     def __post_init__(self) -> None:
         if self.optimize and self.timing_mode != "optimize":
@@ -96,7 +101,8 @@ class FlightSpec:
         return TimingSpec(speed_mps=self.speed_mps, optimize=self.optimize, alpha=self.alpha,
                           lap_time_s=self.lap_time_s,
                           mode="optimize" if self.optimize else self.timing_mode,
-                          limit_margin=self.limit_margin)
+                          limit_margin=self.limit_margin, pieces=self.pieces,
+                          passage=self.race_gates)
 
     def planner_options(self, limits: VehicleLimits) -> PlannerOptions:
         """The planner options to fly with ``limits``: ``planner``, whose ``"forward"`` yaw
@@ -133,7 +139,8 @@ class FlightSpec:
                             "hover": o.hover},
                 "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
                 "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz,
-                "timing": self.timing_mode, "limit_margin": self.limit_margin}
+                "timing": self.timing_mode, "limit_margin": self.limit_margin,
+                "pieces": self.pieces, "race_gates": self.race_gates}
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,20 +155,23 @@ class Plan:
     spec: FlightSpec
     feasibility: FeasibilityReport | None = None
     limits_timing: LimitsTimingResult | None = None
+    race: RaceLine | None = None
 
 
 def plan_trajectory_for(track: Track, spec: FlightSpec, limits: VehicleLimits, *,
                         planner: MinSnapPlanner | None = None, check: bool = True,
-                        clearance: ClearanceConfig | None = None) -> PlanResult:
+                        clearance: ClearanceConfig | None = None,
+                        progress: Progress | None = None) -> PlanResult:
     """The planner's run for ``spec`` (its options and timing; with ``spec.feasible`` the
     timing stretched to ``limits``). ``check=False`` leaves the feasibility check to
     :func:`checked` unless the stretch or the ``"limits"`` timing needs it; ``planner``: a
-    kept planner to warm-start (its options must be ``spec.planner_options(limits)``)."""
+    kept planner to warm-start (its options must be ``spec.planner_options(limits)``);
+    ``progress``: the race line's progress callback."""
     return plan_trajectory(track, spec.planner_options(limits), spec.timing(),
                            limits=limits if check or spec.feasible
-                           or spec.timing_mode == "limits" else None,
+                           or spec.timing_mode in ("limits", "race") else None,
                            make_feasible=spec.feasible, planner=planner,
-                           clearance=clearance)
+                           clearance=clearance, progress=progress)
 
 
 def flight_duration_s(spec: FlightSpec, trajectory: Trajectory) -> float:
@@ -173,7 +183,7 @@ def flight_duration_s(spec: FlightSpec, trajectory: Trajectory) -> float:
 
 def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX_FLIGHT_S,
                 planner: MinSnapPlanner | None = None, check: bool = True, *,
-                vehicle: Vehicle | None = None) -> Plan:
+                vehicle: Vehicle | None = None, progress: Progress | None = None) -> Plan:
     """Plan ``spec``'s trajectory through ``track``; raises TrackDesignerError (planning,
     options) with the reason.
 
@@ -182,18 +192,18 @@ def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX
     ``spec.planner_options(vehicle.limits)``);
     ``check=False`` leaves the feasibility check to :func:`checked` (unless ``spec.feasible``
     needs it to stretch the timing); ``vehicle``: the vehicle to fly (default: the preset
-    ``spec.vehicle`` names).
+    ``spec.vehicle`` names); ``progress``: the race line's progress callback.
     """
     vehicle = vehicle if vehicle is not None else get_vehicle(spec.vehicle)
     result = plan_trajectory_for(track, spec, vehicle.limits, planner=planner, check=check,
-                                 clearance=clearance_for(vehicle))
+                                 clearance=clearance_for(vehicle), progress=progress)
     duration = flight_duration_s(spec, result.trajectory)
     if max_flight_s is not None and not duration <= max_flight_s:
         raise InvalidOptionError(
             f"the flight would last {duration:.0f} s; the server simulates at most "
             f"{max_flight_s:.0f} s (fly faster or fewer laps)")
     return Plan(track, vehicle, result.trajectory, spec, result.feasibility,
-                result.limits_timing)
+                result.limits_timing, result.race)
 
 
 _Planned = TypeVar("_Planned", Plan, PlanResult)

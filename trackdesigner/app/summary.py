@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from trackdesigner.core.planning.pipeline import PlanResult
+from trackdesigner.core.planning.race import RaceLine
 from trackdesigner.core.planning.trajectory import (
     ACCELERATION,
     POSITION,
@@ -84,4 +85,14 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
                          "alpha": result.timing.alpha}
     if result.limits_timing is not None:
         out["within_limits"] = result.limits_timing.to_dict()
+    if result.race is not None:
+        out["race"] = race_summary(result.race, result.trajectory)
     return out
+
+
+def race_summary(line: RaceLine, traj: Trajectory) -> dict[str, Any]:
+    """The race line's record: its optimisation and the pieces per segment."""
+    return {"pieces_per_segment": int(traj.pieces[0]) if traj.pieces else 1,
+            "iterations": line.iterations, "evaluations": line.evaluations,
+            "rounds": line.rounds, "touch_ups": line.touch_ups,
+            "max_excess": line.max_excess, "cancelled": line.cancelled}

@@ -13,6 +13,8 @@ import json
 import statistics
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,6 +27,7 @@ from trackdesigner.cli.options import (
     check_output_dir,
     check_output_file,
     flight_spec,
+    limit_margin,
     load_track_argument,
     planning_spec,
     timing_mode,
@@ -32,7 +35,8 @@ from trackdesigner.cli.options import (
 from trackdesigner.io.formats import finite_json
 
 if TYPE_CHECKING:
-    from trackdesigner.app.flight import Plan
+    from trackdesigner.app.flight import FlightSpec, Plan
+    from trackdesigner.core.planning.race import Progress
     from trackdesigner.core.sim.simulation import SimResult, Simulation
 
 FAILED_OUTCOMES = ("crashed", "missed_gate")  # simulate's "outcome" that exits 3
@@ -69,8 +73,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
         planner = MinSnapPlanner(spec.planner_options(limits))
-        result = plan_trajectory_for(track, spec, limits, planner=planner,
-                                     check=False, clearance=clearance)
+        with race_progress(spec, show=not args.json and sys.stderr.isatty()) as progress:
+            result = plan_trajectory_for(track, spec, limits, planner=planner,
+                                         check=False, clearance=clearance, progress=progress)
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None
     result = checked(result, limits, track=track, clearance=clearance)
@@ -96,9 +101,9 @@ def check_limit_margin(args: argparse.Namespace, limits: Any) -> None:
     from trackdesigner.core.errors import InvalidOptionError
     from trackdesigner.core.planning.timing import margin_limits
 
-    margin = getattr(args, "limit_margin", None)
-    if margin is None or timing_mode(args) != "limits":
+    if not hasattr(args, "limit_margin") or timing_mode(args) not in ("limits", "race"):
         return
+    margin = limit_margin(args)
     try:
         margin_limits(limits, margin)
     except InvalidOptionError as exc:
@@ -125,6 +130,12 @@ def print_summary(s: dict[str, Any]) -> None:
         tm = s["timing"]
         lines.append(f"time optimiser {tm['iterations']} iterations, "
                      f"{'converged' if tm['converged'] else 'NOT converged'}: {tm['reason']}")
+    if "race" in s:
+        r = s["race"]
+        lines.append(f"race line      {r['pieces_per_segment']} pieces per segment, "
+                     f"{r['iterations']} iterations in {r['rounds']} rounds, "
+                     f"{r['touch_ups']} touch-ups"
+                     + (" (CANCELLED: the best line so far)" if r["cancelled"] else ""))
     if "within_limits" in s:
         wl = s["within_limits"]
         how = (f"constant {wl['constant_speed_mps']:.2f} m/s kept" if wl["used_constant_speed"]
@@ -158,7 +169,9 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
     track = load_track_argument(args)
     vehicle = load_vehicle(args.vehicle)
     check_limit_margin(args, vehicle.limits)
-    plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle)
+    with race_progress(spec, show=not getattr(args, "json", False)
+                       and sys.stderr.isatty()) as progress:
+        plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle, progress=progress)
     if flight_duration_s(spec, plan.trajectory) > MAX_DURATION_S:  # only without --duration
         raise UsageError(f"the trajectory lasts {plan.trajectory.duration_s:.0f} s; a flight "
                          f"is simulated for at most {MAX_DURATION_S:.0f} s (pass --duration "
@@ -195,6 +208,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         print_flight(metrics)
     return EXIT_FLIGHT_FAILED if metrics["outcome"] in FAILED_OUTCOMES else EXIT_OK
+
+
+@contextmanager
+def race_progress(spec: FlightSpec, show: bool) -> Iterator[Progress | None]:
+    """A progress bar on stderr for the race line's optimisation (None: no bar, or not a
+    race line)."""
+    if not show or spec.timing_mode != "race":
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=100, unit="%", desc="race line", leave=False) as bar:
+        def progress(fraction: float, message: str) -> None:
+            bar.update(int(fraction * 100) - bar.n)
+            bar.set_postfix_str(message, refresh=False)
+        yield progress
 
 
 def run_with_progress(sim: Simulation, show: bool) -> SimResult:
@@ -245,7 +274,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     out = Path(args.out)
     timing = {"optimize": f"optimised {spec.speed_mps:g} m/s",
               "speed": f"constant speed {spec.speed_mps:g} m/s",
-              "limits": f"within {spec.limit_margin:.0%} of the limits"}[spec.timing_mode]
+              "limits": f"within {spec.limit_margin:.0%} of the limits",
+              "race": f"race line within {spec.limit_margin:.0%} of the limits"
+              }[spec.timing_mode]
     settings = {"track": track.name, "vehicle": plan.vehicle.name,
                 "timing": timing, "lap_s": round(traj.duration_s, 3),
                 "LQR": f"{spec.lqr_rate_hz:g} Hz",

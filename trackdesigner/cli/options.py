@@ -20,7 +20,12 @@ from trackdesigner.core.control.mpc import MPCConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.polynomial import hermite_order
 from trackdesigner.core.planning.minsnap import SUPPORTED_DEGREES, PlannerOptions
-from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN, DEFAULT_SPEED_MPS
+from trackdesigner.core.planning.pipeline import (
+    DEFAULT_LIMIT_MARGIN,
+    DEFAULT_SPEED_MPS,
+    RACE_LIMIT_MARGIN,
+)
+from trackdesigner.core.planning.race import RACE_PIECES
 from trackdesigner.core.planning.trajectory import ACCELERATION, DERIVATIVE_NAMES, SNAP
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.reader import DEFAULT_GATE_LIBRARY, FLIGHTGOGGLES_SUFFIXES
@@ -218,9 +223,22 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
                         "the vehicle's limits (thrust, tilt, body rates, yaw rate, speed); "
                         "never slower than the fastest feasible constant speed (the default "
                         "timing)")
-    t.add_argument("--limit-margin", type=positive_up_to(1.0), default=DEFAULT_LIMIT_MARGIN,
-                   metavar="F", help="fraction of every limit --within-limits plans to, "
-                                     "0 < F <= 1 (default %(default)s)")
+    t.add_argument("--race", action="store_true",
+                   help="the race line: the lap-time-optimal trajectory within --limit-margin "
+                        "of the vehicle's limits, passing anywhere inside each gate's opening "
+                        "(shrunk by the drone's radius) or sphere, crossing in the gate's "
+                        "direction but not necessarily along its axis (MINCO pieces, L-BFGS; "
+                        "seconds to tens of seconds)")
+    t.add_argument("--pieces", type=int_in(1, 8), default=RACE_PIECES, metavar="K",
+                   help=f"polynomial pieces per gate segment of --race, 1-8 (default "
+                        f"{RACE_PIECES}; 1 is a quick preview)")
+    t.add_argument("--race-gates", choices=("set", "centre"), default="set",
+                   help="--race through each gate anywhere in its opening (set, default) or "
+                        "through its centre (centre)")
+    t.add_argument("--limit-margin", type=positive_up_to(1.0), default=None,
+                   metavar="F", help="fraction of every limit --within-limits and --race plan "
+                                     f"to, 0 < F <= 1 (default {DEFAULT_LIMIT_MARGIN:g}, with "
+                                     f"--race {RACE_LIMIT_MARGIN:g})")
     knob = t.add_mutually_exclusive_group()
     knob.add_argument("--alpha", type=positive_up_to(MAX_ALPHA), metavar="A",
                       help="time weight for --optimize-time (cost units per second)")
@@ -345,14 +363,33 @@ def planning_spec(args: argparse.Namespace) -> FlightSpec:
                       vehicle=args.vehicle, feasible=args.feasible,
                       planner=planner_options(args), optimize=args.optimize_time,
                       alpha=args.alpha, lap_time_s=args.lap_time,
-                      timing_mode=timing_mode(args), limit_margin=args.limit_margin,
-                      auto_yaw=args.yaw == "auto")
+                      timing_mode=timing_mode(args), limit_margin=limit_margin(args),
+                      auto_yaw=args.yaw == "auto", pieces=args.pieces,
+                      race_gates=args.race_gates)
+
+
+def limit_margin(args: argparse.Namespace) -> float:
+    """--limit-margin, or its default for the timing (the race line's is higher)."""
+    if args.limit_margin is not None:
+        return float(args.limit_margin)
+    return RACE_LIMIT_MARGIN if args.race else DEFAULT_LIMIT_MARGIN
 
 
 def timing_mode(args: argparse.Namespace) -> str:
-    """``"optimize"`` with --optimize-time, ``"speed"`` with --speed alone, else ``"limits"``
-    (--within-limits, or no timing option: the default); --within-limits with --speed or
-    --optimize-time is refused."""
+    """``"race"`` with --race, ``"optimize"`` with --optimize-time, ``"speed"`` with --speed
+    alone, else ``"limits"`` (--within-limits, or no timing option: the default);
+    --within-limits or --race with --speed or --optimize-time is refused."""
+    if args.race:
+        given = [flag for flag, on in (("--speed", args.speed is not None),
+                                        ("--optimize-time", args.optimize_time),
+                                        ("--within-limits", args.within_limits),
+                                        ("--feasible", args.feasible)) if on]
+        if given:
+            raise UsageError(f"--race chooses the timing itself: give it without "
+                             f"{' and '.join(given)}")
+        return "race"
+    if args.pieces != RACE_PIECES or args.race_gates != "set":
+        raise UsageError("--pieces and --race-gates are options of --race")
     if args.within_limits and (args.speed is not None or args.optimize_time):
         raise UsageError("--within-limits chooses the timing itself: give it without --speed "
                          "and --optimize-time")

@@ -24,7 +24,15 @@ from trackdesigner.core.planning.minsnap import (
     MinSnapPlanner,
     PlannerOptions,
     Solution,
+    hover_point,
     segment_count,
+)
+from trackdesigner.core.planning.race import (
+    RACE_PIECES,
+    Progress,
+    RaceLine,
+    RaceOptions,
+    optimise_race_line,
 )
 from trackdesigner.core.planning.repair import RepairingPlanner
 from trackdesigner.core.planning.timing import (
@@ -37,15 +45,17 @@ from trackdesigner.core.planning.timing import (
     within_limits_durations,
 )
 from trackdesigner.core.planning.trajectory import Trajectory, arc_length_m
+from trackdesigner.core.planning.yaw import forward_yaw_coefficients
 from trackdesigner.core.track.model import Track, with_effective_start
 from trackdesigner.core.vehicle.params import VehicleLimits
 
 DEFAULT_SPEED_MPS = 8.0
 MAX_STRETCH_ROUNDS = 20
 REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
-TIMING_MODES = ("speed", "optimize", "limits")
-__all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "TIMING_MODES", "PlanResult", "TimingSpec",
-           "choose_durations", "plan_trajectory"]
+TIMING_MODES = ("speed", "optimize", "limits", "race")
+RACE_LIMIT_MARGIN = 0.95  # the race line's default margin (the controller keeps authority)
+__all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "RACE_LIMIT_MARGIN", "TIMING_MODES",
+           "PlanResult", "TimingSpec", "choose_durations", "plan_trajectory"]
 
 
 @dataclass(frozen=True)
@@ -61,11 +71,16 @@ class TimingSpec:
         lap_time_s: Target lap time of the optimisation: the total flight time, or with the
             planner's ``hover`` the time of the last passage (the braking after it not
             counted).
-        mode: ``"speed"`` (constant speed, the default), ``"optimize"`` or ``"limits"``: the
+        mode: ``"speed"`` (constant speed, the default), ``"optimize"``, ``"limits"``: the
             fastest durations, segment by segment, within ``limit_margin`` of the vehicle's
             limits (:func:`~.timing.within_limits_durations`; ``plan_trajectory`` needs the
-            limits). ``optimize=True`` sets ``"optimize"``.
-        limit_margin: Fraction of every limit the ``"limits"`` mode plans to, in (0, 1].
+            limits), or ``"race"``: the lap-time-optimal race line (:mod:`~.race`: gates as
+            sets, free durations and points) within ``limit_margin`` of the limits.
+            ``optimize=True`` sets ``"optimize"``.
+        limit_margin: Fraction of every limit the ``"limits"`` and ``"race"`` modes plan to,
+            in (0, 1].
+        pieces: The race line's polynomial pieces per gate segment (1-8).
+        passage: The race line's gates: ``"set"`` (anywhere in the opening) or ``"centre"``.
     """
 
     speed_mps: float = DEFAULT_SPEED_MPS
@@ -74,13 +89,15 @@ class TimingSpec:
     lap_time_s: float | None = None
     mode: str = "speed"
     limit_margin: float = DEFAULT_LIMIT_MARGIN
+    pieces: int = RACE_PIECES
+    passage: str = "set"
 
     def __post_init__(self) -> None:
         if self.mode not in TIMING_MODES:
             raise InvalidOptionError(
                 f"timing mode must be one of {', '.join(TIMING_MODES)}, got {self.mode!r}")
-        if self.optimize and self.mode == "limits":
-            raise InvalidOptionError("give mode='limits' or optimize, not both")
+        if self.optimize and self.mode in ("limits", "race"):
+            raise InvalidOptionError(f"give mode={self.mode!r} or optimize, not both")
         if self.optimize or self.mode == "optimize":
             object.__setattr__(self, "optimize", True)
             object.__setattr__(self, "mode", "optimize")
@@ -94,6 +111,12 @@ class TimingSpec:
             raise InvalidOptionError("give alpha or lap_time_s, not both")
         if (self.alpha is not None or self.lap_time_s is not None) and not self.optimize:
             raise InvalidOptionError("alpha and lap_time_s need optimize=True")
+        RaceOptions(pieces=self.pieces, limit_margin=margin, passage=self.passage)  # checks
+
+    def race_options(self) -> RaceOptions:
+        """The race line's settings."""
+        return RaceOptions(pieces=self.pieces, limit_margin=self.limit_margin,
+                           passage=self.passage)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +130,7 @@ class PlanResult:
         feasibility: The check against the vehicle's limits (None without limits).
         stretch: Factor by which the timing was stretched for feasibility (1.0: none).
         limits_timing: The ``"limits"`` mode's record (None for the other modes).
+        race: The ``"race"`` mode's optimisation record (None for the other modes).
     """
 
     trajectory: Trajectory
@@ -115,6 +139,7 @@ class PlanResult:
     feasibility: FeasibilityReport | None
     stretch: float
     limits_timing: LimitsTimingResult | None = None
+    race: RaceLine | None = None
 
     @property
     def durations_s(self) -> FloatArray:
@@ -172,8 +197,8 @@ def choose_durations(planner: MinSnapPlanner, track: Track, timing: TimingSpec
 def plan_trajectory(track: Track, options: PlannerOptions | None = None,
                     timing: TimingSpec | None = None, *, limits: VehicleLimits | None = None,
                     make_feasible: bool = False, planner: MinSnapPlanner | None = None,
-                    clearance: ClearanceConfig | None = None, repair: bool = True
-                    ) -> PlanResult:
+                    clearance: ClearanceConfig | None = None, repair: bool = True,
+                    progress: Progress | None = None) -> PlanResult:
     """Plan the minimum-derivative trajectory through ``track``.
 
     A track without a start pose is planned from its
@@ -196,6 +221,8 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
             gate frames, obstacles) that joins the limits check (default
             :class:`~.clearance.ClearanceConfig`): ``feasible`` means flyable AND within the
             limits.
+        progress: The race line's progress callback (see :data:`~.race.Progress`; other
+            modes do not call it).
     """
     if planner is None:
         planner = MinSnapPlanner(options)
@@ -207,6 +234,8 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
     if make_feasible and limits is None:
         raise InvalidOptionError("make_feasible needs vehicle limits")
     clearance = clearance if clearance is not None else ClearanceConfig()
+    if timing.mode == "race":
+        return _plan_race(track, planner, timing, limits, clearance, repair, progress)
     solver = RepairingPlanner(planner, track, clearance) if repair else planner
     limits_result = None
     # Timing and repair alternate: the durations are chosen with the rows and pieces found
@@ -252,3 +281,56 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
             report = check_feasibility(sol.trajectory, limits, track=track,
                                        clearance=clearance)
     return PlanResult(sol.trajectory, sol, timing_result, report, stretch, limits_result)
+
+
+def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
+               limits: VehicleLimits | None, clearance: ClearanceConfig, repair: bool,
+               progress: Progress | None) -> PlanResult:
+    """The race line: warm-started from the within-limits plan at the same margin (its path
+    clears the bodies, so the optimisation starts on the right side of every obstacle),
+    yawed by the planner's yaw option, certified by the continuous-time check and, where a
+    limit is still exceeded, slowed down uniformly (a time scaling: the path stays put)."""
+    if limits is None:
+        raise InvalidOptionError("the timing mode 'race' (the race line) needs the vehicle's "
+                                 "limits")
+    warm = plan_trajectory(track, planner.options, replace(timing, mode="limits"),
+                           limits=limits, planner=planner, clearance=clearance, repair=repair)
+    hover = hover_point(track) if planner.options.hover else None
+    line = optimise_race_line(track, limits, clearance, timing.race_options(),
+                              hover_point=hover, initial=warm.trajectory, progress=progress)
+    traj = with_yaw(line.trajectory, planner.options.yaw, track)
+    report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    stretch = 1.0
+    for _ in range(MAX_STRETCH_ROUNDS):
+        if report.within_limits:
+            break
+        lam = stretch_factor_estimate(report)
+        stretch *= lam
+        traj = with_yaw(time_scaled(line.trajectory, stretch), planner.options.yaw, track)
+        report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    sol = Solution(traj, float("nan"), "race", np.zeros((0, 0, 3)), np.zeros(0),
+                   np.zeros(0, dtype=int))
+    return PlanResult(traj, sol, None, report, stretch, None, line)
+
+
+def time_scaled(traj: Trajectory, factor: float) -> Trajectory:
+    """``traj`` flown ``factor`` times slower along the same path: ``p'(t) = p(t / factor)``
+    (durations times ``factor``, the power-``l`` coefficients over ``factor**l``)."""
+    scale = factor ** -np.arange(traj.degree + 1)
+    return Trajectory(traj.durations_s * factor, traj.coefficients * scale,
+                      traj.gate_times_s * factor, traj.yaw_coefficients * scale,
+                      traj.cost, traj.pieces)
+
+
+def with_yaw(traj: Trajectory, yaw: str, track: Track) -> Trajectory:
+    """``traj`` with its heading set by the planner's yaw option: ``"forward"`` faces the
+    horizontal velocity (from the start's yaw where it vanishes), ``"zero"`` holds 0."""
+    if yaw != "forward":
+        return Trajectory(traj.durations_s, traj.coefficients, traj.gate_times_s,
+                          cost=traj.cost, pieces=traj.pieces)
+    T = traj.durations_s
+    coef_tau = np.swapaxes(traj.coefficients, 1, 2) * (T[:, None] ** np.arange(
+        traj.degree + 1))[:, :, None]
+    yaw0 = track.start.yaw_rad if track.start is not None else None
+    return Trajectory(T, traj.coefficients, traj.gate_times_s,
+                      forward_yaw_coefficients(coef_tau, T, yaw0), traj.cost, traj.pieces)

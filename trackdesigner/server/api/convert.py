@@ -33,6 +33,7 @@ from trackdesigner.server.api.schemas import TrackIn, TrajectoryRequest
 
 MAX_PLAN_PASSAGES = 10_000  # gates x laps the API plans in one request
 MAX_OPTIMIZE_PASSAGES = 1_000  # the time optimiser's Newton steps are dense: O(passages^3)
+MAX_RACE_PASSAGES = 100  # the race line: about a minute of optimisation at most
 MAX_LIMITS_PASSAGES = 2_000  # the "limits" timing plans and checks up to ~50 times
 log = logging.getLogger(__name__)
 # The 422 ``type`` of a problem with an uploaded file itself (TrackFileError.kind), and what the
@@ -100,8 +101,11 @@ def planner_inputs(req: TrajectoryRequest) -> tuple[PlannerOptions, TimingSpec, 
                              yaw=resolve_yaw(req.yaw, vehicle.limits.max_yaw_rate_rad_s))
     if req.optimize_time:
         timing = TimingSpec(optimize=True, alpha=req.alpha, lap_time_s=req.lap_time)
+    elif req.race:
+        timing = TimingSpec(mode="race", limit_margin=req.margin, pieces=req.pieces,
+                            passage=req.race_gates)
     elif req.within_limits:
-        timing = TimingSpec(mode="limits", limit_margin=req.limit_margin)
+        timing = TimingSpec(mode="limits", limit_margin=req.margin)
     else:
         assert req.speed is not None
         timing = TimingSpec(speed_mps=req.speed)
@@ -131,6 +135,10 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
         raise invalid("timing", f"the timing within the limits takes at most "
                                 f"{MAX_LIMITS_PASSAGES} passages (gates x laps), the track has "
                                 f"{len(track.passages)}: give speed instead", "too_large")
+    if req.race and len(track.passages) > MAX_RACE_PASSAGES:
+        raise invalid("timing", f"the race line takes at most {MAX_RACE_PASSAGES} passages "
+                                f"(gates x laps), the track has {len(track.passages)}: give "
+                                "timing \"limits\" instead", "too_large")
     if req.lap_time is not None:
         # as planned: from the effective start, and the hover's braking segment
         segments = len(with_effective_start(track).waypoint_positions()) - 1 + int(req.hover)
@@ -142,8 +150,9 @@ def plan(track: Track, req: TrajectoryRequest) -> tuple[PlanResult, float]:
     t0 = time.perf_counter()
     try:
         result = plan_trajectory(track, options, timing,
-                                 limits=vehicle.limits if req.feasible or req.within_limits
-                                 else None, make_feasible=req.feasible,
+                                 limits=vehicle.limits
+                                 if req.feasible or req.within_limits or req.race else None,
+                                 make_feasible=req.feasible,
                                  clearance=clearance_for(vehicle))
     except TrackDesignerError:
         raise
@@ -163,5 +172,6 @@ def trajectory_response(ident: str, track: Track, req: TrajectoryRequest, result
     summary = finite_json(plan_summary(track, result, solve_ms))
     summary.setdefault("timing", None)
     summary.setdefault("within_limits", None)
+    summary.setdefault("race", None)
     return {"trajectory": trajectory_to_dict(result.trajectory), **summary,
             "track_id": ident, "vehicle": req.vehicle}

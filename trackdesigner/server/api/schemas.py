@@ -21,7 +21,8 @@ from pydantic import (
     model_serializer,
 )
 
-from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN
+from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN, RACE_LIMIT_MARGIN
+from trackdesigner.core.planning.race import RACE_PIECES
 from trackdesigner.core.track.model import (
     MAX_ANGLE_DEG,
     MAX_COORDINATE_M,
@@ -230,40 +231,59 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 # --- trajectories ------------------------------------------------------------------------------
 
-def _timing_variant(knob: str, optimize: bool) -> dict[str, Any]:
-    """One of the request shapes, for the OpenAPI schema (the validators enforce it)."""
+_NOT_RACE = {"pieces": {"const": RACE_PIECES}, "race_gates": {"const": "set"}}
+
+
+def _timing_variant(knob: str, optimize: bool, timing: str | None = None) -> dict[str, Any]:
+    """One of the request shapes, for the OpenAPI schema (the validators enforce it); the
+    race line's options only with ``timing: "race"``, which takes no ``feasible``."""
     others = [{"required": [k]} for k in ("speed", "alpha", "lap_time", "timing") if k != knob]
+    props: dict[str, Any] = {"optimize_time": {"const": optimize}}
+    if timing is not None:
+        props["timing"] = {"const": timing}
+    props.update({"feasible": {"const": False}} if timing == "race" else _NOT_RACE)
     return {"required": [knob, "optimize_time"] if optimize else [knob],
-            "properties": {"optimize_time": {"const": optimize}}, "not": {"anyOf": others}}
+            "properties": props, "not": {"anyOf": others}}
 
 
 def _default_timing_variant() -> dict[str, Any]:
     """No timing given: within the vehicle's limits (the default)."""
-    return {"properties": {"optimize_time": {"const": False}},
+    return {"properties": {"optimize_time": {"const": False}, **_NOT_RACE},
             "not": {"anyOf": [{"required": [k]} for k in ("speed", "alpha", "lap_time",
                                                           "timing")]}}
 
 
 class TrajectoryRequest(BaseModel):
     """How to plan: ``speed`` (constant speed along the straight lines), ``optimize_time:
-    true`` with exactly one of ``alpha`` and ``lap_time``, or ``timing: "limits"`` (the
+    true`` with exactly one of ``alpha`` and ``lap_time``, ``timing: "limits"`` (the
     fastest durations, segment by segment, within ``limit_margin`` of the vehicle's limits;
-    also what a request with none of them gets)."""
+    also what a request with none of them gets) or ``timing: "race"`` (the race line: the
+    lap-time-optimal trajectory within ``limit_margin`` of the limits, gates as sets,
+    ``pieces`` polynomial pieces per gate segment; seconds to tens of seconds)."""
 
     model_config = ConfigDict(**STRICT, json_schema_extra={
         "examples": [{"timing": "limits"}, {"speed": 8.0},
-                     {"optimize_time": True, "lap_time": 20.0}],
+                     {"optimize_time": True, "lap_time": 20.0},
+                     {"timing": "race", "vehicle": "cpc", "pieces": 2}],
         "oneOf": [_timing_variant("speed", False), _timing_variant("alpha", True),
-                  _timing_variant("lap_time", True), _timing_variant("timing", False),
-                  _default_timing_variant()]})
+                  _timing_variant("lap_time", True),
+                  _timing_variant("timing", False, "limits"),
+                  _timing_variant("timing", False, "race"), _default_timing_variant()]})
     # Field order matters: each validator sees the fields declared before it.
-    timing: Literal["limits"] | None = Field(
+    timing: Literal["limits", "race"] | None = Field(
         None, description="\"limits\": the fastest durations, segment by segment, within "
                           "limit_margin of the vehicle's limits (the default without speed "
-                          "and optimize_time)")
-    limit_margin: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
-        DEFAULT_LIMIT_MARGIN, description="fraction of every limit the \"limits\" timing "
-                                          "plans to")
+                          "and optimize_time); \"race\": the race line")
+    limit_margin: Annotated[float, Field(gt=0.0, le=1.0)] | None = Field(
+        None, description=f"fraction of every limit the \"limits\" and \"race\" timings plan "
+                          f"to (default {DEFAULT_LIMIT_MARGIN:g}, for \"race\" "
+                          f"{RACE_LIMIT_MARGIN:g})")
+    pieces: Annotated[int, Field(ge=1, le=8)] = Field(
+        RACE_PIECES, description="the race line's polynomial pieces per gate segment (1: a "
+                                 "quick preview)")
+    race_gates: Literal["set", "centre"] = Field(
+        "set", description="the race line passes anywhere inside each opening (set) or "
+                           "through the centres (centre)")
     optimize_time: bool = Field(False, description="optimise the segment durations: "
                                                    "cost + alpha * total time")
     alpha: Annotated[float, Field(gt=0.0, le=MAX_ALPHA)] | None = Field(
@@ -310,11 +330,20 @@ class TrajectoryRequest(BaseModel):
                 raise ValueError("optimize_time needs alpha or lap_time")
         return value
 
+    @field_validator("pieces", "race_gates")
+    @classmethod
+    def _race_options(cls, value: Any, info: ValidationInfo) -> Any:
+        default = RACE_PIECES if info.field_name == "pieces" else "set"
+        if value != default and info.data.get("timing") != "race":
+            raise ValueError(f"{info.field_name} is an option of timing: \"race\"")
+        return value
+
     @field_validator("optimize_time")
     @classmethod
     def _optimize_or_limits(cls, value: bool, info: ValidationInfo) -> bool:
-        if value and info.data.get("timing") == "limits":
-            raise ValueError("give optimize_time or timing: \"limits\", not both")
+        timing = info.data.get("timing")
+        if value and timing is not None:
+            raise ValueError(f"give optimize_time or timing: \"{timing}\", not both")
         return value
 
     @field_validator("speed")
@@ -324,14 +353,36 @@ class TrajectoryRequest(BaseModel):
         if optimize and value is not None:
             raise ValueError("give speed or optimize_time, not both (with optimize_time the "
                              "timing comes from alpha or lap_time)")
-        if value is not None and info.data.get("timing") == "limits":
-            raise ValueError("give speed or timing: \"limits\", not both")
+        timing = info.data.get("timing")
+        if value is not None and timing is not None:
+            raise ValueError(f"give speed or timing: \"{timing}\", not both")
+        return value
+
+    @field_validator("feasible")
+    @classmethod
+    def _feasible_not_race(cls, value: bool, info: ValidationInfo) -> bool:
+        if value and info.data.get("timing") == "race":
+            raise ValueError("the race line is certified and slowed down where needed by "
+                             "itself: give timing: \"race\" without feasible")
         return value
 
     @property
     def within_limits(self) -> bool:
         """The ``"limits"`` timing: asked for, or no timing given."""
-        return self.timing == "limits" or (not self.optimize_time and self.speed is None)
+        return self.timing == "limits" or (self.timing is None and not self.optimize_time
+                                           and self.speed is None)
+
+    @property
+    def race(self) -> bool:
+        """The ``"race"`` timing."""
+        return self.timing == "race"
+
+    @property
+    def margin(self) -> float:
+        """``limit_margin``, or its default for the timing."""
+        if self.limit_margin is not None:
+            return self.limit_margin
+        return RACE_LIMIT_MARGIN if self.race else DEFAULT_LIMIT_MARGIN
 
     @field_validator("minimize")
     @classmethod
@@ -402,6 +453,20 @@ class LimitsTimingOut(BaseModel):
     feasible: bool = Field(description="the durations met the margin in the check")
 
 
+class RaceOut(BaseModel):
+    """The ``"race"`` timing's record."""
+
+    pieces_per_segment: int
+    iterations: int = Field(description="L-BFGS iterations over all rounds")
+    evaluations: int
+    rounds: int = Field(description="penalty rounds")
+    touch_ups: int = Field(description="rounds with dense samples where the check still "
+                                       "found a violation")
+    max_excess: float = Field(description="the largest normalised limit excess left at the "
+                                          "samples")
+    cancelled: bool
+
+
 class TrajectoryResponse(BaseModel):
     """The planned trajectory and the ``trackdesigner solve --json`` summary."""
 
@@ -433,3 +498,4 @@ class TrajectoryResponse(BaseModel):
     start_position: list[float]
     timing: TimingOut | None = None
     within_limits: LimitsTimingOut | None = None
+    race: RaceOut | None = None

@@ -25,7 +25,12 @@ from pydantic_core import PydanticCustomError
 from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import vec3
-from trackdesigner.core.planning.pipeline import DEFAULT_LIMIT_MARGIN, DEFAULT_SPEED_MPS
+from trackdesigner.core.planning.pipeline import (
+    DEFAULT_LIMIT_MARGIN,
+    DEFAULT_SPEED_MPS,
+    RACE_LIMIT_MARGIN,
+)
+from trackdesigner.core.planning.race import RACE_PIECES
 from trackdesigner.core.sim.disturbances import MAX_GUST_TIME_CONSTANT_S, MAX_WIND_MPS, WindConfig
 from trackdesigner.core.vehicle.params import PRESETS
 from trackdesigner.server.api.live import MAX_TIME_SCALE, MIN_TIME_SCALE
@@ -91,13 +96,17 @@ class FlightRequest(BaseModel):
     model_config = _STRICT
 
     controller: Literal["lqr", "mpc"] = Field("mpc", description="outer controller")
-    timing: Literal["limits"] | None = Field(
+    timing: Literal["limits", "race"] | None = Field(
         None, description="\"limits\": the fastest durations, segment by segment, within "
                           "limit_margin of the vehicle's limits (also the default without "
-                          "speed)")
-    limit_margin: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = Field(
-        DEFAULT_LIMIT_MARGIN, description="fraction of every limit the \"limits\" timing "
-                                          "plans to")
+                          "speed); \"race\": the race line (planned before the flight: "
+                          "seconds to tens of seconds)")
+    limit_margin: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = Field(
+        None, description=f"fraction of every limit the \"limits\" and \"race\" timings plan "
+                          f"to (default {DEFAULT_LIMIT_MARGIN:g}, for \"race\" "
+                          f"{RACE_LIMIT_MARGIN:g})")
+    pieces: Annotated[int, Field(ge=1, le=8)] = Field(
+        RACE_PIECES, description="the race line's polynomial pieces per gate segment")
     speed: Annotated[float, Field(gt=0.0, le=MAX_SPEED_MPS, allow_inf_nan=False)] | None = \
         Field(None, description="constant planning speed along the straight lines, m/s "
                                 "(without it: the \"limits\" timing)")
@@ -111,12 +120,21 @@ class FlightRequest(BaseModel):
     feasible: bool = Field(False, description="stretch the timing until the trajectory meets "
                                               "the vehicle's limits")
 
+    @field_validator("pieces")
+    @classmethod
+    def _pieces_for_race(cls, value: int, info: ValidationInfo) -> int:
+        if value != RACE_PIECES and info.data.get("timing") != "race":
+            raise PydanticCustomError("race_option", 'pieces is an option of timing: "race"')
+        return value
+
     @field_validator("speed")
     @classmethod
     def _speed_or_limits(cls, value: float | None, info: ValidationInfo) -> float | None:
-        if value is not None and info.data.get("timing") == "limits":
+        timing = info.data.get("timing")
+        if value is not None and timing is not None:
             raise PydanticCustomError("timing_conflict",
-                                      'give speed or timing: "limits", not both')
+                                      'give speed or timing: "{timing}", not both',
+                                      {"timing": timing})
         return value
 
     @field_validator("vehicle")
@@ -144,8 +162,20 @@ class FlightRequest(BaseModel):
         return FlightSpec(controller=self.controller, speed_mps=speed,
                           vehicle=self.vehicle, wind=self.wind_config(), seed=self.seed,
                           drag_compensation=self.drag_compensation, feasible=self.feasible,
-                          timing_mode="speed" if self.speed is not None else "limits",
-                          limit_margin=self.limit_margin)
+                          timing_mode=self.timing_mode, limit_margin=self.margin,
+                          pieces=self.pieces)
+
+    @property
+    def timing_mode(self) -> str:
+        """``"speed"`` with a speed, else the timing asked for (default ``"limits"``)."""
+        return "speed" if self.speed is not None else (self.timing or "limits")
+
+    @property
+    def margin(self) -> float:
+        """``limit_margin``, or its default for the timing."""
+        if self.limit_margin is not None:
+            return self.limit_margin
+        return RACE_LIMIT_MARGIN if self.timing == "race" else DEFAULT_LIMIT_MARGIN
 
 
 class SimulationRequest(FlightRequest):
@@ -201,7 +231,7 @@ class LiveStatus(BaseModel):
     controller: str
     speed: float = Field(description="the constant speed (timing \"speed\"), or the target "
                                      "mean speed of the optimised timing")
-    timing: Literal["speed", "optimize", "limits"] = Field(
+    timing: Literal["speed", "optimize", "limits", "race"] = Field(
         "limits", description="how the durations are chosen")
     limit_margin: float = Field(DEFAULT_LIMIT_MARGIN, description="fraction of the limits the "
                                                                   "\"limits\" timing plans to")

@@ -1,0 +1,168 @@
+"""The race line (core/planning/race.py): MINCO system, gradients, gate sets, the optimisation
+and its certification."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.planning import race
+from trackdesigner.core.planning.clearance import ClearanceConfig
+from trackdesigner.core.planning.feasibility import check_feasibility
+from trackdesigner.core.planning.minsnap import hover_point
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory, time_scaled
+from trackdesigner.core.track.model import Gate, Pole, StartPose, Track, with_effective_start
+from trackdesigner.core.vehicle.params import get_vehicle
+
+CLEAR = ClearanceConfig(drone_radius_m=0.15)
+
+
+def _gate(x: float, y: float, z: float, yaw_deg: float = 0.0) -> Gate:
+    return Gate((x, y, z), tuple(quat_from_euler_zyx(math.radians(yaw_deg), 0.0, 0.0)),
+                1.5, 1.5)
+
+
+def _square() -> Track:
+    """Four gates round a 16 m square, flown once from rest."""
+    return Track("square", (_gate(8, 0, 2, 90), _gate(8, 12, 2, 180), _gate(-4, 12, 2, -90),
+                            _gate(-4, 0, 2, 0)),
+                 start=StartPose((-1.0, -2.0, 1.0), 0.0))
+
+
+def _objective(track: Track, pieces: int, hover: bool = False, seed: int = 0
+               ) -> tuple[race._Objective, np.ndarray]:
+    track = with_effective_start(track)
+    opts = race.RaceOptions(pieces=pieces)
+    course = race._Course(track, CLEAR, opts, hover_point(track) if hover else None)
+    obj = race._Objective(course, get_vehicle("racer").limits, race._Geometry(track, CLEAR),
+                          opts)
+    x = race._initial_guess(course, obj, None, get_vehicle("racer").limits, opts)
+    x = x + 0.05 * np.random.default_rng(seed).standard_normal(x.size)
+    obj.w_energy, obj.mu = 1e-6, 10.0
+    return obj, x
+
+
+@pytest.mark.parametrize("pieces,hover", [(1, False), (2, True)])
+def test_the_coefficients_interpolate_the_points_and_are_c6(pieces: int, hover: bool) -> None:
+    obj, x = _objective(_square(), pieces, hover)
+    T, coef = obj.coefficients(x)
+    _, b, _, _ = obj.unpack(x)
+    e = np.arange(race.NCOEF)
+    for i in range(T.size - 1):
+        for k in range(7):  # derivatives 0..6 continuous at every junction
+            end = np.sum(race._FF[k][:, None] * coef[i] * np.where(
+                e >= k, T[i] ** np.maximum(e - k, 0), 0.0)[:, None], axis=0)
+            start = math.factorial(k) * coef[i + 1, k]
+            assert np.allclose(end, start, atol=1e-6 * max(1.0, float(np.abs(end).max())))
+        assert np.allclose(coef[i + 1, 0], b[4 + 8 * i])  # through the junction's point
+    assert np.allclose(coef[0, 0], obj.course.p0) and np.allclose(coef[0, 1:4], 0.0)
+
+
+@pytest.mark.parametrize("pieces,hover", [(1, False), (2, True), (3, False)])
+def test_the_gradient_matches_finite_differences(pieces: int, hover: bool) -> None:
+    track = Track("posts", _square().gates, start=_square().start,
+                  obstacles=(Pole((8.0, 6.0, 4.0), 0.3),))
+    obj, x = _objective(track, pieces, hover, seed=pieces)
+    J, g = obj(x)
+    rng = np.random.default_rng(7)
+    checked = 0
+    for i in rng.choice(x.size, size=min(x.size, 40), replace=False):
+        h = 1e-5 * max(1.0, abs(x[i]))
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        fd = (obj(xp)[0] - obj(xm)[0]) / (2 * h)
+        scale = max(abs(fd), abs(g[i]), 1e-3 * np.abs(g).max())
+        assert abs(g[i] - fd) <= 2e-3 * scale, (i, g[i], fd)
+        checked += 1
+    assert checked >= 20 and J > 0
+
+
+def test_passage_points_stay_inside_the_shrunk_opening_and_the_sphere() -> None:
+    track = Track("mixed", (_gate(8, 0, 2, 30), Gate((16.0, 4.0, 2.0), shape="sphere",
+                                                     radius_m=0.4)),
+                  start=StartPose((0.0, 0.0, 2.0), 0.0))
+    course = race._Course(track, CLEAR, race.RaceOptions(), None)
+    rng = np.random.default_rng(1)
+    req = CLEAR.required_m
+    for _ in range(200):
+        x = np.zeros(course.size)
+        x[course.o_xi:course.o_free] = 10.0 * rng.standard_normal(course.o_free - course.o_xi)
+        pts, _ = course.passage_points(x)
+        g = track.gates[0]
+        local = np.array(g.rotation).T @ (pts[0] - np.array(g.position))
+        assert abs(local[0]) < 1e-12  # on the gate's plane
+        assert abs(local[1]) <= 0.75 - req + 1e-12 and abs(local[2]) <= 0.75 - req + 1e-12
+        assert np.linalg.norm(pts[1] - np.array(track.gates[1].position)) <= 0.4 + 1e-12
+    centre = race._Course(track, CLEAR, race.RaceOptions(passage="centre"), None)
+    pts, _ = centre.passage_points(np.zeros(centre.size))
+    assert np.allclose(pts, [g.position for g in track.gates])
+
+
+def test_options_are_checked() -> None:
+    with pytest.raises(InvalidOptionError, match="pieces"):
+        race.RaceOptions(pieces=0)
+    with pytest.raises(InvalidOptionError, match="limit_margin"):
+        race.RaceOptions(limit_margin=1.5)
+    with pytest.raises(InvalidOptionError, match="passage"):
+        race.RaceOptions(passage="edge")  # type: ignore[arg-type]
+    assert race.RaceOptions(pieces=1).budget == race.PREVIEW_ITERATIONS
+    with pytest.raises(InvalidOptionError, match="race"):
+        plan_trajectory(_square(), timing=TimingSpec(mode="race"))  # no limits given
+
+
+def test_the_race_line_is_faster_and_certified() -> None:
+    """Against the within-limits minimum-snap plan on the same track and vehicle: a faster
+    lap, every limit and clearance kept (the same continuous-time check), every gate passed
+    inside its opening."""
+    track = _square()
+    limits = get_vehicle("racer").limits
+    slow = plan_trajectory(track, timing=TimingSpec(mode="limits"), limits=limits,
+                           clearance=CLEAR)
+    fast = plan_trajectory(track, timing=TimingSpec(mode="race", limit_margin=0.95,
+                                                    pieces=2), limits=limits, clearance=CLEAR)
+    assert fast.race is not None and fast.feasibility is not None
+    assert fast.feasibility.feasible, fast.feasibility.violations
+    lap_fast = float(fast.trajectory.gate_times_s[-1])
+    lap_slow = float(slow.trajectory.gate_times_s[-1])
+    assert lap_fast < 0.9 * lap_slow, (lap_fast, lap_slow)
+    traj = fast.trajectory
+    assert traj.pieces == (2,) * traj.segment_durations_s.size
+    for gi, t in zip(track.passages, traj.gate_times_s, strict=True):
+        g = track.gates[gi]
+        local = np.array(g.rotation).T @ (traj.evaluate(t) - np.array(g.position))
+        assert abs(local[0]) < 1e-6
+        assert max(abs(local[1]), abs(local[2])) <= 0.75 - CLEAR.required_m + 1e-6
+        v = np.array(g.rotation).T @ traj.evaluate(t, 1)
+        assert v[0] > 0  # crossed the gate's way
+    again = check_feasibility(traj, limits, track=with_effective_start(track), clearance=CLEAR)
+    assert again.feasible
+
+
+def test_a_cancelled_line_stops_early_and_says_so() -> None:
+    track = with_effective_start(_square())
+    calls = []
+
+    def progress(fraction: float, message: str) -> bool:
+        calls.append(fraction)
+        return len(calls) < 5
+
+    line = race.optimise_race_line(track, get_vehicle("racer").limits, CLEAR,
+                                   race.RaceOptions(pieces=1), progress=progress)
+    assert line.cancelled and line.iterations <= 6 and len(calls) == 5
+    assert all(0.0 <= f <= 1.0 for f in calls)
+
+
+def test_time_scaling_keeps_the_path() -> None:
+    line = race.optimise_race_line(with_effective_start(_square()), get_vehicle("racer").limits,
+                                   CLEAR, race.RaceOptions(pieces=1, max_iterations=50))
+    traj = line.trajectory
+    slow = time_scaled(traj, 1.7)
+    t = np.linspace(0.0, traj.duration_s, 50)
+    assert np.allclose(slow.evaluate(1.7 * t), traj.evaluate(t), atol=1e-9)
+    assert np.allclose(slow.evaluate(1.7 * t, 1), traj.evaluate(t, 1) / 1.7, atol=1e-9)
+    assert np.isclose(slow.duration_s, 1.7 * traj.duration_s)

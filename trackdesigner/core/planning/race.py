@@ -1,0 +1,1105 @@
+"""Race lines: lap-time-optimal polynomial trajectories through gates as sets (MINCO + L-BFGS).
+
+Representation (Wang et al. 2022, "Geometrically constrained trajectory optimization for
+multicopters", MINCO with s = 4): ``N`` pieces of degree 7 through junction points
+``q_1 .. q_{N-1}`` from a head state (the start, at rest) to a tail state. For fixed points and
+durations ``T`` the minimum-snap coefficients ``c`` (8N, 3) solve one banded linear system
+``M(T) c = b(q, head, tail)``: per junction the position and the continuity of derivatives
+0..6. So the optimiser's variables are only the points and the durations; gradients with
+respect to them come from one adjoint solve ``M^T G = dJ/dc`` on the same LU factors
+(LAPACK ``dgbtrf`` / ``dgbtrs``, bandwidth 11 + 3).
+
+Every gate segment (start -> passage 1 -> ... -> last passage [-> hover]) is ``K`` pieces
+(``RaceOptions.pieces``): the ``K - 1`` points inside a segment are free, a passage's point
+lives in the gate as a set. A rectangle gate's point is ``c + hw sin(xi_1) e_y + hh sin(xi_2)
+e_z`` (the opening shrunk by the drone's radius and margin on each side); a sphere waypoint's
+``c + r 2 xi / (1 + |xi|^2)`` (inside its radius). ``passage="centre"`` pins the points to the
+gate centres (the paper's exact mode; the crossing direction stays free but must go through the
+gate the right way).
+
+Objective (world z up, SI units)::
+
+    J = T_lap + BRAKE_TIME_WEIGHT * T_brake + w_E int |snap|^2
+        + mu * sum_pieces (T_i / kappa) sum_j omega_j phi(p, v, a, j)(tau_j)
+        + mu * sum_gates h(crossing)
+
+``T_lap`` is the time of the last passage, ``T_brake`` the optional braking to a hover.
+``phi`` sums cubic penalties ``h(g) = max(g, 0)^3`` of normalised constraint excesses at
+``kappa + 1`` trapezoid samples per piece: the specific thrust ``f = a + g e_z + drag(v)``
+within ``[f_min, f_max]`` (collective, mass-normalised), the body rate perpendicular to the
+thrust axis ``|f_dot - (z_b . f_dot) z_b| / |f|`` (Mellinger & Kumar 2011), the speed, the tilt
+where the vehicle limits it, and the clearance of the drone sphere from the ground, the walls,
+every gate frame and obstacle (the same bodies as :mod:`.clearance`; their gradients by central
+differences, only where a sample is near a body). Limits are the vehicle's times
+``limit_margin`` (95 %: the controller keeps authority). ``mu`` grows by 10 per round until the
+samples are within the limits; each round is one L-BFGS-B run (SciPy), warm-started.
+
+The result is a plain :class:`~.trajectory.Trajectory` (one polynomial per piece, ``pieces``
+per segment): the caller certifies it with the same continuous-time check as every plan
+(``pipeline.plan_race_line`` does, with a local re-timing touch-up where a penalty left a small
+violation).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+from numba import njit
+from scipy.linalg import lapack
+from scipy.optimize import minimize
+
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.planning.clearance import (
+    NEAR_WALL_TOLERANCE,
+    ClearanceConfig,
+    arena_clearance,
+    box_clearance,
+    flight_volume,
+    frame_clearance,
+    nearest_gate_to_walls,
+    pole_clearance,
+)
+from trackdesigner.core.planning.feasibility import Violation, check_feasibility
+from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
+from trackdesigner.core.track.model import Box, Pole, Track
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
+
+ITERATIONS = 6000  # L-BFGS iterations of a race line (the Split-S: about 10 s)
+PREVIEW_ITERATIONS = 1200  # of a one-piece preview
+RACE_PIECES = 3  # pieces per gate segment by default (2.6 % off CPC's Split-S lap, 10 s)
+DEGREE = 7
+NCOEF = DEGREE + 1
+KL, KU = 11, 3  # M's lower and upper bandwidth (see _System)
+BRAKE_TIME_WEIGHT = 0.1  # the braking after the last passage counts this much per second
+ENERGY_WEIGHT = 1e-4  # w_E as a fraction of (initial time / initial snap energy)
+MU_START, MU_GROWTH, MU_ROUNDS = 1e2, 10.0, 6
+MIN_THRUST_MPS2 = 1.0  # keep the thrust direction defined (the MPC's floor is 0.5)
+CROSSING_COS = 0.2  # a gate is crossed with v . axis >= this * |v|
+END_CLUSTER = (0.005, 0.015, 0.03, 0.05)  # extra samples near both ends of a piece
+PRELUDE_SHARE = 8  # the one-piece prelude's share of the iterations: 1 / this
+TOUCH_UPS = 4  # rounds of dense samples where the check still finds a violation
+TOUCH_UP_ITERATIONS = 400
+TOUCH_UP_SPACING_S = 0.002
+TOUCH_UP_PAD_S = 0.03
+LOG_T_MIN, LOG_T_MAX = math.log(1e-3), math.log(200.0)
+FD_STEP_M = 1e-5
+GEOMETRY_BUFFER = 0.2  # of the margin: planned beyond the clearance the check asks for
+
+_FF = np.array([falling_factorials(DEGREE, o) for o in range(NCOEF)])  # (order, power)
+
+
+@dataclass(frozen=True)
+class RaceOptions:
+    """Settings of the race-line optimisation.
+
+    Attributes:
+        pieces: Polynomial pieces per gate segment (``--pieces K``); 1 is the quick preview.
+        limit_margin: Fraction of every vehicle limit planned to, in (0, 1].
+        passage: ``"set"``: anywhere inside the opening (shrunk by the drone's radius and
+            margin) or the sphere; ``"centre"``: the gate centres exactly.
+        samples_per_piece: Penalty samples per piece (kappa; trapezoid rule on kappa + 1).
+        max_iterations: L-BFGS iterations over all rounds (None: ``PREVIEW_ITERATIONS`` for
+            one piece, ``ITERATIONS`` for more).
+        tolerance: A sample counts as within a limit when its normalised excess is below this.
+    """
+
+    pieces: int = RACE_PIECES
+    limit_margin: float = 0.95
+    passage: Literal["set", "centre"] = "set"
+    samples_per_piece: int = 16
+    max_iterations: int | None = None
+    tolerance: float = 2e-3
+
+    def __post_init__(self) -> None:
+        if isinstance(self.pieces, bool) or not isinstance(self.pieces, int) \
+                or not 1 <= self.pieces <= 8:
+            raise InvalidOptionError(f"pieces must be an integer 1-8, got {self.pieces!r}")
+        m = self.limit_margin
+        if isinstance(m, bool) or not isinstance(m, int | float) or not 0 < m <= 1:
+            raise InvalidOptionError(f"limit_margin must be in (0, 1], got {m!r}")
+        if self.passage not in ("set", "centre"):
+            raise InvalidOptionError(f"passage must be 'set' or 'centre', got {self.passage!r}")
+        if not 4 <= self.samples_per_piece <= 64:
+            raise InvalidOptionError("samples_per_piece must be 4-64")
+        if self.max_iterations is None:
+            object.__setattr__(self, "max_iterations",
+                               PREVIEW_ITERATIONS if self.pieces == 1 else ITERATIONS)
+        elif not 1 <= self.max_iterations <= 1_000_000:
+            raise InvalidOptionError("max_iterations must be 1-1000000")
+
+    @property
+    def budget(self) -> int:
+        """The iteration budget (``max_iterations`` resolved)."""
+        assert self.max_iterations is not None
+        return self.max_iterations
+
+
+@dataclass(frozen=True, eq=False)
+class RaceLine:
+    """What the optimisation returned.
+
+    Attributes:
+        trajectory: The race line (``pieces`` per segment), yaw not yet set (zero).
+        lap_time_s: Time of the last passage, s.
+        iterations: L-BFGS iterations over all rounds; ``evaluations``: objective evaluations.
+        rounds: Penalty rounds run; ``max_excess``: the largest normalised limit excess left
+            at the samples (<= ``tolerance``: within the planned limits there).
+        cancelled: The progress callback asked to stop (the best line so far is returned).
+        touch_ups: Rounds in which the continuous-time check still found a violation and
+            dense samples were added there.
+    """
+
+    trajectory: Trajectory
+    lap_time_s: float
+    iterations: int
+    evaluations: int
+    rounds: int
+    max_excess: float
+    cancelled: bool
+    touch_ups: int = 0
+
+
+Progress = Callable[[float, str], bool | None]
+"""``progress(fraction, message)``; returning False asks the optimisation to stop."""
+
+
+# ---------------------------------------------------------------------------------------------
+# The MINCO system M(T) c = b.
+
+
+class _System:
+    """The banded minimum-snap system for N pieces (rows: 4 head, 8 per junction, 4 tail)."""
+
+    def __init__(self, n_pieces: int) -> None:
+        self.N = N = n_pieces
+        self.n = n = NCOEF * N
+        # Band storage for dgbtrf: ab[KL + KU + i - j, j] = M[i, j].
+        self.ab = np.zeros((2 * KL + KU + 1, n))
+        rows, cols, orders, pieces, kind = [], [], [], [], []
+        # kind 0: constant entry (value in orders); 1: T^(l-k) ff[k, l] of piece `pieces`
+        for k in range(4):
+            rows.append(k), cols.append(k), orders.append(math.factorial(k)), pieces.append(0)
+            kind.append(0)
+        self._const = []
+        self._var: list[tuple[int, int, int, int, int]] = []  # (row, col, order, power, piece)
+        for k in range(4):
+            self._const.append((k, k, float(math.factorial(k))))
+        for j in range(N - 1):
+            r0 = 4 + 8 * j
+            for lpow in range(NCOEF):
+                self._var.append((r0, 8 * j + lpow, 0, lpow, j))
+            for k in range(7):
+                r = r0 + 1 + k
+                for lpow in range(k, NCOEF):
+                    self._var.append((r, 8 * j + lpow, k, lpow, j))
+                self._const.append((r, 8 * (j + 1) + k, -float(math.factorial(k))))
+        for k in range(4):
+            r = n - 4 + k
+            for lpow in range(k, NCOEF):
+                self._var.append((r, 8 * (N - 1) + lpow, k, lpow, N - 1))
+        const = np.array(self._const)
+        self._c_rows = const[:, 0].astype(int)
+        self._c_cols = const[:, 1].astype(int)
+        self._c_vals = const[:, 2]
+        var = np.array(self._var, dtype=int)
+        self._v_rows, self._v_cols = var[:, 0], var[:, 1]
+        self._v_order, self._v_pow, self._v_piece = var[:, 2], var[:, 3], var[:, 4]
+        self._v_ff = _FF[self._v_order, self._v_pow]
+        self._v_exp = self._v_pow - self._v_order
+        self._band_rows_c = KL + KU + self._c_rows - self._c_cols
+        self._band_rows_v = KL + KU + self._v_rows - self._v_cols
+        # Rows whose entries depend on T_i: the end-of-piece evaluations (order k of piece i).
+        end_rows = []  # (row, order, piece)
+        for j in range(N - 1):
+            r0 = 4 + 8 * j
+            end_rows.append((r0, 0, j))
+            for k in range(7):
+                end_rows.append((r0 + 1 + k, k, j))
+        for k in range(4):
+            end_rows.append((n - 4 + k, k, N - 1))
+        er = np.array(end_rows, dtype=int)
+        self.end_row, self.end_order, self.end_piece = er[:, 0], er[:, 1], er[:, 2]
+        self._lu: FloatArray | None = None
+        self._piv: np.ndarray | None = None
+
+    def factor(self, T: FloatArray) -> None:
+        """LU-factor M(T) (T: piece durations, shape (N,))."""
+        ab = self.ab
+        ab[:] = 0.0
+        ab[self._band_rows_c, self._c_cols] = self._c_vals
+        ab[self._band_rows_v, self._v_cols] = self._v_ff * T[self._v_piece] ** self._v_exp
+        lu, piv, info = lapack.dgbtrf(ab, KL, KU)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"the MINCO system is singular (dgbtrf info {info})")
+        self._lu, self._piv = lu, piv
+
+    def solve(self, b: FloatArray, trans: int = 0) -> FloatArray:
+        """``M^-1 b`` (or ``M^-T b``) for b (n, 3) with the last factors."""
+        assert self._lu is not None and self._piv is not None
+        x, info = lapack.dgbtrs(self._lu, KL, KU, b, self._piv, trans=trans)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dgbtrs info {info}")
+        return x
+
+
+# ---------------------------------------------------------------------------------------------
+# The course: what is variable and how it maps to points.
+
+
+@dataclass(frozen=True)
+class _Passage:
+    centre: FloatArray  # (3,)
+    axes: FloatArray  # (d, 3): scaled directions of the set map (d = 0, 2 or 3)
+    sphere: bool
+    normal: FloatArray | None  # the gate's +x (None for a sphere)
+
+
+class _Course:
+    """The track as junctions, passages, pieces and the variable layout."""
+
+    def __init__(self, track: Track, clearance: ClearanceConfig, options: RaceOptions,
+                 hover_point: FloatArray | None) -> None:
+        assert track.start is not None
+        self.track = track
+        self.K = K = options.pieces
+        self.p0 = np.array(track.start.position, dtype=float)
+        req = clearance.required_m
+        passages = []
+        for gi in track.passages:
+            g = track.gates[gi]
+            c = np.array(g.position, dtype=float)
+            if options.passage == "centre":
+                axes = np.zeros((0, 3))
+            elif g.is_sphere:
+                axes = float(g.radius_m or 0.0) * np.eye(3)
+            else:
+                R = np.array(g.rotation)
+                hw = max(0.0, 0.5 * g.width_m - req)
+                hh = max(0.0, 0.5 * g.height_m - req)
+                axes = np.array([hw * R[:, 1], hh * R[:, 2]])
+            passages.append(_Passage(c, axes, g.is_sphere,
+                                     None if g.is_sphere else np.array(g.rotation)[:, 0]))
+        self.passages = passages
+        self.P = len(passages)
+        self.hover = hover_point is not None
+        self.S = self.P + (1 if self.hover else 0)
+        self.N = self.S * K
+        self.hover_point = hover_point
+        # Junction j (between pieces j and j+1): a passage where (j + 1) % K == 0.
+        self.junction_passage = np.full(self.N - 1, -1)
+        for j in range(self.N - 1):
+            if (j + 1) % K == 0:
+                self.junction_passage[j] = (j + 1) // K - 1
+        self.free_junctions = np.flatnonzero(self.junction_passage < 0)
+        # The tail: a hover rest point (free, at rest) or the last passage with free v, a, j.
+        dims = [p.axes.shape[0] for p in passages]
+        self.xi_offsets = np.concatenate(([0], np.cumsum(dims))).astype(int)
+        o = self.N
+        self.o_xi = o
+        o += int(self.xi_offsets[-1])
+        self.o_free = o
+        o += 3 * self.free_junctions.size
+        self.o_tail = o
+        o += 3 if self.hover else 9
+        self.size = o
+        self.lap_pieces = self.P * K  # pieces before the last passage
+
+    def passage_points(self, x: FloatArray) -> tuple[FloatArray, list[FloatArray]]:
+        """Points (P, 3) and per passage the Jacobian dq/dxi (3, d)."""
+        pts = np.empty((self.P, 3))
+        jacs = []
+        for i, p in enumerate(self.passages):
+            xi = x[self.o_xi + self.xi_offsets[i]:self.o_xi + self.xi_offsets[i + 1]]
+            d = xi.size
+            if d == 0:
+                pts[i] = p.centre
+                jacs.append(np.zeros((3, 0)))
+            elif p.sphere:
+                s = float(xi @ xi)
+                pts[i] = p.centre + p.axes[0, 0] * 2.0 * xi / (1.0 + s)
+                r = p.axes[0, 0]
+                jacs.append(r * (2.0 / (1.0 + s) * np.eye(3)
+                                 - 4.0 * np.outer(xi, xi) / (1.0 + s) ** 2))
+            else:
+                pts[i] = p.centre + p.axes.T @ np.sin(xi)
+                jacs.append(p.axes.T * np.cos(xi)[None, :])
+        return pts, jacs
+
+    def initial_xi(self, points: FloatArray) -> FloatArray:
+        """Set parameters that put each passage at ``points`` (projected into its set)."""
+        out = np.zeros(int(self.xi_offsets[-1]))
+        for i, p in enumerate(self.passages):
+            a, b = self.xi_offsets[i], self.xi_offsets[i + 1]
+            if b == a:
+                continue
+            d = points[i] - p.centre
+            if p.sphere:
+                r = p.axes[0, 0]
+                u = d / r if r > 0 else np.zeros(3)
+                n = float(np.linalg.norm(u))
+                if n > 0.95:
+                    u *= 0.95 / n
+                    n = 0.95
+                # 2 xi / (1 + |xi|^2) = u: |xi| = (1 - sqrt(1 - n^2)) / n
+                scale = (1.0 - math.sqrt(1.0 - n * n)) / (n * n) if n > 1e-12 else 0.5
+                out[a:b] = u * scale
+            else:
+                for k in range(b - a):
+                    ax = p.axes[k]
+                    L2 = float(ax @ ax)
+                    s = float(d @ ax) / L2 if L2 > 0 else 0.0
+                    out[a + k] = math.asin(min(0.95, max(-0.95, s)))
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry: the same bodies as the clearance check, as a penalty with gradients.
+
+
+class _Geometry:
+    """Clearance excesses of sample points and their gradients (central differences)."""
+
+    def __init__(self, track: Track, clearance: ClearanceConfig) -> None:
+        self.req = req = clearance.required_m
+        self.buffer = GEOMETRY_BUFFER * clearance.margin_m  # the cubic penalty's residual
+        lower, upper = flight_volume(track)
+        self.lower, self.upper = lower, upper
+        near = nearest_gate_to_walls(track, lower, upper)
+        self.wall_req = (near - NEAR_WALL_TOLERANCE * clearance.margin_m
+                         if near is not None and near < req else req)
+        start = track.start
+        assert start is not None
+        z0 = float(start.position[2])
+        self.ground_req_first = min(req, z0)  # the take-off: only sinking below the start
+        c0 = float(arena_clearance(np.array(start.position), lower, upper))
+        self.wall_req_first = min(self.wall_req, c0)
+        framed = [i for i, g in enumerate(track.gates) if not g.is_sphere]
+        self.frames = None
+        if framed:
+            idx = np.array(framed)
+            R = track.gate_rotations[idx]  # (B, 3, 3) gate -> world
+            A = np.concatenate(list(R), axis=1)  # (3, 3B): p @ A = R_b^T p for every b
+            offset = np.einsum("bij,bi->bj", R, track.gate_centres[idx]).ravel()
+            self.frames = (A, offset, track.gate_sizes[idx] / 2.0, track.gate_borders[idx],
+                           clearance.frame_depth_m / 2.0)
+        self.frame_half_depth = clearance.frame_depth_m / 2.0
+        poles = [o for o in track.obstacles if isinstance(o, Pole)]
+        self.poles = None
+        if poles:
+            self.poles = (np.array([o.position[:2] for o in poles]),
+                          np.array([o.position[2] for o in poles]),
+                          np.array([o.radius_m for o in poles]))
+        boxes = [o for o in track.obstacles if isinstance(o, Box)]
+        self.boxes = None
+        if boxes:
+            self.boxes = (np.array([o.center for o in boxes]), np.array([o.size for o in boxes]),
+                          np.array([o.yaw_rad for o in boxes]))
+
+    def _bodies_min(self, p: FloatArray) -> FloatArray:
+        """Smallest clearance (M,) of points (M, 3) from frames and obstacles (inf if none)."""
+        out = np.full(p.shape[0], np.inf)
+        if self.frames is not None:
+            A, offset, half, border, depth = self.frames
+            local = (p @ A - offset).reshape(p.shape[0], -1, 3)  # (M, B, 3) gate coordinates
+            out = np.minimum(out, frame_clearance(local, half, border, depth).min(axis=1))
+        q = p[:, None, :]
+        if self.poles is not None:
+            xy, top, r = self.poles
+            out = np.minimum(out, pole_clearance(q, xy[None], top[None], r[None]).min(axis=1))
+        if self.boxes is not None:
+            bc, bs, by = self.boxes
+            out = np.minimum(out, box_clearance(q, bc[None], bs[None], by[None]).min(axis=1))
+        return out
+
+    @property
+    def has_bodies(self) -> bool:
+        return self.frames is not None or self.poles is not None or self.boxes is not None
+
+    def excess(self, p: FloatArray, first: np.ndarray) -> tuple[FloatArray, FloatArray, float]:
+        """Penalty ``sum_k h(excess_k)`` per point (M,), its gradient (M, 3) and the largest
+        normalised excess; ``first`` marks the samples of the first segment (take-off)."""
+        req = self.req
+        val, grad, worst = _floor_and_walls(
+            p, first, np.array([self.ground_req_first + self.buffer, req + self.buffer,
+                                self.wall_req_first, self.wall_req, req]),
+            self.lower, self.upper)
+        if not self.has_bodies:
+            return val, grad, worst
+        # frames and obstacles: the nearest body, its gradient by central differences
+        need = req + self.buffer
+        c = self._bodies_min(p)
+        eb = (need - c) / req
+        worst = max(worst, float(eb.max()))
+        idx = np.flatnonzero(eb > 0)
+        if idx.size:
+            e_hit = eb[idx]
+            val[idx] += e_hit**3
+            q = p[idx]
+            steps = np.concatenate([q + FD_STEP_M * d for d in np.eye(3)]
+                                   + [q - FD_STEP_M * d for d in np.eye(3)])
+            cs = self._bodies_min(steps).reshape(6, idx.size)
+            dc = (cs[:3] - cs[3:]).T / (2.0 * FD_STEP_M)  # (m, 3)
+            grad[idx] += (-3.0 * e_hit**2 / req)[:, None] * dc
+        return val, grad, worst
+
+
+@njit(cache=True, nogil=True)
+def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: FloatArray,
+                     upper: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """Cubic penalties of points (M, 3) closer than required to the ground (z = 0) or a wall
+    (x, y faces and the ceiling of ``lower``/``upper``), their gradient (M, 3) and the largest
+    normalised excess. ``req``: ground (first segment, later), walls (first, later), scale."""
+    m = p.shape[0]
+    val = np.zeros(m)
+    grad = np.zeros((m, 3))
+    scale = req[4]
+    worst = -np.inf
+    for i in range(m):
+        g_req = req[0] if first[i] else req[1]
+        w_req = req[2] if first[i] else req[3]
+        e = (g_req - p[i, 2]) / scale
+        worst = max(worst, e)
+        if e > 0.0:
+            val[i] += e * e * e
+            grad[i, 2] -= 3.0 * e * e / scale
+        for k in range(5):
+            axis = 2 if k == 4 else k // 2
+            if k == 4 or k % 2 == 1:
+                c, sign = upper[axis] - p[i, axis], -1.0
+            else:
+                c, sign = p[i, axis] - lower[axis], 1.0
+            e = (w_req - c) / scale
+            worst = max(worst, e)
+            if e > 0.0:
+                val[i] += e * e * e
+                grad[i, axis] -= sign * 3.0 * e * e / scale
+    return val, grad, worst
+
+
+# ---------------------------------------------------------------------------------------------
+# The objective.
+
+
+def _h(g: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Cubic penalty max(g, 0)^3 and its derivative."""
+    gp = np.maximum(g, 0.0)
+    return gp**3, 3.0 * gp**2
+
+
+@njit(cache=True, nogil=True)
+def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """Sum of the vehicle's cubic penalties per sample and their gradient.
+
+    X: (4, M, 3) position, velocity, acceleration, jerk per sample (world, SI); consts:
+    v_max, f_max, f_min, w_max, tilted (0/1), cos(max tilt), quadratic and linear drag per
+    mass. Returns phi (M,), dphi/dX (4, M, 3) and the largest normalised excess.
+    """
+    v_max, f_max, f_min, w_max = consts[0], consts[1], consts[2], consts[3]
+    tilted, cos_tilt, kq, kl = consts[4] > 0.5, consts[5], consts[6], consts[7]
+    m = X.shape[1]
+    phi = np.zeros(m)
+    d = np.zeros((4, m, 3))
+    worst = -np.inf
+    vm2, fm2, wm2 = v_max * v_max, f_max * f_max, w_max * w_max
+    f = np.empty(3)
+    fd = np.empty(3)
+    vh = np.empty(3)
+    gf = np.empty(3)
+    gfd = np.empty(3)
+    for i in range(m):
+        v = X[1, i]
+        a = X[2, i]
+        jk = X[3, i]
+        v2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        g = (v2 - vm2) / vm2
+        worst = max(worst, g)
+        if g > 0.0:
+            phi[i] += g * g * g
+            c = 3.0 * g * g * 2.0 / vm2
+            for k in range(3):
+                d[1, i, k] += c * v[k]
+        sp = math.sqrt(v2)
+        spc = max(sp, 1e-9)
+        va = 0.0
+        for k in range(3):
+            vh[k] = v[k] / spc
+            va += vh[k] * a[k]
+        for k in range(3):
+            f[k] = a[k] + kq * sp * v[k] + kl * v[k]
+            fd[k] = jk[k] + kq * (sp * a[k] + v[k] * va) + kl * a[k]
+        f[2] += GRAVITY_MPS2
+        f2 = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+        for k in range(3):
+            gf[k] = 0.0
+            gfd[k] = 0.0
+        g_hi = (f2 - fm2) / fm2
+        g_lo = (f_min * f_min - f2) / fm2
+        worst = max(worst, max(g_hi, g_lo))
+        if g_hi > 0.0:
+            phi[i] += g_hi * g_hi * g_hi
+            c = 3.0 * g_hi * g_hi * 2.0 / fm2
+            for k in range(3):
+                gf[k] += c * f[k]
+        if g_lo > 0.0:
+            phi[i] += g_lo * g_lo * g_lo
+            c = 3.0 * g_lo * g_lo * 2.0 / fm2
+            for k in range(3):
+                gf[k] -= c * f[k]
+        # body rate^2 = (|fd|^2 |f|^2 - (f.fd)^2) / |f|^4
+        f2c = max(f2, 1e-12)
+        fdfd = fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]
+        ffd = f[0] * fd[0] + f[1] * fd[1] + f[2] * fd[2]
+        num = fdfd * f2 - ffd * ffd
+        w2 = num / (f2c * f2c)
+        g = (w2 - wm2) / wm2
+        worst = max(worst, g)
+        if g > 0.0:
+            phi[i] += g * g * g
+            c = 3.0 * g * g / wm2
+            inv4 = 1.0 / (f2c * f2c)
+            for k in range(3):
+                gfd[k] += c * 2.0 * (fd[k] * f2 - ffd * f[k]) * inv4
+                gf[k] += c * ((2.0 * fdfd * f[k] - 2.0 * ffd * fd[k]) * inv4
+                              - 4.0 * num / (f2c * f2c * f2c) * f[k])
+        if tilted:
+            fn = max(math.sqrt(f2), 1e-9)
+            cz = f[2] / fn
+            g = cos_tilt - cz
+            worst = max(worst, g)
+            if g > 0.0:
+                phi[i] += g * g * g
+                c = 3.0 * g * g
+                for k in range(3):
+                    dcz = -f[k] * f[2] / (fn * fn * fn)
+                    if k == 2:
+                        dcz += 1.0 / fn
+                    gf[k] -= c * dcz
+        # chain: f(a, v), fd(j, a, v); J_D = kq (|v| I + |v| vh vh^T) + kl I (symmetric)
+        for k in range(3):
+            d[2, i, k] += gf[k]
+            d[3, i, k] += gfd[k]
+        if kq > 0.0 or kl > 0.0:
+            vgf = vh[0] * gf[0] + vh[1] * gf[1] + vh[2] * gf[2]
+            vgfd = vh[0] * gfd[0] + vh[1] * gfd[1] + vh[2] * gfd[2]
+            ua = gfd[0] * a[0] + gfd[1] * a[1] + gfd[2] * a[2]
+            for k in range(3):
+                d[1, i, k] += kq * (sp * gf[k] + vh[k] * vgf * sp) + kl * gf[k]
+                d[2, i, k] += kq * (sp * gfd[k] + vh[k] * vgfd * sp) + kl * gfd[k]
+                # H^T u, H = kq (a vh^T + (vh.a) I + vh a^T - (vh.a) vh vh^T)
+                d[1, i, k] += kq * (vh[k] * ua + va * gfd[k] + a[k] * vgfd
+                                    - va * vh[k] * vgfd)
+    return phi, d, worst
+
+
+class _Objective:
+    """J(x) and dJ/dx for the race line (see the module docstring)."""
+
+    def __init__(self, course: _Course, limits: VehicleLimits, geometry: _Geometry,
+                 options: RaceOptions) -> None:
+        self.course = course
+        self.sys = _System(course.N)
+        m = options.limit_margin
+        self.v_max = limits.max_speed_mps * m
+        self.f_max = GRAVITY_MPS2 + (limits.max_thrust_mps2 - GRAVITY_MPS2) * m
+        self.f_min = max(limits.min_thrust_mps2 / m, MIN_THRUST_MPS2)
+        self.w_max = limits.max_body_rate_rad_s * m
+        self.tilted = limits.max_tilt_rad < math.pi - 1e-9
+        self.cos_tilt = math.cos(limits.max_tilt_rad * m)
+        self.kq = limits.quadratic_drag_per_m
+        self.kl = limits.linear_drag_per_s
+        self.geometry = geometry
+        self.consts = np.array([self.v_max, self.f_max, self.f_min, self.w_max,
+                                1.0 if self.tilted else 0.0, self.cos_tilt, self.kq, self.kl])
+        # Samples on normalised time: kappa + 1 uniform, plus a cluster at both ends (a gate's
+        # frame is a few centimetres thick: near a passage the samples must be dense).
+        kappa = options.samples_per_piece
+        ends = np.array(END_CLUSTER)
+        s = np.unique(np.concatenate([np.linspace(0.0, 1.0, kappa + 1), ends, 1.0 - ends]))
+        self.s = s
+        w = np.zeros(s.size)  # trapezoid weights on the grid, summing to 1
+        w[1:] += 0.5 * np.diff(s)
+        w[:-1] += 0.5 * np.diff(s)
+        self.omega = w
+        # Normalised-time basis per order: B[o][j, l] = ff[o, l] s_j^(l - o)
+        self.B = np.zeros((5, s.size, NCOEF))
+        for o in range(5):
+            for lpow in range(o, NCOEF):
+                self.B[o, :, lpow] = _FF[o, lpow] * s ** (lpow - o)
+        # The first segment's samples (the take-off rules).
+        piece_of_sample = np.repeat(np.arange(course.N), s.size)
+        self.first = piece_of_sample < course.K
+        self.set_extra(np.zeros(0, int), np.zeros(0), np.zeros(0))
+        self.mu = MU_START
+        rect = [i for i, p in enumerate(course.passages) if p.normal is not None]
+        self._cross_pieces = np.array([(i + 1) * course.K - 1 for i in rect], dtype=int)
+        self._cross_normals = np.array([course.passages[i].normal for i in rect]).reshape(-1, 3)
+        gates = [course.track.gates[course.track.passages[i]] for i in rect]
+        self._slab_rot = np.array([g.rotation for g in gates]).reshape(-1, 3, 3)
+        self._slab_centre = np.array([g.position for g in gates], dtype=float).reshape(-1, 3)
+        req = geometry.req
+        self._slab_half = np.array([[max(0.0, 0.5 * g.width_m - req) - geometry.buffer,
+                                     max(0.0, 0.5 * g.height_m - req) - geometry.buffer]
+                                    for g in gates]).reshape(-1, 2)
+        self._slab_depth = geometry.frame_half_depth + req
+        self._slab_scale = req
+        self.w_energy = 0.0
+        self.evaluations = 0
+        self.time_weight = np.ones(course.N)
+        self.time_weight[course.lap_pieces:] = BRAKE_TIME_WEIGHT
+        # Snap energy matrix on normalised time: Q[l, m] for l, m >= 4.
+        q = np.zeros((NCOEF, NCOEF))
+        for a in range(4, NCOEF):
+            for b in range(4, NCOEF):
+                q[a, b] = _FF[4, a] * _FF[4, b] / (a + b - 7)
+        self.Qs = q
+
+    # -- unpack ------------------------------------------------------------------------------
+    def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, list[FloatArray],
+                                             FloatArray]:
+        """Durations (N,), b (8N, 3), passage Jacobians, passage points (P, 3)."""
+        c = self.course
+        T = np.exp(np.clip(x[:c.N], LOG_T_MIN, LOG_T_MAX))
+        pts, jacs = c.passage_points(x)
+        b = np.zeros((self.sys.n, 3))
+        b[0] = c.p0
+        jp = c.junction_passage
+        rows = 4 + 8 * np.arange(c.N - 1)
+        is_pass = jp >= 0
+        b[rows[is_pass]] = pts[jp[is_pass]]
+        free = x[c.o_free:c.o_tail].reshape(-1, 3)
+        b[rows[c.free_junctions]] = free
+        tail = x[c.o_tail:]
+        n = self.sys.n
+        if c.hover:
+            b[n - 4] = tail
+        else:
+            b[n - 4] = pts[-1]
+            b[n - 3:n] = tail.reshape(3, 3)
+        return T, b, jacs, pts
+
+    def coefficients(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Durations (N,) and coefficients (N, 8, 3) in local time (seconds)."""
+        T, b, _, _ = self.unpack(x)
+        self.sys.factor(T)
+        c = self.sys.solve(b)
+        return T, c.reshape(self.course.N, NCOEF, 3)
+
+    # -- samples -----------------------------------------------------------------------------
+    def samples(self, T: FloatArray, coef: FloatArray, orders: int = 5) -> FloatArray:
+        """Derivatives 0..orders-1 at the samples: (orders, N, kappa+1, 3)."""
+        scale = T[:, None] ** np.arange(NCOEF)  # c~ = c T^l (normalised time)
+        ct = coef * scale[:, :, None]
+        out = np.einsum("osl,nla->onsa", self.B[:orders], ct)
+        inv = T[None, :] ** -np.arange(orders)[:, None]  # (orders, N)
+        return out * inv[:, :, None, None]
+
+    def _pointwise(self, X: FloatArray, first: np.ndarray
+                   ) -> tuple[FloatArray, FloatArray, float]:
+        """Penalty phi per sample (...) and dphi/d(p, v, a, j) (4, ..., 3); the largest
+        normalised excess. X: derivatives 0..4 at the samples, (5, ..., 3); ``first``: the
+        samples in the first segment, flat."""
+        shape = X.shape[1:-1]
+        flat = np.ascontiguousarray(X[:4].reshape(4, -1, 3))
+        phi, d, worst = _vehicle_penalty(flat, self.consts)
+        pf = flat[0]
+        gv, gg, gworst = self.geometry.excess(pf, first)
+        phi += gv
+        d[0] += gg
+        return phi.reshape(shape), d.reshape(4, *shape, 3), max(worst, gworst)
+
+    # -- value and gradient ------------------------------------------------------------------
+    def __call__(self, x: FloatArray) -> tuple[float, FloatArray]:
+        self.evaluations += 1
+        course, sysm = self.course, self.sys
+        N = course.N
+        T, b, jacs, _ = self.unpack(x)
+        sysm.factor(T)
+        cflat = sysm.solve(b)
+        coef = cflat.reshape(N, NCOEF, 3)
+        gc = np.zeros_like(coef)  # dJ/dc
+        gT = np.zeros(N)  # dJ/dT (explicit)
+        # time
+        J = float(self.time_weight @ T)
+        gT += self.time_weight
+        # snap energy: E_i = sum_axes c~^T Qs c~ / T^7 with c~ = c T^l
+        powT = T[:, None] ** np.arange(NCOEF)
+        ct = coef * powT[:, :, None]
+        Qc = np.einsum("lm,nma->nla", self.Qs, ct)
+        E_i = np.einsum("nla,nla->n", ct, Qc) / T**7
+        J += self.w_energy * float(E_i.sum())
+        gc += self.w_energy * 2.0 * Qc * (powT / T[:, None] ** 7)[:, :, None]
+        snap_end = np.einsum("l,nla->na", _FF[4] * 1.0, self._end_powers(T, coef, 4))
+        gT += self.w_energy * np.einsum("na,na->n", snap_end, snap_end)
+        # penalties at the samples
+        X = self.samples(T, coef, 5)
+        phi, dphi, worst = self._pointwise(X, self.first)
+        mu, om = self.mu, self.omega
+        wT = T[:, None] * om[None, :]  # (N, samples) quadrature weights
+        J += mu * float(np.sum(wT * phi))
+        gT += mu * (phi @ om)
+        # d/dT through tau_j = s_j T: sum_o dphi_o . X_{o+1} s_j
+        dot = np.einsum("onsa,onsa->ns", dphi, X[1:5])
+        gT += mu * np.sum(wT * dot * self.s[None, :], axis=1)
+        # d/dc: sum_o (B_o^T (w dphi_o)) T^(l - o)
+        for o in range(4):
+            go = np.einsum("sl,nsa->nla", self.B[o], wT[:, :, None] * dphi[o])
+            gc += mu * go * (T[:, None] ** (np.arange(NCOEF) - o))[:, :, None]
+        if self.extra_piece.size:
+            Je, w_extra = self._extra(T, coef, gc, gT)
+            J += Je
+            worst = max(worst, w_extra)
+        self.last_worst = worst
+        # gate crossings: v . n >= CROSSING_COS |v| at each rectangle gate's passage
+        Jc, gc, gT = self._crossings(T, coef, gc, gT)
+        J += Jc
+        Js, gc, gT = self._slabs(T, coef, gc, gT)
+        J += Js
+        # adjoint: G = M^-T dJ/dc; dJ/db = G; dJ/dT -= G_rows . d(M rows)/dT c
+        G = sysm.solve(gc.reshape(-1, 3), trans=1)
+        rows, order, piece = sysm.end_row, sysm.end_order, sysm.end_piece
+        ends = self._end_values(T, coef, piece, order + 1)  # (R, 3) derivative order+1 at end
+        gT -= np.bincount(piece, np.einsum("ra,ra->r", G[rows], ends), minlength=N)
+        grad = np.zeros_like(x)
+        grad[:N] = gT * T * ((x[:N] > LOG_T_MIN) & (x[:N] < LOG_T_MAX))
+        jrows = 4 + 8 * np.arange(N - 1)
+        jp = course.junction_passage
+        gpts = np.zeros((course.P, 3))
+        is_pass = jp >= 0
+        np.add.at(gpts, jp[is_pass], G[jrows[is_pass]])
+        n = sysm.n
+        if course.hover:
+            grad[course.o_tail:] = G[n - 4]
+        else:
+            gpts[-1] += G[n - 4]
+            grad[course.o_tail:] = G[n - 3:n].ravel()
+        grad[course.o_free:course.o_tail] = G[jrows[course.free_junctions]].ravel()
+        for i, jac in enumerate(jacs):
+            a0 = course.o_xi + course.xi_offsets[i]
+            grad[a0:a0 + jac.shape[1]] = gpts[i] @ jac
+        return J, grad
+
+    def set_extra(self, piece: np.ndarray, s: FloatArray, w: FloatArray) -> None:
+        """Extra penalty samples: at normalised time ``s`` of ``piece``, each standing for a
+        fraction ``w`` of its piece's duration (the touch-up adds them where the check found
+        a violation between the regular samples)."""
+        self.extra_piece = np.asarray(piece, dtype=int)
+        self.extra_s = np.asarray(s, dtype=float)
+        self.extra_w = np.asarray(w, dtype=float)
+        B = np.zeros((5, self.extra_s.size, NCOEF))
+        for o in range(5):
+            for lpow in range(o, NCOEF):
+                B[o, :, lpow] = _FF[o, lpow] * self.extra_s ** (lpow - o)
+        self.extra_B = B
+        self.extra_first = self.extra_piece < self.course.K
+
+    def _extra(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
+               ) -> tuple[float, float]:
+        """The extra samples' penalty (added into gc, gT in place) and their largest excess."""
+        pc, s, w = self.extra_piece, self.extra_s, self.extra_w
+        Tp = T[pc]
+        e = np.arange(NCOEF)
+        ct = coef[pc] * (Tp[:, None] ** e)[:, :, None]  # (E, 8, 3)
+        X = np.einsum("oel,ela->oea", self.extra_B, ct)
+        X *= (Tp[None, :] ** -np.arange(5)[:, None])[:, :, None]
+        phi, d, worst = self._pointwise(X, self.extra_first)
+        mu = self.mu
+        wT = Tp * w
+        dot = np.einsum("oea,oea->e", d, X[1:5])
+        np.add.at(gT, pc, mu * (w * phi + wT * dot * s))
+        for o in range(4):
+            go = self.extra_B[o][:, :, None] * (wT[:, None] * d[o])[:, None, :]
+            np.add.at(gc, pc, mu * go * (Tp[:, None] ** (e - o))[:, :, None])
+        return mu * float(wT @ phi), worst
+
+    def _end_powers(self, T: FloatArray, coef: FloatArray, order: int) -> FloatArray:
+        """coef * T^(l - order) (zero below the order): (N, 8, 3)."""
+        e = np.arange(NCOEF) - order
+        pw = np.where(e >= 0, T[:, None] ** np.maximum(e, 0), 0.0)
+        return coef * pw[:, :, None]
+
+    def _end_values(self, T: FloatArray, coef: FloatArray, piece: np.ndarray,
+                    order: np.ndarray) -> FloatArray:
+        """Derivative ``order[r]`` of piece ``piece[r]`` at its end, (R, 3)."""
+        e = np.arange(NCOEF)[None, :] - order[:, None]
+        ff = _FF[np.minimum(order, NCOEF - 1)]
+        pw = np.where(e >= 0, T[piece][:, None] ** np.maximum(e, 0), 0.0) * ff
+        pw[order >= NCOEF] = 0.0
+        return np.einsum("rl,rla->ra", pw, coef[piece])
+
+    def _crossings(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
+                   ) -> tuple[float, FloatArray, FloatArray]:
+        """Penalty on crossing a rectangle gate the wrong way or too sideways:
+        ``h(CROSSING_COS - v.n / |v|)`` at every rectangle gate's passage."""
+        pieces, normals = self._cross_pieces, self._cross_normals
+        if pieces.size == 0:
+            return 0.0, gc, gT
+        Ti = T[pieces]
+        e = np.arange(NCOEF)
+        b1 = _FF[1] * np.where(e >= 1, Ti[:, None] ** np.maximum(e - 1, 0), 0.0)
+        b2 = _FF[2] * np.where(e >= 2, Ti[:, None] ** np.maximum(e - 2, 0), 0.0)
+        cp = coef[pieces]
+        v = np.einsum("rl,rla->ra", b1, cp)
+        acc = np.einsum("rl,rla->ra", b2, cp)
+        sp = np.maximum(np.linalg.norm(v, axis=1), 1e-3)
+        vh = v / sp[:, None]
+        cos = np.sum(vh * normals, axis=1)
+        g = CROSSING_COS - cos
+        hit = g > 0
+        if not hit.any():
+            return 0.0, gc, gT
+        g = np.where(hit, g, 0.0)
+        dg_dv = -(normals - cos[:, None] * vh) / sp[:, None]
+        dh = self.mu * 3.0 * g**2
+        np.add.at(gc, pieces, dh[:, None, None] * b1[:, :, None] * dg_dv[:, None, :])
+        np.add.at(gT, pieces, dh * np.sum(dg_dv * acc, axis=1))
+        return self.mu * float(np.sum(g**3)), gc, gT
+
+
+    def _slabs(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
+               ) -> tuple[float, FloatArray, FloatArray]:
+        """Keep the drone inside the opening through the frame's whole slab, not only at the
+        gate's plane: where the path (as its tangent at the passage) crosses the planes
+        ``x = +-(depth / 2 + R)`` in gate coordinates, its lateral position must be within
+        the opening shrunk by ``R`` (the sampled frame penalty can step over a slab crossed
+        in 30 ms)."""
+        pieces = self._cross_pieces
+        if pieces.size == 0:
+            return 0.0, gc, gT
+        Ti = T[pieces]
+        e = np.arange(NCOEF)
+        b0 = Ti[:, None] ** e
+        b1 = _FF[1] * np.where(e >= 1, Ti[:, None] ** np.maximum(e - 1, 0), 0.0)
+        b2 = _FF[2] * np.where(e >= 2, Ti[:, None] ** np.maximum(e - 2, 0), 0.0)
+        b3 = _FF[3] * np.where(e >= 3, Ti[:, None] ** np.maximum(e - 3, 0), 0.0)
+        cp = coef[pieces]
+        q = np.einsum("rl,rla->ra", b0, cp)
+        v = np.einsum("rl,rla->ra", b1, cp)
+        acc = np.einsum("rl,rla->ra", b2, cp)
+        jerk = np.einsum("rl,rla->ra", b3, cp)
+        R = self._slab_rot
+        ql = np.einsum("rij,ri->rj", R, q - self._slab_centre)  # gate coordinates
+        vl = np.einsum("rij,ri->rj", R, v)
+        al = np.einsum("rij,ri->rj", R, acc)
+        sp = np.linalg.norm(v, axis=1)
+        spc = np.maximum(sp, 1e-3)
+        vx = np.maximum(vl[:, 0], CROSSING_COS * spc)
+        clipped = vl[:, 0] < vx
+        h, scale = self._slab_depth, self._slab_scale
+        J = 0.0
+        dq = np.zeros_like(ql)
+        dv = np.zeros_like(vl)
+        da = np.zeros_like(al)
+        for k in (1, 2):
+            half = self._slab_half[:, k - 1]
+            for side in (1.0, -1.0):
+                # the lateral position where the path meets the plane x = side * h:
+                # q + v dt + a dt^2 / 2 with dt = side * h / vx
+                lat = ql[:, k] + side * h * vl[:, k] / vx + 0.5 * h * h * al[:, k] / vx**2
+                dlat_dvx = -side * h * vl[:, k] / vx**2 - h * h * al[:, k] / vx**3
+                for sign in (1.0, -1.0):
+                    g = np.maximum((sign * lat - half) / scale, 0.0)
+                    if not np.any(g > 0):
+                        continue
+                    J += self.mu * float(np.sum(g**3))
+                    dh = self.mu * 3.0 * g**2 / scale * sign  # dJ/dlat
+                    dq[:, k] += dh
+                    dv[:, k] += dh * side * h / vx
+                    da[:, k] += dh * 0.5 * h * h / vx**2
+                    dvx = dh * dlat_dvx
+                    dv[:, 0] += np.where(clipped, 0.0, dvx)
+                    # clipped: vx = CROSSING_COS |v|, so dvx/dvl = CROSSING_COS vl / |v|
+                    dv += np.where(clipped, dvx * CROSSING_COS / spc, 0.0)[:, None] * vl
+        if J == 0.0:
+            return 0.0, gc, gT
+        dq_w = np.einsum("rij,rj->ri", R, dq)  # back to world
+        dv_w = np.einsum("rij,rj->ri", R, dv)
+        da_w = np.einsum("rij,rj->ri", R, da)
+        np.add.at(gc, pieces, b0[:, :, None] * dq_w[:, None, :] + b1[:, :, None] * dv_w[:, None, :]
+                  + b2[:, :, None] * da_w[:, None, :])
+        np.add.at(gT, pieces, np.sum(dq_w * v + dv_w * acc + da_w * jerk, axis=1))
+        return J, gc, gT
+
+
+# ---------------------------------------------------------------------------------------------
+# Driver.
+
+
+def _initial_guess(course: _Course, objective: _Objective, initial: Trajectory | None,
+                   limits: VehicleLimits, options: RaceOptions) -> FloatArray:
+    """x from a trajectory through the same passages (its segment times and its positions
+    at the piece junctions), or from straight lines at a speed the vehicle can reach."""
+    K, S = course.K, course.S
+    x = np.zeros(course.size)
+    pts = np.array([p.centre for p in course.passages])
+    if initial is not None and initial.segment_durations_s.size == S:
+        seg_T = np.asarray(initial.segment_durations_s, dtype=float)
+        starts = np.asarray(initial.segment_starts_s, dtype=float)
+        t_pass = starts + seg_T
+        pts = initial.evaluate(t_pass[:course.P])
+        t_j = (starts[:, None] + seg_T[:, None] * (np.arange(1, K) / K)[None, :]).ravel()
+        free = initial.evaluate(t_j) if t_j.size else np.zeros((0, 3))
+        end_state = initial.evaluate_up_to(initial.duration_s, 3)  # (4, 3)
+        end = end_state[0]
+    else:
+        knots = np.vstack([course.p0[None], pts]
+                          + ([course.hover_point[None]] if course.hover else []))
+        lengths = np.linalg.norm(np.diff(knots, axis=0), axis=1)
+        accel = 0.5 * (limits.max_thrust_mps2 - GRAVITY_MPS2)
+        speed = np.minimum(limits.max_speed_mps * 0.5, np.sqrt(accel * np.maximum(lengths,
+                                                                                 0.1)))
+        seg_T = np.maximum(lengths / np.maximum(speed, 0.5), 0.2)
+        fr = np.arange(1, K) / K
+        free = (knots[:-1, None, :] + fr[None, :, None] * np.diff(knots, axis=0)[:, None, :]
+                ).reshape(-1, 3)
+        end = knots[-1]
+    x[:course.N] = np.log(np.repeat(seg_T / K, K))
+    x[course.o_xi:course.o_free] = course.initial_xi(pts)
+    x[course.o_free:course.o_tail] = free.ravel()
+    if course.hover:
+        x[course.o_tail:] = end if initial is not None else course.hover_point
+    elif initial is not None:
+        x[course.o_tail:] = end_state[1:].ravel()
+    else:
+        x[course.o_tail:] = 0.0
+    return x
+
+
+def optimise_race_line(track: Track, limits: VehicleLimits, clearance: ClearanceConfig,
+                       options: RaceOptions | None = None, *,
+                       hover_point: FloatArray | None = None, initial: Trajectory | None = None,
+                       progress: Progress | None = None, touch_up: bool = True,
+                       prelude: bool = True, debug: bool = False) -> RaceLine:
+    """The race line through ``track`` (a start pose required: the flight starts there at
+    rest), ending at rest at ``hover_point`` (None: at the last passage, any velocity).
+
+    ``initial`` (a trajectory through the same passages, e.g. the within-limits plan) warm
+    starts it; ``progress`` is called after every iteration (see :data:`Progress`).
+    """
+    options = options or RaceOptions()
+    if track.start is None:
+        raise InvalidOptionError("the race line needs a start pose (use with_effective_start)")
+    if options.pieces > 1 and prelude:
+        # Pieces continuation: a one-piece line first (quick, few variables), then the
+        # K-piece line from it; started from straight lines, K pieces at once stall early.
+        first_budget = max(100, options.budget // PRELUDE_SHARE)
+        one = optimise_race_line(
+            track, limits, clearance,
+            replace(options, pieces=1, max_iterations=first_budget), hover_point=hover_point,
+            initial=initial, touch_up=False,
+            progress=None if progress is None else lambda f, m: progress(f * 0.2, m))
+        if one.cancelled:
+            return one
+        rest = optimise_race_line(
+            track, limits, clearance,
+            replace(options, max_iterations=max(1, options.budget - first_budget)),
+            hover_point=hover_point, initial=one.trajectory, touch_up=touch_up,
+            progress=None if progress is None else lambda f, m: progress(0.2 + 0.8 * f, m),
+            prelude=False, debug=debug)
+        return replace(rest, iterations=rest.iterations + one.iterations,
+                       evaluations=rest.evaluations + one.evaluations)
+    course = _Course(track, clearance, options, hover_point)
+    geometry = _Geometry(track, clearance)
+    obj = _Objective(course, limits, geometry, options)
+    x = _initial_guess(course, obj, initial, limits, options)
+    T0, coef0 = obj.coefficients(x)
+    powT = T0[:, None] ** np.arange(NCOEF)
+    ct = coef0 * powT[:, :, None]
+    E0 = float(np.einsum("nla,lm,nma->", ct, obj.Qs, ct) / 1.0) if False else float(
+        np.sum(np.einsum("nla,nla->n", ct, np.einsum("lm,nma->nla", obj.Qs, ct)) / T0**7))
+    obj.w_energy = ENERGY_WEIGHT * float(T0.sum()) / max(E0, 1e-9)
+    iterations = 0
+    cancelled = False
+    rounds = 0
+    budget = options.budget
+    per_round = max(50, budget // MU_ROUNDS)
+
+    class _Stop(Exception):
+        pass
+
+    def callback(xk: FloatArray) -> None:
+        nonlocal iterations, cancelled
+        iterations += 1
+        if progress is not None:
+            frac = min(0.99, (rounds - 1 + min(1.0, iterations_in_round[0] / per_round))
+                       / MU_ROUNDS)
+            lap = float(np.exp(xk[:course.lap_pieces]).sum())
+            if progress(frac, f"round {rounds}, lap {lap:.2f} s") is False:
+                cancelled = True
+                raise StopIteration
+        iterations_in_round[0] += 1
+
+    iterations_in_round = [0]
+    bounds = [(LOG_T_MIN, LOG_T_MAX)] * course.N + [(None, None)] * (course.size - course.N)
+    best = x
+    for rounds in range(1, MU_ROUNDS + 1):
+        iterations_in_round[0] = 0
+        res = minimize(obj, best, jac=True, method="L-BFGS-B", bounds=bounds,
+                       callback=callback,
+                       options={"maxiter": min(per_round, max(1, budget - iterations)),
+                                "maxcor": 20, "ftol": 1e-12, "gtol": 1e-8})
+        best = res.x
+        obj(best)
+        if debug:
+            print(f"round {rounds} mu {obj.mu:.0e} nit {res.nit} worst {obj.last_worst:.4f} "
+                  f"lap {float(np.exp(best[:course.lap_pieces]).sum()):.3f} {res.message}")
+        if cancelled or iterations >= budget:
+            break
+        if obj.last_worst <= options.tolerance:
+            break
+        obj.mu *= MU_GROWTH
+    touch_ups = 0
+    if touch_up and not cancelled:
+        for _ in range(TOUCH_UPS):
+            report = check_feasibility(_trajectory(obj, best), limits, track=track,
+                                       clearance=clearance)
+            if report.feasible:
+                break
+            _add_samples_at(obj, best, report.violations)
+            touch_ups += 1
+            obj.mu *= MU_GROWTH
+            res = minimize(obj, best, jac=True, method="L-BFGS-B", bounds=bounds,
+                           options={"maxiter": TOUCH_UP_ITERATIONS, "maxcor": 20,
+                                    "ftol": 1e-12, "gtol": 1e-8})
+            iterations += res.nit
+            best = res.x
+            if debug:
+                print(f"touch-up {touch_ups}: {len(report.violations)} violations, "
+                      f"{obj.extra_piece.size} extra samples, nit {res.nit}")
+    obj(best)
+    traj = _trajectory(obj, best)
+    return RaceLine(traj, float(traj.gate_times_s[-1]), iterations, obj.evaluations,
+                    rounds, float(obj.last_worst), cancelled, touch_ups)
+
+
+def _trajectory(obj: _Objective, x: FloatArray) -> Trajectory:
+    """The race line at variables ``x`` as a Trajectory (``pieces`` per segment)."""
+    course = obj.course
+    T, coef = obj.coefficients(x)
+    return Trajectory(T, coef.transpose(0, 2, 1),
+                      np.cumsum(T)[course.K - 1::course.K][:course.P],
+                      pieces=(course.K,) * course.S)
+
+
+def _add_samples_at(obj: _Objective, x: FloatArray, violations: Sequence[Violation]) -> None:
+    """Dense extra samples over every violation's interval (padded), kept with the ones
+    added before."""
+    T, _ = obj.coefficients(x)
+    starts = np.concatenate(([0.0], np.cumsum(T)[:-1]))
+    end = float(starts[-1] + T[-1])
+    pieces, ss, ws = [obj.extra_piece], [obj.extra_s], [obj.extra_w]
+    for v in violations:
+        pad = max(TOUCH_UP_PAD_S, v.t_end_s - v.t_start_s)
+        t = np.arange(max(0.0, v.t_start_s - pad), min(end, v.t_end_s + pad),
+                      TOUCH_UP_SPACING_S)
+        if t.size == 0:
+            continue
+        pc = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, T.size - 1)
+        pieces.append(pc)
+        ss.append(np.clip((t - starts[pc]) / T[pc], 0.0, 1.0))
+        ws.append(TOUCH_UP_SPACING_S / T[pc])
+    obj.set_extra(np.concatenate(pieces), np.concatenate(ss), np.concatenate(ws))
