@@ -4,6 +4,7 @@ and its certification."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from trackdesigner.core.track.model import Gate, Pole, StartPose, Track, with_ef
 from trackdesigner.core.vehicle.params import get_vehicle
 
 CLEAR = ClearanceConfig(drone_radius_m=0.15)
+DATA_TRACKS = Path(__file__).resolve().parents[2] / "trackdesigner" / "data" / "tracks"
 
 
 def _gate(x: float, y: float, z: float, yaw_deg: float = 0.0) -> Gate:
@@ -166,3 +168,24 @@ def test_time_scaling_keeps_the_path() -> None:
     assert np.allclose(slow.evaluate(1.7 * t), traj.evaluate(t), atol=1e-9)
     assert np.allclose(slow.evaluate(1.7 * t, 1), traj.evaluate(t, 1) / 1.7, atol=1e-9)
     assert np.isclose(slow.duration_s, 1.7 * traj.duration_s)
+
+
+@pytest.mark.parametrize("name", ["uzh_multistory_arena_penicka", "lsy_drone_racing_2025_summer",
+                                  "iros2022_safe_control_gym", "uzh_split_s_togt_gates"])
+def test_the_compiled_bodies_are_the_clearance_checks_bodies(name: str) -> None:
+    """The optimiser's compiled frame / pole / box distances equal the check's (the same
+    bodies, the same formulas), with its bounding-sphere skips."""
+    from trackdesigner.core.planning import clearance as C
+    from trackdesigner.io.files import load_track
+
+    track = with_effective_start(load_track(Path(DATA_TRACKS, f"{name}.json")))
+    geo = race._Geometry(track, CLEAR)
+    lo, hi = track.bounds(2.0)
+    p = np.random.default_rng(0).uniform(lo, hi, (5000, 3))
+    ref = np.full(p.shape[0], np.inf)
+    for body in C._track_bodies(track, None, CLEAR, None)[2:]:  # not the ground and walls
+        j = np.arange(body.n)
+        ref = np.minimum(ref, body.clearance(p[:, None, :], np.zeros((p.shape[0], 1)),
+                                             j[None, :]).min(axis=1))
+    assert np.isfinite(ref).all()
+    assert np.allclose(geo._bodies_min(p), ref, atol=1e-12)

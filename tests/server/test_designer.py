@@ -434,3 +434,81 @@ def test_the_status_names_the_first_broken_rule_and_what_to_try() -> None:
         assert f"First: {first.describe()}" in text and "Try " in text
     finally:
         d.stop()
+
+
+def _small_track() -> Track:
+    from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+    from trackdesigner.core.track.model import Gate, StartPose
+
+    q = [tuple(quat_from_euler_zyx(np.radians(y), 0.0, 0.0)) for y in (90.0, 180.0)]
+    return Track("two", (Gate((8.0, 0.0, 2.0), q[0], 1.5, 1.5),
+                         Gate((8.0, 12.0, 2.0), q[1], 1.5, 1.5)),
+                 start=StartPose((0.0, -2.0, 1.0), 0.0))
+
+
+def test_the_race_line_is_planned_in_the_background_and_published() -> None:
+    from trackdesigner.server.designer.editor import Editor
+
+    published: list = []
+    editor = Editor(_small_track(), FlightSpec(), on_plan=published.append)
+    editor.start()
+    try:
+        before = editor.latest()
+        progress: list[float] = []
+        done = threading.Event()
+        result: dict = {}
+
+        def on_done(error: str | None, plan: Plan | None) -> None:
+            result.update(error=error, plan=plan)
+            done.set()
+
+        assert editor.start_race(1, lambda f, m: progress.append(f), on_done)
+        assert not editor.start_race(1, lambda f, m: None, on_done)  # one at a time
+        assert done.wait(120.0) and result["error"] is None
+        assert editor.wait_idle(10.0)
+        snap = editor.latest()
+        assert snap.version > before.version and snap.plan.race is not None
+        assert snap.spec == before.spec  # the panel's timing stays for the next change
+        assert snap.plan.trajectory.gate_times_s[-1] < before.plan.trajectory.gate_times_s[-1]
+        assert progress and all(0.0 <= f <= 1.0 for f in progress)
+        assert published and published[-1] is snap
+        # The next change is planned the panel's way (within the limits) again.
+        editor.post_move(0, np.array([8.0, 0.5, 2.0]), np.array(before.track.gates[0].quaternion_wxyz))
+        assert editor.wait_idle(30.0)
+        assert editor.latest().plan.race is None
+    finally:
+        editor.stop()
+
+
+def test_a_race_line_is_dropped_when_cancelled_or_when_the_track_changes() -> None:
+    from trackdesigner.server.designer.editor import Editor
+
+    editor = Editor(_small_track(), FlightSpec())
+    editor.start()
+    try:
+        for how in ("cancel", "edit"):
+            done = threading.Event()
+            result: dict = {}
+            started = threading.Event()
+
+            def on_done(error: str | None, plan: Plan | None) -> None:
+                result.update(error=error, plan=plan)
+                done.set()
+
+            assert editor.start_race(3, lambda f, m: started.set(), on_done)
+            assert started.wait(60.0)
+            version = editor.latest().version
+            if how == "cancel":
+                editor.cancel_race()
+            else:
+                editor.post_move(1, np.array([8.0, 12.5, 2.0]),
+                                 np.array(editor.latest().track.gates[1].quaternion_wxyz))
+            assert done.wait(60.0)
+            assert result["plan"] is None
+            assert result["error"] == ("cancelled" if how == "cancel"
+                                       else "the track changed while the race line was planned")
+            assert editor.wait_idle(30.0)
+            assert editor.latest().plan.race is None
+            assert editor.latest().version >= version
+    finally:
+        editor.stop()

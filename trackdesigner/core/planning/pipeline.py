@@ -15,6 +15,7 @@ from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.feasibility import (
     FeasibilityReport,
+    ViolationKind,
     check_feasibility,
     stretch_factor_estimate,
 )
@@ -298,15 +299,23 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     hover = hover_point(track) if planner.options.hover else None
     line = optimise_race_line(track, limits, clearance, timing.race_options(),
                               hover_point=hover, initial=warm.trajectory, progress=progress)
-    traj = with_yaw(line.trajectory, planner.options.yaw, track)
+    yaw = planner.options.yaw
+    traj = with_yaw(line.trajectory, yaw, track)
     report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    if yaw == "forward" and any(v.kind is ViolationKind.YAW_RATE for v in report.violations):
+        # Facing the velocity turns faster than the vehicle can yaw on this line: the yaw is
+        # free (a flat output the path does not depend on), so hold it instead of slowing
+        # the whole line down for the heading.
+        yaw = "zero"
+        traj = with_yaw(line.trajectory, yaw, track)
+        report = check_feasibility(traj, limits, track=track, clearance=clearance)
     stretch = 1.0
     for _ in range(MAX_STRETCH_ROUNDS):
         if report.within_limits:
             break
         lam = stretch_factor_estimate(report)
         stretch *= lam
-        traj = with_yaw(time_scaled(line.trajectory, stretch), planner.options.yaw, track)
+        traj = with_yaw(time_scaled(line.trajectory, stretch), yaw, track)
         report = check_feasibility(traj, limits, track=track, clearance=clearance)
     sol = Solution(traj, float("nan"), "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))

@@ -58,11 +58,8 @@ from trackdesigner.core.planning.clearance import (
     NEAR_WALL_TOLERANCE,
     ClearanceConfig,
     arena_clearance,
-    box_clearance,
     flight_volume,
-    frame_clearance,
     nearest_gate_to_walls,
-    pole_clearance,
 )
 from trackdesigner.core.planning.feasibility import Violation, check_feasibility
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
@@ -70,7 +67,7 @@ from trackdesigner.core.track.model import Box, Pole, Track
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
 ITERATIONS = 6000  # L-BFGS iterations of a race line (the Split-S: about 10 s)
-PREVIEW_ITERATIONS = 1200  # of a one-piece preview
+PREVIEW_ITERATIONS = 400  # of a one-piece preview
 RACE_PIECES = 3  # pieces per gate segment by default (2.6 % off CPC's Split-S lap, 10 s)
 DEGREE = 7
 NCOEF = DEGREE + 1
@@ -78,16 +75,20 @@ KL, KU = 11, 3  # M's lower and upper bandwidth (see _System)
 BRAKE_TIME_WEIGHT = 0.1  # the braking after the last passage counts this much per second
 ENERGY_WEIGHT = 1e-4  # w_E as a fraction of (initial time / initial snap energy)
 MU_START, MU_GROWTH, MU_ROUNDS = 1e2, 10.0, 6
+ROUND_SHARES = (8, 4, 3, 2, 2, 1)  # of the iterations, per penalty round (the first finds the line)
 MIN_THRUST_MPS2 = 1.0  # keep the thrust direction defined (the MPC's floor is 0.5)
 CROSSING_COS = 0.2  # a gate is crossed with v . axis >= this * |v|
 END_CLUSTER = (0.005, 0.015, 0.03, 0.05)  # extra samples near both ends of a piece
 PRELUDE_SHARE = 8  # the one-piece prelude's share of the iterations: 1 / this
+BODY_SPACING = 0.5  # samples along the path every this many clearances, near bodies
+MAX_BODY_SAMPLES = 400  # per piece
 TOUCH_UPS = 4  # rounds of dense samples where the check still finds a violation
 TOUCH_UP_ITERATIONS = 400
 TOUCH_UP_SPACING_S = 0.002
 TOUCH_UP_PAD_S = 0.03
 LOG_T_MIN, LOG_T_MAX = math.log(1e-3), math.log(200.0)
 FD_STEP_M = 1e-5
+_INV_SQRT3 = 1.0 / math.sqrt(3.0)
 GEOMETRY_BUFFER = 0.2  # of the margin: planned beyond the clearance the check asks for
 
 _FF = np.array([falling_factorials(DEGREE, o) for o in range(NCOEF)])  # (order, power)
@@ -263,10 +264,10 @@ class _Course:
     """The track as junctions, passages, pieces and the variable layout."""
 
     def __init__(self, track: Track, clearance: ClearanceConfig, options: RaceOptions,
-                 hover_point: FloatArray | None) -> None:
+                 hover_point: FloatArray | None,
+                 pieces: tuple[int, ...] | None = None) -> None:
         assert track.start is not None
         self.track = track
-        self.K = K = options.pieces
         self.p0 = np.array(track.start.position, dtype=float)
         req = clearance.required_m
         passages = []
@@ -288,17 +289,34 @@ class _Course:
         self.P = len(passages)
         self.hover = hover_point is not None
         self.S = self.P + (1 if self.hover else 0)
-        self.N = self.S * K
+        # Pieces per segment: the option's, or more where given (a repaired initial plan's).
+        self.pieces = tuple(pieces) if pieces is not None else (options.pieces,) * self.S
+        if len(self.pieces) != self.S or min(self.pieces) < 1:
+            raise InvalidOptionError(f"pieces {self.pieces} do not match {self.S} segments")
+        self.N = sum(self.pieces)
+        ends = np.cumsum(self.pieces)  # piece index + 1 of every segment's last piece
+        self.segment_end_piece = ends - 1
         self.hover_point = hover_point
-        # Junction j (between pieces j and j+1): a passage where (j + 1) % K == 0.
+        # Junction j (between pieces j and j+1): passage p where j + 1 == ends[p].
         self.junction_passage = np.full(self.N - 1, -1)
-        for j in range(self.N - 1):
-            if (j + 1) % K == 0:
-                self.junction_passage[j] = (j + 1) // K - 1
+        for p_idx in range(min(self.P, self.S - 1) if not self.hover else self.P):
+            if ends[p_idx] - 1 < self.N - 1:
+                self.junction_passage[ends[p_idx] - 1] = p_idx
         self.free_junctions = np.flatnonzero(self.junction_passage < 0)
         # The tail: a hover rest point (free, at rest) or the last passage with free v, a, j.
         dims = [p.axes.shape[0] for p in passages]
         self.xi_offsets = np.concatenate(([0], np.cumsum(dims))).astype(int)
+        self.xi_rows = np.repeat(np.arange(self.P), dims).astype(int)
+        self.xi_cols = np.concatenate([np.arange(d) for d in dims]).astype(int) \
+            if dims else np.zeros(0, int)
+        self.centres = np.array([p.centre for p in passages]).reshape(-1, 3)
+        self.sphere_idx = np.array([i for i, p in enumerate(passages)
+                                    if p.sphere and p.axes.shape[0] == 3], dtype=int)
+        self.radii = np.array([p.axes[0, 0] if p.sphere and p.axes.shape[0] == 3 else 0.0
+                               for p in passages])
+        self.rect_idx = np.array([i for i, p in enumerate(passages)
+                                  if not p.sphere and p.axes.shape[0] == 2], dtype=int)
+        self.rect_axes = np.array([passages[i].axes for i in self.rect_idx]).reshape(-1, 2, 3)
         o = self.N
         self.o_xi = o
         o += int(self.xi_offsets[-1])
@@ -307,28 +325,32 @@ class _Course:
         self.o_tail = o
         o += 3 if self.hover else 9
         self.size = o
-        self.lap_pieces = self.P * K  # pieces before the last passage
+        self.lap_pieces = int(ends[self.P - 1])  # pieces up to the last passage
+        self.first_pieces = self.pieces[0]  # the first segment (the take-off rules)
 
-    def passage_points(self, x: FloatArray) -> tuple[FloatArray, list[FloatArray]]:
-        """Points (P, 3) and per passage the Jacobian dq/dxi (3, d)."""
-        pts = np.empty((self.P, 3))
-        jacs = []
-        for i, p in enumerate(self.passages):
-            xi = x[self.o_xi + self.xi_offsets[i]:self.o_xi + self.xi_offsets[i + 1]]
-            d = xi.size
-            if d == 0:
-                pts[i] = p.centre
-                jacs.append(np.zeros((3, 0)))
-            elif p.sphere:
-                s = float(xi @ xi)
-                pts[i] = p.centre + p.axes[0, 0] * 2.0 * xi / (1.0 + s)
-                r = p.axes[0, 0]
-                jacs.append(r * (2.0 / (1.0 + s) * np.eye(3)
-                                 - 4.0 * np.outer(xi, xi) / (1.0 + s) ** 2))
-            else:
-                pts[i] = p.centre + p.axes.T @ np.sin(xi)
-                jacs.append(p.axes.T * np.cos(xi)[None, :])
-        return pts, jacs
+    def passage_points(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Points (P, 3) and per passage the Jacobian dq/dxi, (P, 3, 3) (columns beyond the
+        passage's dimension are zero)."""
+        pts = self.centres.copy()
+        jac = np.zeros((self.P, 3, 3))
+        xi = np.zeros((self.P, 3))
+        xi[self.xi_rows, self.xi_cols] = x[self.o_xi:self.o_free]
+        sp = self.sphere_idx
+        if sp.size:
+            u = xi[sp]
+            s2 = np.sum(u * u, axis=1)
+            r = self.radii[sp]
+            pts[sp] += (r * 2.0 / (1.0 + s2))[:, None] * u
+            jac[sp] = (r[:, None, None] * (2.0 / (1.0 + s2))[:, None, None] * np.eye(3)
+                       - (4.0 * r / (1.0 + s2) ** 2)[:, None, None]
+                       * u[:, :, None] * u[:, None, :])
+        rc = self.rect_idx
+        if rc.size:
+            ax = self.rect_axes  # (R, 2, 3)
+            ang = xi[rc, :2]
+            pts[rc] += np.einsum("rk,rka->ra", np.sin(ang), ax)
+            jac[rc, :, :2] = (ax * np.cos(ang)[:, :, None]).transpose(0, 2, 1)
+        return pts, jac
 
     def initial_xi(self, points: FloatArray) -> FloatArray:
         """Set parameters that put each passage at ``points`` (projected into its set)."""
@@ -399,22 +421,12 @@ class _Geometry:
         if boxes:
             self.boxes = (np.array([o.center for o in boxes]), np.array([o.size for o in boxes]),
                           np.array([o.yaw_rad for o in boxes]))
+        self.kernel_args = _kernel_bodies(track, clearance.frame_depth_m / 2.0)
 
     def _bodies_min(self, p: FloatArray) -> FloatArray:
-        """Smallest clearance (M,) of points (M, 3) from frames and obstacles (inf if none)."""
-        out = np.full(p.shape[0], np.inf)
-        if self.frames is not None:
-            A, offset, half, border, depth = self.frames
-            local = (p @ A - offset).reshape(p.shape[0], -1, 3)  # (M, B, 3) gate coordinates
-            out = np.minimum(out, frame_clearance(local, half, border, depth).min(axis=1))
-        q = p[:, None, :]
-        if self.poles is not None:
-            xy, top, r = self.poles
-            out = np.minimum(out, pole_clearance(q, xy[None], top[None], r[None]).min(axis=1))
-        if self.boxes is not None:
-            bc, bs, by = self.boxes
-            out = np.minimum(out, box_clearance(q, bc[None], bs[None], by[None]).min(axis=1))
-        return out
+        """Smallest clearance (M,) of points (M, 3) from frames and obstacles (inf if none);
+        the same distances as :mod:`.clearance` (compiled, with a bounding-sphere skip)."""
+        return _bodies_min_kernel(np.ascontiguousarray(p), *self.kernel_args)
 
     @property
     def has_bodies(self) -> bool:
@@ -422,7 +434,8 @@ class _Geometry:
 
     def excess(self, p: FloatArray, first: np.ndarray) -> tuple[FloatArray, FloatArray, float]:
         """Penalty ``sum_k h(excess_k)`` per point (M,), its gradient (M, 3) and the largest
-        normalised excess; ``first`` marks the samples of the first segment (take-off)."""
+        normalised excess; ``first`` (M,) flags the samples under the take-off rules: bit 0
+        the ground's, bit 1 the walls' (only coming closer than the start counts)."""
         req = self.req
         val, grad, worst = _floor_and_walls(
             p, first, np.array([self.ground_req_first + self.buffer, req + self.buffer,
@@ -430,22 +443,104 @@ class _Geometry:
             self.lower, self.upper)
         if not self.has_bodies:
             return val, grad, worst
-        # frames and obstacles: the nearest body, its gradient by central differences
-        need = req + self.buffer
+        bv, bg, bworst = self.body_excess(p)
+        return val + bv, grad + bg, max(worst, bworst)
+
+    def body_excess(self, p: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+        """The frames' and obstacles' part of :meth:`excess`: the nearest body's cubic
+        penalty, its gradient by central differences, the largest normalised excess."""
+        req = self.req
+        val = np.zeros(p.shape[0])
+        grad = np.zeros_like(p)
         c = self._bodies_min(p)
-        eb = (need - c) / req
-        worst = max(worst, float(eb.max()))
+        eb = (req + self.buffer - c) / req
+        worst = float(eb.max()) if eb.size else -np.inf
         idx = np.flatnonzero(eb > 0)
         if idx.size:
             e_hit = eb[idx]
-            val[idx] += e_hit**3
+            val[idx] = e_hit**3
             q = p[idx]
             steps = np.concatenate([q + FD_STEP_M * d for d in np.eye(3)]
                                    + [q - FD_STEP_M * d for d in np.eye(3)])
             cs = self._bodies_min(steps).reshape(6, idx.size)
             dc = (cs[:3] - cs[3:]).T / (2.0 * FD_STEP_M)  # (m, 3)
-            grad[idx] += (-3.0 * e_hit**2 / req)[:, None] * dc
+            grad[idx] = (-3.0 * e_hit**2 / req)[:, None] * dc
         return val, grad, worst
+
+
+def _kernel_bodies(track: Track, half_depth: float) -> tuple[FloatArray, ...]:
+    """The track's frames, poles and boxes as flat arrays for :func:`_bodies_min_kernel`:
+    frames (F, 16): centre, rotation (row-major, gate -> world), half opening (2), border,
+    bounding radius; poles (P, 5): x, y, top, radius, bounding radius (about the axis centre);
+    boxes (B, 8): centre, size, yaw, bounding radius."""
+    fr = []
+    for g in track.gates:
+        if g.is_sphere:
+            continue
+        R = np.array(g.rotation)
+        hw, hh = 0.5 * g.width_m, 0.5 * g.height_m
+        bound = math.sqrt((hw + g.border_m) ** 2 + (hh + g.border_m) ** 2 + half_depth**2)
+        fr.append([*g.position, *R.ravel(), hw, hh, g.border_m, bound])
+    po = [[o.position[0], o.position[1], o.position[2], o.radius_m,
+           math.hypot(o.radius_m, 0.5 * o.position[2])]
+          for o in track.obstacles if isinstance(o, Pole)]
+    bx = [[*o.center, *o.size, o.yaw_rad, 0.5 * math.sqrt(sum(x * x for x in o.size))]
+          for o in track.obstacles if isinstance(o, Box)]
+    return (np.array(fr, dtype=float).reshape(-1, 16), np.array(po, dtype=float).reshape(-1, 5),
+            np.array(bx, dtype=float).reshape(-1, 8), np.array([half_depth]))
+
+
+@njit(cache=True, nogil=True)
+def _bodies_min_kernel(p: FloatArray, frames: FloatArray, poles: FloatArray, boxes: FloatArray,
+                       half_depth: FloatArray) -> FloatArray:
+    """Smallest clearance (M,) of points (M, 3) from the gate frames (Chebyshev distance to
+    the bars, as :func:`.clearance.frame_clearance`), poles and boxes (Euclidean, as
+    :func:`.clearance.pole_clearance` / :func:`.clearance.box_clearance`); a body whose
+    bounding sphere is farther than the smallest clearance so far is skipped (a pole's or
+    box's clearance is at least the distance to its bounding sphere, a frame's at least that
+    over sqrt(3))."""
+    m = p.shape[0]
+    out = np.full(m, np.inf)
+    hd = half_depth[0]
+    for i in range(m):
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        best = np.inf
+        for f in range(frames.shape[0]):
+            dx, dy, dz = x - frames[f, 0], y - frames[f, 1], z - frames[f, 2]
+            # the frame's clearance is a Chebyshev distance: at least the Euclidean distance
+            # to the bounding sphere over sqrt(3)
+            if (math.sqrt(dx * dx + dy * dy + dz * dz) - frames[f, 15]) * _INV_SQRT3 >= best:
+                continue
+            lx = frames[f, 3] * dx + frames[f, 6] * dy + frames[f, 9] * dz  # R^T d
+            ly = frames[f, 4] * dx + frames[f, 7] * dy + frames[f, 10] * dz
+            lz = frames[f, 5] * dx + frames[f, 8] * dy + frames[f, 11] * dz
+            w, h, hb = frames[f, 12], frames[f, 13], 0.5 * frames[f, 14]
+            ax, ay, az = abs(lx) - hd, abs(ly), abs(lz)
+            tb = max(max(ax, ay - (w + 2.0 * hb)), abs(az - (h + hb)) - hb)
+            sd = max(max(ax, abs(ay - (w + hb)) - hb), az - (h + 2.0 * hb))
+            best = min(best, min(tb, sd))
+        for k in range(poles.shape[0]):
+            half = 0.5 * poles[k, 2]
+            dx, dy, dz = x - poles[k, 0], y - poles[k, 1], z - half
+            if math.sqrt(dx * dx + dy * dy + dz * dz) - poles[k, 4] >= best:
+                continue
+            q0 = math.sqrt(dx * dx + dy * dy) - poles[k, 3]
+            q1 = abs(dz) - half
+            c = math.sqrt(max(q0, 0.0) ** 2 + max(q1, 0.0) ** 2) + min(max(q0, q1), 0.0)
+            best = min(best, c)
+        for k in range(boxes.shape[0]):
+            dx, dy, dz = x - boxes[k, 0], y - boxes[k, 1], z - boxes[k, 2]
+            if math.sqrt(dx * dx + dy * dy + dz * dz) - boxes[k, 7] >= best:
+                continue
+            cy, sy = math.cos(boxes[k, 6]), math.sin(boxes[k, 6])
+            q0 = abs(cy * dx + sy * dy) - 0.5 * boxes[k, 3]
+            q1 = abs(-sy * dx + cy * dy) - 0.5 * boxes[k, 4]
+            q2 = abs(dz) - 0.5 * boxes[k, 5]
+            c = (math.sqrt(max(q0, 0.0) ** 2 + max(q1, 0.0) ** 2 + max(q2, 0.0) ** 2)
+                 + min(max(q0, max(q1, q2)), 0.0))
+            best = min(best, c)
+        out[i] = best
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -453,15 +548,16 @@ def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: F
                      upper: FloatArray) -> tuple[FloatArray, FloatArray, float]:
     """Cubic penalties of points (M, 3) closer than required to the ground (z = 0) or a wall
     (x, y faces and the ceiling of ``lower``/``upper``), their gradient (M, 3) and the largest
-    normalised excess. ``req``: ground (first segment, later), walls (first, later), scale."""
+    normalised excess. ``req``: ground (under its take-off rule, after), walls (under theirs,
+    after), scale; ``first`` (M,) the take-off flags (bit 0 ground, bit 1 walls)."""
     m = p.shape[0]
     val = np.zeros(m)
     grad = np.zeros((m, 3))
     scale = req[4]
     worst = -np.inf
     for i in range(m):
-        g_req = req[0] if first[i] else req[1]
-        w_req = req[2] if first[i] else req[3]
+        g_req = req[0] if first[i] & 1 else req[1]
+        w_req = req[2] if first[i] & 2 else req[3]
         e = (g_req - p[i, 2]) / scale
         worst = max(worst, e)
         if e > 0.0:
@@ -483,6 +579,27 @@ def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: F
 
 # ---------------------------------------------------------------------------------------------
 # The objective.
+
+
+class _Samples:
+    """A set of extra samples sorted by piece: (piece, s, w), the basis rows of the orders
+    they need (0..4 with every penalty, 0..1 for the bodies only), the runs of one piece."""
+
+    def __init__(self, piece: np.ndarray, s: FloatArray, w: FloatArray,
+                 flags: Callable[[np.ndarray, FloatArray], np.ndarray], full: bool) -> None:
+        order = np.argsort(np.asarray(piece, dtype=int), kind="stable")
+        self.piece = np.asarray(piece, dtype=int)[order]
+        self.s = np.asarray(s, dtype=float)[order]
+        self.w = np.asarray(w, dtype=float)[order]
+        self.full = full
+        self.runs = np.flatnonzero(np.diff(self.piece, prepend=-1) != 0)
+        self.run_piece = self.piece[self.runs]
+        self.first = flags(self.piece, self.s)
+        orders = 5 if full else 2
+        self.B = np.zeros((orders, self.s.size, NCOEF))
+        for o in range(orders):
+            for lpow in range(o, NCOEF):
+                self.B[o, :, lpow] = _FF[o, lpow] * self.s ** (lpow - o)
 
 
 def _h(g: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -630,13 +747,20 @@ class _Objective:
         for o in range(5):
             for lpow in range(o, NCOEF):
                 self.B[o, :, lpow] = _FF[o, lpow] * s ** (lpow - o)
+        self.B_flat = self.B.reshape(-1, NCOEF)  # (5 * samples, 8)
+        self.BT_orders = np.ascontiguousarray(self.B[:4].transpose(0, 2, 1))  # (4, 8, samples)
         # The first segment's samples (the take-off rules).
-        piece_of_sample = np.repeat(np.arange(course.N), s.size)
-        self.first = piece_of_sample < course.K
-        self.set_extra(np.zeros(0, int), np.zeros(0), np.zeros(0))
+        self._grid_piece = np.repeat(np.arange(course.N), s.size)
+        self._grid_s = np.tile(s, course.N)
+        # The take-off rules hold until these times (s): the ground's until the path first
+        # reaches the clearance, the walls' until it is first clear of them (set per round).
+        self.takeoff_until_s = (0.0, 0.0)
+        self.durations_s = np.ones(course.N)
+        self.first = self.takeoff_flags(self._grid_piece, self._grid_s)
+        self.extra: list[_Samples] = []
         self.mu = MU_START
         rect = [i for i, p in enumerate(course.passages) if p.normal is not None]
-        self._cross_pieces = np.array([(i + 1) * course.K - 1 for i in rect], dtype=int)
+        self._cross_pieces = np.array([course.segment_end_piece[i] for i in rect], dtype=int)
         self._cross_normals = np.array([course.passages[i].normal for i in rect]).reshape(-1, 3)
         gates = [course.track.gates[course.track.passages[i]] for i in rect]
         self._slab_rot = np.array([g.rotation for g in gates]).reshape(-1, 3, 3)
@@ -659,8 +783,7 @@ class _Objective:
         self.Qs = q
 
     # -- unpack ------------------------------------------------------------------------------
-    def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, list[FloatArray],
-                                             FloatArray]:
+    def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Durations (N,), b (8N, 3), passage Jacobians, passage points (P, 3)."""
         c = self.course
         T = np.exp(np.clip(x[:c.N], LOG_T_MIN, LOG_T_MAX))
@@ -694,7 +817,9 @@ class _Objective:
         """Derivatives 0..orders-1 at the samples: (orders, N, kappa+1, 3)."""
         scale = T[:, None] ** np.arange(NCOEF)  # c~ = c T^l (normalised time)
         ct = coef * scale[:, :, None]
-        out = np.einsum("osl,nla->onsa", self.B[:orders], ct)
+        ns = self.s.size
+        out = np.matmul(self.B_flat[:orders * ns], ct)  # (N, orders * samples, 3)
+        out = out.reshape(ct.shape[0], orders, ns, 3).transpose(1, 0, 2, 3)
         inv = T[None, :] ** -np.arange(orders)[:, None]  # (orders, N)
         return out * inv[:, :, None, None]
 
@@ -745,11 +870,12 @@ class _Objective:
         # d/dT through tau_j = s_j T: sum_o dphi_o . X_{o+1} s_j
         dot = np.einsum("onsa,onsa->ns", dphi, X[1:5])
         gT += mu * np.sum(wT * dot * self.s[None, :], axis=1)
-        # d/dc: sum_o (B_o^T (w dphi_o)) T^(l - o)
-        for o in range(4):
-            go = np.einsum("sl,nsa->nla", self.B[o], wT[:, :, None] * dphi[o])
-            gc += mu * go * (T[:, None] ** (np.arange(NCOEF) - o))[:, :, None]
-        if self.extra_piece.size:
+        # d/dc: sum_o (B_o^T (w dphi_o)) T^(l - o), all orders in one product
+        wd = (wT[None, :, :, None] * dphi).transpose(1, 0, 2, 3)  # (N, 4, samples, 3)
+        go = np.matmul(self.BT_orders, wd)  # (N, 4, 8, 3)
+        tp = T[:, None, None] ** (np.arange(NCOEF)[None, None, :] - np.arange(4)[None, :, None])
+        gc += mu * np.sum(go * tp[:, :, :, None], axis=1)
+        if self.extra:
             Je, w_extra = self._extra(T, coef, gc, gT)
             J += Je
             worst = max(worst, w_extra)
@@ -778,43 +904,78 @@ class _Objective:
             gpts[-1] += G[n - 4]
             grad[course.o_tail:] = G[n - 3:n].ravel()
         grad[course.o_free:course.o_tail] = G[jrows[course.free_junctions]].ravel()
-        for i, jac in enumerate(jacs):
-            a0 = course.o_xi + course.xi_offsets[i]
-            grad[a0:a0 + jac.shape[1]] = gpts[i] @ jac
+        gxi = np.einsum("pa,pak->pk", gpts, jacs)  # (P, 3)
+        grad[course.o_xi:course.o_free] = gxi[course.xi_rows, course.xi_cols]
         return J, grad
 
-    def set_extra(self, piece: np.ndarray, s: FloatArray, w: FloatArray) -> None:
-        """Extra penalty samples: at normalised time ``s`` of ``piece``, each standing for a
-        fraction ``w`` of its piece's duration (the touch-up adds them where the check found
-        a violation between the regular samples)."""
-        self.extra_piece = np.asarray(piece, dtype=int)
-        self.extra_s = np.asarray(s, dtype=float)
-        self.extra_w = np.asarray(w, dtype=float)
-        B = np.zeros((5, self.extra_s.size, NCOEF))
-        for o in range(5):
-            for lpow in range(o, NCOEF):
-                B[o, :, lpow] = _FF[o, lpow] * self.extra_s ** (lpow - o)
-        self.extra_B = B
-        self.extra_first = self.extra_piece < self.course.K
+    def takeoff_flags(self, piece: np.ndarray, s: FloatArray) -> np.ndarray:
+        """Per sample, which take-off rules hold (bit 0 ground, bit 1 walls): in the first
+        segment before ``takeoff_until_s`` (on ``durations_s``, the round's)."""
+        T = self.durations_s
+        t = np.concatenate(([0.0], np.cumsum(T)[:-1]))[piece] + s * T[piece]
+        first = piece < self.course.first_pieces
+        tg, tw = self.takeoff_until_s
+        return ((first & (t < tg)).astype(np.int64)
+                | (2 * (first & (t < tw))).astype(np.int64))
+
+    def set_takeoff(self, x: FloatArray) -> None:
+        """The take-off rules' end times on the line ``x`` (as the check finds them): the
+        first regular sample of the first segment that keeps the clearance from the ground
+        (walls), or the segment's end; 0 where the start already keeps it."""
+        T, coef = self.coefficients(x)
+        self.durations_s = T
+        geo, K = self.geometry, self.course.first_pieces
+        X = self.samples(T[:K], coef[:K], 1)[0].reshape(-1, 3)  # the first segment's points
+        t = (np.concatenate(([0.0], np.cumsum(T[:K])[:-1]))[:, None]
+             + self.s[None, :] * T[:K, None]).ravel()
+        end = float(T[:K].sum())
+        ends = []
+        for near, ok in ((geo.ground_req_first < geo.req, X[:, 2] >= geo.req),
+                         (geo.wall_req_first < geo.wall_req,
+                          arena_clearance(X, geo.lower, geo.upper) >= geo.wall_req)):
+            ends.append(0.0 if not near else float(t[np.argmax(ok)]) if ok.any() else end)
+        self.takeoff_until_s = (ends[0], ends[1])
+        self.first = self.takeoff_flags(self._grid_piece, self._grid_s)
+
+    def set_extra(self, touch: tuple[np.ndarray, FloatArray, FloatArray],
+                  bodies: tuple[np.ndarray, FloatArray, FloatArray]) -> None:
+        """Extra penalty samples, each (piece, normalised time s, fraction w of its piece's
+        duration it stands for): ``touch`` for every penalty (the touch-ups, where the check
+        found a violation between the regular samples), ``bodies`` for the frames and
+        obstacles only (dense along the path near bodies)."""
+        self.extra = [g for g in (_Samples(*touch, self.takeoff_flags, True),
+                                  _Samples(*bodies, self.takeoff_flags, False))
+                      if g.piece.size]
 
     def _extra(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
                ) -> tuple[float, float]:
         """The extra samples' penalty (added into gc, gT in place) and their largest excess."""
-        pc, s, w = self.extra_piece, self.extra_s, self.extra_w
-        Tp = T[pc]
-        e = np.arange(NCOEF)
-        ct = coef[pc] * (Tp[:, None] ** e)[:, :, None]  # (E, 8, 3)
-        X = np.einsum("oel,ela->oea", self.extra_B, ct)
-        X *= (Tp[None, :] ** -np.arange(5)[:, None])[:, :, None]
-        phi, d, worst = self._pointwise(X, self.extra_first)
+        J, worst = 0.0, -np.inf
         mu = self.mu
-        wT = Tp * w
-        dot = np.einsum("oea,oea->e", d, X[1:5])
-        np.add.at(gT, pc, mu * (w * phi + wT * dot * s))
-        for o in range(4):
-            go = self.extra_B[o][:, :, None] * (wT[:, None] * d[o])[:, None, :]
-            np.add.at(gc, pc, mu * go * (Tp[:, None] ** (e - o))[:, :, None])
-        return mu * float(wT @ phi), worst
+        e = np.arange(NCOEF)
+        for g in self.extra:
+            pc, s, w = g.piece, g.s, g.w
+            Tp = T[pc]
+            orders = g.B.shape[0]
+            ct = coef[pc] * (Tp[:, None] ** e)[:, :, None]  # (E, 8, 3)
+            X = np.einsum("oel,ela->oea", g.B, ct)
+            X *= (Tp[None, :] ** -np.arange(orders)[:, None])[:, :, None]
+            if g.full:
+                phi, d, w_g = self._pointwise(X, g.first)
+            else:
+                phi, d0, w_g = self.geometry.body_excess(X[0])
+                d = d0[None]
+            worst = max(worst, w_g)
+            wT = Tp * w
+            dot = np.einsum("oea,oea->e", d, X[1:d.shape[0] + 1])
+            gT[g.run_piece] += mu * np.add.reduceat(w * phi + wT * dot * s, g.runs)
+            go = np.zeros((pc.size, NCOEF, 3))
+            for o in range(d.shape[0]):
+                go += (g.B[o] * Tp[:, None] ** (e - o))[:, :, None] \
+                    * (wT[:, None] * d[o])[:, None, :]
+            gc[g.run_piece] += mu * np.add.reduceat(go, g.runs, axis=0)
+            J += mu * float(wT @ phi)
+        return J, worst
 
     def _end_powers(self, T: FloatArray, coef: FloatArray, order: int) -> FloatArray:
         """coef * T^(l - order) (zero below the order): (N, 8, 3)."""
@@ -933,15 +1094,18 @@ def _initial_guess(course: _Course, objective: _Objective, initial: Trajectory |
                    limits: VehicleLimits, options: RaceOptions) -> FloatArray:
     """x from a trajectory through the same passages (its segment times and its positions
     at the piece junctions), or from straight lines at a speed the vehicle can reach."""
-    K, S = course.K, course.S
+    S = course.S
+    K = np.array(course.pieces)
     x = np.zeros(course.size)
     pts = np.array([p.centre for p in course.passages])
+    seg = np.repeat(np.arange(S), K - 1)  # the segment of every free junction
+    frac = (np.arange(seg.size) - np.repeat(np.cumsum(K - 1) - (K - 1), K - 1) + 1) / K[seg]
     if initial is not None and initial.segment_durations_s.size == S:
         seg_T = np.asarray(initial.segment_durations_s, dtype=float)
         starts = np.asarray(initial.segment_starts_s, dtype=float)
         t_pass = starts + seg_T
         pts = initial.evaluate(t_pass[:course.P])
-        t_j = (starts[:, None] + seg_T[:, None] * (np.arange(1, K) / K)[None, :]).ravel()
+        t_j = starts[seg] + seg_T[seg] * frac
         free = initial.evaluate(t_j) if t_j.size else np.zeros((0, 3))
         end_state = initial.evaluate_up_to(initial.duration_s, 3)  # (4, 3)
         end = end_state[0]
@@ -953,9 +1117,7 @@ def _initial_guess(course: _Course, objective: _Objective, initial: Trajectory |
         speed = np.minimum(limits.max_speed_mps * 0.5, np.sqrt(accel * np.maximum(lengths,
                                                                                  0.1)))
         seg_T = np.maximum(lengths / np.maximum(speed, 0.5), 0.2)
-        fr = np.arange(1, K) / K
-        free = (knots[:-1, None, :] + fr[None, :, None] * np.diff(knots, axis=0)[:, None, :]
-                ).reshape(-1, 3)
+        free = knots[seg] + frac[:, None] * np.diff(knots, axis=0)[seg]
         end = knots[-1]
     x[:course.N] = np.log(np.repeat(seg_T / K, K))
     x[course.o_xi:course.o_free] = course.initial_xi(pts)
@@ -983,9 +1145,14 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     options = options or RaceOptions()
     if track.start is None:
         raise InvalidOptionError("the race line needs a start pose (use with_effective_start)")
-    if options.pieces > 1 and prelude:
+    n_segments = len(track.passages) + (1 if hover_point is not None else 0)
+    detours = (initial is not None and initial.pieces is not None
+               and len(initial.pieces) == n_segments and max(initial.pieces) > 1)
+    if options.pieces > 1 and prelude and not detours:
         # Pieces continuation: a one-piece line first (quick, few variables), then the
         # K-piece line from it; started from straight lines, K pieces at once stall early.
+        # Not from a plan that detours round bodies (pieces of its own): one piece per
+        # segment could not follow the detour, the line would start inside the bodies.
         first_budget = max(100, options.budget // PRELUDE_SHARE)
         one = optimise_race_line(
             track, limits, clearance,
@@ -1002,7 +1169,11 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
             prelude=False, debug=debug)
         return replace(rest, iterations=rest.iterations + one.iterations,
                        evaluations=rest.evaluations + one.evaluations)
-    course = _Course(track, clearance, options, hover_point)
+    pieces = None
+    if detours:  # at least the initial plan's pieces (its detours), K where it has fewer
+        assert initial is not None and initial.pieces is not None
+        pieces = tuple(max(options.pieces, k) for k in initial.pieces)
+    course = _Course(track, clearance, options, hover_point, pieces)
     geometry = _Geometry(track, clearance)
     obj = _Objective(course, limits, geometry, options)
     x = _initial_guess(course, obj, initial, limits, options)
@@ -1016,7 +1187,9 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     cancelled = False
     rounds = 0
     budget = options.budget
-    per_round = max(50, budget // MU_ROUNDS)
+    shares = np.array(ROUND_SHARES) / sum(ROUND_SHARES)
+    per_round = np.maximum(25, (budget * shares).astype(int))
+    done_before = np.concatenate(([0.0], np.cumsum(shares)))
 
     class _Stop(Exception):
         pass
@@ -1025,8 +1198,8 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
         nonlocal iterations, cancelled
         iterations += 1
         if progress is not None:
-            frac = min(0.99, (rounds - 1 + min(1.0, iterations_in_round[0] / per_round))
-                       / MU_ROUNDS)
+            frac = min(0.99, done_before[rounds - 1] + shares[rounds - 1]
+                       * min(1.0, iterations_in_round[0] / per_round[rounds - 1]))
             lap = float(np.exp(xk[:course.lap_pieces]).sum())
             if progress(frac, f"round {rounds}, lap {lap:.2f} s") is False:
                 cancelled = True
@@ -1036,11 +1209,15 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     iterations_in_round = [0]
     bounds = [(LOG_T_MIN, LOG_T_MAX)] * course.N + [(None, None)] * (course.size - course.N)
     best = x
+    touch: tuple[np.ndarray, FloatArray, FloatArray] = (np.zeros(0, int), np.zeros(0),
+                                                         np.zeros(0))
     for rounds in range(1, MU_ROUNDS + 1):
         iterations_in_round[0] = 0
+        _resample(obj, best, touch)
         res = minimize(obj, best, jac=True, method="L-BFGS-B", bounds=bounds,
                        callback=callback,
-                       options={"maxiter": min(per_round, max(1, budget - iterations)),
+                       options={"maxiter": int(min(per_round[rounds - 1],
+                                                   max(1, budget - iterations))),
                                 "maxcor": 20, "ftol": 1e-12, "gtol": 1e-8})
         best = res.x
         obj(best)
@@ -1059,17 +1236,19 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
                                        clearance=clearance)
             if report.feasible:
                 break
-            _add_samples_at(obj, best, report.violations)
+            touch = _samples_at(obj, best, report.violations, touch)
+            _resample(obj, best, touch)
             touch_ups += 1
             obj.mu *= MU_GROWTH
             res = minimize(obj, best, jac=True, method="L-BFGS-B", bounds=bounds,
-                           options={"maxiter": TOUCH_UP_ITERATIONS, "maxcor": 20,
+                           options={"maxiter": min(TOUCH_UP_ITERATIONS, max(50, budget // 4)),
+                                    "maxcor": 20,
                                     "ftol": 1e-12, "gtol": 1e-8})
             iterations += res.nit
             best = res.x
             if debug:
                 print(f"touch-up {touch_ups}: {len(report.violations)} violations, "
-                      f"{obj.extra_piece.size} extra samples, nit {res.nit}")
+                      f"{sum(g.piece.size for g in obj.extra)} extra samples, nit {res.nit}")
     obj(best)
     traj = _trajectory(obj, best)
     return RaceLine(traj, float(traj.gate_times_s[-1]), iterations, obj.evaluations,
@@ -1081,17 +1260,19 @@ def _trajectory(obj: _Objective, x: FloatArray) -> Trajectory:
     course = obj.course
     T, coef = obj.coefficients(x)
     return Trajectory(T, coef.transpose(0, 2, 1),
-                      np.cumsum(T)[course.K - 1::course.K][:course.P],
-                      pieces=(course.K,) * course.S)
+                      np.cumsum(T)[course.segment_end_piece[:course.P]],
+                      pieces=course.pieces)
 
 
-def _add_samples_at(obj: _Objective, x: FloatArray, violations: Sequence[Violation]) -> None:
-    """Dense extra samples over every violation's interval (padded), kept with the ones
-    added before."""
+def _samples_at(obj: _Objective, x: FloatArray, violations: Sequence[Violation],
+                kept: tuple[np.ndarray, FloatArray, FloatArray]
+                ) -> tuple[np.ndarray, FloatArray, FloatArray]:
+    """Dense samples (piece, s, weight) over every violation's interval (padded), with the
+    ones ``kept`` from before."""
     T, _ = obj.coefficients(x)
     starts = np.concatenate(([0.0], np.cumsum(T)[:-1]))
     end = float(starts[-1] + T[-1])
-    pieces, ss, ws = [obj.extra_piece], [obj.extra_s], [obj.extra_w]
+    pieces, ss, ws = [kept[0]], [kept[1]], [kept[2]]
     for v in violations:
         pad = max(TOUCH_UP_PAD_S, v.t_end_s - v.t_start_s)
         t = np.arange(max(0.0, v.t_start_s - pad), min(end, v.t_end_s + pad),
@@ -1102,4 +1283,37 @@ def _add_samples_at(obj: _Objective, x: FloatArray, violations: Sequence[Violati
         pieces.append(pc)
         ss.append(np.clip((t - starts[pc]) / T[pc], 0.0, 1.0))
         ws.append(TOUCH_UP_SPACING_S / T[pc])
-    obj.set_extra(np.concatenate(pieces), np.concatenate(ss), np.concatenate(ws))
+    return np.concatenate(pieces), np.concatenate(ss), np.concatenate(ws)
+
+
+def _resample(obj: _Objective, x: FloatArray,
+              touch: tuple[np.ndarray, FloatArray, FloatArray]) -> None:
+    """The extra samples for the next round: the touch-ups' ``touch`` and, with frames or
+    obstacles, samples every ``BODY_SPACING`` of the clearance along each piece's current
+    path that passes near a body (a thin body, a floor 5 cm thick, cannot slip between two
+    samples)."""
+    obj.set_takeoff(x)
+    pieces: list[np.ndarray] = []
+    ss: list[FloatArray] = []
+    ws: list[FloatArray] = []
+    if obj.geometry.has_bodies:
+        T, coef = obj.coefficients(x)
+        X = obj.samples(T, coef, 2)
+        speed = np.linalg.norm(X[1], axis=-1)  # (N, samples)
+        length = T * (speed @ obj.omega)
+        # Only pieces that pass near a body: a body the path goes through lies within half
+        # the largest gap between two regular samples of one of them.
+        gap = np.linalg.norm(np.diff(X[0], axis=1), axis=-1).max(axis=1)
+        near = obj.geometry._bodies_min(X[0].reshape(-1, 3)).reshape(T.size, -1).min(axis=1)
+        n = np.clip(np.ceil(length / (BODY_SPACING * obj.geometry.req)), 1,
+                    MAX_BODY_SAMPLES).astype(int)
+        n[near > obj.geometry.req + obj.geometry.buffer + gap] = 0
+        pc = np.repeat(np.arange(T.size), n)
+        starts = np.concatenate(([0], np.cumsum(n)[:-1]))
+        k = np.arange(pc.size) - starts[pc]
+        pieces.append(pc)
+        ss.append((k + 0.5) / n[pc])
+        ws.append(1.0 / n[pc])
+    body = ((np.concatenate(pieces), np.concatenate(ss), np.concatenate(ws)) if pieces
+            else (np.zeros(0, int), np.zeros(0), np.zeros(0)))
+    obj.set_extra(touch, body)

@@ -264,8 +264,11 @@ class Designer:
         feas = snap.feasibility
         ok = ("checking the limits" if feas is None else "flyable, within the limits"
               if feas.feasible else f"{len(feas.violations)} problem(s) (red)")
+        what = " (race line)" if snap.plan.race is not None else ""
+        solve = (f"{snap.solve_ms / 1e3:.1f} s" if snap.solve_ms >= 1e3
+                 else f"{snap.solve_ms:.1f} ms")
         text = (f"**{snap.track.name}**: {len(snap.track.gates)} gates, "
-                f"{traj.duration_s:.2f} s, {ok}; solve {snap.solve_ms:.1f} ms")
+                f"{traj.duration_s:.2f} s{what}, {ok}; solve {solve}")
         if feas is not None and feas.violations:
             first = feas.violations[0]
             text += f"\n\nFirst: {first.describe()}. {what_to_try(first.kind.value)}"

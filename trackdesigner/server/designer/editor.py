@@ -10,6 +10,13 @@ last good trajectory and reports the reason (``on_error``).
 The flight is the REST API's :class:`~trackdesigner.server.api.live.LiveSession` (one thread,
 real time); the designer hands it each new plan with ``LiveSession.retarget``, which the live
 thread applies between two steps without a jump (:mod:`trackdesigner.core.sim.retime`).
+
+The race line (seconds to tens of seconds) is planned on its own thread
+(``trackdesigner-designer-race``, :meth:`Editor.start_race`), with its own planner, while the
+planner thread keeps answering drags and the drone keeps flying the current plan. It stops when
+cancelled or when the track changes under it; otherwise it hands its plan to the planner
+thread, which publishes it if the track is still the one it was planned for. The race line is
+the design's plan until the next change, which is planned with the panel's timing again.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.feasibility import FeasibilityReport
 from trackdesigner.core.planning.minsnap import MinSnapPlanner
+from trackdesigner.core.planning.pipeline import RACE_LIMIT_MARGIN
 from trackdesigner.core.planning.repair import RepairResult, repaired_solve
 from trackdesigner.core.planning.timing import segment_lengths
 from trackdesigner.core.track.edits import move_gate
@@ -45,6 +53,7 @@ from trackdesigner.core.vehicle.params import get_vehicle
 log = logging.getLogger(__name__)
 
 PLANNER_THREAD = "trackdesigner-designer-planner"
+RACE_THREAD = "trackdesigner-designer-race"
 JOIN_TIMEOUT_S = 5.0
 PREVIEW_REPAIR_ROUNDS = 3  # repair rounds of a drag's preview (the re-plan does the rest)
 DRAG_SETTLE_S = 0.15  # the re-plan after a drag's preview waits this long for the next move
@@ -104,6 +113,9 @@ class Editor:
         self._thread: threading.Thread | None = None
         self.posts = 0
         self.solves = 0
+        self._race_thread: threading.Thread | None = None
+        self._race_cancel = threading.Event()
+        self._race_result: tuple[Track, Plan, float] | None = None
         t0 = time.perf_counter()
         plan = self._solve(track, spec)  # the initial track must plan (raises otherwise)
         self._snapshot = DesignSnapshot(1, track, plan, None, (time.perf_counter() - t0) * 1e3)
@@ -224,12 +236,89 @@ class Editor:
         """True once nothing is pending or being solved (for tests and scripts)."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self._pending or self._edits or self._spec is not None or self._busy:
+            while (self._pending or self._edits or self._spec is not None or self._busy
+                   or self._race_result is not None):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
                 self._cond.wait(left)
         return True
+
+    # -- the race line (its own thread) --
+
+    @property
+    def racing(self) -> bool:
+        """A race line is being planned."""
+        thread = self._race_thread
+        return thread is not None and thread.is_alive()
+
+    def start_race(self, pieces: int, on_progress: Callable[[float, str], None],
+                   on_done: Callable[[str | None, Plan | None], None]) -> bool:
+        """Plan the race line of the current design (``pieces`` per segment, the race
+        margin) in the background; False if one is already running. ``on_progress(fraction,
+        message)`` reports from the race thread; ``on_done(error, plan)`` ends it: ``plan``
+        is the race line handed to the planner thread (published unless the track changed
+        meanwhile), or None with the reason (cancelled, the track changed, the planner's
+        error)."""
+        if self.racing:
+            return False
+        snap = self._snapshot
+        spec = dataclasses.replace(snap.spec, timing_mode="race", optimize=False, alpha=None,
+                                   lap_time_s=None, feasible=False,
+                                   limit_margin=RACE_LIMIT_MARGIN, pieces=pieces)
+        spec.timing()  # a bad pieces value is refused here, in the caller's thread
+        self._race_cancel.clear()
+        self._race_thread = threading.Thread(
+            target=self._race, args=(snap.track, spec, on_progress, on_done), name=RACE_THREAD,
+            daemon=True)
+        self._race_thread.start()
+        return True
+
+    def cancel_race(self) -> None:
+        """Stop the race line being planned (it reports "cancelled")."""
+        self._race_cancel.set()
+
+    def _race(self, track: Track, spec: FlightSpec, on_progress: Callable[[float, str], None],
+              on_done: Callable[[str | None, Plan | None], None]) -> None:
+        stale = "the track changed while the race line was planned"
+
+        def progress(fraction: float, message: str) -> bool:
+            if self._race_cancel.is_set() or self._snapshot.track != track or self._stop:
+                return False
+            on_progress(fraction, message)
+            return True
+
+        t0 = time.perf_counter()
+        try:
+            plan = plan_flight(track, spec, progress=progress)
+        except TrackDesignerError as exc:
+            on_done(str(exc), None)
+            return
+        except Exception as exc:  # a bug: say so, keep the designer alive
+            log.exception("the race line failed")
+            on_done(f"the race line failed: {type(exc).__name__}: {exc}", None)
+            return
+        if plan.race is not None and plan.race.cancelled:
+            on_done("cancelled" if self._race_cancel.is_set() or self._stop else stale, None)
+            return
+        if self._snapshot.track != track:
+            on_done(stale, None)
+            return
+        with self._cond:
+            self._race_result = (track, plan, (time.perf_counter() - t0) * 1e3)
+            self.posts += 1
+            self._cond.notify_all()
+        on_done(None, plan)
+
+    def _take_race(self, track: Track, plan: Plan, ms: float) -> None:
+        """Publish the race line if the design is still ``track`` (the planner thread). Its
+        plan keeps the panel's spec: the next change is planned the panel's way again."""
+        old = self._snapshot
+        if old.track != track:
+            return
+        self._publish(DesignSnapshot(old.version + 1, track,
+                                     dataclasses.replace(plan, spec=old.plan.spec), None, ms,
+                                     old.layout))
 
     # -- lifecycle --
 
@@ -244,9 +333,13 @@ class Editor:
         with self._cond:
             self._stop = True
             self._cond.notify_all()
+        self._race_cancel.set()
         if self._thread is not None:
             self._thread.join(JOIN_TIMEOUT_S)
             self._thread = None
+        if self._race_thread is not None:
+            self._race_thread.join(JOIN_TIMEOUT_S)
+            self._race_thread = None
 
     # -- the planner thread --
 
@@ -260,19 +353,23 @@ class Editor:
         while True:
             with self._cond:
                 while (not self._pending and not self._edits and self._spec is None
-                       and not self._stop and self._reset is None):
+                       and not self._stop and self._reset is None
+                       and self._race_result is None):
                     self._cond.wait()
                 if self._stop:
                     return
                 batch = None
+                race, self._race_result = self._race_result, None
                 if self._reset is None:
                     batch = (self._pending, self._edits, self._spec)
                     self._pending, self._edits, self._spec = {}, [], None
                 self._busy = True
             try:
+                if race is not None:
+                    self._take_race(*race)
                 if batch is None:
                     self._take_reset()
-                else:
+                elif batch[0] or batch[1] or batch[2] is not None:
                     self._apply(*batch)
             except Exception:  # a bug: keep the thread (and the last good spline) alive
                 log.exception("the designer's planner failed")
@@ -381,7 +478,7 @@ class Editor:
     def _work_locked(self) -> bool:
         """Whether anything waits for the planner thread (call with the lock held)."""
         return bool(self._pending or self._edits or self._spec is not None
-                    or self._reset is not None or self._stop)
+                    or self._reset is not None or self._stop or self._race_result is not None)
 
     def _has_work(self) -> bool:
         with self._cond:

@@ -4,6 +4,7 @@ Sections: *Live* (status, lap timer, gates passed, crash notices, uPlot plots of
 error, speed and thrust), *Flight* (play / pause / reset, speed-up, controller, MPC horizon
 and rate, drag compensation, wind, vehicle), *Timing & planner* (constant speed or optimised
 with its knob, degree, minimised derivative, within the opening, stretch to the limits),
+*Race line* (pieces, plan in the background with a progress bar, cancel),
 *Gates* (select, add after, delete, reorder, numeric pose and size, names) and *Files*
 (:mod:`.files`).
 
@@ -35,6 +36,7 @@ from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.geometry.polynomial import hermite_order
 from trackdesigner.core.geometry.types import vec3
 from trackdesigner.core.planning.minsnap import ACCELERATION, PlannerOptions
+from trackdesigner.core.planning.race import RACE_PIECES
 from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES
 from trackdesigner.core.sim.disturbances import WindConfig
 from trackdesigner.core.track import edits
@@ -99,6 +101,7 @@ class Panel:
         self._build_live(gui)
         self._build_flight(gui, snap.spec)
         self._build_planner(gui, snap.spec)
+        self._build_race(gui)
         self._build_gates(gui, snap.track)
         self.sync(snap)
 
@@ -199,6 +202,60 @@ class Panel:
                   self.feasible,
                   self.degree, self.minimize, self.within):
             h.on_update(self._on_spec)
+
+    def _build_race(self, gui: viser.GuiApi) -> None:
+        with gui.add_folder("Race line", order=2.5):
+            self.race_pieces = gui.add_number(
+                "Pieces per segment", RACE_PIECES, min=1, max=8, step=1,
+                hint="Polynomial pieces between two gates (1: a quick preview)")
+            self.race_start = gui.add_button(
+                "Plan race line", icon=viser.Icon.BOLT,
+                hint="The lap-time-optimal line within 95 % of the vehicle's limits, through "
+                     "the gates anywhere in their openings; planned in the background (the "
+                     "drone keeps flying), the flight switches to it when it is done")
+            self.race_cancel = gui.add_button("Cancel", icon=viser.Icon.X, disabled=True)
+            self.race_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            self.race_status = gui.add_markdown("")
+        self.race_start.on_click(self._on_race)
+        self.race_cancel.on_click(lambda _event: self.editor.cancel_race())
+
+    def _on_race(self, event: viser.GuiEvent) -> None:
+        try:
+            started = self.editor.start_race(int(self.race_pieces.value), self._race_progress,
+                                             self._race_done)
+        except TrackDesignerError as exc:
+            self.notify(event.client, "Race line refused", str(exc), True)
+            return
+        if not started:
+            self.notify(event.client, "Race line", "a race line is already being planned",
+                        True)
+            return
+        self.race_start.disabled = True
+        self.race_cancel.disabled = False
+        self.race_progress.value = 0.0
+        self.race_progress.visible = True
+        self.race_status.content = "planning the race line ..."
+
+    def _race_progress(self, fraction: float, message: str) -> None:
+        """From the race thread: the bar and the lap so far (a few updates per second)."""
+        value = round(100.0 * fraction, 1)
+        if abs(value - self.race_progress.value) >= 1.0:
+            self.race_progress.value = value
+            self.race_status.content = f"planning the race line: {message}"
+
+    def _race_done(self, error: str | None, plan: Any) -> None:
+        self.race_start.disabled = False
+        self.race_cancel.disabled = True
+        self.race_progress.visible = False
+        if error is not None:
+            self.race_status.content = f"race line: {error}"
+            self.notify(None, "Race line", error, error != "cancelled")
+            return
+        lap = float(plan.trajectory.gate_times_s[-1])
+        ok = "within the limits" if plan.feasibility.feasible else "NOT within the limits"
+        self.race_status.content = (f"race line: lap **{lap:.2f} s**, {ok}; the drone flies "
+                                    "it now (the next change plans the panel's timing again)")
+        self.notify(None, "Race line", f"lap {lap:.2f} s: the flight switches to it", False)
 
     def _build_gates(self, gui: viser.GuiApi, track: Track) -> None:
         with gui.add_folder("Gates", order=3):
