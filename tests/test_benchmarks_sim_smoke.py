@@ -51,3 +51,11 @@ def test_designer_benchmark_sees_every_drag_reach_the_client() -> None:
         # re-plans wait for the drag to pause, so there are at most as many as moves.
         assert case["moves"] == 15 and 0 <= case["solves"] <= case["moves"]
         assert math.isfinite(case["median_ms"]) and 0 < case["median_ms"] <= case["max_ms"]
+
+
+def test_full_attitude_benchmark_flies_the_loop_inverted() -> None:
+    cases = _run("bench_full_attitude.py")["cases"]
+    assert set(cases) == {"loop: mpc 20 Hz N=10"}
+    case = cases["loop: mpc 20 Hz N=10"]
+    assert case["outcome"] == "finished" and case["passed"] == "11/11"
+    assert case["max_tilt_deg"] > 170.0 and 0 < case["rmse_m"] <= case["max_m"]

@@ -124,3 +124,18 @@ def dense_kkt_cost(H: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[float, 
     sol = np.linalg.solve(K, np.concatenate([np.zeros(N), b]))
     x = sol[:N]
     return float(x @ H @ x), x
+
+
+def vertical_loop_track(radius: float = 3.0, centre_z: float = 6.0, points: int = 8) -> Track:
+    """A vertical loop in the x-z plane: sphere waypoints (0.3 m) on a circle of ``radius``
+    around (0, 0, centre_z), entered and left along +x at the bottom, from rest 11 m before
+    it. Flown at 8 m/s the thrust turns through horizontal to straight down at the top."""
+    bottom = centre_z - radius
+    pts = [(-8.0, 0.0, bottom), (-3.0, 0.0, bottom)]
+    for k in range(1, points):
+        th = 2 * np.pi * k / points
+        pts.append((radius * np.sin(th), 0.0, centre_z - radius * np.cos(th)))
+    pts += [(3.0, 0.0, bottom), (9.0, 0.0, bottom)]
+    gates = tuple(Gate(tuple(p), shape="sphere", radius_m=0.3, name=f"W{i}")
+                  for i, p in enumerate(pts))
+    return Track("loop", gates, start=StartPose((-14.0, 0.0, bottom), 0.0))

@@ -2,18 +2,30 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
+from trackdesigner.core.geometry.frames import (
+    euler_zyx_from_quat,
+    quat_from_euler_zyx,
+    rotmat_from_quat,
+)
 from trackdesigner.core.vehicle.flatness import (
+    HEADING_FADE,
     acceleration_from_attitude,
+    body_rate_feedforward,
     collective_thrust,
+    desired_attitude,
     desired_roll_pitch,
     flat_to_attitude,
+    heading_target,
+    heading_weight,
     rotation_zyx,
+    tilt_attitude,
 )
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2
 
@@ -52,3 +64,138 @@ def test_thrust_is_projected_on_the_current_axis_and_clipped() -> None:
     assert collective_thrust(a, tilted, 40.0) == pytest.approx(GRAVITY_MPS2 * np.cos(0.5))
     assert collective_thrust(np.array([0.0, 0.0, -20.0]), np.array([0.0, 0.0, 1.0]), 40.0) == 0.0
     assert collective_thrust(np.array([0.0, 0.0, 100.0]), np.array([0.0, 0.0, 1.0]), 40.0) == 40.0
+
+
+# --- the full attitude (any tilt, inverted included) ------------------------------------------
+LIPSCHITZ = 1.0 + np.pi / np.arcsin(HEADING_FADE)  # tilt, plus the half-turn over the fade band
+
+
+def _sweep(plane_azimuth: float, yaw: float, step_deg: float, magnitude: float = 15.0
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thrust direction swept once round a vertical great circle (upright -> horizontal
+    -> straight down -> horizontal -> upright) in the plane at ``plane_azimuth``; the
+    reference attitude follows the thrust without turning (tilt only), as a vehicle that yaws
+    slowly would. Returns the sweep angles (K,), specific thrusts (K, 3), desired attitudes
+    (K, 4)."""
+    th = np.radians(np.arange(0.0, 360.0 + step_deg / 2, step_deg))
+    f = magnitude * np.stack([np.sin(th) * np.cos(plane_azimuth),
+                              np.sin(th) * np.sin(plane_azimuth), np.cos(th)], axis=1)
+    base = quat_from_euler_zyx(yaw, 0.0, 0.0)
+    out = np.empty((th.size, 4))
+    for k in range(th.size):
+        a = f[k] - np.array([0.0, 0.0, GRAVITY_MPS2])
+        base = tilt_attitude(a, base)
+        out[k] = desired_attitude(a, yaw, base)
+    return th, f, out
+
+
+@pytest.mark.parametrize(("plane_deg", "yaw_deg"), [(0.0, 0.0), (90.0, 0.0), (5.0, 0.0),
+                                                    (45.0, 20.0), (200.0, 20.0), (-60.0, 150.0)])
+def test_attitude_is_continuous_through_horizontal_and_inverted(plane_deg: float,
+                                                                yaw_deg: float) -> None:
+    """Body z follows f exactly; neighbouring attitudes stay close (the same bound per degree
+    of sweep at 0.5 and 0.1 degree steps: continuous, not merely small steps) and on the same
+    side of the double cover (no sign flip for the error law to take the long way round)."""
+    yaw = np.radians(yaw_deg)
+    for step in (0.5, 0.1):
+        th, f, q = _sweep(np.radians(plane_deg), yaw, step)
+        z = np.array([rotmat_from_quat(qk)[:, 2] for qk in q])
+        np.testing.assert_allclose(z, f / np.linalg.norm(f, axis=1, keepdims=True), atol=1e-9)
+        dots = np.sum(q[1:] * q[:-1], axis=1)
+        assert dots.min() > 0.99
+        angle = 2.0 * np.arccos(np.clip(dots, -1.0, 1.0))
+        assert angle.max() <= 1.02 * LIPSCHITZ * np.radians(step)  # measured <= 12.61 step
+    # the heading is the ZYX yaw upright, inverted (nose along the heading) and back upright
+    half = th.size // 2
+    assert np.degrees(th[half]) == pytest.approx(180.0)
+    for k in (0, half, th.size - 1):
+        assert math.remainder(euler_zyx_from_quat(q[k])[0] - yaw, math.tau) == pytest.approx(
+            0.0, abs=1e-6)
+
+
+def test_rolling_over_needs_no_heading_rotation() -> None:
+    """Thrust swept in the plane across the heading (a roll to inverted and on round): the
+    nose stays on the heading throughout: every step is the tilt step, nothing more."""
+    th, _, q = _sweep(np.radians(120.0), np.radians(30.0), 1.0)
+    angle = 2.0 * np.arccos(np.clip(np.sum(q[1:] * q[:-1], axis=1), -1.0, 1.0))
+    np.testing.assert_allclose(angle, np.radians(1.0), atol=1e-9)
+    x = np.array([rotmat_from_quat(qk)[:, 0] for qk in q])
+    np.testing.assert_allclose(x, np.tile([np.cos(np.radians(30.0)),
+                                           np.sin(np.radians(30.0)), 0.0], (th.size, 1)),
+                               atol=1e-9)
+
+
+def test_heading_fades_where_the_thrust_passes_the_heading() -> None:
+    """Thrust along the heading direction x_C: the heading is undefined there, no turn about z
+    (the tilt only); near it the turn toward the heading target is scaled down linearly, so
+    it never jumps."""
+    yaw = 0.4
+    base = quat_from_euler_zyx(yaw + 1.0, 0.0, 0.0)  # the nose 1 rad off the heading
+    turns = []
+    for tilt in (0.0, 1e-4, 0.05, 0.1, 0.2, 0.4):  # the thrust axis above x_C by ``tilt``
+        z = np.array([np.cos(yaw) * np.cos(tilt), np.sin(yaw) * np.cos(tilt), np.sin(tilt)])
+        a = 20.0 * z - np.array([0.0, 0.0, GRAVITY_MPS2])
+        tilted = tilt_attitude(a, base)
+        q = desired_attitude(a, yaw, tilted)
+        r1, r = rotmat_from_quat(tilted), rotmat_from_quat(q)
+        np.testing.assert_allclose(r[:, 2], z, atol=1e-12)  # the heading turn keeps body z
+        v = heading_target(z, yaw)
+        weight = heading_weight(z, yaw)
+        assert weight == pytest.approx(min(1.0, np.linalg.norm(v) / HEADING_FADE))
+        delta = math.atan2(float(np.cross(r1[:, 0], v) @ z), float(r1[:, 0] @ v))
+        turn = math.atan2(float(np.cross(r1[:, 0], r[:, 0]) @ z), float(r1[:, 0] @ r[:, 0]))
+        assert turn == pytest.approx(weight * delta, abs=1e-9)
+        turns.append(turn)
+    assert abs(turns[0]) < 1e-12 and abs(turns[1]) < 1e-3  # continuous at the singular axis
+    assert abs(turns[-1]) > 0.5
+    # the heading target is the nose of ZYX yaw psi upright and inverted, unit there
+    for zc in (1.0, -1.0):
+        v = heading_target(np.array([0.0, 0.0, zc]), yaw)
+        np.testing.assert_allclose(v, [np.cos(yaw), np.sin(yaw), 0.0], atol=1e-12)
+
+
+def test_euler_map_jumps_where_the_full_attitude_does_not() -> None:
+    """The paper's Euler map (eq. 23-25) flips its roll/pitch as the thrust rolls past 90 deg;
+    the quaternion map moves one step."""
+    before = np.array([0.0, -np.sin(np.radians(89.5)), np.cos(np.radians(89.5))]) * 12.0
+    after = np.array([0.0, -np.sin(np.radians(90.5)), np.cos(np.radians(90.5))]) * 12.0
+    g = np.array([0.0, 0.0, GRAVITY_MPS2])
+    euler = [quat_from_euler_zyx(0.0, *desired_roll_pitch(f - g, 0.0)[::-1]) for f in (before,
+                                                                                       after)]
+    assert 2.0 * np.arccos(min(1.0, abs(float(euler[0] @ euler[1])))) > np.radians(170.0)
+    q0 = desired_attitude(before - g, 0.0, quat_from_euler_zyx(0.0, 0.0, np.radians(89.5)))
+    q1 = desired_attitude(after - g, 0.0, q0)
+    assert 2.0 * np.arccos(min(1.0, float(q0 @ q1))) == pytest.approx(np.radians(1.0),
+                                                                       abs=1e-9)
+
+
+def test_body_rate_feedforward_is_the_thrust_direction_rate() -> None:
+    """f turning at 3 rad/s in a vertical plane (through inverted): the feed-forward is the
+    rate of its direction, in the body frame; the yaw rate adds psi_rate z_z about z."""
+    omega, mag = 3.0, 14.0
+    for t in np.linspace(0.0, 2.0, 9):
+        th = omega * t
+        f = mag * np.array([np.sin(th), 0.0, np.cos(th)])
+        fdot = mag * omega * np.array([np.cos(th), 0.0, -np.sin(th)])
+        a = f - np.array([0.0, 0.0, GRAVITY_MPS2])
+        q = quat_from_euler_zyx(0.0, 0.0, 0.0)
+        q = tilt_attitude(a, q) if np.cos(th) > -0.99 else quat_from_euler_zyx(np.pi, 0.0, np.pi)
+        rate = body_rate_feedforward(q, a, fdot, np.pi / 2, 0.0)  # a heading across the plane
+        world = rotmat_from_quat(q) @ rate
+        np.testing.assert_allclose(world, [0.0, omega, 0.0], atol=1e-9)
+    level = quat_from_euler_zyx(0.3, 0.0, 0.0)
+    np.testing.assert_allclose(body_rate_feedforward(level, np.zeros(3), np.zeros(3), 0.3, 0.7),
+                               [0.0, 0.0, 0.7], atol=1e-12)
+    inverted = quat_from_euler_zyx(0.3, 0.0, np.pi)  # thrust down: world yaw is -body z
+    a_inv = np.array([0.0, 0.0, -2.0 * GRAVITY_MPS2])
+    np.testing.assert_allclose(body_rate_feedforward(inverted, a_inv, np.zeros(3), 0.3, 0.7),
+                               [0.0, 0.0, -0.7], atol=1e-12)
+
+
+def test_collective_thrust_clips_to_the_minimum() -> None:
+    a = np.zeros(3)
+    down = np.array([0.0, 0.0, -1.0])  # body z pointing down: projection negative
+    assert collective_thrust(a, down, 40.0) == 0.0
+    assert collective_thrust(a, down, 40.0, 2.0) == 2.0
+    assert collective_thrust(np.array([0.0, 0.0, -30.0]), down, 40.0, 2.0) == pytest.approx(
+        30.0 - GRAVITY_MPS2)

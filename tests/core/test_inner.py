@@ -8,7 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from trackdesigner.core.geometry.frames import euler_zyx_from_quat, quat_from_euler_zyx
+from trackdesigner.core.geometry.frames import (
+    euler_zyx_from_quat,
+    quat_from_euler_zyx,
+    rotmat_from_quat,
+)
 from trackdesigner.core.vehicle.dynamics import (
     QUAT,
     RATE,
@@ -181,11 +185,20 @@ def test_yaw_step_across_pi_goes_the_short_way() -> None:
 
 
 def test_combined_large_attitude_step() -> None:
-    """60 deg roll and -40 deg pitch at once, with a yaw change: reaches the target quaternion."""
+    """60 deg roll and -40 deg pitch at once, with a 90 deg yaw change: the thrust axis first
+    (tilt-prioritised error), kept while the yaw follows at its rate limit, then the whole
+    target quaternion."""
     params, gains = _setup(RACER)
-    traj = _fly(run_attitude, hover_state(RACER, (0.0, 0.0, 100.0)), 500, math.radians(60.0),
+    traj = _fly(run_attitude, hover_state(RACER, (0.0, 0.0, 100.0)), 600, math.radians(60.0),
                 math.radians(-40.0), math.radians(90.0), 0.0, RACER.weight_n, params, gains)
     q_des = quat_from_euler_zyx(math.radians(90.0), math.radians(-40.0), math.radians(60.0))
+    z_des = rotmat_from_quat(q_des)[:, 2]
+    z = np.array([rotmat_from_quat(x[QUAT:QUAT + 4])[:, 2] for x in traj])
+    off = np.degrees(np.arccos(np.clip(z @ z_des, -1.0, 1.0)))
+    assert off[0] > 60.0
+    assert off[250:].max() < 0.5  # measured: 0.7 deg at 200 ms, <= 0.1 deg from 250 ms on
+    assert traj[250:450, RATE + 2].min() > 0.95 * RACER.max_body_rates_rad_s[2]  # yawing flat out
+    # 90 deg of yaw at the 5 rad/s limit take 0.31 s of the 0.6 s
     assert abs(float(traj[-1, QUAT:QUAT + 4] @ q_des)) > math.cos(math.radians(0.5) / 2)
 
 

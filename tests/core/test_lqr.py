@@ -69,6 +69,30 @@ def test_input_limits_hold_tilt_thrust_and_yaw_rate() -> None:
     assert np.all(np.isfinite(free_fall)) and free_fall[2] == pytest.approx(-GRAVITY_MPS2)
 
 
+def test_input_limits_without_a_tilt_limit_keep_any_direction() -> None:
+    """No tilt limit: the specific thrust is kept in the ball |f| <= max thrust in every
+    direction, downward (inverted) included; its vertical part first, as with the cone."""
+    lim = ControlLimits(max_thrust_mps2=30.0, max_tilt_rad=np.pi, max_yaw_rate_rad_s=3.0)
+    g = np.array([0.0, 0.0, GRAVITY_MPS2])
+    inside = np.array([5.0, -3.0, -2.0 * GRAVITY_MPS2, 0.5])  # f = (5, -3, -9.81): inverted
+    np.testing.assert_allclose(limit_input(inside, lim), inside)
+    f = limit_input(np.array([0.0, 0.0, -60.0, 0.0]), lim)[:3] + g
+    np.testing.assert_allclose(f, [0.0, 0.0, -30.0])  # straight down at the max, not clipped
+    f = limit_input(np.array([40.0, 0.0, -25.0, 0.0]), lim)[:3] + g  # f_z -15.2 kept first
+    assert f[2] == pytest.approx(-25.0 + GRAVITY_MPS2)
+    assert np.linalg.norm(f) == pytest.approx(30.0) and f[0] > 0
+    rng = np.random.default_rng(5)
+    for u in rng.uniform(-80.0, 80.0, size=(200, 4)):
+        f = limit_input(u, lim)[:3] + g
+        assert np.linalg.norm(f) <= 30.0 + 1e-9 and np.all(np.isfinite(f))
+    # a limit past 90 deg (here 120): the ball, then onto the cone
+    lim120 = ControlLimits(max_thrust_mps2=30.0, max_tilt_rad=np.radians(120.0),
+                           max_yaw_rate_rad_s=3.0)
+    f = limit_input(np.array([0.0, 0.0, -60.0, 0.0]), lim120)[:3] + g
+    assert np.arctan2(np.hypot(f[0], f[1]), f[2]) == pytest.approx(np.radians(120.0))
+    assert np.linalg.norm(f) == pytest.approx(30.0)
+
+
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(InvalidOptionError):
         LQRController(get_vehicle("racer"), rate_hz=0.0)

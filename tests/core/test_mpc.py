@@ -2,23 +2,32 @@
 
 from __future__ import annotations
 
+import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from trackdesigner.core.control.base import Horizon, Reference
+from trackdesigner.core.control.base import ControlLimits, Horizon, Reference
 from trackdesigner.core.control.flat_model import flat_model
 from trackdesigner.core.control.lqr import LQRController
-from trackdesigner.core.control.mpc import MPCConfig, MPCController, thrust_polyhedron
+from trackdesigner.core.control.mpc import (
+    MIN_SPECIFIC_THRUST_MPS2,
+    MPCConfig,
+    MPCController,
+    thrust_polyhedron,
+)
 from trackdesigner.core.errors import InvalidOptionError
-from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.planning.pipeline import RACE_LIMIT_MARGIN, TimingSpec, plan_trajectory
 from trackdesigner.core.sim.simulation import Termination, simulate
-from trackdesigner.core.vehicle.params import GRAVITY_MPS2, get_vehicle
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle, get_vehicle
 
 from .helpers import curve_track
 
-RACER = get_vehicle("racer")
+RACER = get_vehicle("racer")  # no tilt limit: the thrust ball
+CPC = get_vehicle("cpc")
+RACER_67 = replace(RACER, name="racer67", max_tilt_rad=math.radians(67.0))  # the tilt cone
 
 
 def make_horizon(N: int, dt: float, v: float = 3.0, a: float = 0.5) -> Horizon:
@@ -81,7 +90,9 @@ def test_unconstrained_first_input_is_the_lq_solution(cfg: MPCConfig) -> None:
     drag = (RACER.drag_coefficient_kg_m * np.linalg.norm(h.states[0, 3:6]) * h.states[0, 3:6]
             / RACER.mass_kg) if cfg.drag_compensation else 0.0
     u = lq_first_input(cfg, x0, h)
-    assert np.allclose(out.accel_des_mps2 - drag, u[:3], atol=1e-9)
+    # the command is handed on at the period's start: its ramp averages the planned input
+    planned = out.accel_des_mps2 + 0.5 * mpc.dt_s * out.jerk_ff_mps3
+    assert np.allclose(planned - drag, u[:3], atol=1e-9)
     assert out.yaw_rate_ff_rad_s == pytest.approx(u[3], abs=1e-9)
 
 
@@ -91,7 +102,8 @@ def test_prediction_starts_at_the_current_state() -> None:
     x0 = h.states[0] + 0.3
     out = mpc.control(x0, ref_at(h), h)
     A, B = flat_model(mpc.dt_s)
-    u0 = np.concatenate([out.accel_des_mps2 - RACER.drag_coefficient_kg_m
+    planned = out.accel_des_mps2 + 0.5 * mpc.dt_s * out.jerk_ff_mps3
+    u0 = np.concatenate([planned - RACER.drag_coefficient_kg_m
                          * np.linalg.norm(h.states[0, 3:6]) * h.states[0, 3:6], [0.0]])
     u0[3] = out.yaw_rate_ff_rad_s
     assert np.allclose(out.predicted[0], (A @ x0 + B @ u0)[:3], atol=1e-9)
@@ -113,27 +125,34 @@ def test_hover_is_held() -> None:
     assert res.termination is Termination.FINISHED
 
 
+@pytest.mark.parametrize("vehicle", [RACER, RACER_67], ids=["ball", "cone"])
 @pytest.mark.parametrize("offset", [[30.0, 0, 0], [0, -40.0, 0], [0, 0, 25.0], [0, 0, -25.0],
                                     [15.0, 15.0, 15.0]])
-def test_far_references_get_bounded_finite_inputs(offset: list[float]) -> None:
-    mpc = MPCController(RACER)
+def test_far_references_get_bounded_finite_inputs(offset: list[float], vehicle: Vehicle
+                                                  ) -> None:
+    mpc = MPCController(vehicle)
     h = make_horizon(mpc.horizon_steps, mpc.dt_s)
     x0 = h.states[0].copy()
     x0[:3] += offset
     x0[6] = math.pi  # and a half-turn of yaw
     out = mpc.control(x0, ref_at(h), h)
-    f = out.accel_des_mps2 + np.array([0.0, 0.0, GRAVITY_MPS2])
+    planned = out.accel_des_mps2 + 0.5 * mpc.dt_s * out.jerk_ff_mps3  # what the bounds hold
+    f = planned + np.array([0.0, 0.0, GRAVITY_MPS2])
     assert np.all(np.isfinite(f)) and np.isfinite(out.yaw_rate_ff_rad_s)
     lim = mpc.limits
-    assert math.atan2(math.hypot(f[0], f[1]), f[2]) <= lim.max_tilt_rad + 1e-6
+    if lim.tilt_limited:
+        assert math.atan2(math.hypot(f[0], f[1]), f[2]) <= lim.max_tilt_rad + 1e-6
+    elif not out.fallback:  # solved: the thrust along the reference's direction stays up
+        f_ref = h.inputs[0, :3] + (planned - mpc._plan[:3]) + np.array([0.0, 0.0, GRAVITY_MPS2])
+        assert f @ f_ref / np.linalg.norm(f_ref) >= MIN_SPECIFIC_THRUST_MPS2 - 1e-4
     assert np.linalg.norm(f) <= lim.max_thrust_mps2 + 1e-6
     assert abs(out.yaw_rate_ff_rad_s) <= lim.max_yaw_rate_rad_s + 1e-6
     assert mpc.solver_calls == 1
 
 
 def test_polyhedron_is_inscribed() -> None:
-    """Every vertex direction accepted by the polyhedron is within the true limits."""
-    mpc = MPCController(RACER)
+    """Every vertex direction accepted by the tilt-cone polyhedron is within the true limits."""
+    mpc = MPCController(RACER_67)
     G, h = thrust_polyhedron(mpc.limits)
     rng = np.random.default_rng(1)
     f = rng.uniform(-40, 40, size=(20000, 3))
@@ -143,6 +162,77 @@ def test_polyhedron_is_inscribed() -> None:
     tilt = np.arctan2(np.hypot(fi[:, 0], fi[:, 1]), fi[:, 2])
     assert np.all(tilt <= mpc.limits.max_tilt_rad + 1e-12)
     assert np.all(np.linalg.norm(fi, axis=1) <= mpc.limits.max_thrust_mps2 + 1e-12)
+
+
+def _vertices(G: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Every vertex of {f : G f <= h} (bounded), by brute force over the triples of planes
+    (vectorised: all triples solved at once)."""
+    triples = np.array(list(itertools.combinations(range(G.shape[0]), 3)))
+    A = G[triples]  # (T, 3, 3)
+    ok = np.abs(np.linalg.det(A)) >= 1e-9
+    v = np.linalg.solve(A[ok], h[triples[ok]][..., None])[..., 0]
+    return v[np.all(v @ G.T <= h[None, :] + 1e-9, axis=1)]
+
+
+def test_ball_polyhedron_is_inscribed_and_covers_every_direction() -> None:
+    """Without a tilt limit: every vertex within the max thrust (some on it), the thrust
+    straight down and every other direction available to at least 97 % of the max: more
+    than a race line planned to 95 % of the thrust above gravity asks for."""
+    tmax = CPC.max_thrust_mps2
+    G, h = thrust_polyhedron(ControlLimits.of(CPC))
+    assert G.shape == (92, 3) and np.allclose(np.linalg.norm(G, axis=1), 1.0)
+    race_thrust = GRAVITY_MPS2 + RACE_LIMIT_MARGIN * (tmax - GRAVITY_MPS2)
+    verts = _vertices(G, h)
+    norms = np.linalg.norm(verts, axis=1)
+    assert verts.shape[0] >= 40
+    assert norms.max() <= tmax * (1 + 1e-9) and norms.max() >= tmax * (1 - 1e-9)
+    # reach along random directions (downward included): the polyhedron's radial function
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(5000, 3))
+    d = np.vstack([d / np.linalg.norm(d, axis=1, keepdims=True), [[0, 0, -1.0], [0, 0, 1.0],
+                                                                  [1.0, 0, 0]]])
+    reach = np.min(h[None, :] / np.maximum(d @ G.T, 1e-12), axis=1)
+    assert reach.min() >= 0.97 * tmax and reach.max() <= tmax * (1 + 1e-9)
+    assert reach.min() >= race_thrust
+    assert reach[-3] >= 0.97 * tmax  # inverted thrust, straight down
+    assert np.all(d[reach > 0] @ G.T <= h[None, :] / reach[reach > 0, None] + 1e-9)
+    # and the tilt-limited vehicle keeps the cone (f_z >= f_min: no downward thrust)
+    Gc, hc = thrust_polyhedron(ControlLimits.of(RACER_67))
+    assert np.any(np.all(Gc[:, None, :] * np.array([0.0, 0.0, -1.0]) <= 0, axis=2)) \
+        and not np.all(Gc @ np.array([0.0, 0.0, -1.0]) <= hc)
+
+
+def test_inverted_reference_is_tracked_without_a_tilt_limit() -> None:
+    """A horizon that asks for thrust straight down (the top of a loop): the MPC's command
+    follows it (a tilt cone would forbid any of it), within the ball and along the
+    reference's direction."""
+    mpc = MPCController(CPC)
+    N = mpc.horizon_steps
+    states = np.zeros((N + 1, 7))
+    states[:, 2] = 5.0
+    inputs = np.zeros((N + 1, 4))
+    inputs[:, 2] = -2.0 * GRAVITY_MPS2  # f = -g e_z: inverted, 9.81 m/s^2 of thrust
+    states[:, 5] = inputs[0, 2] * np.arange(N + 1) * mpc.dt_s
+    states[:, 2] = 5.0 + 0.5 * inputs[0, 2] * (np.arange(N + 1) * mpc.dt_s) ** 2
+    h = Horizon(states, inputs)
+    x0 = states[0] + np.array([0.3, -0.2, 0.4, 0.0, 0.0, 0.0, 0.0])
+    out = mpc.control(x0, ref_at(h), h)
+    f = out.accel_des_mps2 + 0.5 * mpc.dt_s * out.jerk_ff_mps3 + [0.0, 0.0, GRAVITY_MPS2]
+    assert f[2] < -0.8 * GRAVITY_MPS2  # pointing down
+    assert np.linalg.norm(f) <= CPC.max_thrust_mps2 + 1e-6
+    # far above: more downward thrust than the vehicle has; the ball bounds it (at >= 93 %)
+    mpc.reset()
+    out = mpc.control(states[0] + [0.0, 0.0, 40.0, 0.0, 0.0, 0.0, 0.0], ref_at(h), h)
+    f = mpc._plan[:3] + np.array([0.0, 0.0, GRAVITY_MPS2])
+    assert mpc.solver_calls == 1 and not out.fallback
+    assert 0.93 * CPC.max_thrust_mps2 <= -f[2] <= CPC.max_thrust_mps2 + 1e-6
+    # far below: it would turn the thrust up; the lower bound along the reference's
+    # direction (down) keeps it at f_min that way instead
+    mpc.reset()
+    out = mpc.control(states[0] + [0.0, 0.0, -40.0, 0.0, 0.0, 0.0, 0.0], ref_at(h), h)
+    f = mpc._plan[:3] + np.array([0.0, 0.0, GRAVITY_MPS2])
+    assert mpc.solver_calls == 1 and not out.fallback
+    assert -f[2] == pytest.approx(MIN_SPECIFIC_THRUST_MPS2, abs=1e-3)
 
 
 def test_failed_solves_fall_back_and_are_counted() -> None:
@@ -155,11 +245,12 @@ def test_failed_solves_fall_back_and_are_counted() -> None:
 
 
 def test_mpc_beats_lqr_where_the_reference_asks_too_much() -> None:
-    """Slightly beyond the limits (max ratio ~1.1): the MPC respects them along the horizon."""
+    """Slightly beyond the limits (max ratio ~1.1, tilt and yaw rate, with the racer limited
+    to 67 deg of tilt): the MPC respects them along the horizon."""
     track = curve_track(6, radius=20.0, start=True, closed=True, laps=2)
     traj = plan_trajectory(track, timing=TimingSpec(speed_mps=9.0)).trajectory
-    lqr = simulate(track, traj, RACER, LQRController(RACER)).metrics
-    mpc = simulate(track, traj, RACER, MPCController(RACER)).metrics
+    lqr = simulate(track, traj, RACER_67, LQRController(RACER_67)).metrics
+    mpc = simulate(track, traj, RACER_67, MPCController(RACER_67)).metrics
     assert mpc["completed"] and mpc["gates_passed"] == mpc["gates_total"]
     assert mpc["rmse_position_m"] < lqr["rmse_position_m"]
 

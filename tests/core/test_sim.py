@@ -97,3 +97,32 @@ def test_controller_period_must_fit_the_physics_step(builtin_6mps) -> None:
     with pytest.raises(InvalidOptionError, match="multiple"):
         Simulation(track, traj, racer, LQRController(racer, rate_hz=30.0),
                    SimConfig(physics_dt_s=0.004))
+
+
+def test_the_reference_carries_the_jerk_to_the_controller(builtin_6mps) -> None:
+    """The controllers see the trajectory's third derivative (zero past its end); the LQR
+    hands it on as its jerk feed-forward, with the rate of the drag compensation; a replaced
+    reference without a jerk gets the finite difference of its acceleration."""
+    track, traj = builtin_6mps
+    racer = get_vehicle("racer")
+    lqr = LQRController(racer)
+    sim = Simulation(track, traj, racer, lqr)
+    np.testing.assert_allclose(sim.reference_at(0).jerk_mps3, traj.evaluate(0.0, 3), atol=1e-12)
+    for k in (37, 250, 900):
+        ref = sim.reference_at(k)
+        t = k * lqr.dt_s
+        np.testing.assert_allclose(ref.jerk_mps3, traj.evaluate(t, 3), atol=1e-12)
+        out = lqr.control(ref.state, ref)
+        c, v, a = racer.drag_coefficient_kg_m / racer.mass_kg, ref.velocity_mps, ref.accel_mps2
+        speed = np.linalg.norm(v)
+        drag_rate = c * (speed * a + (v @ a) / speed * v)
+        np.testing.assert_allclose(out.jerk_ff_mps3, ref.jerk_mps3 + drag_rate, atol=1e-9)
+    late = sim.sampler.sample_jerk([traj.duration_s + 1.0])
+    np.testing.assert_array_equal(late, np.zeros((1, 3)))
+    rows = sim.outer_times_s.size
+    p, v, a, psi, rate = sim.reference_rows(0, rows)
+    sim.set_reference(p, v, a, psi, rate)
+    j = sim.reference_jerk_rows(0, rows)
+    np.testing.assert_allclose(j[1:-1], (a[2:] - a[:-2]) / (2 * lqr.dt_s))
+    with pytest.raises(ValueError, match="jerk"):
+        sim.set_reference(p, v, a, psi, rate, np.zeros((rows, 2)))

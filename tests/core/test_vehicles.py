@@ -89,18 +89,52 @@ def test_limits_are_consistent(name: str) -> None:
     assert lim.max_body_rate_rad_s == min(v.max_body_rates_rad_s[:2])
     assert lim.max_yaw_rate_rad_s == v.max_body_rates_rad_s[2]
     assert lim.max_speed_mps == v.max_speed_mps
-    # level flight at the tilt limit leaves thrust headroom
-    assert GRAVITY_MPS2 / math.cos(v.max_tilt_rad) < 0.7 * lim.max_thrust_mps2
-    # the drag-limited speed at the tilt limit is not below the speed limit (rounded)
+    assert lim.tilt_limited == v.tilt_limited == (v.max_tilt_rad < math.pi)
+    if v.tilt_limited:  # level flight at the tilt limit leaves thrust headroom
+        assert GRAVITY_MPS2 / math.cos(v.max_tilt_rad) < 0.7 * lim.max_thrust_mps2
+    # level flight at the speed limit leaves thrust headroom
+    assert v.max_speed_mps <= v.level_speed_at_thrust_fraction_mps(0.7)
+    # the drag-limited speed at the tilt (or thrust) limit is not below the speed limit
     assert v.max_speed_mps <= v.level_speed_at_max_tilt_mps + 1e-9
     assert all(a > 0 for a in v.max_angular_accel_rad_s2)
 
 
 def test_racer_speed_limit_from_drag() -> None:
+    """No tilt limit: the top speed is where the drag takes all the thrust gravity leaves
+    (18.9 m/s); the speed limit is where level flight needs 68 % of the max thrust."""
     v = get_vehicle("racer")
-    expected = math.sqrt(v.weight_n * math.tan(v.max_tilt_rad) / v.drag_coefficient_kg_m)
-    assert v.level_speed_at_max_tilt_mps == pytest.approx(expected)
-    assert v.max_speed_mps == pytest.approx(expected, abs=0.05)
+    assert not v.tilt_limited
+    top = math.sqrt(math.sqrt(v.max_thrust_n**2 - v.weight_n**2) / v.drag_coefficient_kg_m)
+    assert v.level_speed_at_max_thrust_mps == pytest.approx(top)
+    assert top == pytest.approx(18.9, abs=0.05)
+    assert v.level_speed_at_max_tilt_mps == pytest.approx(top)  # no tilt limit: the thrust's
+    assert v.max_speed_mps == pytest.approx(v.level_speed_at_thrust_fraction_mps(0.68), abs=0.05)
+    drag = v.drag_coefficient_kg_m * v.max_speed_mps**2
+    assert math.hypot(drag, v.weight_n) / v.max_thrust_n == pytest.approx(0.68, abs=0.005)
+    # with a tilt limit the speed is the tilt's, where that comes first (the former racer)
+    tilted = replace(v, max_tilt_rad=math.radians(67.0))
+    expected = math.sqrt(v.weight_n * math.tan(tilted.max_tilt_rad) / v.drag_coefficient_kg_m)
+    assert tilted.tilt_limited
+    assert tilted.level_speed_at_max_tilt_mps == pytest.approx(expected)
+    assert expected == pytest.approx(15.2, abs=0.05)
+
+
+def test_tilt_limit_up_to_pi() -> None:
+    """pi means no tilt limit (the racer, cpc); beyond pi is refused by name; the crazyflie
+    keeps its 45 deg (the stock firmware's Euler-angle attitude controller)."""
+    assert not get_vehicle("racer").tilt_limited and not get_vehicle("cpc").tilt_limited
+    assert get_vehicle("racer").max_tilt_rad == get_vehicle("cpc").max_tilt_rad == math.pi
+    cf = get_vehicle("crazyflie")
+    assert cf.tilt_limited and cf.max_tilt_rad == pytest.approx(math.radians(45.0))
+    assert "firmware" in PRESET_SOURCES["crazyflie"]["max_tilt_rad"]
+    v = vehicle_from_dict(_doc() | {"max_tilt_rad": 2.0})  # beyond 90 deg, a limit still
+    assert v.tilt_limited and v.limits.tilt_limited
+    assert VehicleLimits(20.0, math.pi, 1.0, 1.0, 1.0).tilt_limited is False
+    for bad in (math.pi + 1e-9, 4.0):
+        with pytest.raises(InvalidVehicleError, match=r"max_tilt_rad.*exceeds pi"):
+            vehicle_from_dict(_doc() | {"max_tilt_rad": bad})
+        with pytest.raises(InvalidVehicleError, match=r"max_tilt_rad.*exceeds pi"):
+            VehicleLimits(20.0, bad, 1.0, 1.0, 1.0)
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -162,7 +196,7 @@ def test_missing_key_refused_by_name(key: str) -> None:
         ("inertia_kg_m2", [0.1, True, 0.1]),
         ("inertia_kg_m2", 0.1),
         ("max_body_rates_rad_s", [1.0, float("nan"), 1.0]),
-        ("max_tilt_rad", 2.0),
+        ("max_tilt_rad", 4.0),
         ("max_rotor_speed_rad_s", 500.0),  # cannot hover
         ("min_rotor_speed_rad_s", 5000.0),
     ],

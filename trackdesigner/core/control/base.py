@@ -8,6 +8,7 @@ Flat state ``x = [x, y, z, vx, vy, vz, psi]`` (world z-up, m, m/s, rad), input
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -24,6 +25,8 @@ class Reference:
     Attributes:
         position_m, velocity_mps, accel_mps2: (3,) world frame.
         yaw_rad, yaw_rate_rad_s: heading and its rate.
+        jerk_mps3: (3,) world frame, the rate of the acceleration (default zeros): the inner
+            loop's body-rate feed-forward.
     """
 
     position_m: FloatArray
@@ -31,6 +34,7 @@ class Reference:
     accel_mps2: FloatArray
     yaw_rad: float
     yaw_rate_rad_s: float
+    jerk_mps3: FloatArray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def state(self) -> FloatArray:
@@ -53,11 +57,17 @@ class Horizon:
 
 @dataclass(frozen=True)
 class ControlLimits:
-    """Bounds on the flat input from the vehicle: tilt of ``a + g e_z``, thrust, yaw rate."""
+    """Bounds on the flat input from the vehicle: tilt of ``a + g e_z`` (rad; pi: none),
+    thrust (m/s^2), yaw rate (rad/s)."""
 
     max_thrust_mps2: float
     max_tilt_rad: float
     max_yaw_rate_rad_s: float
+
+    @property
+    def tilt_limited(self) -> bool:
+        """True if the tilt is bounded (``max_tilt_rad`` below pi); False: any attitude."""
+        return self.max_tilt_rad < math.pi
 
     @staticmethod
     def of(vehicle: Vehicle) -> ControlLimits:
@@ -70,12 +80,17 @@ class ControlOutput:
     """What an outer controller commands for the next period.
 
     Attributes:
-        accel_des_mps2: Desired world acceleration (3,), handed to the flatness map.
-        yaw_des_rad: Yaw setpoint of the attitude loop.
-        yaw_rate_ff_rad_s: Yaw-rate feed-forward.
+        accel_des_mps2: Desired world acceleration (3,) at the start of the period, handed to
+            the flatness map.
+        yaw_des_rad: Yaw setpoint of the attitude loop at the start of the period.
+        yaw_rate_ff_rad_s: Yaw-rate feed-forward (the yaw setpoint moves on at this rate
+            within the period).
         predicted: Predicted positions over the horizon (N, 3) (empty for the LQR).
         reference_horizon: Reference positions over the same horizon (N, 3).
         fallback: True if the controller had to fall back (the MPC issue counts these).
+        jerk_ff_mps3: Rate of the desired acceleration (3,), world m/s^3 (default zeros):
+            within the period the command moves on as ``accel_des + jerk_ff t``, and the
+            attitude loop feeds forward the body rates it implies.
     """
 
     accel_des_mps2: FloatArray
@@ -84,6 +99,7 @@ class ControlOutput:
     predicted: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     reference_horizon: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     fallback: bool = False
+    jerk_ff_mps3: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
 class OuterController(Protocol):

@@ -45,17 +45,34 @@ def wrap_angle(a: FloatArray | float) -> FloatArray | float:
 
 
 def limit_input(u: FloatArray, limits: ControlLimits) -> FloatArray:
-    """Project a flat input onto the vehicle's limits: the specific thrust ``a + g e_z`` kept
-    within the tilt cone and below the maximum thrust (its vertical part first, so the
-    vehicle holds altitude before it turns), the yaw rate clipped. Never returns NaN."""
+    """Project a flat input onto the vehicle's limits, the yaw rate clipped. Never returns
+    NaN for finite input.
+
+    The specific thrust ``f = a + g e_z`` keeps its vertical part first (clipped to the
+    thrust), so the vehicle holds altitude before it turns; its horizontal part is then
+    scaled down to what is left: with a tilt limit up to 90 deg, to the tilt cone and the
+    maximum thrust (``f_z >= 0``); without a tilt limit, to the ball ``|f| <= max thrust``
+    (``f_z`` of either sign: downward thrust, inverted, is kept). A limit between 90 deg and
+    pi: as without one, then turned toward e_z onto the cone if beyond it.
+    """
     out = np.array(u, dtype=float)
     f = out[:3] + np.array([0.0, 0.0, GRAVITY_MPS2])
-    fz = min(max(f[2], 0.0), limits.max_thrust_mps2)
+    tmax = limits.max_thrust_mps2
+    cone = limits.max_tilt_rad <= 0.5 * np.pi
+    fz = min(max(f[2], 0.0 if cone else -tmax), tmax)
     horiz = np.hypot(f[0], f[1])
-    cap = min(fz * np.tan(limits.max_tilt_rad),
-              np.sqrt(max(limits.max_thrust_mps2**2 - fz**2, 0.0)))
+    cap = np.sqrt(max(tmax**2 - fz**2, 0.0))
+    if cone:
+        cap = min(fz * np.tan(limits.max_tilt_rad), cap)
     scale = cap / horiz if horiz > cap else 1.0
-    out[0:3] = [f[0] * scale, f[1] * scale, fz - GRAVITY_MPS2]
+    f = np.array([f[0] * scale, f[1] * scale, fz])
+    if not cone and limits.tilt_limited:
+        horiz = float(np.hypot(f[0], f[1]))
+        if np.arctan2(horiz, f[2]) > limits.max_tilt_rad:
+            t, norm = limits.max_tilt_rad, float(np.linalg.norm(f))
+            dx, dy = (f[0] / horiz, f[1] / horiz) if horiz > 0 else (1.0, 0.0)
+            f = norm * np.array([np.sin(t) * dx, np.sin(t) * dy, np.cos(t)])
+    out[0:3] = f - np.array([0.0, 0.0, GRAVITY_MPS2])
     out[3] = np.clip(out[3], -limits.max_yaw_rate_rad_s, limits.max_yaw_rate_rad_s)
     return out
 
@@ -68,3 +85,17 @@ def drag_accel(vehicle: Vehicle, velocity_mps: FloatArray) -> FloatArray:
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
     return -(vehicle.drag_coefficient_kg_m * speed * v
              + vehicle.linear_drag_coefficient_kg_s * v) / vehicle.mass_kg
+
+
+def drag_accel_rate(vehicle: Vehicle, velocity_mps: FloatArray, accel_mps2: FloatArray
+                    ) -> FloatArray:
+    """The time derivative (m/s^3, world) of :func:`drag_accel` along a motion with velocity
+    ``velocity_mps`` and acceleration ``accel_mps2`` (each shape (..., 3)):
+    ``-(c (|v| a + (v . a / |v|) v) + k a) / m``."""
+    v = np.asarray(velocity_mps, dtype=float)
+    a = np.asarray(accel_mps2, dtype=float)
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    along = np.divide(np.sum(v * a, axis=-1, keepdims=True), speed,
+                      out=np.zeros_like(speed), where=speed > 0)
+    return -(vehicle.drag_coefficient_kg_m * (speed * a + along * v)
+             + vehicle.linear_drag_coefficient_kg_s * a) / vehicle.mass_kg

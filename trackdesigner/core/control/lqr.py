@@ -16,6 +16,7 @@ from trackdesigner.core.control.flat_model import (
     N_STATE,
     dlqr,
     drag_accel,
+    drag_accel_rate,
     flat_model,
     limit_input,
     wrap_angle,
@@ -34,7 +35,8 @@ class LQRController:
     """The paper's LQR on the flat model, with the reference acceleration as feed-forward.
 
     ``u = u_ref - K (x - x_ref)``, ``u_ref = [a_ref, psi_rate_ref]``; with drag compensation the
-    known drag at the reference velocity is added to the commanded acceleration.
+    known drag at the reference velocity is added to the commanded acceleration. The jerk
+    feed-forward is the reference jerk (plus the rate of the drag compensation).
     """
 
     name = "lqr"
@@ -63,7 +65,9 @@ class LQRController:
         err = state - ref.state
         err[6] = wrap_angle(err[6])
         u = np.concatenate([ref.accel_mps2, [ref.yaw_rate_rad_s]]) - self.K @ err
+        jerk = np.array(ref.jerk_mps3, dtype=float)
         if self.drag_compensation:
             u[:3] -= drag_accel(self.vehicle, ref.velocity_mps)
+            jerk -= drag_accel_rate(self.vehicle, ref.velocity_mps, ref.accel_mps2)
         u = limit_input(u, self.limits)
-        return ControlOutput(u[:3], float(ref.yaw_rad), float(u[3]))
+        return ControlOutput(u[:3], float(ref.yaw_rad), float(u[3]), jerk_ff_mps3=jerk)

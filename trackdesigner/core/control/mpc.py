@@ -14,17 +14,34 @@ faster at N = 10 and 1.2x at N = 20, and it makes the unconstrained optimum a ma
 product.
 
 Bounds on the commanded specific thrust ``f = u_a + d + g e_z`` (``d``: the drag compensation)
-as linear inequalities that are an *inscribed* polyhedron of the true set {tilt <= max tilt,
-|f| <= max thrust, f_z >= f_min}: for ``AZIMUTHS`` directions n_i in the horizontal plane the
-radial part ``r_i = n_i . f_xy / cos(pi / AZIMUTHS)`` (>= |f_xy| for the nearest n_i) must lie
-in the (r, f_z) polygon inscribed in the cone-and-sphere section (``CHORDS`` chords of the
-thrust sphere); the yaw rate is boxed. Inscribed means every command the MPC accepts is within
-the vehicle's limits; it gives away at most 1 - cos(pi/8) = 7.6 % of the tilt range.
+as linear inequalities that are an *inscribed* polyhedron of the set the vehicle can produce
+(every command the MPC accepts is within the vehicle's limits); the yaw rate is boxed.
 
-Per step only vectors change: OSQP's linear term and the upper bounds (which carry the drag
-compensation). If the unconstrained optimum satisfies the bounds it *is* the constrained one
-(no OSQP call); otherwise OSQP solves, warm-started with the previous plan shifted by one step.
-A failed solve falls back to the previous plan's next input (then to the LQR) and is counted.
+* A vehicle with a tilt limit (up to 90 deg; a limit between 90 deg and pi is treated as
+  90 deg, the largest convex cone inside it): the set {tilt <= max tilt, |f| <= max thrust,
+  f_z >= f_min}. For ``AZIMUTHS`` directions n_i in the horizontal plane the radial part
+  ``r_i = n_i . f_xy / cos(pi / AZIMUTHS)`` (>= |f_xy| for the nearest n_i) must lie in the
+  (r, f_z) polygon inscribed in the cone-and-sphere section (``CHORDS`` chords of the thrust
+  sphere). It gives away at most 1 - cos(pi/8) = 7.6 % of the tilt range.
+* A vehicle without a tilt limit (``max_tilt_rad`` = pi: it may fly inverted): the ball
+  ``|f| <= max thrust`` in every direction, downward included, as the tangent planes of the
+  92 directions of an icosahedron with its edges split in three (``BALL_SUBDIVISIONS``), moved
+  in until the polyhedron's farthest vertex is on the sphere (it gives away at most 2.8 % of
+  the thrust, along the planes' normals: a race line planned to 95 % of the thrust above
+  gravity asks for 96.6 % of the cpc's maximum, and the 42 directions of two splits, 93.4 %,
+  cut it: the MPC tracked the Split-S race line at 0.14 m RMSE instead of 0.06 m); and a lower bound linearised along the reference thrust
+  direction, ``n_ref,k . f_k >= f_min`` per step with ``n_ref,k`` the direction of the
+  horizon's reference ``a_ref,k + d_k + g e_z`` (keeps the thrust defined without forbidding
+  any attitude; the only rows whose coefficients change with the step).
+
+Per step only vectors change (and, without a tilt limit, the N lower-bound rows): OSQP's linear
+term and the bounds (which carry the drag compensation). If the unconstrained optimum satisfies
+the bounds it *is* the constrained one (no OSQP call); otherwise OSQP solves, warm-started with
+the previous plan shifted by one step. A failed solve falls back to the previous plan's next
+input (then to the LQR) and is counted. The command carries the reference jerk (with the rate
+of the drag compensation) as its jerk feed-forward; the acceleration handed on is the one at the
+period's start, ``u_0 + d_0 - jerk dt / 2``, so that over the period the ramp averages the
+planned (zero-order-hold) ``u_0 + d_0``.
 """
 
 from __future__ import annotations
@@ -35,7 +52,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from trackdesigner.core.control.base import ControlLimits, ControlOutput, Horizon, Reference
-from trackdesigner.core.control.flat_model import N_INPUT, N_STATE, drag_accel, flat_model
+from trackdesigner.core.control.flat_model import (
+    N_INPUT,
+    N_STATE,
+    drag_accel,
+    drag_accel_rate,
+    flat_model,
+)
 from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
@@ -44,6 +67,7 @@ from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 AZIMUTHS = 8
 CHORDS = 2
 MIN_SPECIFIC_THRUST_MPS2 = 0.5  # keep the thrust direction defined
+BALL_SUBDIVISIONS = 3  # the icosahedron's edges split in 3: 92 directions (97.2 % inscribed)
 
 
 @dataclass(frozen=True)
@@ -56,6 +80,8 @@ class MPCConfig:
         Q, R: Diagonal state and input weights; ``terminal_factor``: S = factor * Q.
         drag_compensation: Add the known drag at the reference velocity to the command.
         max_iter: OSQP iteration cap per step (a slow solve falls back instead of stalling).
+            4000: a cold solve against the 92-plane thrust ball for a reference 40 m off
+            needs about 2000 (25 ms); a warm one a few tens.
     """
 
     horizon: int = 10
@@ -64,7 +90,7 @@ class MPCConfig:
     R: tuple[float, ...] = PAPER_R
     terminal_factor: float = 10.0
     drag_compensation: bool = True
-    max_iter: int = 1000
+    max_iter: int = 4000
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
@@ -97,8 +123,12 @@ def prediction_matrices(A: FloatArray, B: FloatArray, N: int) -> tuple[FloatArra
 
 def thrust_polyhedron(limits: ControlLimits) -> tuple[FloatArray, FloatArray]:
     """Rows G (rows, 3) and bounds h with ``G f <= h`` inscribed in the set of specific thrusts
-    f (m/s^2) the vehicle can produce within its tilt and thrust limits."""
-    tilt, tmax = limits.max_tilt_rad, limits.max_thrust_mps2
+    f (m/s^2) the vehicle can produce within its tilt and thrust limits: the tilt cone (with
+    ``f_z >= MIN_SPECIFIC_THRUST_MPS2``) where the vehicle has a tilt limit, else the thrust
+    ball (:func:`ball_polyhedron`; the lower bound is then per step, along the reference)."""
+    if not limits.tilt_limited:
+        return ball_polyhedron(limits.max_thrust_mps2)
+    tilt, tmax = min(limits.max_tilt_rad, 0.5 * math.pi), limits.max_thrust_mps2
     rows, rhs = [], []
     scale = 1.0 / math.cos(math.pi / AZIMUTHS)
     for i in range(AZIMUTHS):
@@ -114,6 +144,49 @@ def thrust_polyhedron(limits: ControlLimits) -> tuple[FloatArray, FloatArray]:
     rows.append([0.0, 0.0, -1.0])
     rhs.append(-MIN_SPECIFIC_THRUST_MPS2)
     return np.array(rows), np.array(rhs)
+
+
+def sphere_directions(subdivisions: int = BALL_SUBDIVISIONS) -> FloatArray:
+    """Unit directions (M, 3) of an icosahedron whose edges are split in ``subdivisions``
+    (1: its 12 vertices, 2: 42, 3: 92), evenly spread over the sphere, +-e_z among them."""
+    t = (1.0 + math.sqrt(5.0)) / 2.0
+    base = np.array([[0, 1, t], [0, -1, t], [0, 1, -t], [0, -1, -t], [1, t, 0], [-1, t, 0],
+                     [1, -t, 0], [-1, -t, 0], [t, 0, 1], [-t, 0, 1], [t, 0, -1], [-t, 0, -1]],
+                    dtype=float)
+    # rotate so that a vertex is +e_z (thrust straight up and down are directions)
+    top = base[0] / np.linalg.norm(base[0])
+    c, s = top[2], top[1]
+    rot = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    verts = base / np.linalg.norm(base, axis=1, keepdims=True) @ rot
+    d2 = np.einsum("ia,ja->ij", verts, verts)
+    edge = d2[0][d2[0] < 1 - 1e-9].max()  # cosine between neighbouring vertices
+    pts = list(verts)
+    n = subdivisions
+    for i in range(12):
+        for j in range(i + 1, 12):
+            if abs(d2[i, j] - edge) > 1e-9:
+                continue
+            pts += [(verts[i] * (n - k) + verts[j] * k) / n for k in range(1, n)]
+            for m in range(j + 1, 12):  # interior points of the face (i, j, m)
+                if abs(d2[i, m] - edge) < 1e-9 and abs(d2[j, m] - edge) < 1e-9:
+                    pts += [(verts[i] * (n - a - b) + verts[j] * a + verts[m] * b) / n
+                            for a in range(1, n) for b in range(1, n - a)]
+    out = np.array(pts)
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    return out
+
+
+def ball_polyhedron(max_thrust_mps2: float, subdivisions: int = BALL_SUBDIVISIONS
+                    ) -> tuple[FloatArray, FloatArray]:
+    """``G f <= h`` inscribed in the ball ``|f| <= max_thrust_mps2``: the planes with unit
+    normals :func:`sphere_directions`, all at the distance that puts the polyhedron's
+    farthest vertex on the sphere. (By polar duality the vertices of {n_i . f <= 1} are
+    ``m / d`` for the faces ``m . x = d`` of the convex hull of the n_i.)"""
+    from scipy.spatial import ConvexHull  # here: reading the module loads no SciPy
+
+    G = sphere_directions(subdivisions)
+    inner = float(np.min(-ConvexHull(G).equations[:, 3]))  # 1 / (farthest vertex at h = 1)
+    return G, np.full(G.shape[0], max_thrust_mps2 * inner)
 
 
 class MPCController:
@@ -140,9 +213,12 @@ class MPCController:
         self._M1 = GtQ @ self.Phi  # f = M1 x0 - M2 rbar - diag(r) ubar
         self._M2 = GtQ
         self._r = r
-        # Constraints: per step the thrust polyhedron on (u_a + d + g e_z), and the yaw rate.
+        # Constraints: per step the thrust polyhedron on (u_a + d + g e_z), without a tilt
+        # limit the lower bound along the reference thrust direction, and the yaw rate.
         G, h = thrust_polyhedron(self.limits)
-        rows_per = G.shape[0] + 1
+        self._ball = not self.limits.tilt_limited
+        n_g = G.shape[0]
+        rows_per = n_g + 1 + int(self._ball)
         Ac = np.zeros((N * rows_per, N * N_INPUT))
         upper = np.zeros(N * rows_per)
         lower = np.full(N * rows_per, -np.inf)
@@ -150,18 +226,32 @@ class MPCController:
         ymax = self.limits.max_yaw_rate_rad_s
         for k in range(N):
             o, c = k * rows_per, k * N_INPUT
-            Ac[o:o + G.shape[0], c:c + 3] = G
-            upper[o:o + G.shape[0]] = h - G @ g_e
-            Ac[o + G.shape[0], c + 3] = 1.0
-            lower[o + G.shape[0]], upper[o + G.shape[0]] = -ymax, ymax
-        self._G, self._rows_per = G, rows_per
-        self._Ac, self._lower, self._upper0 = Ac, lower, upper
+            Ac[o:o + n_g, c:c + 3] = G
+            upper[o:o + n_g] = h - G @ g_e
+            Ac[o + n_g, c + 3] = 1.0
+            lower[o + n_g], upper[o + n_g] = -ymax, ymax
+            if self._ball:  # n_ref . u >= f_min - n_ref . (g e_z + d), n_ref set per step
+                Ac[o + n_g + 1, c:c + 3] = 1.0 / math.sqrt(3.0)  # placeholder, nonzero
+                upper[o + n_g + 1] = np.inf
+        self._G, self._rows_per, self._n_g = G, rows_per, n_g
+        self._Ac, self._lower0, self._upper0 = Ac, lower, upper
         import osqp  # here, not at the top: MPCConfig is read without loading OSQP and SciPy
         import scipy.sparse as sp
 
+        A_sparse = sp.csc_matrix(Ac)
+        A_sparse.sort_indices()
+        if self._ball:  # where the lower-bound rows' coefficients sit in the CSC data
+            idx = []
+            for k in range(N):
+                row = k * rows_per + n_g + 1
+                for j in range(3):
+                    col = k * N_INPUT + j
+                    lo, hi = A_sparse.indptr[col], A_sparse.indptr[col + 1]
+                    idx.append(lo + int(np.searchsorted(A_sparse.indices[lo:hi], row)))
+            self._ax_idx = np.array(idx, dtype=np.int64)
         self._solver = osqp.OSQP()
         self._solver.setup(sp.triu(sp.csc_matrix(2.0 * H)).tocsc(), np.zeros(N * N_INPUT),
-                           sp.csc_matrix(Ac), lower, upper, verbose=False, warm_starting=True,
+                           A_sparse, lower, upper, verbose=False, warm_starting=True,
                            polishing=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=cfg.max_iter)
         self._fallback_lqr = LQRController(vehicle, cfg.rate_hz,
                                            drag_compensation=cfg.drag_compensation)
@@ -179,6 +269,19 @@ class MPCController:
             return np.zeros((N, 3))
         return -drag_accel(self.vehicle, horizon.states[:N, 3:6])
 
+    def _reference_directions(self, horizon: Horizon, d: FloatArray) -> FloatArray:
+        """Per step, the unit direction of the reference thrust ``a_ref + d + g e_z``, (N, 3)
+        (e_z where it vanishes)."""
+        N = self.horizon_steps
+        f = horizon.inputs[:N, :3] + d
+        f[:, 2] += GRAVITY_MPS2
+        norm = np.linalg.norm(f, axis=1, keepdims=True)
+        tiny = norm[:, 0] < 1e-6
+        f[tiny] = [0.0, 0.0, 1.0]
+        norm[tiny] = 1.0
+        out: FloatArray = f / norm
+        return out
+
     def control(self, state: FloatArray, ref: Reference, horizon: Horizon | None = None
                 ) -> ControlOutput:
         """Command for the flat ``state`` (7,) given the reference ``horizon`` (N+1 samples)."""
@@ -193,13 +296,27 @@ class MPCController:
         f = self._M1 @ state - self._M2 @ rbar.ravel() - self._r * ubar
         U = -(self._Hinv @ f)
         upper = self._upper0.copy()
+        lower = self._lower0
+        ng, rp = self._n_g, self._rows_per
         # The thrust rows of every step shift by the drag term: (N, rows) view of the bounds.
-        upper.reshape(N, self._rows_per)[:, :self._G.shape[0]] -= d @ self._G.T
+        upper.reshape(N, rp)[:, :ng] -= d @ self._G.T
+        if self._ball:
+            n_ref = self._reference_directions(horizon, d)
+            rows = np.arange(N) * rp + ng + 1
+            cols = np.arange(N)[:, None] * N_INPUT + np.arange(3)[None, :]
+            self._Ac[rows[:, None], cols] = n_ref
+            lower = lower.copy()
+            lower[rows] = (MIN_SPECIFIC_THRUST_MPS2 - n_ref[:, 2] * GRAVITY_MPS2
+                           - np.einsum("ka,ka->k", n_ref, d))
         fallback = False
         AU = self._Ac @ U
-        if np.any(AU > upper + 1e-9) or np.any(AU < self._lower - 1e-9):
+        if np.any(AU > upper + 1e-9) or np.any(AU < lower - 1e-9):
             solver = self._solver
-            solver.update(q=2.0 * f, u=upper)
+            if self._ball:
+                solver.update(q=2.0 * f, l=lower, u=upper, Ax=n_ref.ravel(),
+                              Ax_idx=self._ax_idx)
+            else:
+                solver.update(q=2.0 * f, u=upper)
             if self._plan is not None:
                 solver.warm_start(x=self._shifted_plan())
             res = solver.solve(raise_error=False)
@@ -213,8 +330,12 @@ class MPCController:
         self._plan = U
         u0 = U[:N_INPUT]
         pred = (self._Phi_pos @ state + self._Gamma_pos @ U).reshape(N, 3)
-        return ControlOutput(u0[:3] + d[0], float(ref.yaw_rad), float(u0[3]), pred,
-                             rbar[:, :3], fallback)
+        jerk = np.array(ref.jerk_mps3, dtype=float)
+        if self.config.drag_compensation:
+            jerk -= drag_accel_rate(self.vehicle, ref.velocity_mps, ref.accel_mps2)
+        accel = u0[:3] + d[0] - 0.5 * self.dt_s * jerk  # the ramp averages u0 + d0
+        return ControlOutput(accel, float(ref.yaw_rad), float(u0[3]), pred, rbar[:, :3],
+                             fallback, jerk_ff_mps3=jerk)
 
     def _shifted_plan(self) -> FloatArray:
         """The previous plan one step on, its last input held."""

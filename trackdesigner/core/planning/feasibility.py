@@ -8,7 +8,9 @@ With world z up and gravity ``-g e_z``, the rotors must supply the mass-normalis
 so the collective thrust is ``c = |f|``, the body z axis is ``z_b = f / c`` and the tilt is the
 angle between ``z_b`` and world z. Following Mellinger & Kumar (2011), the angular velocity
 perpendicular to ``z_b`` has magnitude ``|f' - (z_b . f') z_b| / c`` (``f' = j`` without drag),
-and the rate about ``z_b`` is ``psi_rate * z_b[2]`` from the yaw reference.
+and the rate about ``z_b`` is ``psi_rate * z_b[2]`` from the yaw reference. Limits without a
+tilt limit (``max_tilt_rad`` = pi, ``VehicleLimits.tilt_limited`` False) never give a tilt
+violation: such a vehicle may fly at any attitude, inverted included.
 
 Sampling: every ``dt_s`` over the whole flight, plus both ends of every segment (left and right
 limits at each boundary), plus every interior stationary point of the speed (real roots of
@@ -199,7 +201,7 @@ class FeasibilityReport:
     @property
     def ratios(self) -> dict[ViolationKind, float]:
         """Worst value over its limit per kind (> 1 means broken); for thrust the worse of
-        ``max / max_limit`` and ``min_limit / min``."""
+        ``max / max_limit`` and ``min_limit / min``; for the tilt 0 without a tilt limit."""
         lim = self.limits
         thrust = self.max_thrust_mps2 / lim.max_thrust_mps2
         if lim.min_thrust_mps2 > 0:
@@ -208,7 +210,8 @@ class FeasibilityReport:
             thrust = max(thrust, low)
         return {
             ViolationKind.THRUST: thrust,
-            ViolationKind.TILT: self.max_tilt_rad / lim.max_tilt_rad,
+            ViolationKind.TILT: (self.max_tilt_rad / lim.max_tilt_rad if lim.tilt_limited
+                                 else 0.0),
             ViolationKind.BODY_RATE: self.max_body_rate_rad_s / lim.max_body_rate_rad_s,
             ViolationKind.YAW_RATE: self.max_yaw_rate_rad_s / lim.max_yaw_rate_rad_s,
             ViolationKind.SPEED: self.max_speed_mps / lim.max_speed_mps,
@@ -340,7 +343,7 @@ def check_feasibility(traj: Trajectory, limits: VehicleLimits, *, dt_s: float = 
 
     bounds = {  # (lower, upper) per kind; a lower bound of 0 is never checked
         ViolationKind.THRUST: (limits.min_thrust_mps2, limits.max_thrust_mps2),
-        ViolationKind.TILT: (0.0, limits.max_tilt_rad),
+        ViolationKind.TILT: (0.0, limits.max_tilt_rad if limits.tilt_limited else math.inf),
         ViolationKind.BODY_RATE: (0.0, limits.max_body_rate_rad_s),
         ViolationKind.YAW_RATE: (0.0, limits.max_yaw_rate_rad_s),
         ViolationKind.SPEED: (0.0, limits.max_speed_mps),
@@ -495,7 +498,7 @@ def _required_stretch(flat: _Flat, kind: ViolationKind, low: float, high: float)
     if kind is ViolationKind.SPEED:
         return float(max(1.0, flat.speed.max() / high))
     no_linear = not np.any(flat.lin)
-    if no_linear and kind is ViolationKind.TILT:
+    if no_linear and kind is ViolationKind.TILT and high < 0.5 * math.pi:
         # tan(tilt) = u |a_h| / (g + u a_z) with u = 1/lambda^2
         denom = np.hypot(flat.acc[:, 0], flat.acc[:, 1]) - math.tan(high) * flat.acc[:, 2]
         u_max = _safe_ratio(math.tan(high) * GRAVITY_MPS2, denom)

@@ -303,7 +303,8 @@ STALL_ROUNDS = 4
 
 def margin_limits(limits: VehicleLimits, margin: float) -> VehicleLimits:
     """``limits`` with every maximum (thrust, tilt, rates, speed) times ``margin`` in (0, 1];
-    the minimum thrust is raised to ``min / margin`` and the drag is kept."""
+    the minimum thrust is raised to ``min / margin`` and the drag is kept. No tilt limit
+    (``max_tilt_rad`` = pi) stays none."""
     if isinstance(margin, bool) or not (isinstance(margin, int | float) and math.isfinite(margin)
                                         and 0.0 < margin <= 1.0):
         raise InvalidOptionError(f"limit_margin must be in (0, 1], got {margin!r}")
@@ -313,7 +314,8 @@ def margin_limits(limits: VehicleLimits, margin: float) -> VehicleLimits:
             f"limit_margin {margin:g}: {margin:g} x the max thrust "
             f"{limits.max_thrust_mps2:.3g} m/s^2 does not exceed g; the vehicle could not hover "
             "within the margin (use a larger limit_margin)")
-    return replace(limits, max_thrust_mps2=thrust, max_tilt_rad=limits.max_tilt_rad * margin,
+    tilt = limits.max_tilt_rad * margin if limits.tilt_limited else limits.max_tilt_rad
+    return replace(limits, max_thrust_mps2=thrust, max_tilt_rad=tilt,
                       max_body_rate_rad_s=limits.max_body_rate_rad_s * margin,
                       max_yaw_rate_rad_s=limits.max_yaw_rate_rad_s * margin,
                       max_speed_mps=limits.max_speed_mps * margin,
@@ -358,9 +360,7 @@ def segment_ratios(traj: Trajectory, limits: VehicleLimits,
     q = np.sqrt(np.maximum(thrust - g, 0.0) / (limits.max_thrust_mps2 - g))
     if limits.min_thrust_mps2 > 0:
         q = np.maximum(q, np.sqrt(np.maximum(g - thrust, 0.0) / (g - limits.min_thrust_mps2)))
-    horiz = np.hypot(f[..., 0], f[..., 1])
-    tan_tilt = np.where(f[..., 2] > 1e-9, horiz / np.maximum(f[..., 2], 1e-9), 1e3)
-    q = np.maximum(q, np.sqrt(tan_tilt / math.tan(limits.max_tilt_rad)))
+    q = np.maximum(q, _tilt_ratio(f, limits.max_tilt_rad))
     ft = np.einsum("ska,ska->sk", f, fdot) / (safe * safe)
     perp = fdot - ft[..., None] * f
     rate = np.sqrt(np.einsum("ska,ska->sk", perp, perp)) / safe
@@ -440,6 +440,21 @@ def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: Vehicl
             break
         lo = max(lo / (1.0 + 2 * rel_tol), min_speed_mps)
     return ConstantSpeedResult(lo, constant_speed_durations(track, lo, hover), False, probes)
+
+
+def _tilt_ratio(f: FloatArray, max_tilt_rad: float) -> FloatArray:
+    """Per sample of the specific thrust ``f`` (..., 3), the tilt's time-scale ratio: below a
+    90 deg limit ``sqrt(tan(tilt) / tan(max))`` (tan(tilt) scales with 1/T^2); up to pi the
+    angle itself, ``sqrt(tilt / max)``; zero (no constraint) without a tilt limit."""
+    if max_tilt_rad >= math.pi:
+        return np.zeros(f.shape[:-1])
+    horiz = np.hypot(f[..., 0], f[..., 1])
+    if max_tilt_rad >= 0.5 * math.pi:
+        ratio: FloatArray = np.sqrt(np.arctan2(horiz, f[..., 2]) / max_tilt_rad)
+        return ratio
+    tan_tilt = np.where(f[..., 2] > 1e-9, horiz / np.maximum(f[..., 2], 1e-9), 1e3)
+    out: FloatArray = np.sqrt(tan_tilt / math.tan(max_tilt_rad))
+    return out
 
 
 @dataclass(frozen=True)

@@ -50,8 +50,8 @@ def retime(old: Simulation, new: Simulation, blend_s: float = BLEND_S) -> None:
     lap's crossing point). A re-plan from the drone's state would change the designed
     trajectory itself (what the user edits); the re-timing leaves it as designed. Where the
     edited gate is close ahead the closest point can still be far, so the reference (position,
-    velocity, acceleration, yaw) is blended smoothly from the old one to the new one over
-    ``blend_s``: at the switch it equals the reference the old flight would have used next
+    velocity, acceleration and its jerk, yaw) is blended smoothly from the old one to the new
+    one over ``blend_s``: at the switch it equals the reference the old flight would have used next
     (continuous, also across a chain of quick switches), after ``blend_s`` it is the new
     trajectory. Time on the new simulation's grid is ``k dt``; the new reference is sampled at
     ``t_new + (j - k) dt``, so no rounding of ``t_new`` to the grid. The race state (gates
@@ -77,19 +77,24 @@ def retime(old: Simulation, new: Simulation, blend_s: float = BLEND_S) -> None:
     offset = t_new - k_new * dt
     times = new.outer_times_s + offset
     p, v, a, psi, rate = (x.copy() for x in new.sampler.sample(times))
+    jerk = new.sampler.sample_jerk(times)
     nb = max(1, round(blend_s / dt))
     count = min(nb, p.shape[0] - k_new)
     op, ov, oa, opsi, orate = old.reference_rows(k_old, count)
+    ojerk = old.reference_jerk_rows(k_old, count)
     turn = 2.0 * np.pi * np.round((opsi[0] - psi[k_new]) / (2.0 * np.pi))
     psi += turn  # the same heading, not one turn apart (unwrapped yaws of two trajectories)
     u = np.arange(count) / nb
     w = (u * u * (3.0 - 2.0 * u))[:, None]  # smoothstep: 0 at the switch
+    w_rate = (6.0 * u * (1.0 - u) / (nb * dt))[:, None]  # dw/dt
     sl = slice(k_new, k_new + count)
+    # the jerk of the blended acceleration (before a is overwritten)
+    jerk[sl] = (1.0 - w) * ojerk + w * jerk[sl] + w_rate * (a[sl] - oa)
     for new_arr, old_arr in ((p, op), (v, ov), (a, oa)):
         new_arr[sl] = (1.0 - w) * old_arr + w * new_arr[sl]
     psi[sl] = (1.0 - w[:, 0]) * opsi + w[:, 0] * psi[sl]
     rate[sl] = (1.0 - w[:, 0]) * orate + w[:, 0] * rate[sl]
-    new.set_reference(p, v, a, psi, rate)
+    new.set_reference(p, v, a, psi, rate, jerk)
     new.continue_from(old, k_new)
 
 

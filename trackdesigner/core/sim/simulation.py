@@ -78,6 +78,16 @@ class ReferenceSampler:
         p, v, _ = traj.evaluate_up_to(self.t_end, 2)
         self._p_end, self._v_end = p, v
 
+    def sample_jerk(self, t: ArrayLike) -> FloatArray:
+        """The reference jerk (N, 3), world m/s^3, at times ``t`` (zero past the end, and for
+        a trajectory of degree below 3)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if self.traj.degree < 3:
+            return np.zeros((t.size, 3))
+        j = np.array(self.traj.evaluate(t, 3), dtype=float).reshape(t.size, 3)
+        j[t > self.t_end] = 0.0
+        return j
+
     def sample(self, t: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
                                              FloatArray]:
         """Position, velocity, acceleration (N, 3), yaw and yaw rate (N,) at times ``t``."""
@@ -151,11 +161,12 @@ def initial_state(track: Track, traj: Trajectory, vehicle: Vehicle) -> FloatArra
     psi, _ = traj.yaw(0.0)
     x = dyn.hover_state(vehicle, p, float(psi))
     x[dyn.VEL:dyn.VEL + 3] = v
-    from trackdesigner.core.geometry.frames import quat_from_euler_zyx
-    from trackdesigner.core.vehicle.flatness import desired_roll_pitch
+    from trackdesigner.core.vehicle.flatness import desired_attitude
 
-    roll, pitch = desired_roll_pitch(np.ascontiguousarray(a), float(psi))
-    x[dyn.QUAT:dyn.QUAT + 4] = quat_from_euler_zyx(float(psi), pitch, roll)
+    # tilt first from the level attitude at the heading: any thrust direction, inverted too
+    level = np.ascontiguousarray(x[dyn.QUAT:dyn.QUAT + 4], dtype=float)
+    q = desired_attitude(np.ascontiguousarray(a, dtype=float), float(psi), level)
+    x[dyn.QUAT:dyn.QUAT + 4] = q if q[0] >= 0.0 else -q
     return x
 
 
@@ -200,6 +211,7 @@ class Simulation:
         self._outer_t = (np.arange(n_outer + self.horizon_steps + 1, dtype=np.float64)
                          * controller.dt_s)
         self._ref: tuple[FloatArray, ...] = self.sampler.sample(self._outer_t)
+        self._ref_jerk = self.sampler.sample_jerk(self._outer_t)
         p, v, a, psi, rate = self._ref
         self._ref_states = np.column_stack([p, v, psi])
         self._ref_inputs = np.column_stack([a, rate])
@@ -225,7 +237,7 @@ class Simulation:
 
     def reference_at(self, j: int) -> Reference:
         p, v, a, psi, rate = self._ref
-        return Reference(p[j], v[j], a[j], float(psi[j]), float(rate[j]))
+        return Reference(p[j], v[j], a[j], float(psi[j]), float(rate[j]), self._ref_jerk[j])
 
     @property
     def outer_times_s(self) -> FloatArray:
@@ -246,16 +258,36 @@ class Simulation:
                 o[~inside] = e
         return out
 
+    def reference_jerk_rows(self, k0: int, count: int) -> FloatArray:
+        """The reference jerk (count, 3), world m/s^3, the controller sees at outer steps
+        k0..k0+count-1 (past the precomputed steps, sampled from the trajectory)."""
+        n = self._ref_jerk.shape[0]
+        idx = np.arange(k0, k0 + count)
+        out = self._ref_jerk[np.minimum(idx, n - 1)].copy()
+        inside = idx < n
+        if not inside.all():
+            out[~inside] = self.sampler.sample_jerk(idx[~inside] * self.controller.dt_s)
+        return out
+
     def set_reference(self, p: FloatArray, v: FloatArray, a: FloatArray, psi: FloatArray,
-                      rate: FloatArray) -> None:
+                      rate: FloatArray, jerk: FloatArray | None = None) -> None:
         """Replace the precomputed reference (shapes as :meth:`reference_rows`, one row per
-        outer step of :attr:`outer_times_s`): e.g. a blend from another trajectory."""
+        outer step of :attr:`outer_times_s`): e.g. a blend from another trajectory. ``jerk``
+        (rows, 3) m/s^3; None: the finite difference of ``a`` over the outer steps."""
         rows = self._outer_t.shape[0]
         ref = tuple(np.array(x, dtype=float) for x in (p, v, a, psi, rate))
         shapes = ((rows, 3), (rows, 3), (rows, 3), (rows,), (rows,))
         if any(x.shape != shape for x, shape in zip(ref, shapes, strict=True)):
             raise ValueError(f"reference shapes must be {shapes}, got {[x.shape for x in ref]}")
+        if jerk is None:
+            j = (np.gradient(ref[2], self.controller.dt_s, axis=0) if rows > 1
+                 else np.zeros((rows, 3)))
+        else:
+            j = np.array(jerk, dtype=float)
+            if j.shape != (rows, 3):
+                raise ValueError(f"reference jerk shape must be {(rows, 3)}, got {j.shape}")
         self._ref = ref
+        self._ref_jerk = j
         self._ref_states = np.column_stack([ref[0], ref[1], ref[3]])
         self._ref_inputs = np.column_stack([ref[2], ref[4]])
 
@@ -298,7 +330,8 @@ class Simulation:
         self.x = run_inner(self.x, self.ctrl, np.ascontiguousarray(out.accel_des_mps2, float),
                            out.yaw_des_rad, out.yaw_rate_ff_rad_s, n, self.config.physics_dt_s,
                            self.params, self.gains, wind, self.path[lo:lo + n + 1], log,
-                           self.states[lo:lo + n] if self.config.log else self.states)
+                           self.states[lo:lo + n] if self.config.log else self.states,
+                           np.ascontiguousarray(out.jerk_ff_mps3, float))
         times = self.t + np.arange(n + 1, dtype=np.float64) * self.config.physics_dt_s
         self.referee.update(self.path[lo:lo + n + 1], times)
         self.k += 1

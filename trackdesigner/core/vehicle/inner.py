@@ -4,10 +4,15 @@ Frames and units as ``dynamics.py``: world z up, body x forward / y left / z up,
 wxyz body -> world, SI units, radians.
 
 * Attitude loop (every ``attitude_period_steps`` physics steps): the error on SO(3)
-  ``q_err = q^-1 (x) q_des`` (body frame), ``e = 2 sign(q_err.w) vec(q_err)`` (= the rotation
-  vector for small errors, monotone up to 180 deg, shortest way round so yaw wraps), and
-  ``rate_sp = kp e + kd (ff - w) + ff`` with ``ff = (0, 0, yaw_rate_ff)``, clipped per axis to
-  ``max_rate_rad_s``.
+  ``q_err = q^-1 (x) q_des`` (body frame), split tilt first (Brescianini & D'Andrea's
+  tilt-prioritised form) as ``q_err = q_tilt (x) q_yaw``: ``q_tilt`` about an axis in the body
+  x-y plane (its scalar part >= 0, tilt errors up to 180 deg), ``q_yaw`` about body z. The
+  error is ``e = (2 vec(q_tilt)_xy, 2 sign(q_yaw.w) q_yaw.z)`` (= the rotation vector for small
+  errors, monotone up to 180 deg, yaw the shortest way round; for a pure tilt or a pure yaw
+  error it is ``2 sign(q_err.w) vec(q_err)``). A large yaw error, which a vehicle with a low
+  yaw-rate limit corrects slowly, never turns into roll or pitch commands. Then
+  ``rate_sp = kp e + kd (ff - w) + ff`` with the body-rate feed-forward ``ff`` (3,), clipped
+  per axis to ``max_rate_rad_s``.
 * Rate loop (every step): ``e = rate_sp - w``; torque ``= J (kp e + ki int(e) + kd d) + w x J w``
   with the derivative on the measurement ``d = -(w - w_prev) / dt`` (no kick when the setpoint
   steps). Anti-windup: ``ki int(e)`` is clamped per axis to ``rate_integral_limit_rad_s2`` and
@@ -19,9 +24,14 @@ wxyz body -> world, SI units, radians.
   ``[w_min, w_max]``.
 
 :func:`run_inner` is the runner the simulator calls once per outer-loop period; it takes the
-desired world acceleration and yaw and applies the flatness map (``flatness.py``, eq. 22-25).
-:func:`run_attitude` (attitude + thrust commanded directly) and :func:`run_rates` (body rates +
-thrust) are the same loop entered lower down, for tuning and tests.
+desired world acceleration, its rate (the jerk feed-forward) and the heading with its rate, and
+applies the flatness map at any attitude (``flatness.py``): within the period the command
+moves on as ``a(tau) = a_des + jerk tau``, ``psi(tau) = psi_des + psi_rate tau`` (tau the time
+since the call), the desired attitude is :func:`~.flatness.desired_attitude` from the current
+attitude (tilt first, then heading) and ``ff`` is :func:`~.flatness.body_rate_feedforward`.
+:func:`run_attitude` (Euler attitude + thrust commanded directly, ``ff = (0, 0, yaw_rate)``)
+and :func:`run_rates` (body rates + thrust) are the same loop entered lower down, for tuning
+and tests.
 """
 
 from __future__ import annotations
@@ -35,7 +45,14 @@ from numba import njit
 
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle import dynamics as dyn
-from trackdesigner.core.vehicle.flatness import collective_thrust, desired_roll_pitch
+from trackdesigner.core.vehicle.flatness import (
+    body_rate_feedforward,
+    collective_thrust,
+    desired_attitude,
+    quat_axes,
+    quat_from_zyx,
+    roll_pitch_of_quat,
+)
 from trackdesigner.core.vehicle.params import CRAZYFLIE, RACER, Vehicle
 
 Vec3 = tuple[float, float, float]
@@ -46,8 +63,8 @@ C_PREV_RATE = 3  # body rate at the previous step (3), rad/s
 C_RATE_SP = 6  # current body-rate setpoint (3), rad/s
 C_THRUST = 9  # current collective thrust command, N
 C_STEP = 10  # physics steps taken (float); the attitude loop runs when it is 0 mod period
-C_ROLL_SP = 11  # current roll setpoint, rad
-C_PITCH_SP = 12  # current pitch setpoint, rad
+C_ROLL_SP = 11  # current roll setpoint (ZYX Euler of the attitude setpoint), rad
+C_PITCH_SP = 12  # current pitch setpoint (ZYX Euler of the attitude setpoint), rad
 C_SATURATED = 13  # 1.0 if the last mixer call saturated (freezes the integrator)
 CTRL_SIZE = 14
 
@@ -55,8 +72,8 @@ CTRL_SIZE = 14
 LOG_THRUST = 0  # collective thrust command, N
 LOG_RATE_SP = 1  # body-rate setpoint (3 columns), rad/s
 LOG_ROTOR_CMD = 4  # rotor speed commands (4 columns), rad/s
-LOG_ROLL_SP = 8  # roll setpoint, rad (NaN under run_rates)
-LOG_PITCH_SP = 9  # pitch setpoint, rad (NaN under run_rates)
+LOG_ROLL_SP = 8  # roll setpoint, rad: ZYX Euler of the attitude setpoint (NaN under run_rates)
+LOG_PITCH_SP = 9  # pitch setpoint, rad, likewise
 LOG_SIZE = 10
 LOG_COLUMNS = ("thrust_cmd_n", "rate_sp_x_rad_s", "rate_sp_y_rad_s", "rate_sp_z_rad_s",
                "rotor1_cmd_rad_s", "rotor2_cmd_rad_s", "rotor3_cmd_rad_s", "rotor4_cmd_rad_s",
@@ -191,25 +208,27 @@ def new_inner_state() -> FloatArray:
 
 
 @njit(cache=True, nogil=True)
-def _attitude_into(q: FloatArray, w: FloatArray, roll: float, pitch: float, yaw: float,
-                   yaw_rate_ff: float, gains: FloatArray, out: FloatArray) -> None:
-    """Body-rate setpoint (rad/s) for attitude (roll, pitch, yaw) from attitude q, rates w."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    dw = cr * cp * cy + sr * sp * sy  # q_des = Rz(yaw) Ry(pitch) Rx(roll), wxyz
-    dx = sr * cp * cy - cr * sp * sy
-    dy = cr * sp * cy + sr * cp * sy
-    dz = cr * cp * sy - sr * sp * cy
+def _attitude_into(q: FloatArray, w: FloatArray, q_des: FloatArray, rate_ff: FloatArray,
+                   gains: FloatArray, out: FloatArray) -> None:
+    """Body-rate setpoint (rad/s) toward the attitude ``q_des`` (wxyz) from attitude q, rates
+    w, with the body-frame rate feed-forward ``rate_ff`` (3,)."""
+    dw, dx, dy, dz = q_des[0], q_des[1], q_des[2], q_des[3]
     aw, ax, ay, az = q[0], -q[1], -q[2], -q[3]  # q^-1 (unit q)
     ew = aw * dw - ax * dx - ay * dy - az * dz
     ex = aw * dx + dw * ax + ay * dz - az * dy
     ey = aw * dy + dw * ay + az * dx - ax * dz
     ez = aw * dz + dw * az + ax * dy - ay * dx
-    sgn = 2.0 if ew >= 0.0 else -2.0
-    err = (sgn * ex, sgn * ey, sgn * ez)
+    # tilt first: q_err = q_tilt (x) q_yaw (body frame), q_tilt about an axis perpendicular
+    # to body z (its w = n >= 0: tilt errors up to 180 deg), q_yaw = (ew, 0, 0, ez) / n
+    n = math.sqrt(ew * ew + ez * ez)
+    if n > 1e-12:
+        tx, ty = (ew * ex - ey * ez) / n, (ew * ey + ex * ez) / n
+        yaw_err = 2.0 * ez / n if ew >= 0.0 else -2.0 * ez / n
+    else:  # a half turn about an axis in the body x-y plane: all tilt
+        tx, ty, yaw_err = ex, ey, 0.0
+    err = (2.0 * tx, 2.0 * ty, yaw_err)
     for j in range(3):
-        ff = yaw_rate_ff if j == 2 else 0.0
+        ff = rate_ff[j]
         r = gains[G_ATT_KP + j] * err[j] + gains[G_ATT_KD + j] * (ff - w[j]) + ff
         lim = gains[G_MAX_RATE + j]
         out[j] = min(max(r, -lim), lim)
@@ -219,9 +238,23 @@ def _attitude_into(q: FloatArray, w: FloatArray, roll: float, pitch: float, yaw:
 def attitude_control(q_wxyz: FloatArray, rates_rad_s: FloatArray, roll_des: float,
                      pitch_des: float, yaw_des: float, yaw_rate_ff: float, gains: FloatArray
                      ) -> FloatArray:
-    """Body-rate setpoint (3,) rad/s: attitude PD on SO(3) plus the yaw-rate feed-forward."""
+    """Body-rate setpoint (3,) rad/s: attitude PD on SO(3) toward the ZYX Euler attitude
+    (rad) plus the yaw-rate feed-forward about body z."""
     out = np.empty(3)
-    _attitude_into(q_wxyz, rates_rad_s, roll_des, pitch_des, yaw_des, yaw_rate_ff, gains, out)
+    ff = np.zeros(3)
+    ff[2] = yaw_rate_ff
+    _attitude_into(q_wxyz, rates_rad_s, quat_from_zyx(yaw_des, pitch_des, roll_des), ff,
+                   gains, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def attitude_control_quat(q_wxyz: FloatArray, rates_rad_s: FloatArray, q_des: FloatArray,
+                          rate_ff_rad_s: FloatArray, gains: FloatArray) -> FloatArray:
+    """Body-rate setpoint (3,) rad/s: attitude PD on SO(3) toward ``q_des`` (wxyz) plus the
+    body-frame rate feed-forward (3,) rad/s."""
+    out = np.empty(3)
+    _attitude_into(q_wxyz, rates_rad_s, q_des, rate_ff_rad_s, gains, out)
     return out
 
 
@@ -333,16 +366,20 @@ def mix(thrust_n: float, torque_nm: FloatArray, params: FloatArray) -> FloatArra
 @njit(cache=True, nogil=True)
 def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rate_ff: float,
          n_steps: int, dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
-         path_out: FloatArray, log_out: FloatArray, state_out: FloatArray) -> FloatArray:
-    """The shared loop; ``target`` is (ax, ay, az, yaw), (roll, pitch, yaw, T) or (w, T)."""
+         path_out: FloatArray, log_out: FloatArray, state_out: FloatArray,
+         jerk_ff: FloatArray) -> FloatArray:
+    """The shared loop; ``target`` is (ax, ay, az, yaw), (roll, pitch, yaw, T) or (w, T);
+    ``jerk_ff`` (3,) the rate of the acceleration command (accel mode only)."""
     xs = x.copy()
     work = np.empty((5, dyn.STATE_SIZE))
     torque = np.empty(3)
     cmd = np.empty(4)
     rate_sp = ctrl[C_RATE_SP:C_RATE_SP + 3]
-    accel = target[:3]
+    accel = np.empty(3)
+    ff = np.zeros(3)
     period = max(1, int(gains[G_ATT_PERIOD]))
     mass, tmax = params[dyn.P_MASS], params[dyn.P_MAX_THRUST_MPS2]
+    tmin = 4.0 * params[dyn.P_KF] * params[dyn.P_MIN_ROTOR] ** 2 / mass
     log = log_out.shape[0] > 0
     keep_states = state_out.shape[0] > 0
     for j in range(3):
@@ -359,19 +396,22 @@ def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rat
             ctrl[C_PITCH_SP] = np.nan
         elif int(ctrl[C_STEP]) % period == 0:
             if mode == _MODE_ACCEL:
-                bz = np.empty(3)
-                bz[0] = 2.0 * (q[1] * q[3] + q[0] * q[2])
-                bz[1] = 2.0 * (q[2] * q[3] - q[0] * q[1])
-                bz[2] = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
-                ctrl[C_THRUST] = collective_thrust(accel, bz, tmax) * mass
-                roll, pitch = desired_roll_pitch(accel, target[3])
-                yaw = target[3]
+                tau = i * dt_s
+                for j in range(3):
+                    accel[j] = target[j] + jerk_ff[j] * tau
+                yaw = target[3] + yaw_rate_ff * tau
+                r = quat_axes(q)
+                ctrl[C_THRUST] = collective_thrust(accel, r[:, 2].copy(), tmax, tmin) * mass
+                q_des = desired_attitude(accel, yaw, q)
+                ff = body_rate_feedforward(q, accel, jerk_ff, yaw, yaw_rate_ff)
             else:
-                roll, pitch, yaw = target[0], target[1], target[2]
+                q_des = quat_from_zyx(target[2], target[1], target[0])
+                ff[0], ff[1], ff[2] = 0.0, 0.0, yaw_rate_ff
                 ctrl[C_THRUST] = target[3]
+            roll, pitch = roll_pitch_of_quat(q_des)
             ctrl[C_ROLL_SP] = roll
             ctrl[C_PITCH_SP] = pitch
-            _attitude_into(q, w, roll, pitch, yaw, yaw_rate_ff, gains, rate_sp)
+            _attitude_into(q, w, q_des, ff, gains, rate_sp)
         _rate_into(w, rate_sp, ctrl, dt_s, params, gains, torque)
         sat = _mix_into(ctrl[C_THRUST], torque, params, cmd)
         ctrl[C_SATURATED] = 1.0 if sat else 0.0
@@ -396,28 +436,33 @@ def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rat
 def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_des: float,
               yaw_rate_ff: float, n_steps: int, dt_s: float, params: FloatArray,
               gains: FloatArray, wind: FloatArray, path_out: FloatArray, log_out: FloatArray,
-              state_out: FloatArray | None = None) -> FloatArray:
+              state_out: FloatArray | None = None,
+              jerk_ff: FloatArray | None = None) -> FloatArray:
     """Fly ``n_steps`` physics steps of ``dt_s`` s toward a desired world acceleration.
 
-    Every ``attitude_period_steps`` steps (counted across calls by ``ctrl``): thrust
-    ``= collective_thrust(accel_des, current body z, max_thrust) * mass`` (eq. 22) and
-    (roll, pitch) ``= desired_roll_pitch(accel_des, yaw_des)``, then the attitude PD (+ the
-    body-z feed-forward ``yaw_rate_ff`` rad/s). Every step: rate PID, mixer, RK4 with wind
-    ``wind[i]`` (world, m/s; shape (n_steps, 3)). ``path_out`` (n_steps + 1, 3) gets the
-    position at entry and after each step; ``log_out`` (n_steps, LOG_SIZE) the ``LOG_*``
-    columns (pass a (0, LOG_SIZE) array to skip); the optional ``state_out``
-    (n_steps, STATE_SIZE) the state after each step (omit it, or pass (0, STATE_SIZE), to
-    skip). Returns the new state; ``x`` is not modified, ``ctrl`` (CTRL_SIZE,) is updated in
-    place.
+    The command moves on within the call: ``a(tau) = accel_des_world + jerk_ff tau`` (m/s^2,
+    world; ``jerk_ff`` (3,) m/s^3, default zeros) and ``psi(tau) = yaw_des + yaw_rate_ff
+    tau`` (rad), tau the time since the call's first step. Every ``attitude_period_steps``
+    steps (counted across calls by ``ctrl``): thrust ``= collective_thrust(a, current body
+    z, max_thrust, min_thrust) * mass`` (eq. 22), the attitude setpoint
+    ``desired_attitude(a, psi, q)`` (tilt first, any attitude) and the body-rate
+    feed-forward ``body_rate_feedforward(q, a, jerk_ff, psi, yaw_rate_ff)``, then the
+    attitude PD. Every step: rate PID, mixer, RK4 with wind ``wind[i]`` (world, m/s; shape
+    (n_steps, 3)). ``path_out`` (n_steps + 1, 3) gets the position at entry and after each
+    step; ``log_out`` (n_steps, LOG_SIZE) the ``LOG_*`` columns (pass a (0, LOG_SIZE) array
+    to skip); the optional ``state_out`` (n_steps, STATE_SIZE) the state after each step
+    (omit it, or pass (0, STATE_SIZE), to skip). Returns the new state; ``x`` is not
+    modified, ``ctrl`` (CTRL_SIZE,) is updated in place.
     """
     target = np.empty(4)
     target[:3] = accel_des_world
     target[3] = yaw_des
+    jerk = np.zeros(3) if jerk_ff is None else jerk_ff
     if state_out is None:
         return _run(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains,
-                    wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)))
+                    wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)), jerk)
     return _run(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains, wind,
-                path_out, log_out, state_out)
+                path_out, log_out, state_out, jerk)
 
 
 @njit(cache=True, nogil=True)
@@ -425,10 +470,11 @@ def run_attitude(x: FloatArray, ctrl: FloatArray, roll_des: float, pitch_des: fl
                  yaw_des: float, yaw_rate_ff: float, thrust_n: float, n_steps: int,
                  dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
                  path_out: FloatArray, log_out: FloatArray) -> FloatArray:
-    """As :func:`run_inner` with the attitude (rad) and collective thrust (N) commanded."""
+    """As :func:`run_inner` with the attitude (ZYX Euler, rad) and collective thrust (N)
+    commanded; the feed-forward is ``yaw_rate_ff`` about body z."""
     target = np.array([roll_des, pitch_des, yaw_des, thrust_n])
     return _run(x, ctrl, _MODE_ATTITUDE, target, yaw_rate_ff, n_steps, dt_s, params, gains,
-                wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)))
+                wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)), np.zeros(3))
 
 
 @njit(cache=True, nogil=True)
@@ -440,4 +486,4 @@ def run_rates(x: FloatArray, ctrl: FloatArray, rate_sp_rad_s: FloatArray, thrust
     target[:3] = rate_sp_rad_s
     target[3] = thrust_n
     return _run(x, ctrl, _MODE_RATES, target, 0.0, n_steps, dt_s, params, gains, wind,
-                path_out, log_out, np.empty((0, dyn.STATE_SIZE)))
+                path_out, log_out, np.empty((0, dyn.STATE_SIZE)), np.zeros(3))

@@ -15,8 +15,9 @@ A vehicle JSON document is an object with exactly the keys of :class:`Vehicle`'s
 ``thrust_coefficient_n_s2`` (N/(rad/s)^2), ``torque_coefficient_nm_s2`` (N m/(rad/s)^2),
 ``motor_time_constant_s``, ``rotor_inertia_kg_m2``, ``max_rotor_speed_rad_s``,
 ``drag_coefficient_kg_m`` (quadratic: F = -c |v| v, world frame),
-``aero_moment_coefficient_nm_s2`` ([x, y, z]: M = -|w| C w, body frame), ``max_tilt_rad``,
-``max_body_rates_rad_s`` ([roll, pitch, yaw]), ``max_speed_mps``; optional (default 0):
+``aero_moment_coefficient_nm_s2`` ([x, y, z]: M = -|w| C w, body frame), ``max_tilt_rad``
+(0 < tilt <= pi; pi: no tilt limit, the vehicle may fly inverted), ``max_body_rates_rad_s``
+([roll, pitch, yaw]), ``max_speed_mps``; optional (default 0):
 ``linear_drag_coefficient_kg_s`` (F = -k v, world frame) and ``min_rotor_speed_rad_s``.
 """
 
@@ -40,6 +41,17 @@ ROTOR_YAW_SIGNS = (-1.0, 1.0, -1.0, 1.0)
 
 _RPM2_TO_RAD2 = (30.0 / math.pi) ** 2  # coefficient per rpm^2 -> per (rad/s)^2
 
+NO_TILT_LIMIT_RAD = math.pi
+"""``max_tilt_rad`` of a vehicle without a tilt limit (it may fly at any attitude, inverted)."""
+
+
+def _check_tilt(tilt_rad: float) -> None:
+    """Refuse a tilt limit above pi (pi itself means no limit)."""
+    if tilt_rad > NO_TILT_LIMIT_RAD:
+        raise InvalidVehicleError(
+            f"max_tilt_rad: {tilt_rad} exceeds pi (use pi, {NO_TILT_LIMIT_RAD:.6f}, for no "
+            "tilt limit)")
+
 
 @dataclass(frozen=True)
 class VehicleLimits:
@@ -47,7 +59,8 @@ class VehicleLimits:
 
     Attributes:
         max_thrust_mps2: Largest mass-normalised collective thrust, m/s^2 (> g).
-        max_tilt_rad: Largest angle between the thrust axis and world z, rad.
+        max_tilt_rad: Largest angle between the thrust axis and world z, rad, in (0, pi];
+            ``NO_TILT_LIMIT_RAD`` (pi) means none (:attr:`tilt_limited` is False).
         max_body_rate_rad_s: Largest roll/pitch rate magnitude (perpendicular to body z), rad/s.
         max_yaw_rate_rad_s: Largest rate about body z, rad/s.
         max_speed_mps: Largest speed, m/s.
@@ -76,8 +89,12 @@ class VehicleLimits:
         if not self.min_thrust_mps2 < GRAVITY_MPS2:
             raise InvalidVehicleError(
                 f"min_thrust_mps2: {self.min_thrust_mps2} must be below g = {GRAVITY_MPS2}")
-        if self.max_tilt_rad > math.pi / 2:
-            raise InvalidVehicleError(f"max_tilt_rad: {self.max_tilt_rad} exceeds pi/2")
+        _check_tilt(self.max_tilt_rad)
+
+    @property
+    def tilt_limited(self) -> bool:
+        """True if ``max_tilt_rad`` bounds the tilt (below pi); False: any attitude."""
+        return self.max_tilt_rad < NO_TILT_LIMIT_RAD
 
 
 @dataclass(frozen=True)
@@ -127,10 +144,14 @@ class Vehicle:
         if self.min_thrust_n >= self.weight_n:
             raise InvalidVehicleError(
                 "min_rotor_speed_rad_s: minimum thrust exceeds the weight, cannot hover")
-        if self.max_tilt_rad > math.pi / 2:
-            raise InvalidVehicleError(f"max_tilt_rad: {self.max_tilt_rad} exceeds pi/2")
+        _check_tilt(self.max_tilt_rad)
 
     # --- derived quantities ---------------------------------------------------------------
+    @property
+    def tilt_limited(self) -> bool:
+        """True if ``max_tilt_rad`` bounds the tilt (below pi); False: any attitude."""
+        return self.max_tilt_rad < NO_TILT_LIMIT_RAD
+
     @property
     def weight_n(self) -> float:
         """m g, newtons."""
@@ -199,17 +220,45 @@ class Vehicle:
         inertia = self.inertia_kg_m2
         return (torque[0] / inertia[0], torque[1] / inertia[1], torque[2] / inertia[2])
 
+    def _level_speed_for_drag(self, force_n: float) -> float:
+        """Level-flight speed (m/s) at which the drag ``c v^2 + k v`` equals ``force_n`` N;
+        ``inf`` without drag."""
+        c, k = self.drag_coefficient_kg_m, self.linear_drag_coefficient_kg_s
+        if c > 0:
+            return (-k + math.sqrt(k * k + 4.0 * c * force_n)) / (2.0 * c)
+        return force_n / k if k > 0 else math.inf
+
+    def level_speed_at_thrust_fraction_mps(self, fraction: float) -> float:
+        """Steady level-flight speed (m/s) at which drag needs ``fraction`` (0-1] of the max
+        collective thrust: ``c v^2 + k v = sqrt((fraction T_max)^2 - (m g)^2)`` (the thrust's
+        horizontal part against the drag, its vertical part against gravity); 0 if that
+        thrust cannot even carry the weight, ``inf`` without drag."""
+        thrust = fraction * self.max_thrust_n
+        if thrust <= self.weight_n:
+            return 0.0
+        return self._level_speed_for_drag(math.sqrt(thrust**2 - self.weight_n**2))
+
+    @property
+    def level_speed_at_max_thrust_mps(self) -> float:
+        """Top speed in steady level flight, m/s: the drag takes all the thrust that gravity
+        leaves (``c v^2 + k v = sqrt(T_max^2 - (m g)^2)``, no authority left); ``inf``
+        without drag."""
+        return self.level_speed_at_thrust_fraction_mps(1.0)
+
     @property
     def level_speed_at_max_tilt_mps(self) -> float:
-        """Steady level-flight speed at which drag needs the whole tilt budget, m/s.
+        """Steady level-flight speed at which drag needs the whole tilt budget or the whole
+        thrust, whichever comes first, m/s.
 
-        Solves ``c v^2 + k v = m g tan(max_tilt)``; ``inf`` without drag.
+        Solves ``c v^2 + k v = m g tan(max_tilt)`` below a 90 deg tilt limit, and is
+        :attr:`level_speed_at_max_thrust_mps` beyond (level flight never needs more than
+        90 deg); ``inf`` without drag.
         """
-        c, k = self.drag_coefficient_kg_m, self.linear_drag_coefficient_kg_s
-        force = self.weight_n * math.tan(self.max_tilt_rad)
-        if c > 0:
-            return (-k + math.sqrt(k * k + 4.0 * c * force)) / (2.0 * c)
-        return force / k if k > 0 else math.inf
+        by_thrust = self.level_speed_at_max_thrust_mps
+        if self.max_tilt_rad >= math.pi / 2:
+            return by_thrust
+        by_tilt = self._level_speed_for_drag(self.weight_n * math.tan(self.max_tilt_rad))
+        return min(by_tilt, by_thrust)
 
     @property
     def limits(self) -> VehicleLimits:
@@ -267,7 +316,7 @@ RACER = Vehicle(
     max_rotor_speed_rad_s=2200.0,
     drag_coefficient_kg_m=0.1,
     aero_moment_coefficient_nm_s2=(0.003, 0.003, 0.003),
-    max_tilt_rad=math.radians(67.0),
+    max_tilt_rad=NO_TILT_LIMIT_RAD,
     max_body_rates_rad_s=(10.0, 10.0, 5.0),
     max_speed_mps=15.2,
 )
@@ -314,7 +363,7 @@ CPC = Vehicle(
     max_rotor_speed_rad_s=_CPC_MAX_ROTOR_W,
     drag_coefficient_kg_m=0.0,
     aero_moment_coefficient_nm_s2=(0.0, 0.0, 0.0),
-    max_tilt_rad=math.radians(60.0),
+    max_tilt_rad=NO_TILT_LIMIT_RAD,
     max_body_rates_rad_s=(15.0, 15.0, 0.3),
     max_speed_mps=30.0,
 )
@@ -334,14 +383,19 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
         "max_rotor_speed_rad_s": f"{_FG}: max_prop_speed (thrust-to-weight 3.77)",
         "drag_coefficient_kg_m": f"{_FG}: drag_coefficient (F = -c |v| v; 1.2 g at 11 m/s)",
         "aero_moment_coefficient_nm_s2": f"{_FG}: aeromoment_coefficient_xx/yy/zz",
-        "max_tilt_rad": "design choice: 67 deg, a racer's; level flight at the limit needs "
-                        "2.56 g, 68% of the 3.77 g max thrust, leaving headroom for attitude "
-                        "control (cruising at 11 m/s already tilts 51 deg against the drag)",
+        "max_tilt_rad": f"{_FG}: no tilt limit (pi): FlightGoggles' drone is a rigid body "
+                        "with rotor thrusts and a body-rate controller, nothing in its "
+                        "dynamics or its rate interface bounds the attitude, and racing quads "
+                        "flip and fly inverted; what bounds it is thrust and body rates",
         "max_body_rates_rad_s": "design choice: 10 rad/s roll/pitch, 5 rad/s yaw; the torque "
                                 "authority at hover (160 rad/s^2 roll/pitch) reaches 10 rad/s "
                                 "in 0.06 s, about three motor time constants",
-        "max_speed_mps": "derived: level-flight speed where the quadratic drag uses the whole "
-                         "67 deg tilt budget, sqrt(m g tan67 / c) = 15.2 m/s",
+        "max_speed_mps": "derived from the thrust: level flight at 15.2 m/s needs 68% of the "
+                         "max thrust (c v^2 = 23.1 N against the drag, m g = 9.8 N against "
+                         "gravity: 25.1 of 37.0 N), leaving 32% for turning and attitude "
+                         "control; the top speed with the whole thrust, c v^2 = "
+                         "sqrt(T_max^2 - (m g)^2), is 18.9 m/s with no authority left. (The "
+                         "same 15.2 m/s the former 67 deg tilt limit gave.)",
         "linear_drag_coefficient_kg_s": f"{_FG}: no linear drag term (0)",
         "min_rotor_speed_rad_s": f"{_FG}: rotor speeds clamped at 0",
     }),
@@ -360,8 +414,13 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
         "max_rotor_speed_rad_s": f"{_FORSTER}: thrust2weight 2.25 -> sqrt(2.25 m g / (4 kf))",
         "drag_coefficient_kg_m": f"{_FORSTER}: only linear (rotor) drag identified (0)",
         "aero_moment_coefficient_nm_s2": f"{_FORSTER}: not identified (0)",
-        "max_tilt_rad": "design choice: 45 deg; level flight at the limit needs 1.41 g, 63% "
-                        "of the 2.25 g max thrust",
+        "max_tilt_rad": "kept at 45 deg, a real limit of the vehicle as flown: "
+                        "lsy_drone_racing's attitude interface sends roll/pitch in degrees "
+                        "(cflib commander.send_setpoint) to the stock crazyflie-firmware, whose "
+                        "attitude controller (attitude_pid_controller.c) is a PID per Euler "
+                        "angle, singular at 90 deg pitch and increasingly cross-coupled before; "
+                        "45 deg within that is a design choice (level flight at the limit needs "
+                        "1.41 g, 63% of the 2.25 g max thrust)",
         "max_body_rates_rad_s": "design choice: 10 rad/s roll/pitch, 3.5 rad/s (200 deg/s) yaw;"
                                 " the torque authority at hover (~530 rad/s^2 roll/pitch) "
                                 "reaches 10 rad/s in 0.02 s",
@@ -389,8 +448,9 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
                                  "only scales the motor-speed variables",
         "drag_coefficient_kg_m": f"{_CPC}: the model has no drag (0)",
         "aero_moment_coefficient_nm_s2": f"{_CPC}: the model has no aerodynamic moment (0)",
-        "max_tilt_rad": "design choice: 60 deg (the yaml bounds thrust and body rates only); "
-                        "level flight at the limit needs 2 g, 61% of the 3.3 g max thrust",
+        "max_tilt_rad": f"{_CPC}: no tilt limit (pi): the yaml bounds thrust and body rates "
+                        "only, and CPC's time-optimal Split-S flies inverted (tilt up to "
+                        "170-178 deg) through the split",
         "max_body_rates_rad_s": f"{_CPC}: omega_max_xy 15, omega_max_z 0.3 rad/s",
         "max_speed_mps": "design choice: 30 m/s (the yaml has no speed limit; the paper's "
                          "time-optimal laps peak near 20 m/s)",
