@@ -164,3 +164,27 @@ def test_within_limits_with_a_speed_is_refused(capsys: pytest.CaptureFixture[str
     assert code == 2
     err = capsys.readouterr().err
     assert "--within-limits" in err and "Traceback" not in err
+
+
+def test_solve_race_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """``solve --race``: the race line's summary, faster than the default timing's, written
+    as trajectory@1; its options are refused without --race and --race with another
+    timing."""
+    track = str(DATA / "five-gate-loop.json")
+    assert main(["solve", track, "--vehicle", "cpc", "--json"]) == 0
+    slow = json.loads(capsys.readouterr().out)
+    out = tmp_path / "race.json"
+    assert main(["solve", track, "--vehicle", "cpc", "--race", "--pieces", "1", "--json",
+                 "--out", str(out)]) == 0
+    fast = json.loads(capsys.readouterr().out)
+    assert fast["race"]["pieces_per_segment"] == 1 and fast["method"] == "race"
+    assert fast["feasible"] and fast["lap_time_s"] < slow["lap_time_s"]
+    traj = load_trajectory(out)
+    assert abs(traj.gate_times_s[-1] - fast["lap_time_s"]) < 1e-9
+    for args, words in ((["--pieces", "2"], "--pieces"), (["--race", "--speed", "5"], "--speed"),
+                        (["--race", "--within-limits"], "--within-limits")):
+        assert main(["solve", track, *args]) == 2
+        assert words in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse's own check of the value
+        main(["solve", track, "--race", "--pieces", "0"])
+    assert exc.value.code == 2 and "--pieces" in capsys.readouterr().err

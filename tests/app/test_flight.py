@@ -43,7 +43,7 @@ SHORT: dict[str, Any] = {
               {"name": "B", "position": [12.0, 2.0, 1.5], "yaw_deg": 0.0}]}
 GET_LIVE_KEYS = {"controller", "speed", "vehicle", "wind", "seed", "drag_compensation",
                  "stretch_to_limits", "planner", "optimize", "alpha", "lap_time_s",
-                 "mpc_horizon", "mpc_rate_hz", "timing", "limit_margin"}
+                 "mpc_horizon", "mpc_rate_hz", "timing", "limit_margin", "pieces"}
 
 
 @pytest.fixture(scope="module")

@@ -473,7 +473,8 @@ def test_the_race_line_is_planned_in_the_background_and_published() -> None:
         assert progress and all(0.0 <= f <= 1.0 for f in progress)
         assert published and published[-1] is snap
         # The next change is planned the panel's way (within the limits) again.
-        editor.post_move(0, np.array([8.0, 0.5, 2.0]), np.array(before.track.gates[0].quaternion_wxyz))
+        editor.post_move(0, np.array([8.0, 0.5, 2.0]),
+                         np.array(before.track.gates[0].quaternion_wxyz))
         assert editor.wait_idle(30.0)
         assert editor.latest().plan.race is None
     finally:
@@ -487,15 +488,15 @@ def test_a_race_line_is_dropped_when_cancelled_or_when_the_track_changes() -> No
     editor.start()
     try:
         for how in ("cancel", "edit"):
-            done = threading.Event()
+            done, started = threading.Event(), threading.Event()
             result: dict = {}
-            started = threading.Event()
 
-            def on_done(error: str | None, plan: Plan | None) -> None:
+            def on_done(error: str | None, plan: Plan | None, done: threading.Event = done,
+                        result: dict = result) -> None:
                 result.update(error=error, plan=plan)
                 done.set()
 
-            assert editor.start_race(3, lambda f, m: started.set(), on_done)
+            assert editor.start_race(3, lambda f, m, ev=started: ev.set(), on_done)
             assert started.wait(60.0)
             version = editor.latest().version
             if how == "cancel":

@@ -425,3 +425,31 @@ def test_lap_time_range_counts_the_segment_the_start_rule_adds(client: TestClien
     r = client.post(f"/tracks/{ident}/trajectory", json={"optimize_time": True,
                                                           "lap_time": 0.035})
     assert_error(r, 422, "lap_time", "4 segments")  # and the hover's braking segment
+
+
+def test_plan_a_race_line(client: TestClient) -> None:
+    """``timing: "race"``: the race line, faster than the within-limits plan, certified, with
+    its optimisation record; its options are refused without it, naming the field."""
+    ident = post(client, LOOP)
+    limits = client.post(f"/tracks/{ident}/trajectory", json={"timing": "limits"})
+    assert limits.status_code == 200, limits.text
+    r = client.post(f"/tracks/{ident}/trajectory",
+                    json={"timing": "race", "pieces": 1, "vehicle": "cpc"})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["race"]["pieces_per_segment"] == 1 and out["race"]["iterations"] > 0
+    assert out["method"] == "race" and out["feasible"] is True
+    lap = client.post(f"/tracks/{ident}/trajectory", json={"timing": "limits",
+                                                            "vehicle": "cpc"}).json()
+    assert out["lap_time_s"] < lap["lap_time_s"]
+    traj = trajectory_from_dict(out["trajectory"])
+    assert abs(traj.gate_times_s[-1] - out["lap_time_s"]) < 1e-9
+    assert_error(client.post(f"/tracks/{ident}/trajectory", json={"pieces": 2}), 422,
+                 "pieces", "race")
+    assert_error(client.post(f"/tracks/{ident}/trajectory",
+                             json={"timing": "race", "feasible": True}), 422, "feasible",
+                 "race")
+    assert_error(client.post(f"/tracks/{ident}/trajectory",
+                             json={"timing": "race", "speed": 5.0}), 422, "speed", "race")
+    assert_error(client.post(f"/tracks/{ident}/trajectory",
+                             json={"timing": "race", "pieces": 9}), 422, "pieces")

@@ -140,7 +140,7 @@ class FlightSpec:
                 "optimize": self.optimize, "alpha": self.alpha, "lap_time_s": self.lap_time_s,
                 "mpc_horizon": self.mpc_horizon, "mpc_rate_hz": self.mpc_rate_hz,
                 "timing": self.timing_mode, "limit_margin": self.limit_margin,
-                "pieces": self.pieces, "race_gates": self.race_gates}
+                "pieces": self.pieces}
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Literal, cast
 
 import numpy as np
 
@@ -112,12 +113,12 @@ class TimingSpec:
             raise InvalidOptionError("give alpha or lap_time_s, not both")
         if (self.alpha is not None or self.lap_time_s is not None) and not self.optimize:
             raise InvalidOptionError("alpha and lap_time_s need optimize=True")
-        RaceOptions(pieces=self.pieces, limit_margin=margin, passage=self.passage)  # checks
+        self.race_options()  # checks pieces and passage
 
     def race_options(self) -> RaceOptions:
         """The race line's settings."""
         return RaceOptions(pieces=self.pieces, limit_margin=self.limit_margin,
-                           passage=self.passage)  # type: ignore[arg-type]
+                           passage=cast(Literal["set", "centre"], self.passage))
 
 
 @dataclass(frozen=True, eq=False)

@@ -60,6 +60,7 @@ from trackdesigner.core.planning.clearance import (
     arena_clearance,
     flight_volume,
     nearest_gate_to_walls,
+    static_clearance,
 )
 from trackdesigner.core.planning.feasibility import Violation, check_feasibility
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
@@ -68,6 +69,7 @@ from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
 ITERATIONS = 6000  # L-BFGS iterations of a race line (the Split-S: about 10 s)
 PREVIEW_ITERATIONS = 400  # of a one-piece preview
+SPHERE_FRACTION = 2.0 / 3.0  # of a sphere waypoint's radius the line may use
 RACE_PIECES = 3  # pieces per gate segment by default (2.6 % off CPC's Split-S lap, 10 s)
 DEGREE = 7
 NCOEF = DEGREE + 1
@@ -79,6 +81,8 @@ ROUND_SHARES = (8, 4, 3, 2, 2, 1)  # of the iterations, per penalty round (the f
 MIN_THRUST_MPS2 = 1.0  # keep the thrust direction defined (the MPC's floor is 0.5)
 CROSSING_COS = 0.2  # a gate is crossed with v . axis >= this * |v|
 END_CLUSTER = (0.005, 0.015, 0.03, 0.05)  # extra samples near both ends of a piece
+PRELUDE_CHECK_DT_S = 0.005  # the one-piece prelude is checked for bodies at this step
+PRELUDE_EXCESS = 0.1  # a one-piece line this far beyond a limit is not a start
 PRELUDE_SHARE = 8  # the one-piece prelude's share of the iterations: 1 / this
 BODY_SPACING = 0.5  # samples along the path every this many clearances, near bodies
 MAX_BODY_SAMPLES = 400  # per piece
@@ -86,6 +90,7 @@ TOUCH_UPS = 4  # rounds of dense samples where the check still finds a violation
 TOUCH_UP_ITERATIONS = 400
 TOUCH_UP_SPACING_S = 0.002
 TOUCH_UP_PAD_S = 0.03
+TOUCH_UP_WEIGHT = 0.05  # of its piece's duration a touch-up sample stands for (~20 regular)
 LOG_T_MIN, LOG_T_MAX = math.log(1e-3), math.log(200.0)
 FD_STEP_M = 1e-5
 _INV_SQRT3 = 1.0 / math.sqrt(3.0)
@@ -104,6 +109,9 @@ class RaceOptions:
         passage: ``"set"``: anywhere inside the opening (shrunk by the drone's radius and
             margin) or the sphere; ``"centre"``: the gate centres exactly.
         samples_per_piece: Penalty samples per piece (kappa; trapezoid rule on kappa + 1).
+        sphere_fraction: A sphere waypoint is passed within this fraction of its radius (the
+            rest is the controller's: a line along the sphere's edge misses it by any
+            tracking error).
         max_iterations: L-BFGS iterations over all rounds (None: ``PREVIEW_ITERATIONS`` for
             one piece, ``ITERATIONS`` for more).
         tolerance: A sample counts as within a limit when its normalised excess is below this.
@@ -113,6 +121,7 @@ class RaceOptions:
     limit_margin: float = 0.95
     passage: Literal["set", "centre"] = "set"
     samples_per_piece: int = 16
+    sphere_fraction: float = SPHERE_FRACTION
     max_iterations: int | None = None
     tolerance: float = 2e-3
 
@@ -125,6 +134,8 @@ class RaceOptions:
             raise InvalidOptionError(f"limit_margin must be in (0, 1], got {m!r}")
         if self.passage not in ("set", "centre"):
             raise InvalidOptionError(f"passage must be 'set' or 'centre', got {self.passage!r}")
+        if not 0.0 <= self.sphere_fraction <= 1.0:
+            raise InvalidOptionError("sphere_fraction must be in [0, 1]")
         if not 4 <= self.samples_per_piece <= 64:
             raise InvalidOptionError("samples_per_piece must be 4-64")
         if self.max_iterations is None:
@@ -181,12 +192,9 @@ class _System:
         self.n = n = NCOEF * N
         # Band storage for dgbtrf: ab[KL + KU + i - j, j] = M[i, j].
         self.ab = np.zeros((2 * KL + KU + 1, n))
-        rows, cols, orders, pieces, kind = [], [], [], [], []
-        # kind 0: constant entry (value in orders); 1: T^(l-k) ff[k, l] of piece `pieces`
-        for k in range(4):
-            rows.append(k), cols.append(k), orders.append(math.factorial(k)), pieces.append(0)
-            kind.append(0)
-        self._const = []
+        # Entries: constants (row, col, value) and T-dependent ones (row, col, derivative
+        # order k, power l, piece): ff[k, l] T_piece^(l - k).
+        self._const: list[tuple[int, int, float]] = []
         self._var: list[tuple[int, int, int, int, int]] = []  # (row, col, order, power, piece)
         for k in range(4):
             self._const.append((k, k, float(math.factorial(k))))
@@ -276,8 +284,8 @@ class _Course:
             c = np.array(g.position, dtype=float)
             if options.passage == "centre":
                 axes = np.zeros((0, 3))
-            elif g.is_sphere:
-                axes = float(g.radius_m or 0.0) * np.eye(3)
+            elif g.is_sphere:  # inside part of the radius: room for the tracking error
+                axes = options.sphere_fraction * float(g.radius_m or 0.0) * np.eye(3)
             else:
                 R = np.array(g.rotation)
                 hw = max(0.0, 0.5 * g.width_m - req)
@@ -1110,8 +1118,8 @@ def _initial_guess(course: _Course, objective: _Objective, initial: Trajectory |
         end_state = initial.evaluate_up_to(initial.duration_s, 3)  # (4, 3)
         end = end_state[0]
     else:
-        knots = np.vstack([course.p0[None], pts]
-                          + ([course.hover_point[None]] if course.hover else []))
+        tail = [course.hover_point[None]] if course.hover_point is not None else []
+        knots = np.vstack([course.p0[None], pts, *tail])
         lengths = np.linalg.norm(np.diff(knots, axis=0), axis=1)
         accel = 0.5 * (limits.max_thrust_mps2 - GRAVITY_MPS2)
         speed = np.minimum(limits.max_speed_mps * 0.5, np.sqrt(accel * np.maximum(lengths,
@@ -1135,12 +1143,15 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
                        options: RaceOptions | None = None, *,
                        hover_point: FloatArray | None = None, initial: Trajectory | None = None,
                        progress: Progress | None = None, touch_up: bool = True,
-                       prelude: bool = True, debug: bool = False) -> RaceLine:
+                       prelude: bool = True,
+                       trace: Callable[[str], None] | None = None) -> RaceLine:
     """The race line through ``track`` (a start pose required: the flight starts there at
     rest), ending at rest at ``hover_point`` (None: at the last passage, any velocity).
 
     ``initial`` (a trajectory through the same passages, e.g. the within-limits plan) warm
-    starts it; ``progress`` is called after every iteration (see :data:`Progress`).
+    starts it; ``progress`` is called after every iteration (see :data:`Progress`);
+    ``touch_up=False`` skips the certification rounds, ``prelude=False`` the one-piece
+    prelude; ``trace`` gets a line per round (for diagnostics).
     """
     options = options or RaceOptions()
     if track.start is None:
@@ -1148,29 +1159,39 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     n_segments = len(track.passages) + (1 if hover_point is not None else 0)
     detours = (initial is not None and initial.pieces is not None
                and len(initial.pieces) == n_segments and max(initial.pieces) > 1)
-    if options.pieces > 1 and prelude and not detours:
+    if options.pieces > 1 and prelude:
         # Pieces continuation: a one-piece line first (quick, few variables), then the
         # K-piece line from it; started from straight lines, K pieces at once stall early.
-        # Not from a plan that detours round bodies (pieces of its own): one piece per
-        # segment could not follow the detour, the line would start inside the bodies.
         first_budget = max(100, options.budget // PRELUDE_SHARE)
-        one = optimise_race_line(
-            track, limits, clearance,
-            replace(options, pieces=1, max_iterations=first_budget), hover_point=hover_point,
-            initial=initial, touch_up=False,
-            progress=None if progress is None else lambda f, m: progress(f * 0.2, m))
-        if one.cancelled:
-            return one
+        # Two starts when a warm start is given: it, and straight lines at a reachable speed
+        # (a slow warm start can hold the line in a worse optimum: the 7-gate Split-S from
+        # the within-limits plan ends 10 % slower). The better one-piece line goes on.
+        starts = [initial, None] if initial is not None else [None]
+        ones = []
+        for k, start in enumerate(starts):
+            one = optimise_race_line(
+                track, limits, clearance,
+                replace(options, pieces=1, max_iterations=first_budget),
+                hover_point=hover_point, initial=start, touch_up=False, prelude=False,
+                progress=_scaled_progress(progress, 0.2 * k / len(starts), 0.2 / len(starts)))
+            if one.cancelled:
+                return one
+            ones.append(one)
+        first_budget *= len(starts)
+        one = min(ones, key=lambda r: (r.max_excess > PRELUDE_EXCESS
+                                       or _inside_a_body(track, r, clearance), r.lap_time_s))
+        inside = _inside_a_body(track, one, clearance)
         rest = optimise_race_line(
             track, limits, clearance,
             replace(options, max_iterations=max(1, options.budget - first_budget)),
-            hover_point=hover_point, initial=one.trajectory, touch_up=touch_up,
-            progress=None if progress is None else lambda f, m: progress(0.2 + 0.8 * f, m),
-            prelude=False, debug=debug)
+            hover_point=hover_point, initial=initial if inside else one.trajectory,
+            touch_up=touch_up,
+            progress=_scaled_progress(progress, 0.2, 0.8), prelude=False, trace=trace)
         return replace(rest, iterations=rest.iterations + one.iterations,
                        evaluations=rest.evaluations + one.evaluations)
     pieces = None
-    if detours:  # at least the initial plan's pieces (its detours), K where it has fewer
+    if detours and (options.pieces > 1 or not prelude):
+        # at least the warm start's pieces (its detours), K where it has fewer
         assert initial is not None and initial.pieces is not None
         pieces = tuple(max(options.pieces, k) for k in initial.pieces)
     course = _Course(track, clearance, options, hover_point, pieces)
@@ -1221,8 +1242,8 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
                                 "maxcor": 20, "ftol": 1e-12, "gtol": 1e-8})
         best = res.x
         obj(best)
-        if debug:
-            print(f"round {rounds} mu {obj.mu:.0e} nit {res.nit} worst {obj.last_worst:.4f} "
+        if trace is not None:
+            trace(f"round {rounds} mu {obj.mu:.0e} nit {res.nit} worst {obj.last_worst:.4f} "
                   f"lap {float(np.exp(best[:course.lap_pieces]).sum()):.3f} {res.message}")
         if cancelled or iterations >= budget:
             break
@@ -1239,20 +1260,36 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
             touch = _samples_at(obj, best, report.violations, touch)
             _resample(obj, best, touch)
             touch_ups += 1
-            obj.mu *= MU_GROWTH
             res = minimize(obj, best, jac=True, method="L-BFGS-B", bounds=bounds,
                            options={"maxiter": min(TOUCH_UP_ITERATIONS, max(50, budget // 4)),
-                                    "maxcor": 20,
-                                    "ftol": 1e-12, "gtol": 1e-8})
+                                    "maxcor": 20, "ftol": 0.0, "gtol": 1e-10})
             iterations += res.nit
             best = res.x
-            if debug:
-                print(f"touch-up {touch_ups}: {len(report.violations)} violations, "
+            if trace is not None:
+                trace(f"touch-up {touch_ups}: {len(report.violations)} violations, "
                       f"{sum(g.piece.size for g in obj.extra)} extra samples, nit {res.nit}")
     obj(best)
     traj = _trajectory(obj, best)
     return RaceLine(traj, float(traj.gate_times_s[-1]), iterations, obj.evaluations,
                     rounds, float(obj.last_worst), cancelled, touch_ups)
+
+
+def _scaled_progress(progress: Progress | None, start: float, share: float
+                     ) -> Progress | None:
+    """``progress`` for a stage that covers ``[start, start + share]`` of the whole."""
+    if progress is None:
+        return None
+    outer = progress
+
+    def scaled(fraction: float, message: str) -> bool | None:
+        return outer(start + share * fraction, message)
+    return scaled
+
+
+def _inside_a_body(track: Track, line: RaceLine, clearance: ClearanceConfig) -> bool:
+    """Whether the line's centre goes inside the ground, a wall, a frame or an obstacle."""
+    points = line.trajectory.sample(PRELUDE_CHECK_DT_S)[1]
+    return bool(float(static_clearance(track, points, clearance).min()) < 0.0)
 
 
 def _trajectory(obj: _Objective, x: FloatArray) -> Trajectory:
@@ -1282,7 +1319,7 @@ def _samples_at(obj: _Objective, x: FloatArray, violations: Sequence[Violation],
         pc = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, T.size - 1)
         pieces.append(pc)
         ss.append(np.clip((t - starts[pc]) / T[pc], 0.0, 1.0))
-        ws.append(TOUCH_UP_SPACING_S / T[pc])
+        ws.append(np.full(t.size, TOUCH_UP_WEIGHT))
     return np.concatenate(pieces), np.concatenate(ss), np.concatenate(ws)
 
 

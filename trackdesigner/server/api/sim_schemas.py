@@ -234,7 +234,9 @@ class LiveStatus(BaseModel):
     timing: Literal["speed", "optimize", "limits", "race"] = Field(
         "limits", description="how the durations are chosen")
     limit_margin: float = Field(DEFAULT_LIMIT_MARGIN, description="fraction of the limits the "
-                                                                  "\"limits\" timing plans to")
+                                                                  "\"limits\" and \"race\" "
+                                                                  "timings plan to")
+    pieces: int = Field(RACE_PIECES, description="the race line's pieces per gate segment")
     vehicle: str
     wind: dict[str, Any]
     seed: int

@@ -232,7 +232,7 @@ class Panel:
             return
         self.race_start.disabled = True
         self.race_cancel.disabled = False
-        self.race_progress.value = 0.0
+        self._set(self.race_progress, "value", 0.0)
         self.race_progress.visible = True
         self.race_status.content = "planning the race line ..."
 
@@ -240,7 +240,7 @@ class Panel:
         """From the race thread: the bar and the lap so far (a few updates per second)."""
         value = round(100.0 * fraction, 1)
         if abs(value - self.race_progress.value) >= 1.0:
-            self.race_progress.value = value
+            self._set(self.race_progress, "value", value)
             self.race_status.content = f"planning the race line: {message}"
 
     def _race_done(self, error: str | None, plan: Any) -> None:
