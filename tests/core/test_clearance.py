@@ -333,3 +333,34 @@ def test_a_track_without_an_arena_keeps_to_its_bounds() -> None:
     (leave,) = check_clearance(track, out, CFG)
     assert leave.kind is ViolationKind.ARENA
     assert leave.worst_value == pytest.approx(-6.0, abs=1e-3)
+
+
+def test_the_take_off_waiver_covers_the_whole_first_segment_of_several_pieces() -> None:
+    """A first segment of several polynomials (a repaired or race line): the take-off rule
+    lasts until the path first reaches the clearance in that segment, not only in its first
+    piece. The same climb split into three pieces is checked as in one."""
+    from trackdesigner.core.planning.trajectory import Trajectory
+    from trackdesigner.core.track.model import Gate, StartPose, Track
+
+    track = Track("hop", (Gate((3.0, 0.0, 1.0), width_m=1.0, height_m=1.0),),
+                  start=StartPose((0.0, 0.0, 0.01), 0.0))
+    config = ClearanceConfig(drone_radius_m=0.05)
+    # z(t) = 0.01 + 0.99 t^2 (x 3 t): a slow climb from the ground, 1 m in 1 s
+    coef = np.zeros((1, 3, 6))
+    coef[0, 0, 1] = 3.0
+    coef[0, 2, 0], coef[0, 2, 2] = 0.01, 0.99
+    one = Trajectory(np.array([1.0]), coef, np.array([1.0]))
+    assert not check_clearance(track, one, config)
+    # the same polynomial in three pieces of 0.05, 0.25 and 0.7 s
+    cuts = np.array([0.0, 0.05, 0.3, 1.0])
+    pieces = []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        c = np.zeros((3, 6))
+        for axis in range(3):  # re-expand p(a + tau) in powers of tau
+            poly = np.polynomial.Polynomial(coef[0, axis])
+            shifted = poly(np.polynomial.Polynomial([a, 1.0]))
+            c[axis, :shifted.coef.size] = shifted.coef
+        pieces.append(c)
+    three = Trajectory(np.diff(cuts), np.array(pieces), np.array([1.0]), pieces=(3,))
+    assert np.allclose(three.evaluate(np.linspace(0, 1, 11)), one.evaluate(np.linspace(0, 1, 11)))
+    assert not check_clearance(track, three, config)

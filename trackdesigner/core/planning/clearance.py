@@ -259,6 +259,13 @@ def _floor_clearance(floor_z: float, waiver: tuple[float, float] | None,
     return clearance
 
 
+def _first_segment(traj: Trajectory, v_bound: FloatArray) -> tuple[float, float]:
+    """The take-off segment's duration (all its pieces: a repaired or race line's first
+    segment is several polynomials) and a bound on its speed (``v_bound``: per piece)."""
+    pieces = traj.pieces[0] if traj.pieces is not None else 1
+    return float(traj.segment_durations_s[0]), float(np.max(np.asarray(v_bound)[:pieces]))
+
+
 def _takeoff_waiver(track: Track, traj: Trajectory, floor_z: float, required: float,
                     v_bound: FloatArray, spacing: float) -> tuple[float, float] | None:
     """(end time, start z) of the take-off waiver over a floor at ``floor_z``, or None when the
@@ -268,8 +275,8 @@ def _takeoff_waiver(track: Track, traj: Trajectory, floor_z: float, required: fl
     z_start = float(track.start.position[2])
     if z_start - floor_z >= required:
         return None
-    t_seg = float(traj.durations_s[0])
-    n = max(2, math.ceil(t_seg * float(v_bound[0]) / spacing) + 1)
+    t_seg, v_max = _first_segment(traj, v_bound)
+    n = max(2, math.ceil(t_seg * v_max / spacing) + 1)
     t = np.linspace(0.0, t_seg, n)
     high = traj.evaluate(t)[:, 2] - floor_z >= required
     if not high.any():
@@ -308,8 +315,8 @@ def _start_waiver(track: Track, traj: Trajectory, lower: FloatArray, upper: Floa
     c_start = float(arena_clearance(np.array(track.start.position), lower, upper)) + slack
     if c_start >= required:
         return plain
-    t_seg = float(traj.durations_s[0])
-    n = max(2, math.ceil(t_seg * float(v_bound[0]) / spacing) + 1)
+    t_seg, v_max = _first_segment(traj, v_bound)
+    n = max(2, math.ceil(t_seg * v_max / spacing) + 1)
     t = np.linspace(0.0, t_seg, n)
     far = arena_clearance(traj.evaluate(t), lower, upper) >= required
     t_end = float(t[int(np.argmax(far))]) if far.any() else t_seg

@@ -440,7 +440,8 @@ class _Geometry:
     def has_bodies(self) -> bool:
         return self.frames is not None or self.poles is not None or self.boxes is not None
 
-    def excess(self, p: FloatArray, first: np.ndarray) -> tuple[FloatArray, FloatArray, float]:
+    def excess(self, p: FloatArray, first: np.ndarray, ordered: bool = False
+               ) -> tuple[FloatArray, FloatArray, float]:
         """Penalty ``sum_k h(excess_k)`` per point (M,), its gradient (M, 3) and the largest
         normalised excess; ``first`` (M,) flags the samples under the take-off rules: bit 0
         the ground's, bit 1 the walls' (only coming closer than the start counts)."""
@@ -448,7 +449,7 @@ class _Geometry:
         val, grad, worst = _floor_and_walls(
             p, first, np.array([self.ground_req_first + self.buffer, req + self.buffer,
                                 self.wall_req_first, self.wall_req, req]),
-            self.lower, self.upper)
+            self.lower, self.upper, ordered)
         if not self.has_bodies:
             return val, grad, worst
         bv, bg, bworst = self.body_excess(p)
@@ -553,35 +554,48 @@ def _bodies_min_kernel(p: FloatArray, frames: FloatArray, poles: FloatArray, box
 
 @njit(cache=True, nogil=True)
 def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: FloatArray,
-                     upper: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+                     upper: FloatArray, ordered: bool) -> tuple[FloatArray, FloatArray, float]:
     """Cubic penalties of points (M, 3) closer than required to the ground (z = 0) or a wall
     (x, y faces and the ceiling of ``lower``/``upper``), their gradient (M, 3) and the largest
     normalised excess. ``req``: ground (under its take-off rule, after), walls (under theirs,
-    after), scale; ``first`` (M,) the take-off flags (bit 0 ground, bit 1 walls)."""
+    after), scale; ``first`` (M,) the take-off flags (bit 0 ground, bit 1 walls).
+
+    Under a take-off rule only coming closer than the start counts (the check's rule). With
+    ``ordered`` (the samples in time order: the regular grid) the flagged samples may also
+    not sink below any earlier one, up to the full clearance: once the path has climbed to it
+    it stays there, as the check asks once the path first reaches it."""
     m = p.shape[0]
     val = np.zeros(m)
     grad = np.zeros((m, 3))
     scale = req[4]
     worst = -np.inf
+    high_z, high_w = req[0], req[2]  # the highest the take-off has reached (capped)
     for i in range(m):
-        g_req = req[0] if first[i] & 1 else req[1]
-        w_req = req[2] if first[i] & 2 else req[3]
+        g_req = min(req[1], high_z) if first[i] & 1 else req[1]
+        w_req = min(req[3], high_w) if first[i] & 2 else req[3]
         e = (g_req - p[i, 2]) / scale
         worst = max(worst, e)
         if e > 0.0:
             val[i] += e * e * e
             grad[i, 2] -= 3.0 * e * e / scale
+        nearest = np.inf
         for k in range(5):
             axis = 2 if k == 4 else k // 2
             if k == 4 or k % 2 == 1:
                 c, sign = upper[axis] - p[i, axis], -1.0
             else:
                 c, sign = p[i, axis] - lower[axis], 1.0
+            nearest = min(nearest, c)
             e = (w_req - c) / scale
             worst = max(worst, e)
             if e > 0.0:
                 val[i] += e * e * e
                 grad[i, axis] -= sign * 3.0 * e * e / scale
+        if ordered:
+            if first[i] & 1:
+                high_z = max(high_z, p[i, 2])
+            if first[i] & 2:
+                high_w = max(high_w, nearest)
     return val, grad, worst
 
 
@@ -831,7 +845,7 @@ class _Objective:
         inv = T[None, :] ** -np.arange(orders)[:, None]  # (orders, N)
         return out * inv[:, :, None, None]
 
-    def _pointwise(self, X: FloatArray, first: np.ndarray
+    def _pointwise(self, X: FloatArray, first: np.ndarray, ordered: bool = False
                    ) -> tuple[FloatArray, FloatArray, float]:
         """Penalty phi per sample (...) and dphi/d(p, v, a, j) (4, ..., 3); the largest
         normalised excess. X: derivatives 0..4 at the samples, (5, ..., 3); ``first``: the
@@ -840,7 +854,7 @@ class _Objective:
         flat = np.ascontiguousarray(X[:4].reshape(4, -1, 3))
         phi, d, worst = _vehicle_penalty(flat, self.consts)
         pf = flat[0]
-        gv, gg, gworst = self.geometry.excess(pf, first)
+        gv, gg, gworst = self.geometry.excess(pf, first, ordered)
         phi += gv
         d[0] += gg
         return phi.reshape(shape), d.reshape(4, *shape, 3), max(worst, gworst)
@@ -870,7 +884,7 @@ class _Objective:
         gT += self.w_energy * np.einsum("na,na->n", snap_end, snap_end)
         # penalties at the samples
         X = self.samples(T, coef, 5)
-        phi, dphi, worst = self._pointwise(X, self.first)
+        phi, dphi, worst = self._pointwise(X, self.first, ordered=True)
         mu, om = self.mu, self.omega
         wT = T[:, None] * om[None, :]  # (N, samples) quadrature weights
         J += mu * float(np.sum(wT * phi))
