@@ -38,6 +38,7 @@ import numpy as np
 from common import start  # benchmarks/common.py
 
 from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight
+from trackdesigner.core.control.mpc import RACE_MPC
 from trackdesigner.core.planning.minsnap import PlannerOptions
 from trackdesigner.core.planning.pipeline import RACE_LIMIT_MARGIN
 from trackdesigner.core.planning.race import RACE_PIECES
@@ -73,7 +74,8 @@ def run_one(name: str, track: Track, vehicle: str, *, hover: bool, fly: bool,
     limits = plan_flight(track, base, max_flight_s=MAX_FLIGHT_S)
     row["limits_ms"] = (time.perf_counter() - t0) * 1e3
     row["limits_lap_s"] = _lap(limits)
-    spec = replace(base, timing_mode="race", limit_margin=RACE_LIMIT_MARGIN)
+    spec = replace(base, timing_mode="race", limit_margin=RACE_LIMIT_MARGIN,
+                   mpc_horizon=RACE_MPC.horizon, mpc_rate_hz=RACE_MPC.rate_hz)
     t0 = time.perf_counter()
     race = plan_flight(track, spec, max_flight_s=MAX_FLIGHT_S)
     row["race_ms"] = (time.perf_counter() - t0) * 1e3

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trackdesigner.core.control.lqr import LQR_RATE_HZ
-from trackdesigner.core.control.mpc import MPCConfig
+from trackdesigner.core.control.mpc import RACE_MPC, MPCConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.polynomial import hermite_order
 from trackdesigner.core.planning.minsnap import SUPPORTED_DEGREES, PlannerOptions
@@ -282,10 +282,11 @@ def add_flight_arguments(f: argparse._ArgumentGroup) -> None:
     """Controller settings shared by simulate and experiment."""
     f.add_argument("--rate", type=rate_hz, metavar="HZ",
                    help=f"outer-loop rate, 1-1000 Hz (default: LQR {LQR_RATE_HZ:g}, "
-                        f"MPC {MPCConfig.rate_hz:g})")
-    f.add_argument("--horizon", type=int_in(1, MAX_HORIZON), default=MPCConfig.horizon,
-                   metavar="N", help=f"MPC prediction steps, 1-{MAX_HORIZON} "
-                                     "(default %(default)s)")
+                        f"MPC {MPCConfig.rate_hz:g}, with --race {RACE_MPC.rate_hz:g})")
+    f.add_argument("--horizon", type=int_in(1, MAX_HORIZON), default=None,
+                   metavar="N", help=f"MPC prediction steps, 1-{MAX_HORIZON} (default "
+                                     f"{MPCConfig.horizon}, with --race {RACE_MPC.horizon}: "
+                                     "the same 0.5 s at the race rate)")
     f.add_argument("--paper", action="store_true",
                    help="the paper's MPC set-up: N = 10 at 20 Hz (weights are the paper's "
                         "by default)")
@@ -401,7 +402,8 @@ def timing_mode(args: argparse.Namespace) -> str:
 def flight_spec(args: argparse.Namespace, controller: str | None = None) -> FlightSpec:
     """The whole spec of ``simulate`` / ``experiment`` (``controller``: None keeps
     FlightSpec's). ``--rate`` sets both controllers' rates; ``--paper`` flies the MPC at
-    MPCConfig's defaults (the paper's N = 10 at 20 Hz) whatever ``--horizon`` / ``--rate``."""
+    MPCConfig's defaults (the paper's N = 10 at 20 Hz) whatever ``--horizon`` / ``--rate``;
+    ``--race`` at ``RACE_MPC`` unless they are given."""
     from dataclasses import replace
 
     from trackdesigner.core.sim.disturbances import parse_noise, parse_wind
@@ -410,7 +412,9 @@ def flight_spec(args: argparse.Namespace, controller: str | None = None) -> Flig
     if args.paper:
         horizon, mpc_rate = MPCConfig.horizon, MPCConfig.rate_hz
     else:
-        horizon, mpc_rate = args.horizon, args.rate or MPCConfig.rate_hz
+        mpc = RACE_MPC if args.race else MPCConfig()
+        horizon = args.horizon if args.horizon is not None else mpc.horizon
+        mpc_rate = args.rate or mpc.rate_hz
     return replace(spec, controller=controller or spec.controller, wind=parse_wind(args.wind),
                    noise=parse_noise(args.noise), seed=args.seed,
                    drag_compensation=not args.no_drag_compensation, mpc_horizon=horizon,

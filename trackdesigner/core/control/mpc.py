@@ -29,10 +29,11 @@ as linear inequalities that are an *inscribed* polyhedron of the set the vehicle
   in until the polyhedron's farthest vertex is on the sphere (it gives away at most 2.8 % of
   the thrust, along the planes' normals: a race line planned to 95 % of the thrust above
   gravity asks for 96.6 % of the cpc's maximum, and the 42 directions of two splits, 93.4 %,
-  cut it: the MPC tracked the Split-S race line at 0.14 m RMSE instead of 0.06 m); and a lower bound linearised along the reference thrust
-  direction, ``n_ref,k . f_k >= f_min`` per step with ``n_ref,k`` the direction of the
-  horizon's reference ``a_ref,k + d_k + g e_z`` (keeps the thrust defined without forbidding
-  any attitude; the only rows whose coefficients change with the step).
+  cut it: the MPC tracked the Split-S race line at 0.14 m RMSE instead of 0.06 m); and a
+  lower bound linearised along the reference thrust direction, ``n_ref,k . f_k >= f_min``
+  per step with ``n_ref,k`` the direction of the horizon's reference ``a_ref,k + d_k + g e_z``
+  (keeps the thrust defined without forbidding any attitude; the only rows whose
+  coefficients change with the step).
 
 Per step only vectors change (and, without a tilt limit, the N lower-bound rows): OSQP's linear
 term and the bounds (which carry the drag compensation). If the unconstrained optimum satisfies
@@ -102,6 +103,15 @@ class MPCConfig:
                 or min(self.Q) < 0 or not self.terminal_factor >= 0:
             raise InvalidOptionError("MPC weights: Q needs 7 values >= 0, R 4 values > 0, "
                                      "terminal factor >= 0")
+
+
+RACE_MPC = MPCConfig(horizon=25, rate_hz=50.0)
+"""The MPC for race lines: the paper's 0.5 s horizon at 50 Hz. A race line asks for 95 % of the
+thrust from the first instant (the Split-S's thrust rises 20 m/s^2 in 60 ms off the start):
+held for a 50 ms period, the paper's 20 Hz command starts it a period late, and with 5 % of
+the thrust left the lag is never made up. On the Split-S race line (CPC task, cpc): 0.059 m
+RMSE (0.21 m max) at 20 Hz with 10 steps, 0.031 m (0.13 m max) at 50 Hz with 25; 10 steps
+at 50 Hz see only 0.2 s ahead and track worse."""
 
 
 def prediction_matrices(A: FloatArray, B: FloatArray, N: int) -> tuple[FloatArray, FloatArray]:

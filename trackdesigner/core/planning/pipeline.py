@@ -56,6 +56,7 @@ MAX_STRETCH_ROUNDS = 20
 REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
 TIMING_MODES = ("speed", "optimize", "limits", "race")
 RACE_LIMIT_MARGIN = 0.95  # the race line's default margin (the controller keeps authority)
+RACE_RETRY_DEPTH_M = 0.05  # a race line this close to clear is planned once more, wider
 __all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "RACE_LIMIT_MARGIN", "TIMING_MODES",
            "PlanResult", "TimingSpec", "choose_durations", "plan_trajectory"]
 
@@ -300,6 +301,18 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     hover = hover_point(track) if planner.options.hover else None
     line = optimise_race_line(track, limits, clearance, timing.race_options(),
                               hover_point=hover, initial=warm.trajectory, progress=progress)
+    contact = _deepest_contact(track, line.trajectory, limits, clearance)
+    if contact is not None and contact <= RACE_RETRY_DEPTH_M and not line.cancelled:
+        # A penalty left a contact of millimetres the touch-ups did not clear: once more,
+        # from this line, planned with the margin widened by twice that (the check keeps
+        # the user's margin).
+        wider = replace(clearance, margin_m=clearance.margin_m + max(2.0 * contact, 0.01))
+        again = optimise_race_line(track, limits, wider, timing.race_options(),
+                                   hover_point=hover, initial=line.trajectory,
+                                   progress=progress)
+        if not again.cancelled and _deepest_contact(track, again.trajectory, limits,
+                                                    clearance) is None:
+            line = again
     yaw = planner.options.yaw
     traj = with_yaw(line.trajectory, yaw, track)
     report = check_feasibility(traj, limits, track=track, clearance=clearance)
@@ -321,6 +334,14 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     sol = Solution(traj, float("nan"), "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))
     return PlanResult(traj, sol, None, report, stretch, None, line)
+
+
+def _deepest_contact(track: Track, traj: Trajectory, limits: VehicleLimits,
+                     clearance: ClearanceConfig) -> float | None:
+    """The deepest geometric violation of ``traj`` (m beyond the clearance), None if clear."""
+    report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    depths = [v.limit - v.worst_value for v in report.violations if v.kind.is_geometric]
+    return max(depths) if depths else None
 
 
 def time_scaled(traj: Trajectory, factor: float) -> Trajectory:

@@ -86,6 +86,7 @@ PRELUDE_EXCESS = 0.1  # a one-piece line this far beyond a limit is not a start
 PRELUDE_SHARE = 8  # the one-piece prelude's share of the iterations: 1 / this
 BODY_SPACING = 0.5  # samples along the path every this many clearances, near bodies
 MAX_BODY_SAMPLES = 400  # per piece
+TOUCH_UP_GROWTH = 1.0
 TOUCH_UPS = 4  # rounds of dense samples where the check still finds a violation
 TOUCH_UP_ITERATIONS = 400
 TOUCH_UP_SPACING_S = 0.002
@@ -94,7 +95,7 @@ TOUCH_UP_WEIGHT = 0.05  # of its piece's duration a touch-up sample stands for (
 LOG_T_MIN, LOG_T_MAX = math.log(1e-3), math.log(200.0)
 FD_STEP_M = 1e-5
 _INV_SQRT3 = 1.0 / math.sqrt(3.0)
-GEOMETRY_BUFFER = 0.2  # of the margin: planned beyond the clearance the check asks for
+GEOMETRY_BUFFER = 0.5  # of the margin: planned beyond the clearance the check asks for
 
 _FF = np.array([falling_factorials(DEGREE, o) for o in range(NCOEF)])  # (order, power)
 
@@ -400,8 +401,14 @@ class _Geometry:
         lower, upper = flight_volume(track)
         self.lower, self.upper = lower, upper
         near = nearest_gate_to_walls(track, lower, upper)
-        self.wall_req = (near - NEAR_WALL_TOLERANCE * clearance.margin_m
-                         if near is not None and near < req else req)
+        # The walls as the check asks (a gate nearer to a wall than the clearance lowers it
+        # to that gate's, less a tenth of the margin), planned beyond by the buffer; by half
+        # that tenth next to such a gate (its centre may be the only way through).
+        near_wall = near is not None and near < req
+        self.wall_req = (near - NEAR_WALL_TOLERANCE * clearance.margin_m  # type: ignore[operator]
+                         if near_wall else req)
+        self.wall_buffer = (min(self.buffer, 0.5 * NEAR_WALL_TOLERANCE * clearance.margin_m)
+                            if near_wall else self.buffer)
         start = track.start
         assert start is not None
         z0 = float(start.position[2])
@@ -447,8 +454,9 @@ class _Geometry:
         the ground's, bit 1 the walls' (only coming closer than the start counts)."""
         req = self.req
         val, grad, worst = _floor_and_walls(
-            p, first, np.array([self.ground_req_first + self.buffer, req + self.buffer,
-                                self.wall_req_first, self.wall_req, req]),
+            # (no buffer under a take-off rule: it asks for the start's own clearance)
+            p, first, np.array([self.ground_req_first, req + self.buffer,
+                                self.wall_req_first, self.wall_req + self.wall_buffer, req]),
             self.lower, self.upper, ordered)
         if not self.has_bodies:
             return val, grad, worst
@@ -636,10 +644,12 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
 
     X: (4, M, 3) position, velocity, acceleration, jerk per sample (world, SI); consts:
     v_max, f_max, f_min, w_max, tilted (0/1), cos(max tilt), quadratic and linear drag per
-    mass. Returns phi (M,), dphi/dX (4, M, 3) and the largest normalised excess.
+    mass, the thrust's largest rate. Returns phi (M,), dphi/dX (4, M, 3) and the largest
+    normalised excess.
     """
     v_max, f_max, f_min, w_max = consts[0], consts[1], consts[2], consts[3]
     tilted, cos_tilt, kq, kl = consts[4] > 0.5, consts[5], consts[6], consts[7]
+    fr2 = consts[8] * consts[8]
     m = X.shape[1]
     phi = np.zeros(m)
     d = np.zeros((4, m, 3))
@@ -705,6 +715,16 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
                 gfd[k] += c * 2.0 * (fd[k] * f2 - ffd * f[k]) * inv4
                 gf[k] += c * ((2.0 * fdfd * f[k] - 2.0 * ffd * fd[k]) * inv4
                               - 4.0 * num / (f2c * f2c * f2c) * f[k])
+        # thrust rate (d|f|/dt)^2 = (f.fd)^2 / |f|^2 within the rotors' slew
+        r2 = ffd * ffd / f2c
+        g = (r2 - fr2) / fr2
+        worst = max(worst, g)
+        if g > 0.0:
+            phi[i] += g * g * g
+            c = 3.0 * g * g / fr2
+            for k in range(3):
+                gfd[k] += c * 2.0 * ffd * f[k] / f2c
+                gf[k] += c * (2.0 * ffd * fd[k] / f2c - 2.0 * ffd * ffd * f[k] / (f2c * f2c))
         if tilted:
             fn = max(math.sqrt(f2), 1e-9)
             cz = f[2] / fn
@@ -752,8 +772,10 @@ class _Objective:
         self.kq = limits.quadratic_drag_per_m
         self.kl = limits.linear_drag_per_s
         self.geometry = geometry
+        self.fd_max = limits.max_thrust_rate_mps3 * m
         self.consts = np.array([self.v_max, self.f_max, self.f_min, self.w_max,
-                                1.0 if self.tilted else 0.0, self.cos_tilt, self.kq, self.kl])
+                                1.0 if self.tilted else 0.0, self.cos_tilt, self.kq, self.kl,
+                                min(self.fd_max, 1e12)])
         # Samples on normalised time: kappa + 1 uniform, plus a cluster at both ends (a gate's
         # frame is a few centimetres thick: near a passage the samples must be dense).
         kappa = options.samples_per_piece
@@ -1281,7 +1303,8 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
             best = res.x
             if trace is not None:
                 trace(f"touch-up {touch_ups}: {len(report.violations)} violations, "
-                      f"{sum(g.piece.size for g in obj.extra)} extra samples, nit {res.nit}")
+                      f"{sum(g.piece.size for g in obj.extra)} extra samples, nit {res.nit} "
+                      f"{res.message}")
     obj(best)
     traj = _trajectory(obj, best)
     return RaceLine(traj, float(traj.gate_times_s[-1]), iterations, obj.evaluations,
@@ -1319,11 +1342,12 @@ def _samples_at(obj: _Objective, x: FloatArray, violations: Sequence[Violation],
                 kept: tuple[np.ndarray, FloatArray, FloatArray]
                 ) -> tuple[np.ndarray, FloatArray, FloatArray]:
     """Dense samples (piece, s, weight) over every violation's interval (padded), with the
-    ones ``kept`` from before."""
+    ones ``kept`` from before, whose weight grows ``TOUCH_UP_GROWTH`` times (a violation the
+    last touch-up did not clear weighs more in the next)."""
     T, _ = obj.coefficients(x)
     starts = np.concatenate(([0.0], np.cumsum(T)[:-1]))
     end = float(starts[-1] + T[-1])
-    pieces, ss, ws = [kept[0]], [kept[1]], [kept[2]]
+    pieces, ss, ws = [kept[0]], [kept[1]], [kept[2] * TOUCH_UP_GROWTH]
     for v in violations:
         pad = max(TOUCH_UP_PAD_S, v.t_end_s - v.t_start_s)
         t = np.arange(max(0.0, v.t_start_s - pad), min(end, v.t_end_s + pad),

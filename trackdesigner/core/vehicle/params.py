@@ -36,6 +36,10 @@ from trackdesigner.core.geometry.types import FloatArray
 GRAVITY_MPS2 = 9.81
 """Gravitational acceleration, m/s^2, along world -z."""
 
+THRUST_SLEW_TIME_CONSTANTS = 5.0
+"""Motor time constants the collective thrust takes across its whole range (a first-order
+rotor is within 1 % of a step after 4.6 of them): :attr:`VehicleLimits.max_thrust_rate_mps3`."""
+
 ROTOR_YAW_SIGNS = (-1.0, 1.0, -1.0, 1.0)
 """Sign of each rotor's reaction torque about body z (FlightGoggles / cf2x order)."""
 
@@ -67,6 +71,11 @@ class VehicleLimits:
         min_thrust_mps2: Smallest mass-normalised collective thrust, m/s^2 (< g).
         quadratic_drag_per_m: Drag coefficient over mass (drag accel = -k |v| v), 1/m.
         linear_drag_per_s: Linear drag coefficient over mass (drag accel = -k v), 1/s.
+        max_thrust_rate_mps3: How fast the collective thrust can change, m/s^3 (inf: at once):
+            the rotors' slew, ``THRUST_SLEW_TIME_CONSTANTS`` motor time constants for the
+            whole range. Not in the feasibility check (the timings never ask for more than
+            the simulator's rotors give); the race line plans to it, so that its thrust
+            steps stay within what the rotors and the controllers follow.
     """
 
     max_thrust_mps2: float
@@ -77,10 +86,13 @@ class VehicleLimits:
     min_thrust_mps2: float = 0.0
     quadratic_drag_per_m: float = 0.0
     linear_drag_per_s: float = 0.0
+    max_thrust_rate_mps3: float = math.inf
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "max_thrust_rate_mps3" and value == math.inf:
+                continue
             nonneg = f.name in ("min_thrust_mps2", "quadratic_drag_per_m", "linear_drag_per_s")
             object.__setattr__(self, f.name, _check_number(f.name, value, allow_zero=nonneg))
         if not self.max_thrust_mps2 > GRAVITY_MPS2:
@@ -273,6 +285,8 @@ class Vehicle:
             min_thrust_mps2=self.min_thrust_n / self.mass_kg,
             quadratic_drag_per_m=self.drag_coefficient_kg_m / self.mass_kg,
             linear_drag_per_s=self.linear_drag_coefficient_kg_s / self.mass_kg,
+            max_thrust_rate_mps3=(self.max_thrust_n - self.min_thrust_n) / self.mass_kg
+            / (THRUST_SLEW_TIME_CONSTANTS * self.motor_time_constant_s),
         )
 
 

@@ -23,6 +23,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from trackdesigner.app.flight import FlightSpec
+from trackdesigner.core.control.mpc import RACE_MPC, MPCConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import vec3
 from trackdesigner.core.planning.pipeline import (
@@ -158,12 +159,14 @@ class FlightRequest(BaseModel):
         return _wind_config(self.wind)
 
     def to_spec(self) -> FlightSpec:
+        """The flight (a race line flown by the MPC at ``RACE_MPC``, else the paper's)."""
         speed = DEFAULT_SPEED_MPS if self.speed is None else self.speed
+        mpc = RACE_MPC if self.timing == "race" else MPCConfig()
         return FlightSpec(controller=self.controller, speed_mps=speed,
                           vehicle=self.vehicle, wind=self.wind_config(), seed=self.seed,
                           drag_compensation=self.drag_compensation, feasible=self.feasible,
                           timing_mode=self.timing_mode, limit_margin=self.margin,
-                          pieces=self.pieces)
+                          pieces=self.pieces, mpc_horizon=mpc.horizon, mpc_rate_hz=mpc.rate_hz)
 
     @property
     def timing_mode(self) -> str:
