@@ -100,22 +100,28 @@ def test_controller_period_must_fit_the_physics_step(builtin_6mps) -> None:
 
 
 def test_the_reference_carries_the_jerk_to_the_controller(builtin_6mps) -> None:
-    """The controllers see the trajectory's third derivative (zero past its end); the LQR
-    hands it on as its jerk feed-forward, with the rate of the drag compensation; a replaced
-    reference without a jerk gets the finite difference of its acceleration."""
+    """Over each period the command ramps from the reference's acceleration at the step to
+    the next step's: the controllers see the secant jerk (a(t_k+1) - a(t_k)) / dt (zero past
+    the end), the LQR hands it on with the rate of the drag compensation, and the MPC's
+    reference inputs are the accelerations each period holds on average, (v(t_k+1) - v(t_k))
+    / dt; a replaced reference without a jerk gets the secant of its acceleration."""
     track, traj = builtin_6mps
     racer = get_vehicle("racer")
     lqr = LQRController(racer)
     sim = Simulation(track, traj, racer, lqr)
-    np.testing.assert_allclose(sim.reference_at(0).jerk_mps3, traj.evaluate(0.0, 3), atol=1e-12)
-    for k in (37, 250, 900):
+    dt = lqr.dt_s
+    for k in (0, 37, 250, 900):
         ref = sim.reference_at(k)
-        t = k * lqr.dt_s
-        np.testing.assert_allclose(ref.jerk_mps3, traj.evaluate(t, 3), atol=1e-12)
+        t = k * dt
+        secant = (traj.evaluate(t + dt, 2) - traj.evaluate(t, 2)) / dt
+        np.testing.assert_allclose(ref.jerk_mps3, secant, atol=1e-9)
+        np.testing.assert_allclose(ref.accel_mps2, traj.evaluate(t, 2), atol=1e-12)
+        held = (traj.evaluate(t + dt, 1) - traj.evaluate(t, 1)) / dt
+        np.testing.assert_allclose(sim._ref_inputs[k, :3], held, atol=1e-9)
         out = lqr.control(ref.state, ref)
         c, v, a = racer.drag_coefficient_kg_m / racer.mass_kg, ref.velocity_mps, ref.accel_mps2
         speed = np.linalg.norm(v)
-        drag_rate = c * (speed * a + (v @ a) / speed * v)
+        drag_rate = c * (speed * a + (v @ a) / speed * v) if speed > 0 else np.zeros(3)
         np.testing.assert_allclose(out.jerk_ff_mps3, ref.jerk_mps3 + drag_rate, atol=1e-9)
     late = sim.sampler.sample_jerk([traj.duration_s + 1.0])
     np.testing.assert_array_equal(late, np.zeros((1, 3)))
@@ -123,6 +129,6 @@ def test_the_reference_carries_the_jerk_to_the_controller(builtin_6mps) -> None:
     p, v, a, psi, rate = sim.reference_rows(0, rows)
     sim.set_reference(p, v, a, psi, rate)
     j = sim.reference_jerk_rows(0, rows)
-    np.testing.assert_allclose(j[1:-1], (a[2:] - a[:-2]) / (2 * lqr.dt_s))
+    np.testing.assert_allclose(j[:-1], (a[1:] - a[:-1]) / dt)
     with pytest.raises(ValueError, match="jerk"):
         sim.set_reference(p, v, a, psi, rate, np.zeros((rows, 2)))

@@ -331,7 +331,7 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         stretch *= lam
         traj = with_yaw(time_scaled(line.trajectory, stretch), yaw, track)
         report = check_feasibility(traj, limits, track=track, clearance=clearance)
-    sol = Solution(traj, float("nan"), "race", np.zeros((0, 0, 3)), np.zeros(0),
+    sol = Solution(traj, traj.cost, "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))
     return PlanResult(traj, sol, None, report, stretch, None, line)
 
@@ -350,7 +350,7 @@ def time_scaled(traj: Trajectory, factor: float) -> Trajectory:
     scale = factor ** -np.arange(traj.degree + 1)
     return Trajectory(traj.durations_s * factor, traj.coefficients * scale,
                       traj.gate_times_s * factor, traj.yaw_coefficients * scale,
-                      traj.cost, traj.pieces)
+                      traj.cost * factor**-7, traj.pieces)  # the snap integral scales so
 
 
 def with_yaw(traj: Trajectory, yaw: str, track: Track) -> Trajectory:

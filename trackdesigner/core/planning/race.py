@@ -78,7 +78,7 @@ BRAKE_TIME_WEIGHT = 0.1  # the braking after the last passage counts this much p
 ENERGY_WEIGHT = 1e-4  # w_E as a fraction of (initial time / initial snap energy)
 MU_START, MU_GROWTH, MU_ROUNDS = 1e2, 10.0, 6
 ROUND_SHARES = (8, 4, 3, 2, 2, 1)  # of the iterations, per penalty round (the first finds the line)
-MIN_THRUST_MPS2 = 1.0  # keep the thrust direction defined (the MPC's floor is 0.5)
+MIN_THRUST_MPS2 = 2.5  # planned at least (a quarter g): near zero the mixer has no torque left
 CROSSING_COS = 0.2  # a gate is crossed with v . axis >= this * |v|
 END_CLUSTER = (0.005, 0.015, 0.03, 0.05)  # extra samples near both ends of a piece
 PRELUDE_CHECK_DT_S = 0.005  # the one-piece prelude is checked for bodies at this step
@@ -1330,11 +1330,14 @@ def _inside_a_body(track: Track, line: RaceLine, clearance: ClearanceConfig) -> 
 
 
 def _trajectory(obj: _Objective, x: FloatArray) -> Trajectory:
-    """The race line at variables ``x`` as a Trajectory (``pieces`` per segment)."""
+    """The race line at variables ``x`` as a Trajectory (``pieces`` per segment; its cost
+    the integral of the squared snap, as the minimum-snap plans')."""
     course = obj.course
     T, coef = obj.coefficients(x)
+    ct = coef * (T[:, None] ** np.arange(NCOEF))[:, :, None]
+    snap = float(np.sum(np.einsum("nla,lm,nma->n", ct, obj.Qs, ct) / T**7))
     return Trajectory(T, coef.transpose(0, 2, 1),
-                      np.cumsum(T)[course.segment_end_piece[:course.P]],
+                      np.cumsum(T)[course.segment_end_piece[:course.P]], cost=snap,
                       pieces=course.pieces)
 
 

@@ -39,6 +39,25 @@ from trackdesigner.core.vehicle.params import Vehicle
 GROUND_START_M = 0.05  # a start pose at or below this height rests on the ground
 
 
+def _secant(a: FloatArray, dt_s: float) -> FloatArray:
+    """``(a[k+1] - a[k]) / dt`` per row (rows, 3); the last row repeats the one before."""
+    out = np.zeros_like(a)
+    if a.shape[0] > 1:
+        out[:-1] = np.diff(a, axis=0) / dt_s
+        out[-1] = out[-2]
+    return out
+
+
+def _held(v: FloatArray, a: FloatArray, dt_s: float) -> FloatArray:
+    """The acceleration each period holds on average, ``(v[k+1] - v[k]) / dt`` (rows, 3):
+    the flat model's piecewise-constant input that the reference's own velocity change
+    asks for (the MPC's reference input); the last row is ``a``'s."""
+    out = np.array(a, dtype=float, copy=True)
+    if v.shape[0] > 1:
+        out[:-1] = np.diff(v, axis=0) / dt_s
+    return out
+
+
 class Termination(Enum):
     """Why a run ended."""
 
@@ -211,10 +230,14 @@ class Simulation:
         self._outer_t = (np.arange(n_outer + self.horizon_steps + 1, dtype=np.float64)
                          * controller.dt_s)
         self._ref: tuple[FloatArray, ...] = self.sampler.sample(self._outer_t)
-        self._ref_jerk = self.sampler.sample_jerk(self._outer_t)
         p, v, a, psi, rate = self._ref
+        # Over each period the inner loop ramps the command from a(t_k) along the jerk: the
+        # secant (a(t_k+1) - a(t_k)) / dt follows the reference's acceleration to the next
+        # step (its derivative at t_k alone would start a race line's take-off, where the
+        # jerk is zero and the snap large, a whole period late).
+        self._ref_jerk = _secant(a, controller.dt_s)
         self._ref_states = np.column_stack([p, v, psi])
-        self._ref_inputs = np.column_stack([a, rate])
+        self._ref_inputs = np.column_stack([_held(v, a, controller.dt_s), rate])
         m = n_outer * self.n_inner
         self.path = np.empty((m + 1, 3))
         self.path[0] = self.x[:3]
@@ -273,15 +296,14 @@ class Simulation:
                       rate: FloatArray, jerk: FloatArray | None = None) -> None:
         """Replace the precomputed reference (shapes as :meth:`reference_rows`, one row per
         outer step of :attr:`outer_times_s`): e.g. a blend from another trajectory. ``jerk``
-        (rows, 3) m/s^3; None: the finite difference of ``a`` over the outer steps."""
+        (rows, 3) m/s^3; None: the secant of ``a`` to the next outer step."""
         rows = self._outer_t.shape[0]
         ref = tuple(np.array(x, dtype=float) for x in (p, v, a, psi, rate))
         shapes = ((rows, 3), (rows, 3), (rows, 3), (rows,), (rows,))
         if any(x.shape != shape for x, shape in zip(ref, shapes, strict=True)):
             raise ValueError(f"reference shapes must be {shapes}, got {[x.shape for x in ref]}")
         if jerk is None:
-            j = (np.gradient(ref[2], self.controller.dt_s, axis=0) if rows > 1
-                 else np.zeros((rows, 3)))
+            j = _secant(ref[2], self.controller.dt_s)
         else:
             j = np.array(jerk, dtype=float)
             if j.shape != (rows, 3):
@@ -289,7 +311,8 @@ class Simulation:
         self._ref = ref
         self._ref_jerk = j
         self._ref_states = np.column_stack([ref[0], ref[1], ref[3]])
-        self._ref_inputs = np.column_stack([ref[2], ref[4]])
+        self._ref_inputs = np.column_stack([_held(ref[1], ref[2], self.controller.dt_s),
+                                            ref[4]])
 
     def continue_from(self, other: Simulation, k: int) -> None:
         """Take over ``other``'s flight (rigid body and inner-loop state, the race so far) at
