@@ -226,6 +226,7 @@ class MPCController:
         # Constraints: per step the thrust polyhedron on (u_a + d + g e_z), without a tilt
         # limit the lower bound along the reference thrust direction, and the yaw rate.
         G, h = thrust_polyhedron(self.limits)
+        self._GT, self._h = np.ascontiguousarray(G.T), h
         self._ball = not self.limits.tilt_limited
         n_g = G.shape[0]
         rows_per = n_g + 1 + int(self._ball)
@@ -305,24 +306,36 @@ class MPCController:
         d = self._drag_terms(horizon)
         f = self._M1 @ state - self._M2 @ rbar.ravel() - self._r * ubar
         U = -(self._Hinv @ f)
-        upper = self._upper0.copy()
-        lower = self._lower0
         ng, rp = self._n_g, self._rows_per
-        # The thrust rows of every step shift by the drag term: (N, rows) view of the bounds.
-        upper.reshape(N, rp)[:, :ng] -= d @ self._G.T
-        if self._ball:
-            n_ref = self._reference_directions(horizon, d)
-            rows = np.arange(N) * rp + ng + 1
-            cols = np.arange(N)[:, None] * N_INPUT + np.arange(3)[None, :]
-            self._Ac[rows[:, None], cols] = n_ref
-            lower = lower.copy()
-            lower[rows] = (MIN_SPECIFIC_THRUST_MPS2 - n_ref[:, 2] * GRAVITY_MPS2
-                           - np.einsum("ka,ka->k", n_ref, d))
+        n_ref = self._reference_directions(horizon, d) if self._ball else None
+        # Whether the unconstrained optimum keeps every bound, per step and cheaply (the
+        # dense rows are only filled in for OSQP): G f_k <= h for the specific thrust
+        # f_k = u_k + d_k + g e_z, |psi_rate| <= max and, without a tilt limit, the lower
+        # bound n_ref,k . f_k >= f_min.
+        Uk = U.reshape(N, N_INPUT)
+        F = Uk[:, :3] + d
+        F[:, 2] += GRAVITY_MPS2
+        ymax = self.limits.max_yaw_rate_rad_s
+        violated = bool(np.any(F @ self._GT > self._h + 1e-9)
+                        or np.any(np.abs(Uk[:, 3]) > ymax + 1e-9))
+        if n_ref is not None and not violated:
+            violated = bool(np.any(np.einsum("ka,ka->k", n_ref, F)
+                                   < MIN_SPECIFIC_THRUST_MPS2 - 1e-9))
         fallback = False
-        AU = self._Ac @ U
-        if np.any(AU > upper + 1e-9) or np.any(AU < lower - 1e-9):
+        if violated:
+            upper = self._upper0.copy()
+            lower = self._lower0
+            # The thrust rows of every step shift by the drag term: (N, rows) view.
+            upper.reshape(N, rp)[:, :ng] -= d @ self._G.T
+            if n_ref is not None:
+                rows = np.arange(N) * rp + ng + 1
+                cols = np.arange(N)[:, None] * N_INPUT + np.arange(3)[None, :]
+                self._Ac[rows[:, None], cols] = n_ref
+                lower = lower.copy()
+                lower[rows] = (MIN_SPECIFIC_THRUST_MPS2 - n_ref[:, 2] * GRAVITY_MPS2
+                               - np.einsum("ka,ka->k", n_ref, d))
             solver = self._solver
-            if self._ball:
+            if n_ref is not None:
                 solver.update(q=2.0 * f, l=lower, u=upper, Ax=n_ref.ravel(),
                               Ax_idx=self._ax_idx)
             else:
