@@ -354,7 +354,7 @@ def test_the_take_off_waiver_covers_the_whole_first_segment_of_several_pieces() 
     # the same polynomial in three pieces of 0.05, 0.25 and 0.7 s
     cuts = np.array([0.0, 0.05, 0.3, 1.0])
     pieces = []
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+    for a in cuts[:-1]:
         c = np.zeros((3, 6))
         for axis in range(3):  # re-expand p(a + tau) in powers of tau
             poly = np.polynomial.Polynomial(coef[0, axis])
@@ -362,5 +362,6 @@ def test_the_take_off_waiver_covers_the_whole_first_segment_of_several_pieces() 
             c[axis, :shifted.coef.size] = shifted.coef
         pieces.append(c)
     three = Trajectory(np.diff(cuts), np.array(pieces), np.array([1.0]), pieces=(3,))
-    assert np.allclose(three.evaluate(np.linspace(0, 1, 11)), one.evaluate(np.linspace(0, 1, 11)))
+    t = np.linspace(0, 1, 11)
+    assert np.allclose(three.evaluate(t), one.evaluate(t))
     assert not check_clearance(track, three, config)

@@ -335,3 +335,40 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     next_frames(page, 1)
     page.screenshot(path=str(shot))
     assert shot.is_file() and shot.stat().st_size > 10_000, shot
+
+
+def test_the_race_line_button_plans_in_the_background_and_the_flight_switches(
+        page: Any) -> None:
+    """In a real browser: "Plan race line" shows its progress while the drone keeps flying,
+    then the race line becomes the design's plan (faster than the within-limits one) and the
+    flight's, and the panel says so; Cancel is enabled only while it runs."""
+    from dataclasses import replace
+
+    from trackdesigner.app.flight import FlightSpec
+    from trackdesigner.io.files import load_track
+
+    tracks = Path(__file__).resolve().parents[2] / "trackdesigner" / "data" / "tracks"
+    track = replace(load_track(tracks / "uzh_split_s_togt_gates.json"), laps=1)
+    d = Designer(track, port=0, spec=FlightSpec(vehicle="cpc"))
+    d.start()
+    try:
+        assert d.editor is not None and d.panel is not None and d.flight is not None
+        before = d.editor.latest().plan.trajectory
+        page.goto(f"http://127.0.0.1:{d.port}/")
+        page.wait_for_selector("canvas", state="visible")
+        button = page.get_by_role("button", name="Plan race line")
+        button.scroll_into_view_if_needed()
+        button.click()
+        wait_for(lambda: d.editor.racing or d.editor.latest().plan.race is not None,
+                 "the race line to start")
+        snap = wait_for(lambda: d.editor.latest() if d.editor.latest().plan.race is not None
+                        else None, "the race line to be published", timeout_s=120.0)
+        assert snap.plan.trajectory.gate_times_s[-1] < before.gate_times_s[-1]
+        assert snap.plan.feasibility is not None and snap.plan.feasibility.feasible
+        wait_for(lambda: "race line: lap" in d.panel.race_status.content, "the panel's status")
+        page.get_by_text("race line: lap").wait_for()  # what the browser shows
+        assert page.get_by_role("button", name="Cancel").is_disabled()
+        wait_for(lambda: d.flight.current().plan.trajectory is snap.plan.trajectory,
+                 "the flight to switch to the race line")
+    finally:
+        d.stop()
