@@ -102,6 +102,14 @@ def collective_thrust(accel_des: FloatArray, body_z: FloatArray, max_thrust_mps2
 
 
 @njit(cache=True, nogil=True)
+def _normalise(q: FloatArray) -> None:
+    """Scale the quaternion ``q`` (4,) to unit length in place."""
+    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    for j in range(4):
+        q[j] /= n
+
+
+@njit(cache=True, nogil=True)
 def quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
     """Hamilton product ``a (x) b`` of two wxyz quaternions, shape (4,)."""
     out = np.empty(4)
@@ -216,13 +224,9 @@ def tilt_attitude(accel_des: FloatArray, q_ref: FloatArray) -> FloatArray:
     else:  # exactly opposite: half a turn about q_ref's body x (perpendicular to its z)
         qt[0] = 0.0
         qt[1], qt[2], qt[3] = r[0, 0], r[1, 0], r[2, 0]
-    tn = math.sqrt(qt[0] ** 2 + qt[1] ** 2 + qt[2] ** 2 + qt[3] ** 2)
-    for j in range(4):
-        qt[j] /= tn
+    _normalise(qt)
     q1 = quat_multiply(qt, qr)
-    n1 = math.sqrt(q1[0] ** 2 + q1[1] ** 2 + q1[2] ** 2 + q1[3] ** 2)
-    for j in range(4):
-        q1[j] /= n1
+    _normalise(q1)
     return q1
 
 
@@ -253,9 +257,7 @@ def desired_attitude(accel_des: FloatArray, yaw: float, q_ref: FloatArray) -> Fl
     ca, sa = math.cos(0.5 * alpha), math.sin(0.5 * alpha)
     qy[0], qy[1], qy[2], qy[3] = ca, sa * zd[0], sa * zd[1], sa * zd[2]
     q = quat_multiply(qy, q1)
-    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    for j in range(4):
-        q[j] /= n
+    _normalise(q)
     return q
 
 
