@@ -290,17 +290,22 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                limits: VehicleLimits | None, clearance: ClearanceConfig, repair: bool,
                progress: Progress | None) -> PlanResult:
     """The race line: warm-started from the within-limits plan at the same margin (its path
-    clears the bodies, so the optimisation starts on the right side of every obstacle),
+    clears the bodies, so the optimisation starts on the right side of every obstacle; a
+    one-piece preview without obstacles from straight lines only),
     yawed by the planner's yaw option, certified by the continuous-time check and, where a
     limit is still exceeded, slowed down uniformly (a time scaling: the path stays put)."""
     if limits is None:
         raise InvalidOptionError("the timing mode 'race' (the race line) needs the vehicle's "
                                  "limits")
-    warm = plan_trajectory(track, planner.options, replace(timing, mode="limits"),
-                           limits=limits, planner=planner, clearance=clearance, repair=repair)
+    # The one-piece preview of a track without obstacles starts from straight lines alone
+    # (the within-limits plan would be most of its time); otherwise that plan is the start.
+    preview = timing.pieces == 1 and not track.obstacles
+    warm = None if preview else plan_trajectory(
+        track, planner.options, replace(timing, mode="limits"), limits=limits,
+        planner=planner, clearance=clearance, repair=repair).trajectory
     hover = hover_point(track) if planner.options.hover else None
     line = optimise_race_line(track, limits, clearance, timing.race_options(),
-                              hover_point=hover, initial=warm.trajectory, progress=progress)
+                              hover_point=hover, initial=warm, progress=progress)
     contact = _deepest_contact(track, line.trajectory, limits, clearance)
     if contact is not None and contact <= RACE_RETRY_DEPTH_M and not line.cancelled:
         # A penalty left a contact of millimetres the touch-ups did not clear: once more,
