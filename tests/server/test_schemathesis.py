@@ -24,6 +24,7 @@ from trackdesigner.server.api.settings import Settings
 DATA = Path(__file__).resolve().parents[1] / "data"
 # Our routes and /health (the simulation and live routes are tested by their own suites).
 OWN_PATHS = r"^/(health|tracks(/import|/\{id\}(/trajectory)?)?)$"
+RACE_TIMEOUT_S = 120.0  # a race line's preview on the five-gate loop takes about a second
 
 
 @pytest.fixture(scope="module")
@@ -71,9 +72,15 @@ def test_no_server_errors(api: schemathesis.schemas.BaseSchema, seeded: dict[str
             if params and isinstance(params.get("id"), str) and method != "DELETE" \
                     and zlib.crc32(f"{params['id']}{case.body!r}".encode()) % 2 == 0:
                 params["id"] = seeded["PUT" if method == "PUT" else "other"]
+            kwargs = {}
             if isinstance(case.body, dict) and case.body.get("timing") == "race":
-                case.body["pieces"] = 1  # the quick preview: a full race line takes seconds
-            case.call_and_validate(checks=[not_a_server_error])
+                # The race line takes seconds: its quick preview, on the five-gate loop when
+                # a stored track is asked for (a generated one may have a hundred passages).
+                case.body["pieces"] = 1
+                if params and params.get("id") == seeded["PUT"]:
+                    params["id"] = seeded["other"]
+                kwargs["timeout"] = RACE_TIMEOUT_S
+            case.call_and_validate(checks=[not_a_server_error], **kwargs)
 
         try:
             check()
