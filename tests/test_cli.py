@@ -181,7 +181,9 @@ def test_solve_race_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> 
     assert fast["feasible"] and fast["lap_time_s"] < slow["lap_time_s"]
     traj = load_trajectory(out)
     assert abs(traj.gate_times_s[-1] - fast["lap_time_s"]) < 1e-9
-    for args, words in ((["--pieces", "2"], "--pieces"), (["--race", "--speed", "5"], "--speed"),
+    for args, words in ((["--pieces", "2"], "--pieces"), (["--pieces", "3"], "--pieces"),
+                        (["--race-gates", "set"], "--race-gates"),
+                        (["--race", "--speed", "5"], "--speed"),
                         (["--race", "--within-limits"], "--within-limits")):
         assert main(["solve", track, *args]) == 2
         assert words in capsys.readouterr().err

@@ -42,7 +42,7 @@ def _objective(track: Track, pieces: int, hover: bool = False, seed: int = 0
     course = race._Course(track, CLEAR, opts, hover_point(track) if hover else None)
     obj = race._Objective(course, get_vehicle("racer").limits, race._Geometry(track, CLEAR),
                           opts)
-    x = race._initial_guess(course, obj, None, get_vehicle("racer").limits, opts)
+    x = race._initial_guess(course, None, get_vehicle("racer").limits)
     x = x + 0.05 * np.random.default_rng(seed).standard_normal(x.size)
     obj.w_energy, obj.mu = 1e-6, 10.0
     return obj, x

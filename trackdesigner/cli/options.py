@@ -229,10 +229,10 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
                         "(shrunk by the drone's radius) or sphere, crossing in the gate's "
                         "direction but not necessarily along its axis (MINCO pieces, L-BFGS; "
                         "seconds to tens of seconds)")
-    t.add_argument("--pieces", type=int_in(1, 8), default=RACE_PIECES, metavar="K",
+    t.add_argument("--pieces", type=int_in(1, 8), default=None, metavar="K",
                    help=f"polynomial pieces per gate segment of --race, 1-8 (default "
                         f"{RACE_PIECES}; 1 is a quick preview)")
-    t.add_argument("--race-gates", choices=("set", "centre"), default="set",
+    t.add_argument("--race-gates", choices=("set", "centre"), default=None,
                    help="--race through each gate anywhere in its opening (set, default) or "
                         "through its centre (centre)")
     t.add_argument("--limit-margin", type=positive_up_to(1.0), default=None,
@@ -365,8 +365,9 @@ def planning_spec(args: argparse.Namespace) -> FlightSpec:
                       planner=planner_options(args), optimize=args.optimize_time,
                       alpha=args.alpha, lap_time_s=args.lap_time,
                       timing_mode=timing_mode(args), limit_margin=limit_margin(args),
-                      auto_yaw=args.yaw == "auto", pieces=args.pieces,
-                      race_gates=args.race_gates)
+                      auto_yaw=args.yaw == "auto",
+                      pieces=RACE_PIECES if args.pieces is None else args.pieces,
+                      race_gates=args.race_gates or "set")
 
 
 def limit_margin(args: argparse.Namespace) -> float:
@@ -389,7 +390,7 @@ def timing_mode(args: argparse.Namespace) -> str:
             raise UsageError(f"--race chooses the timing itself: give it without "
                              f"{' and '.join(given)}")
         return "race"
-    if args.pieces != RACE_PIECES or args.race_gates != "set":
+    if args.pieces is not None or args.race_gates is not None:
         raise UsageError("--pieces and --race-gates are options of --race")
     if args.within_limits and (args.speed is not None or args.optimize_time):
         raise UsageError("--within-limits chooses the timing itself: give it without --speed "

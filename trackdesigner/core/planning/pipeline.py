@@ -306,7 +306,10 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     hover = hover_point(track) if planner.options.hover else None
     line = optimise_race_line(track, limits, clearance, timing.race_options(),
                               hover_point=hover, initial=warm, progress=progress)
-    contact = _deepest_contact(track, line.trajectory, limits, clearance)
+    yaw = planner.options.yaw
+    traj = with_yaw(line.trajectory, yaw, track)
+    report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    contact = _deepest_contact(report)
     if contact is not None and contact <= RACE_RETRY_DEPTH_M and not line.cancelled:
         # A penalty left a contact of millimetres the touch-ups did not clear: once more,
         # from this line, planned with the margin widened by twice that (the check keeps
@@ -315,12 +318,10 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         again = optimise_race_line(track, limits, wider, timing.race_options(),
                                    hover_point=hover, initial=line.trajectory,
                                    progress=progress)
-        if not again.cancelled and _deepest_contact(track, again.trajectory, limits,
-                                                    clearance) is None:
-            line = again
-    yaw = planner.options.yaw
-    traj = with_yaw(line.trajectory, yaw, track)
-    report = check_feasibility(traj, limits, track=track, clearance=clearance)
+        retraj = with_yaw(again.trajectory, yaw, track)
+        rereport = check_feasibility(retraj, limits, track=track, clearance=clearance)
+        if not again.cancelled and _deepest_contact(rereport) is None:
+            line, traj, report = again, retraj, rereport
     if yaw == "forward" and any(v.kind is ViolationKind.YAW_RATE for v in report.violations):
         # Facing the velocity turns faster than the vehicle can yaw on this line: the yaw is
         # free (a flat output the path does not depend on), so hold it instead of slowing
@@ -341,10 +342,9 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     return PlanResult(traj, sol, None, report, stretch, None, line)
 
 
-def _deepest_contact(track: Track, traj: Trajectory, limits: VehicleLimits,
-                     clearance: ClearanceConfig) -> float | None:
-    """The deepest geometric violation of ``traj`` (m beyond the clearance), None if clear."""
-    report = check_feasibility(traj, limits, track=track, clearance=clearance)
+def _deepest_contact(report: FeasibilityReport) -> float | None:
+    """The deepest geometric violation in ``report`` (m beyond the clearance), None if
+    clear."""
     depths = [v.limit - v.worst_value for v in report.violations if v.kind.is_geometric]
     return max(depths) if depths else None
 

@@ -415,28 +415,8 @@ class _Geometry:
         self.ground_req_first = min(req, z0)  # the take-off: only sinking below the start
         c0 = float(arena_clearance(np.array(start.position), lower, upper))
         self.wall_req_first = min(self.wall_req, c0)
-        framed = [i for i, g in enumerate(track.gates) if not g.is_sphere]
-        self.frames = None
-        if framed:
-            idx = np.array(framed)
-            R = track.gate_rotations[idx]  # (B, 3, 3) gate -> world
-            A = np.concatenate(list(R), axis=1)  # (3, 3B): p @ A = R_b^T p for every b
-            offset = np.einsum("bij,bi->bj", R, track.gate_centres[idx]).ravel()
-            self.frames = (A, offset, track.gate_sizes[idx] / 2.0, track.gate_borders[idx],
-                           clearance.frame_depth_m / 2.0)
         self.frame_half_depth = clearance.frame_depth_m / 2.0
-        poles = [o for o in track.obstacles if isinstance(o, Pole)]
-        self.poles = None
-        if poles:
-            self.poles = (np.array([o.position[:2] for o in poles]),
-                          np.array([o.position[2] for o in poles]),
-                          np.array([o.radius_m for o in poles]))
-        boxes = [o for o in track.obstacles if isinstance(o, Box)]
-        self.boxes = None
-        if boxes:
-            self.boxes = (np.array([o.center for o in boxes]), np.array([o.size for o in boxes]),
-                          np.array([o.yaw_rad for o in boxes]))
-        self.kernel_args = _kernel_bodies(track, clearance.frame_depth_m / 2.0)
+        self.kernel_args = _kernel_bodies(track, self.frame_half_depth)
 
     def _bodies_min(self, p: FloatArray) -> FloatArray:
         """Smallest clearance (M,) of points (M, 3) from frames and obstacles (inf if none);
@@ -445,7 +425,8 @@ class _Geometry:
 
     @property
     def has_bodies(self) -> bool:
-        return self.frames is not None or self.poles is not None or self.boxes is not None
+        """Any gate frame, pole or box."""
+        return any(a.shape[0] for a in self.kernel_args[:3])
 
     def excess(self, p: FloatArray, first: np.ndarray, ordered: bool = False
                ) -> tuple[FloatArray, FloatArray, float]:
@@ -625,11 +606,25 @@ class _Samples:
         self.runs = np.flatnonzero(np.diff(self.piece, prepend=-1) != 0)
         self.run_piece = self.piece[self.runs]
         self.first = flags(self.piece, self.s)
-        orders = 5 if full else 2
-        self.B = np.zeros((orders, self.s.size, NCOEF))
-        for o in range(orders):
-            for lpow in range(o, NCOEF):
-                self.B[o, :, lpow] = _FF[o, lpow] * self.s ** (lpow - o)
+        self.B = _basis(self.s, 5 if full else 2)
+
+
+def _basis(s: FloatArray, orders: int) -> FloatArray:
+    """Derivatives 0..orders-1 of the power basis on normalised time ``s`` (M,):
+    ``B[o, j, l] = ff[o, l] s_j^(l - o)``, shape (orders, M, 8)."""
+    B = np.zeros((orders, s.size, NCOEF))
+    for o in range(orders):
+        for lpow in range(o, NCOEF):
+            B[o, :, lpow] = _FF[o, lpow] * s ** (lpow - o)
+    return B
+
+
+def _end_rows(T: FloatArray, order: int) -> FloatArray:
+    """Rows of the ``order``-th derivative at the end of pieces of durations ``T`` (R,):
+    ``ff[order, l] T^(l - order)`` (zero below the order), shape (R, 8)."""
+    e = np.arange(NCOEF) - order
+    out: FloatArray = _FF[order] * np.where(e >= 0, T[:, None] ** np.maximum(e, 0), 0.0)
+    return out
 
 
 def _h(g: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -787,10 +782,7 @@ class _Objective:
         w[:-1] += 0.5 * np.diff(s)
         self.omega = w
         # Normalised-time basis per order: B[o][j, l] = ff[o, l] s_j^(l - o)
-        self.B = np.zeros((5, s.size, NCOEF))
-        for o in range(5):
-            for lpow in range(o, NCOEF):
-                self.B[o, :, lpow] = _FF[o, lpow] * s ** (lpow - o)
+        self.B = _basis(s, 5)
         self.B_flat = self.B.reshape(-1, NCOEF)  # (5 * samples, 8)
         self.BT_orders = np.ascontiguousarray(self.B[:4].transpose(0, 2, 1))  # (4, 8, samples)
         # The first segment's samples (the take-off rules).
@@ -895,14 +887,11 @@ class _Objective:
         # time
         J = float(self.time_weight @ T)
         gT += self.time_weight
-        # snap energy: E_i = sum_axes c~^T Qs c~ / T^7 with c~ = c T^l
-        powT = T[:, None] ** np.arange(NCOEF)
-        ct = coef * powT[:, :, None]
-        Qc = np.einsum("lm,nma->nla", self.Qs, ct)
-        E_i = np.einsum("nla,nla->n", ct, Qc) / T**7
-        J += self.w_energy * float(E_i.sum())
-        gc += self.w_energy * 2.0 * Qc * (powT / T[:, None] ** 7)[:, :, None]
-        snap_end = np.einsum("l,nla->na", _FF[4] * 1.0, self._end_powers(T, coef, 4))
+        # snap energy, its gradient in c and, with c fixed, in T: |snap(T_i)|^2
+        E, dE_dc = self.snap_energy(T, coef)
+        J += self.w_energy * E
+        gc += self.w_energy * dE_dc
+        snap_end = np.einsum("rl,rla->ra", _end_rows(T, 4), coef)
         gT += self.w_energy * np.einsum("na,na->n", snap_end, snap_end)
         # penalties at the samples
         X = self.samples(T, coef, 5)
@@ -1021,11 +1010,15 @@ class _Objective:
             J += mu * float(wT @ phi)
         return J, worst
 
-    def _end_powers(self, T: FloatArray, coef: FloatArray, order: int) -> FloatArray:
-        """coef * T^(l - order) (zero below the order): (N, 8, 3)."""
-        e = np.arange(NCOEF) - order
-        pw = np.where(e >= 0, T[:, None] ** np.maximum(e, 0), 0.0)
-        return coef * pw[:, :, None]
+    def snap_energy(self, T: FloatArray, coef: FloatArray) -> tuple[float, FloatArray]:
+        """The integral of the squared snap over all pieces and its gradient in the
+        coefficients (N, 8, 3): per piece ``sum_axes c~^T Qs c~ / T^7`` with ``c~ = c T^l``
+        (the coefficients on normalised time)."""
+        powT = T[:, None] ** np.arange(NCOEF)
+        ct = coef * powT[:, :, None]
+        Qc = np.einsum("lm,nma->nla", self.Qs, ct)
+        E = float(np.sum(np.einsum("nla,nla->n", ct, Qc) / T**7))
+        return E, 2.0 * Qc * (powT / T[:, None] ** 7)[:, :, None]
 
     def _end_values(self, T: FloatArray, coef: FloatArray, piece: np.ndarray,
                     order: np.ndarray) -> FloatArray:
@@ -1044,9 +1037,7 @@ class _Objective:
         if pieces.size == 0:
             return 0.0, gc, gT
         Ti = T[pieces]
-        e = np.arange(NCOEF)
-        b1 = _FF[1] * np.where(e >= 1, Ti[:, None] ** np.maximum(e - 1, 0), 0.0)
-        b2 = _FF[2] * np.where(e >= 2, Ti[:, None] ** np.maximum(e - 2, 0), 0.0)
+        b1, b2 = _end_rows(Ti, 1), _end_rows(Ti, 2)
         cp = coef[pieces]
         v = np.einsum("rl,rla->ra", b1, cp)
         acc = np.einsum("rl,rla->ra", b2, cp)
@@ -1076,11 +1067,7 @@ class _Objective:
         if pieces.size == 0:
             return 0.0, gc, gT
         Ti = T[pieces]
-        e = np.arange(NCOEF)
-        b0 = Ti[:, None] ** e
-        b1 = _FF[1] * np.where(e >= 1, Ti[:, None] ** np.maximum(e - 1, 0), 0.0)
-        b2 = _FF[2] * np.where(e >= 2, Ti[:, None] ** np.maximum(e - 2, 0), 0.0)
-        b3 = _FF[3] * np.where(e >= 3, Ti[:, None] ** np.maximum(e - 3, 0), 0.0)
+        b0, b1, b2, b3 = (_end_rows(Ti, o) for o in range(4))
         cp = coef[pieces]
         q = np.einsum("rl,rla->ra", b0, cp)
         v = np.einsum("rl,rla->ra", b1, cp)
@@ -1134,8 +1121,8 @@ class _Objective:
 # Driver.
 
 
-def _initial_guess(course: _Course, objective: _Objective, initial: Trajectory | None,
-                   limits: VehicleLimits, options: RaceOptions) -> FloatArray:
+def _initial_guess(course: _Course, initial: Trajectory | None, limits: VehicleLimits
+                   ) -> FloatArray:
     """x from a trajectory through the same passages (its segment times and its positions
     at the piece junctions), or from straight lines at a speed the vehicle can reach."""
     S = course.S
@@ -1233,12 +1220,9 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     course = _Course(track, clearance, options, hover_point, pieces)
     geometry = _Geometry(track, clearance)
     obj = _Objective(course, limits, geometry, options)
-    x = _initial_guess(course, obj, initial, limits, options)
+    x = _initial_guess(course, initial, limits)
     T0, coef0 = obj.coefficients(x)
-    powT = T0[:, None] ** np.arange(NCOEF)
-    ct = coef0 * powT[:, :, None]
-    E0 = float(np.einsum("nla,lm,nma->", ct, obj.Qs, ct) / 1.0) if False else float(
-        np.sum(np.einsum("nla,nla->n", ct, np.einsum("lm,nma->nla", obj.Qs, ct)) / T0**7))
+    E0 = obj.snap_energy(T0, coef0)[0]
     obj.w_energy = ENERGY_WEIGHT * float(T0.sum()) / max(E0, 1e-9)
     iterations = 0
     cancelled = False
@@ -1334,8 +1318,7 @@ def _trajectory(obj: _Objective, x: FloatArray) -> Trajectory:
     the integral of the squared snap, as the minimum-snap plans')."""
     course = obj.course
     T, coef = obj.coefficients(x)
-    ct = coef * (T[:, None] ** np.arange(NCOEF))[:, :, None]
-    snap = float(np.sum(np.einsum("nla,lm,nma->n", ct, obj.Qs, ct) / T**7))
+    snap = obj.snap_energy(T, coef)[0]
     return Trajectory(T, coef.transpose(0, 2, 1),
                       np.cumsum(T)[course.segment_end_piece[:course.P]], cost=snap,
                       pieces=course.pieces)
