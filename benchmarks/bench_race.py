@@ -86,7 +86,9 @@ def run_one(name: str, track: Track, vehicle: str, *, hover: bool, fly: bool,
                first_problem=next((v.describe() for v in rep.violations), None),
                max_tilt_deg=float(np.degrees(rep.max_tilt_rad)),
                max_speed_mps=float(rep.max_speed_mps), iterations=race.race.iterations,
-               touch_ups=race.race.touch_ups)
+               touch_ups=race.race.touch_ups,
+               rotor_peak_fraction=race.race.rotor_peak_fraction,
+               rotor_floor_fraction=race.race.rotor_floor_fraction)
     row["faster"] = 1.0 - row["race_lap_s"] / row["limits_lap_s"]
     if preview:
         t0 = time.perf_counter()
@@ -103,6 +105,12 @@ def run_one(name: str, track: Track, vehicle: str, *, hover: bool, fly: bool,
                          "max_tilt_deg": m["max_tilt_deg"]}
     row["_plans"] = (limits, race)
     return row
+
+
+def _rotors(row: dict[str, Any]) -> str:
+    """The rotors' range along the line, % of a rotor's max ('-' without a mixer)."""
+    lo, hi = row["rotor_floor_fraction"], row["rotor_peak_fraction"]
+    return "-" if np.isnan(hi) else f"{100 * lo:.0f}-{100 * hi:.0f}"
 
 
 def figure(row: dict[str, Any], out: Path) -> Path:
@@ -179,14 +187,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"race lines ({RACE_PIECES} pieces per segment, {RACE_LIMIT_MARGIN:.0%} of the "
           f"limits), one core: {pinned}")
     print(f"{'task / track':<34} {'veh':<9} {'race s':>7} {'limits s':>8} {'faster':>6} "
-          f"{'plan s':>7} {'tilt':>5} {'ok':>3} {'MPC flight':>24} {'rmse m':>6}")
+          f"{'plan s':>7} {'tilt':>5} {'rotors %':>8} {'ok':>3} {'MPC flight':>24} {'rmse m':>6}")
     for r in rows:
         fl = r.get("flight")
         flight = "-" if fl is None else f"{fl['gates_passed']}/{fl['of']} {fl['outcome']}"
         rmse = "-" if fl is None else f"{fl['rmse_position_m']:.3f}"
         print(f"{r['track']:<34} {r['vehicle']:<9} {r['race_lap_s']:7.2f} "
               f"{r['limits_lap_s']:8.2f} {r['faster']:6.0%} {r['race_ms'] / 1e3:7.1f} "
-              f"{r['max_tilt_deg']:5.0f} {'yes' if r['feasible'] else 'NO':>3} "
+              f"{r['max_tilt_deg']:5.0f} "
+              f"{_rotors(r):>8} {'yes' if r['feasible'] else 'NO':>3} "
               f"{flight:>24} {rmse:>6}")
     for r in rows:
         if r.get("first_problem"):

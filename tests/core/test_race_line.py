@@ -189,3 +189,85 @@ def test_the_compiled_bodies_are_the_clearance_checks_bodies(name: str) -> None:
                                              j[None, :]).min(axis=1))
     assert np.isfinite(ref).all()
     assert np.allclose(geo._bodies_min(p), ref, atol=1e-12)
+
+
+def test_the_rotor_load_is_the_thrust_axis_turning() -> None:
+    """|alpha| from snap (with drag) against the thrust axis z_b = f / |f| differentiated
+    twice in time along a real plan: alpha = d/dt (z_b x dz_b/dt)."""
+    limits = get_vehicle("racer").limits
+    plan = plan_trajectory(_square(), timing=TimingSpec(mode="limits"), limits=limits,
+                           clearance=CLEAR)
+    traj = plan.trajectory
+    kq, kl = limits.quadratic_drag_per_m, limits.linear_drag_per_s
+
+    def axis(t: float) -> np.ndarray:
+        v, a = traj.evaluate(t, 1), traj.evaluate(t, 2)
+        f = a + kq * np.linalg.norm(v) * v + kl * v + np.array([0.0, 0.0, 9.81])
+        return f / np.linalg.norm(f)
+
+    h = 1e-4
+    seen = 0.0
+    for t in np.linspace(0.3, traj.duration_s - 0.3, 25):
+        def rate(tc: float) -> np.ndarray:
+            return np.cross(axis(tc), (axis(tc + h) - axis(tc - h)) / (2 * h))
+        alpha_fd = np.linalg.norm((rate(t + h) - rate(t - h)) / (2 * h))
+        X = traj.evaluate_up_to(t, 4)
+        n, alpha = race._rotor_load(X[1], X[2], X[3], X[4], kq, kl)
+        f = X[2] + kq * np.linalg.norm(X[1]) * X[1] + kl * X[1] + [0.0, 0.0, 9.81]
+        assert n == pytest.approx(np.linalg.norm(f), rel=1e-9)
+        assert alpha == pytest.approx(alpha_fd, rel=2e-3, abs=1e-2)
+        seen = max(seen, alpha)
+    assert seen > 1.0  # the plan does turn
+
+
+@pytest.mark.parametrize("vehicle", ["racer", "cpc"])
+def test_the_rotor_penalty_gradient_matches_finite_differences(vehicle: str) -> None:
+    """With a mixer that binds (a ten times heavier lever), the whole objective's gradient
+    (snap through the banded system, with and without drag) is still exact."""
+    from dataclasses import replace
+
+    track = with_effective_start(_square())
+    base = get_vehicle(vehicle).limits
+    limits = replace(base, mixer_lever_m=10.0 * base.mixer_lever_m)
+    opts = race.RaceOptions(pieces=2)
+    course = race._Course(track, CLEAR, opts, None)
+    obj = race._Objective(course, limits, race._Geometry(track, CLEAR), opts)
+    x = race._initial_guess(course, None, limits)
+    x[:course.N] -= 0.4  # faster than the limits: the rotors' bounds active
+    obj.mu = 10.0
+    _, g = obj(x)
+    X = obj.samples(*obj.coefficients(x), 5)
+    loads = [race._rotor_penalty(X[1][i, j], X[2][i, j], X[3][i, j], X[4][i, j],
+                                 obj.consts, np.zeros((4, 3)), np.zeros((12, 3)))[0]
+             for i in range(X.shape[1]) for j in range(X.shape[2])]
+    assert sum(p > 0 for p in loads) >= 5  # the rotors' term is in play
+    rng = np.random.default_rng(3)
+    for i in rng.choice(x.size, size=30, replace=False):
+        h = 1e-5 * max(1.0, abs(x[i]))
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        fd = (obj(xp)[0] - obj(xm)[0]) / (2 * h)
+        scale = max(abs(fd), abs(g[i]), 1e-3 * np.abs(g).max())
+        assert abs(g[i] - fd) <= 2e-3 * scale, (i, g[i], fd)
+
+
+def test_the_race_line_keeps_every_rotor_within_its_range() -> None:
+    """A vehicle whose rotors limit its angular acceleration (a heavy lever): planned with the
+    mixer, the most and least loaded rotors stay within range; planned on the collective
+    thrust alone, the same line asks a rotor for more than it has."""
+    from dataclasses import replace
+
+    track = with_effective_start(_square())
+    base = get_vehicle("racer").limits
+    limits = replace(base, mixer_lever_m=25.0 * base.mixer_lever_m)
+    opts = race.RaceOptions(pieces=1)
+    blind = race.optimise_race_line(track, replace(limits, mixer_lever_m=0.0), CLEAR, opts)
+    assert np.isnan(blind.rotor_peak_fraction)
+    peak_blind, _ = race.rotor_loads(blind.trajectory, limits)
+    aware = race.optimise_race_line(track, limits, CLEAR, opts)
+    bottom = limits.min_thrust_mps2 / limits.max_thrust_mps2
+    assert peak_blind > 1.02, peak_blind
+    assert aware.rotor_peak_fraction <= 1.0 and aware.rotor_floor_fraction >= bottom
+    assert aware.lap_time_s > blind.lap_time_s  # the rotors cost time
+    assert check_feasibility(aware.trajectory, limits, track=track, clearance=CLEAR).feasible

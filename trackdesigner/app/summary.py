@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -95,4 +96,11 @@ def race_summary(line: RaceLine, traj: Trajectory) -> dict[str, Any]:
     return {"pieces_per_segment": int(traj.pieces[0]) if traj.pieces else 1,
             "iterations": line.iterations, "evaluations": line.evaluations,
             "rounds": line.rounds, "touch_ups": line.touch_ups,
-            "max_excess": line.max_excess, "cancelled": line.cancelled}
+            "max_excess": line.max_excess, "cancelled": line.cancelled,
+            "rotor_peak_fraction": _finite_or_none(line.rotor_peak_fraction),
+            "rotor_floor_fraction": _finite_or_none(line.rotor_floor_fraction)}
+
+
+def _finite_or_none(x: float) -> float | None:
+    """``x``, or None where it is NaN (JSON has no NaN)."""
+    return None if math.isnan(x) else float(x)

@@ -94,6 +94,7 @@ TOUCH_UP_PAD_S = 0.03
 TOUCH_UP_WEIGHT = 0.05  # of its piece's duration a touch-up sample stands for (~20 regular)
 LOG_T_MIN, LOG_T_MAX = math.log(1e-3), math.log(200.0)
 FD_STEP_M = 1e-5
+PENALTY_ORDERS = 5  # the vehicle's penalties see position .. snap (snap: the rotors')
 _INV_SQRT3 = 1.0 / math.sqrt(3.0)
 GEOMETRY_BUFFER = 0.5  # of the margin: planned beyond the clearance the check asks for
 
@@ -165,6 +166,9 @@ class RaceLine:
         cancelled: The progress callback asked to stop (the best line so far is returned).
         touch_ups: Rounds in which the continuous-time check still found a violation and
             dense samples were added there.
+        rotor_peak_fraction: The most loaded rotor's largest thrust over its maximum, and
+            ``rotor_floor_fraction`` the least loaded rotor's smallest thrust over the same
+            maximum, along the line (:func:`rotor_loads`; NaN without a mixer).
     """
 
     trajectory: Trajectory
@@ -175,6 +179,30 @@ class RaceLine:
     max_excess: float
     cancelled: bool
     touch_ups: int = 0
+    rotor_peak_fraction: float = math.nan
+    rotor_floor_fraction: float = math.nan
+
+
+ROTOR_CHECK_DT_S = 0.002  # the rotor loads of a line are read at this step
+
+
+def rotor_loads(trajectory: Trajectory, limits: VehicleLimits,
+                dt_s: float = ROTOR_CHECK_DT_S) -> tuple[float, float]:
+    """The most loaded rotor's peak and the least loaded one's floor along ``trajectory``, as
+    fractions of a rotor's largest thrust (a rotor is within its range when both lie in
+    [min/max, 1]): ``(|f| +- lever |alpha|) / max_thrust_mps2`` (collective-equivalent, see
+    :attr:`VehicleLimits.mixer_lever_m`; at the worst yaw). NaN, NaN without a mixer."""
+    if limits.mixer_lever_m <= 0.0:
+        return math.nan, math.nan
+    n = max(2, math.ceil(trajectory.duration_s / dt_s) + 1)
+    X = trajectory.evaluate_up_to(np.linspace(0.0, trajectory.duration_s, n), 4)
+    top, floor = -math.inf, math.inf
+    kq, kl, lever = limits.quadratic_drag_per_m, limits.linear_drag_per_s, limits.mixer_lever_m
+    for i in range(n):
+        f, al = _rotor_load(X[1, i], X[2, i], X[3, i], X[4, i], kq, kl)
+        top = max(top, f + lever * al)
+        floor = min(floor, f - lever * al)
+    return top / limits.max_thrust_mps2, floor / limits.max_thrust_mps2
 
 
 Progress = Callable[[float, str], bool | None]
@@ -606,7 +634,7 @@ class _Samples:
         self.runs = np.flatnonzero(np.diff(self.piece, prepend=-1) != 0)
         self.run_piece = self.piece[self.runs]
         self.first = flags(self.piece, self.s)
-        self.B = _basis(self.s, 5 if full else 2)
+        self.B = _basis(self.s, PENALTY_ORDERS + 1 if full else 2)
 
 
 def _basis(s: FloatArray, orders: int) -> FloatArray:
@@ -634,22 +662,168 @@ def _h(g: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 @njit(cache=True, nogil=True)
+def _thrust_derivatives(v: FloatArray, a: FloatArray, jk: FloatArray, sn: FloatArray,
+                        kq: float, kl: float, out: FloatArray) -> None:
+    """The mass-normalised thrust f = a + g z + D(v) and its first two time derivatives into
+    ``out`` (3, 3) rows, world frame, from v, a, j, snap (3,) with drag
+    ``D = kq |v| v + kl v``."""
+    sp = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    spc = max(sp, 1e-9)
+    va = (v[0] * a[0] + v[1] * a[1] + v[2] * a[2]) / spc
+    vj = (v[0] * jk[0] + v[1] * jk[1] + v[2] * jk[2]) / spc
+    aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+    f, fd, fdd = out[0], out[1], out[2]
+    for k in range(3):
+        vh = v[k] / spc
+        f[k] = a[k] + kq * sp * v[k] + kl * v[k]
+        fd[k] = jk[k] + kq * (sp * a[k] + va * v[k]) + kl * a[k]
+        # d2(|v| v)/dt2 = 2 (vh.a) a + |v| j + (vh.j) v + (|a|^2 - (vh.a)^2) vh
+        fdd[k] = sn[k] + kq * (2.0 * va * a[k] + sp * jk[k] + vj * v[k]
+                               + (aa - va * va) * vh) + kl * jk[k]
+    f[2] += GRAVITY_MPS2
+
+
+@njit(cache=True, nogil=True)
+def _rotor_load(v: FloatArray, a: FloatArray, jk: FloatArray, sn: FloatArray, kq: float,
+                kl: float) -> tuple[float, float]:
+    """Collective thrust |f| (m/s^2) and the roll/pitch angular acceleration |alpha| (rad/s^2)
+    of the flat outputs' derivatives v, a, j, snap (3,) each, world frame.
+
+    The thrust axis z_b = f / |f| turns at z_b x f' / |f| and accelerates at
+    alpha = f x (f'' - c f') / |f|^2 with c = 2 (f . f') / |f|^2 (the part perpendicular to
+    z_b; the yaw torque is the yaw plan's and not counted here).
+    """
+    out = np.empty((3, 3))
+    _thrust_derivatives(v, a, jk, sn, kq, kl, out)
+    f, fd, fdd = out[0], out[1], out[2]
+    n2 = max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2], 1e-18)
+    c = 2.0 * (f[0] * fd[0] + f[1] * fd[1] + f[2] * fd[2]) / n2
+    u0, u1, u2 = fdd[0] - c * fd[0], fdd[1] - c * fd[1], fdd[2] - c * fd[2]
+    w0 = f[1] * u2 - f[2] * u1
+    w1 = f[2] * u0 - f[0] * u2
+    w2 = f[0] * u1 - f[1] * u0
+    return math.sqrt(n2), math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) / n2
+
+
+@njit(cache=True, nogil=True)
+def _rotor_penalty(v: FloatArray, a: FloatArray, jk: FloatArray, sn: FloatArray,
+                   consts: FloatArray, d: FloatArray, work: FloatArray
+                   ) -> tuple[float, float]:
+    """The rotors' cubic penalty at one sample and its largest normalised excess: the most
+    and least loaded rotor within [bottom, top] thrust (collective-equivalent, see
+    :attr:`VehicleLimits.mixer_lever_m`). Adds its gradient in v, a, j, snap to ``d`` (4, 3)
+    where it is active: analytic in f, f', f'' and in j, snap; through the drag in v and a
+    by central differences (only with drag). ``work``: scratch, (12, 3)."""
+    kq, kl = consts[6], consts[7]
+    lever, top, bottom = consts[9], consts[10], consts[11]
+    _thrust_derivatives(v, a, jk, sn, kq, kl, work[0:3])
+    f, fd, fdd = work[0], work[1], work[2]
+    n2 = max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2], 1e-18)
+    n = math.sqrt(n2)
+    ffd = f[0] * fd[0] + f[1] * fd[1] + f[2] * fd[2]
+    c = 2.0 * ffd / n2
+    u, w = work[3], work[4]
+    for k in range(3):
+        u[k] = fdd[k] - c * fd[k]
+    w[0] = f[1] * u[2] - f[2] * u[1]
+    w[1] = f[2] * u[0] - f[0] * u[2]
+    w[2] = f[0] * u[1] - f[1] * u[0]
+    wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    al = wn / n2
+    hi = (n + lever * al - top) / top
+    lo = (bottom - n + lever * al) / top
+    worst = max(hi, lo)
+    if worst <= 0.0:
+        return 0.0, worst
+    phi = 0.0
+    dp_dn = 0.0
+    dp_dal = 0.0
+    if hi > 0.0:
+        phi += hi * hi * hi
+        dp_dn += 3.0 * hi * hi / top
+        dp_dal += 3.0 * hi * hi * lever / top
+    if lo > 0.0:
+        phi += lo * lo * lo
+        dp_dn -= 3.0 * lo * lo / top
+        dp_dal += 3.0 * lo * lo * lever / top
+    # |alpha| = |f x u| / |f|^2, u = f'' - c f', c = 2 (f . f') / |f|^2
+    wh, gu = work[5], work[6]  # gu: d|alpha|/du = (wh x f) / n2
+    for k in range(3):
+        wh[k] = w[k] / wn if wn > 1e-12 else 0.0
+    gu[0] = (wh[1] * f[2] - wh[2] * f[1]) / n2
+    gu[1] = (wh[2] * f[0] - wh[0] * f[2]) / n2
+    gu[2] = (wh[0] * f[1] - wh[1] * f[0]) / n2
+    gufd = gu[0] * fd[0] + gu[1] * fd[1] + gu[2] * fd[2]
+    G_f, G_fd, G_fdd = work[7], work[8], work[9]
+    for k in range(3):
+        # direct: d|f x u|/df = u x wh, and the 1 / n2; through c
+        uxw = (u[(k + 1) % 3] * wh[(k + 2) % 3] - u[(k + 2) % 3] * wh[(k + 1) % 3])
+        g_al_f = uxw / n2 - 2.0 * wn * f[k] / (n2 * n2) \
+            - gufd * (2.0 * fd[k] / n2 - 4.0 * ffd * f[k] / (n2 * n2))
+        g_al_fd = -c * gu[k] - gufd * 2.0 * f[k] / n2
+        G_f[k] = dp_dn * f[k] / n + dp_dal * g_al_f
+        G_fd[k] = dp_dal * g_al_fd
+        G_fdd[k] = dp_dal * gu[k]
+    if kq == 0.0 and kl == 0.0:
+        for k in range(3):
+            d[1, k] += G_f[k]
+            d[2, k] += G_fd[k]
+            d[3, k] += G_fdd[k]
+        return phi, worst
+    # snap and jerk analytic: f'' = s + kq (|v| j + (vh.j) v + ...) + kl j
+    sp = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    spc = max(sp, 1e-9)
+    vG = v[0] * G_fdd[0] + v[1] * G_fdd[1] + v[2] * G_fdd[2]
+    for k in range(3):
+        d[3, k] += G_fdd[k]
+        d[2, k] += G_fd[k] + kq * (sp * G_fdd[k] + v[k] / spc * vG) + kl * G_fdd[k]
+    # v and a: the gradient of G . (f, f', f'')(v, a) with j, snap held
+    xv, xa = work[10], work[11]
+    for k in range(3):
+        xv[k] = v[k]
+        xa[k] = a[k]
+    out = np.empty((3, 3))
+    vals = np.empty(2)
+    for o in range(2):
+        for k in range(3):
+            x = xv if o == 0 else xa
+            keep = x[k]
+            h = 1e-6 * (1.0 + abs(keep))
+            for side in range(2):
+                x[k] = keep + h if side == 0 else keep - h
+                _thrust_derivatives(xv, xa, jk, sn, kq, kl, out)
+                f1, fd1, fdd1 = out[0], out[1], out[2]
+                vals[side] = (G_f[0] * f1[0] + G_f[1] * f1[1] + G_f[2] * f1[2]
+                              + G_fd[0] * fd1[0] + G_fd[1] * fd1[1] + G_fd[2] * fd1[2]
+                              + G_fdd[0] * fdd1[0] + G_fdd[1] * fdd1[1]
+                              + G_fdd[2] * fdd1[2])
+            x[k] = keep
+            d[o, k] += (vals[0] - vals[1]) / (2.0 * h)
+    return phi, worst
+
+
+@njit(cache=True, nogil=True)
 def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, FloatArray, float]:
     """Sum of the vehicle's cubic penalties per sample and their gradient.
 
-    X: (4, M, 3) position, velocity, acceleration, jerk per sample (world, SI); consts:
-    v_max, f_max, f_min, w_max, tilted (0/1), cos(max tilt), quadratic and linear drag per
-    mass, the thrust's largest rate. Returns phi (M,), dphi/dX (4, M, 3) and the largest
-    normalised excess.
+    X: (5, M, 3) position, velocity, acceleration, jerk, snap per sample (world, SI);
+    consts: v_max, f_max, f_min, w_max, tilted (0/1), cos(max tilt), quadratic and linear
+    drag per mass, the thrust's largest rate, the mixer's lever (0: none) and the rotors'
+    top and bottom (collective-equivalent). Returns phi (M,), dphi/dX (5, M, 3) and the
+    largest normalised excess. The rotors' term (snap enters there) is differentiated by
+    central differences where it is active (rarely: near the flips).
     """
     v_max, f_max, f_min, w_max = consts[0], consts[1], consts[2], consts[3]
     tilted, cos_tilt, kq, kl = consts[4] > 0.5, consts[5], consts[6], consts[7]
     fr2 = consts[8] * consts[8]
     m = X.shape[1]
     phi = np.zeros(m)
-    d = np.zeros((4, m, 3))
+    d = np.zeros((5, m, 3))
+    rotors = consts[9] > 0.0
+    work = np.empty((12, 3))
     worst = -np.inf
     vm2, fm2, wm2 = v_max * v_max, f_max * f_max, w_max * w_max
+    fl2 = f_min * f_min
     f = np.empty(3)
     fd = np.empty(3)
     vh = np.empty(3)
@@ -682,7 +856,7 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
             gf[k] = 0.0
             gfd[k] = 0.0
         g_hi = (f2 - fm2) / fm2
-        g_lo = (f_min * f_min - f2) / fm2
+        g_lo = (fl2 - f2) / fl2  # on the floor's own scale (on the top's it barely bit)
         worst = max(worst, max(g_hi, g_lo))
         if g_hi > 0.0:
             phi[i] += g_hi * g_hi * g_hi
@@ -691,7 +865,7 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
                 gf[k] += c * f[k]
         if g_lo > 0.0:
             phi[i] += g_lo * g_lo * g_lo
-            c = 3.0 * g_lo * g_lo * 2.0 / fm2
+            c = 3.0 * g_lo * g_lo * 2.0 / fl2
             for k in range(3):
                 gf[k] -= c * f[k]
         # body rate^2 = (|fd|^2 |f|^2 - (f.fd)^2) / |f|^4
@@ -747,6 +921,10 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
                 # H^T u, H = kq (a vh^T + (vh.a) I + vh a^T - (vh.a) vh vh^T)
                 d[1, i, k] += kq * (vh[k] * ua + va * gfd[k] + a[k] * vgfd
                                     - va * vh[k] * vgfd)
+        if rotors:
+            p_r, w_r = _rotor_penalty(v, a, jk, X[4, i], consts, d[1:, i], work)
+            worst = max(worst, w_r)
+            phi[i] += p_r
     return phi, d, worst
 
 
@@ -770,7 +948,9 @@ class _Objective:
         self.fd_max = limits.max_thrust_rate_mps3 * m
         self.consts = np.array([self.v_max, self.f_max, self.f_min, self.w_max,
                                 1.0 if self.tilted else 0.0, self.cos_tilt, self.kq, self.kl,
-                                min(self.fd_max, 1e12)])
+                                min(self.fd_max, 1e12), limits.mixer_lever_m, self.f_max,
+                                limits.min_thrust_mps2 + (1.0 - m) * (
+                                    limits.max_thrust_mps2 - limits.min_thrust_mps2)])
         # Samples on normalised time: kappa + 1 uniform, plus a cluster at both ends (a gate's
         # frame is a few centimetres thick: near a passage the samples must be dense).
         kappa = options.samples_per_piece
@@ -782,9 +962,10 @@ class _Objective:
         w[:-1] += 0.5 * np.diff(s)
         self.omega = w
         # Normalised-time basis per order: B[o][j, l] = ff[o, l] s_j^(l - o)
-        self.B = _basis(s, 5)
-        self.B_flat = self.B.reshape(-1, NCOEF)  # (5 * samples, 8)
-        self.BT_orders = np.ascontiguousarray(self.B[:4].transpose(0, 2, 1))  # (4, 8, samples)
+        self.B = _basis(s, PENALTY_ORDERS + 1)
+        self.B_flat = self.B.reshape(-1, NCOEF)  # (6 * samples, 8)
+        # (5, 8, samples): the penalties' orders 0..4
+        self.BT_orders = np.ascontiguousarray(self.B[:PENALTY_ORDERS].transpose(0, 2, 1))
         # The first segment's samples (the take-off rules).
         self._grid_piece = np.repeat(np.arange(course.N), s.size)
         self._grid_s = np.tile(s, course.N)
@@ -861,17 +1042,17 @@ class _Objective:
 
     def _pointwise(self, X: FloatArray, first: np.ndarray, ordered: bool = False
                    ) -> tuple[FloatArray, FloatArray, float]:
-        """Penalty phi per sample (...) and dphi/d(p, v, a, j) (4, ..., 3); the largest
-        normalised excess. X: derivatives 0..4 at the samples, (5, ..., 3); ``first``: the
-        samples in the first segment, flat."""
+        """Penalty phi per sample (...) and dphi/d(p, v, a, j, snap) (5, ..., 3); the largest
+        normalised excess. X: derivatives 0..4 (or more) at the samples, (>= 5, ..., 3);
+        ``first``: the samples in the first segment, flat."""
         shape = X.shape[1:-1]
-        flat = np.ascontiguousarray(X[:4].reshape(4, -1, 3))
+        flat = np.ascontiguousarray(X[:PENALTY_ORDERS].reshape(PENALTY_ORDERS, -1, 3))
         phi, d, worst = _vehicle_penalty(flat, self.consts)
         pf = flat[0]
         gv, gg, gworst = self.geometry.excess(pf, first, ordered)
         phi += gv
         d[0] += gg
-        return phi.reshape(shape), d.reshape(4, *shape, 3), max(worst, gworst)
+        return phi.reshape(shape), d.reshape(PENALTY_ORDERS, *shape, 3), max(worst, gworst)
 
     # -- value and gradient ------------------------------------------------------------------
     def __call__(self, x: FloatArray) -> tuple[float, FloatArray]:
@@ -894,19 +1075,20 @@ class _Objective:
         snap_end = np.einsum("rl,rla->ra", _end_rows(T, 4), coef)
         gT += self.w_energy * np.einsum("na,na->n", snap_end, snap_end)
         # penalties at the samples
-        X = self.samples(T, coef, 5)
+        X = self.samples(T, coef, PENALTY_ORDERS + 1)
         phi, dphi, worst = self._pointwise(X, self.first, ordered=True)
         mu, om = self.mu, self.omega
         wT = T[:, None] * om[None, :]  # (N, samples) quadrature weights
         J += mu * float(np.sum(wT * phi))
         gT += mu * (phi @ om)
         # d/dT through tau_j = s_j T: sum_o dphi_o . X_{o+1} s_j
-        dot = np.einsum("onsa,onsa->ns", dphi, X[1:5])
+        dot = np.einsum("onsa,onsa->ns", dphi, X[1:PENALTY_ORDERS + 1])
         gT += mu * np.sum(wT * dot * self.s[None, :], axis=1)
         # d/dc: sum_o (B_o^T (w dphi_o)) T^(l - o), all orders in one product
-        wd = (wT[None, :, :, None] * dphi).transpose(1, 0, 2, 3)  # (N, 4, samples, 3)
-        go = np.matmul(self.BT_orders, wd)  # (N, 4, 8, 3)
-        tp = T[:, None, None] ** (np.arange(NCOEF)[None, None, :] - np.arange(4)[None, :, None])
+        wd = (wT[None, :, :, None] * dphi).transpose(1, 0, 2, 3)  # (N, 5, samples, 3)
+        go = np.matmul(self.BT_orders, wd)  # (N, 5, 8, 3)
+        tp = T[:, None, None] ** (np.arange(NCOEF)[None, None, :]
+                                  - np.arange(PENALTY_ORDERS)[None, :, None])
         gc += mu * np.sum(go * tp[:, :, :, None], axis=1)
         if self.extra:
             Je, w_extra = self._extra(T, coef, gc, gT)
@@ -1291,8 +1473,9 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
                       f"{res.message}")
     obj(best)
     traj = _trajectory(obj, best)
+    peak, floor = rotor_loads(traj, limits)
     return RaceLine(traj, float(traj.gate_times_s[-1]), iterations, obj.evaluations,
-                    rounds, float(obj.last_worst), cancelled, touch_ups)
+                    rounds, float(obj.last_worst), cancelled, touch_ups, peak, floor)
 
 
 def _scaled_progress(progress: Progress | None, start: float, share: float

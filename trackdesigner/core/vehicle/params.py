@@ -76,6 +76,16 @@ class VehicleLimits:
             whole range. Not in the feasibility check (the timings never ask for more than
             the simulator's rotors give); the race line plans to it, so that its thrust
             steps stay within what the rotors and the controllers follow.
+        mixer_lever_m: What one rad/s^2 of roll/pitch angular acceleration costs the most
+            loaded rotor, as collective-equivalent thrust (four times the rotor's share, so
+            that it compares with ``max_thrust_mps2``), m: ``sqrt(2) max(Ixx, Iyy) / (L mass)``
+            for the X layout at the worst yaw (``L`` the per-axis arm; rotor i carries
+            ``T / 4 + (tau_x y_i - tau_y x_i) / (4 L^2)``, at most ``sqrt(2) |tau| / (4 L)``
+            from the mean). Every rotor stays within its range when
+            ``|f| + lever |alpha| <= max_thrust_mps2`` and ``|f| - lever |alpha| >=
+            min_thrust_mps2``. 0: no mixer known (only the collective thrust is bounded).
+            Not in the feasibility check (the yaw changes it: the bound is the worst case);
+            the race line plans to it.
     """
 
     max_thrust_mps2: float
@@ -87,13 +97,15 @@ class VehicleLimits:
     quadratic_drag_per_m: float = 0.0
     linear_drag_per_s: float = 0.0
     max_thrust_rate_mps3: float = math.inf
+    mixer_lever_m: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "max_thrust_rate_mps3" and value == math.inf:
                 continue
-            nonneg = f.name in ("min_thrust_mps2", "quadratic_drag_per_m", "linear_drag_per_s")
+            nonneg = f.name in ("min_thrust_mps2", "quadratic_drag_per_m", "linear_drag_per_s",
+                                "mixer_lever_m")
             object.__setattr__(self, f.name, _check_number(f.name, value, allow_zero=nonneg))
         if not self.max_thrust_mps2 > GRAVITY_MPS2:
             raise InvalidVehicleError(
@@ -287,6 +299,8 @@ class Vehicle:
             linear_drag_per_s=self.linear_drag_coefficient_kg_s / self.mass_kg,
             max_thrust_rate_mps3=(self.max_thrust_n - self.min_thrust_n) / self.mass_kg
             / (THRUST_SLEW_TIME_CONSTANTS * self.motor_time_constant_s),
+            mixer_lever_m=math.sqrt(2.0) * max(self.inertia_kg_m2[0], self.inertia_kg_m2[1])
+            / (self.arm_length_m * self.mass_kg),
         )
 
 

@@ -465,6 +465,11 @@ class RaceOut(BaseModel):
     max_excess: float = Field(description="the largest normalised limit excess left at the "
                                           "samples")
     cancelled: bool
+    rotor_peak_fraction: float | None = Field(
+        description="the most loaded rotor's largest thrust over its maximum along the line "
+                    "(at the worst yaw; null: the vehicle has no mixer)")
+    rotor_floor_fraction: float | None = Field(
+        description="the least loaded rotor's smallest thrust over the same maximum")
 
 
 class TrajectoryResponse(BaseModel):
