@@ -4,6 +4,7 @@ built-in track and the UZH Split-S."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -365,3 +366,43 @@ def test_the_take_off_waiver_covers_the_whole_first_segment_of_several_pieces() 
     t = np.linspace(0, 1, 11)
     assert np.allclose(three.evaluate(t), one.evaluate(t))
     assert not check_clearance(track, three, config)
+
+
+# -- passage depth ---------------------------------------------------------------------------
+
+def test_a_path_that_touches_a_gates_plane_and_turns_back_has_no_depth() -> None:
+    gate = Gate((0.0, 0.0, 2.0))
+    track = _track(gate)
+    through = _line((-2.0, 0.0, 2.0), (1.0, 0.0, 0.0), 4.0)
+    through = Trajectory(through.durations_s, through.coefficients, np.array([2.0]))
+    assert cl.passage_depths_m(track, through)[0] == pytest.approx(2.0, abs=1e-9)
+    # x(t) = d - a (t - 2)^2: through the plane at t = 2 - sqrt(d / a), only d beyond it
+    a, d = 1.0, 1e-3
+    touch = _poly([4.0], [[[d - 4.0 * a, 4.0 * a, -a], [0.0], [2.0]]])
+    touch = Trajectory(touch.durations_s, touch.coefficients, np.array([2.0 - math.sqrt(d / a)]))
+    assert cl.passage_depths_m(track, touch)[0] == pytest.approx(d, rel=0.05)
+    sphere = _track(Gate((0.0, 0.0, 2.0), shape="sphere", radius_m=0.3))
+    assert cl.passage_depths_m(sphere, through)[0] == math.inf
+
+
+def test_the_split_s_lower_gate_is_flown_through_not_touched() -> None:
+    """The TOGT Split-S within the limits: at the default gate speed bound the first plan only
+    touches the lower gate's plane (0.1 mm beyond it at 0.19 m/s); the pipeline plans again
+    with a 1 m/s bound and every passage goes through by more than the clearance."""
+    from trackdesigner.core.planning.minsnap import PlannerOptions
+    from trackdesigner.core.planning.pipeline import PASS_RETRY_SPEED_MPS, plan_trajectory
+
+    track = load_track(SPLIT_S)
+    cpc = get_vehicle("cpc")
+    limits, config = cpc.limits, ClearanceConfig(drone_radius_m=2.0 * cpc.arm_length_m)
+    options = PlannerOptions(hover=True, yaw="zero")  # the cpc yaws at 0.3 rad/s at most
+    first = plan_trajectory(track, options, TimingSpec(mode="limits"), limits=limits,
+                            clearance=config)
+    assert first.min_gate_speed_mps == PASS_RETRY_SPEED_MPS
+    depths = cl.passage_depths_m(track, first.trajectory)
+    assert depths.min() >= config.required_m, depths
+    assert first.feasibility is not None and first.feasibility.feasible
+    # the bound given outright: no second plan, the same path
+    direct = plan_trajectory(track, replace(options, min_gate_speed_mps=1.0),
+                             TimingSpec(mode="limits"), limits=limits, clearance=config)
+    assert np.allclose(direct.trajectory.gate_times_s, first.trajectory.gate_times_s)

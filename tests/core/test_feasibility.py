@@ -193,9 +193,11 @@ def test_body_rate_with_drag_matches_finite_differences(seed: int) -> None:
     _, v, a = traj.evaluate_up_to(t, 2)
     f = a + np.array([0.0, 0.0, G]) + (kq * np.linalg.norm(v, axis=1) + kl)[:, None] * v
     z = f / np.linalg.norm(f, axis=1)[:, None]
-    z_dot = np.gradient(z, t, axis=0)  # |dz_b/dt| = |omega perpendicular to z_b|
+    # |dz_b/dt| = |omega perpendicular to z_b|; second-order at the ends too (the largest
+    # rate may be at t = 0 or at the end, which the check includes)
+    z_dot = np.gradient(z, t, axis=0, edge_order=2)
     assert report.max_body_rate_rad_s == pytest.approx(
-        np.linalg.norm(z_dot, axis=1)[1:-1].max(), rel=1e-3)
+        np.linalg.norm(z_dot, axis=1).max(), rel=1e-3)
     assert report.max_thrust_mps2 == pytest.approx(np.linalg.norm(f, axis=1).max(), rel=1e-6)
 
 

@@ -749,3 +749,37 @@ def contact_half_spaces(track: Track, traj: Trajectory, config: ClearanceConfig,
         return empty
     return (np.concatenate(segs), np.concatenate(taus), np.concatenate(normals),
             np.concatenate(offsets))
+
+
+PASSAGE_CHECK_DT_S = 0.002  # passage depths are read at this step
+
+
+def passage_depths_m(track: Track, traj: Trajectory,
+                     dt_s: float = PASSAGE_CHECK_DT_S) -> FloatArray:
+    """How far the path goes through each rectangle gate's plane around its passage, m, shape
+    (P,) in flight order: the smaller of how deep it came from behind the plane (since the
+    previous passage, until it last crossed to the front) and how far it went beyond it
+    (until the next passage, or until it turned back behind the plane). A path that only
+    touches the plane and turns back has a depth near zero: the referee, which counts the
+    centre's crossing, sees the smallest tracking error as a miss. ``inf`` for a sphere
+    waypoint (no plane)."""
+    times = np.asarray(traj.gate_times_s, dtype=float)
+    out = np.full(times.size, np.inf)
+    for k, (gi, tg) in enumerate(zip(track.passages, times, strict=True)):
+        gate = track.gates[gi]
+        if gate.shape == "sphere":
+            continue
+        t_prev = times[k - 1] if k > 0 else 0.0
+        t_next = times[k + 1] if k + 1 < times.size else traj.duration_s
+        rot = np.asarray(gate.rotation, dtype=float)
+        centre = np.asarray(gate.position, dtype=float)
+        depths = []
+        for lo, hi, sign in ((tg, t_next, 1.0), (t_prev, tg, -1.0)):
+            n = max(2, math.ceil((hi - lo) / dt_s) + 1)
+            t = np.linspace(lo, hi, n) if sign > 0 else np.linspace(hi, lo, n)
+            x = sign * gate_local(traj.evaluate(t), centre, rot)[:, 0]
+            back = np.flatnonzero(x[1:] < -1e-9)  # where it returned through the plane
+            run = x[1:back[0] + 1] if back.size else x[1:]
+            depths.append(float(run.max()) if run.size else 0.0)
+        out[k] = max(0.0, min(depths))
+    return out

@@ -158,6 +158,12 @@ def planned_course(track: Track, n_segments: int, hover: bool = False) -> Track:
     return track
 
 
+MIN_GATE_SPEED_MPS = 0.1
+"""Default lower bound of the speed along a gate's axis, m/s (the plan may pass slowly; where
+that leaves a pass that only touches the gate's plane, the pipeline plans again with
+:data:`~.pipeline.PASS_RETRY_SPEED_MPS`)."""
+
+
 @dataclass(frozen=True)
 class PlannerOptions:
     """Options of the fixed-time stage.
@@ -171,7 +177,8 @@ class PlannerOptions:
         within_opening: Let the trajectory pass anywhere in the central ``opening_fraction``
             of each gate's opening instead of exactly through its centre.
         opening_fraction: Usable fraction of width and height with ``within_opening``.
-        min_gate_speed_mps: Lower bound of the speed along each gate's axis (> 0: positive).
+        min_gate_speed_mps: Lower bound of the speed along each gate's axis (> 0: positive;
+            default ``MIN_GATE_SPEED_MPS``).
         yaw: ``"forward"``: psi = atan2(vy, vx), unwrapped; ``"zero"``: psi = 0 (the paper).
         hover: End at rest: a last segment brakes from the last passage to the
             :func:`hover_point` (position given, velocity and every higher derivative zero);
@@ -183,7 +190,7 @@ class PlannerOptions:
     continuity: int = ACCELERATION
     within_opening: bool = False
     opening_fraction: float = 0.5
-    min_gate_speed_mps: float = 0.1
+    min_gate_speed_mps: float = MIN_GATE_SPEED_MPS
     yaw: Literal["forward", "zero"] = "forward"
     hover: bool = False
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
-from trackdesigner.core.planning.clearance import ClearanceConfig
+from trackdesigner.core.planning.clearance import ClearanceConfig, passage_depths_m
 from trackdesigner.core.planning.feasibility import (
     FeasibilityReport,
     ViolationKind,
@@ -56,6 +56,12 @@ MAX_STRETCH_ROUNDS = 20
 REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
 TIMING_MODES = ("speed", "optimize", "limits", "race")
 RACE_LIMIT_MARGIN = 0.95  # the race line's default margin (the controller keeps authority)
+PASS_RETRY_SPEED_MPS = 1.0
+"""Gate speed bound of the second plan when the first passes a gate without going through:
+its path only touches the gate's plane and turns back (less than the drone's clearance
+beyond or behind it; the TOGT Split-S's lower gate: 0.1 mm at 0.19 m/s, and the MPC stayed
+2 cm short). The second plan is taken when it goes through every gate and is flyable where
+the first was."""
 RACE_RETRY_DEPTH_M = 0.05  # a race line this close to clear is planned once more, wider
 __all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "RACE_LIMIT_MARGIN", "TIMING_MODES",
            "PlanResult", "TimingSpec", "choose_durations", "plan_trajectory"]
@@ -134,6 +140,9 @@ class PlanResult:
         stretch: Factor by which the timing was stretched for feasibility (1.0: none).
         limits_timing: The ``"limits"`` mode's record (None for the other modes).
         race: The ``"race"`` mode's optimisation record (None for the other modes).
+        min_gate_speed_mps: The gate speed bound the trajectory was planned with (above the
+            options' where a first plan only touched a gate's plane, see
+            :data:`PASS_RETRY_SPEED_MPS`).
     """
 
     trajectory: Trajectory
@@ -143,6 +152,7 @@ class PlanResult:
     stretch: float
     limits_timing: LimitsTimingResult | None = None
     race: RaceLine | None = None
+    min_gate_speed_mps: float | None = None
 
     @property
     def durations_s(self) -> FloatArray:
@@ -239,6 +249,27 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
     clearance = clearance if clearance is not None else ClearanceConfig()
     if timing.mode == "race":
         return _plan_race(track, planner, timing, limits, clearance, repair, progress)
+    first = _plan_fixed_path(track, planner, timing, limits, make_feasible, clearance, repair)
+    speed = planner.options.min_gate_speed_mps
+    shallow = passage_depths_m(track, first.trajectory) < clearance.required_m
+    if not shallow.any() or speed >= PASS_RETRY_SPEED_MPS:
+        return replace(first, min_gate_speed_mps=speed)
+    retry_planner = MinSnapPlanner(replace(planner.options,
+                                           min_gate_speed_mps=PASS_RETRY_SPEED_MPS))
+    second = _plan_fixed_path(track, retry_planner.for_track(track), timing, limits,
+                              make_feasible, clearance, repair)
+    through = not (passage_depths_m(track, second.trajectory) < clearance.required_m).any()
+    flyable = (first.feasibility is None or not first.feasibility.flyable
+               or (second.feasibility is not None and second.feasibility.flyable))
+    if through and flyable:
+        return replace(second, min_gate_speed_mps=PASS_RETRY_SPEED_MPS)
+    return replace(first, min_gate_speed_mps=speed)
+
+
+def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
+                     limits: VehicleLimits | None, make_feasible: bool,
+                     clearance: ClearanceConfig, repair: bool) -> PlanResult:
+    """:func:`plan_trajectory` for every mode but the race line, with one planner."""
     solver = RepairingPlanner(planner, track, clearance) if repair else planner
     limits_result = None
     # Timing and repair alternate: the durations are chosen with the rows and pieces found
@@ -299,10 +330,13 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                                  "limits")
     # The one-piece preview of a track without obstacles starts from straight lines alone
     # (the within-limits plan would be most of its time); otherwise that plan is the start.
+    # (Without the second plan a shallow pass would ask for, PASS_RETRY_SPEED_MPS: the race
+    # line crosses every gate by its own constraints, and on lsy 2025/26 the faster first
+    # plan starts it better: 3.12 s against 5.26 s.)
     preview = timing.pieces == 1 and not track.obstacles
-    warm = None if preview else plan_trajectory(
-        track, planner.options, replace(timing, mode="limits"), limits=limits,
-        planner=planner, clearance=clearance, repair=repair).trajectory
+    warm = None if preview else _plan_fixed_path(
+        track, planner, replace(timing, mode="limits"), limits, False, clearance,
+        repair).trajectory
     hover = hover_point(track) if planner.options.hover else None
     line = optimise_race_line(track, limits, clearance, timing.race_options(),
                               hover_point=hover, initial=warm, progress=progress)
