@@ -1,6 +1,11 @@
-"""Closed-loop simulation speed: how many times faster than real time a whole flight runs.
+"""Closed-loop simulation speed: how many times faster than real time a whole flight runs,
+and what one simulated millisecond costs against a bare physics step, timed in the same run.
 
 Usage: ``python benchmarks/bench_sim.py [--quick] [--json]``.
+
+The ratio (goal <= 3x, issue 14): the closed loop's wall time per simulated millisecond
+(LQR with its disturbance observer, no log; one physics step per millisecond) over the bare
+RK4 step of ``bench_physics.py`` (a compiled loop of ``rk4_step``), both medians.
 
 The racer flies the built-in 15-gate track with the LQR at 50 Hz (1 kHz physics and body-rate
 loop, 500 Hz attitude loop), planned at 8 m/s, with and without the per-step flight log. Each
@@ -26,6 +31,27 @@ from trackdesigner.core.vehicle.params import get_vehicle
 from trackdesigner.io.builtin import default_track
 
 TARGET_REALTIME = 100.0
+TARGET_RATIO = 3.0
+
+
+def bare_physics_us(runs: int) -> float:
+    """Median wall time (us) of one bare RK4 physics step (bench_physics.py's compiled loop)."""
+    from bench_physics import DT_S, _rk4_loop  # benchmarks/bench_physics.py
+
+    from trackdesigner.core.vehicle.dynamics import ROTOR, hover_state, pack_vehicle
+
+    racer = get_vehicle("racer")
+    params = pack_vehicle(racer)
+    x0 = hover_state(racer, (0.0, 0.0, 50.0))
+    cmd = x0[ROTOR:ROTOR + 4].copy()
+    n = 200_000
+    _rk4_loop(x0, cmd, np.zeros(3), params, DT_S, 1000)  # compile
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        _rk4_loop(x0, cmd, np.zeros(3), params, DT_S, n)
+        out.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(out)
 
 
 def main() -> int:
@@ -52,8 +78,14 @@ def main() -> int:
                        "completed": res.metrics["completed"],
                        "target": TARGET_REALTIME,
                        "passed": statistics.median(factors) >= TARGET_REALTIME}
+    physics_us = bare_physics_us(max(3, runs))
+    loop_us = cases["lqr_no_log"]["wall_s"] / cases["lqr_no_log"]["sim_time_s"]  # s/s = us/us
+    per_ms = loop_us * 1e3  # us of wall time per simulated millisecond
+    ratio = {"physics_step_us": physics_us, "closed_loop_us_per_sim_ms": per_ms,
+             "ratio": per_ms / physics_us, "target": TARGET_RATIO,
+             "passed": per_ms / physics_us <= TARGET_RATIO}
     if args.json:
-        print(json.dumps({"pinned": pinned, "cases": cases}))
+        print(json.dumps({"pinned": pinned, "cases": cases, "per_sim_ms": ratio}))
         return 0
     print(f"closed-loop simulation, racer on the built-in track at 8 m/s, LQR 50 Hz, 1 kHz "
           f"physics; medians of {runs} flights{', pinned to CPU 0' if pinned else ''}")
@@ -62,6 +94,9 @@ def main() -> int:
         print(f"{name:<14} | {c['realtime_factor']:>8.0f}x | {c['wall_s']:>7.3f}s | "
               f"{c['sim_time_s']:>7.2f}s | {c['gates_passed']:>5} | "
               f"{'pass' if c['passed'] else 'FAIL'} (target {TARGET_REALTIME:.0f}x)")
+    print(f"per simulated ms: closed loop {per_ms:.2f} us, bare physics step "
+          f"{physics_us:.2f} us: {ratio['ratio']:.2f}x "
+          f"({'pass' if ratio['passed'] else 'FAIL'}, target <= {TARGET_RATIO:.0f}x)")
     return 0
 
 

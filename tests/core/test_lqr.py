@@ -98,3 +98,44 @@ def test_bad_settings_are_refused() -> None:
         LQRController(get_vehicle("racer"), rate_hz=0.0)
     with pytest.raises(InvalidOptionError):
         LQRController(get_vehicle("racer"), R=(0.1, 0.1, 0.1, 0.0))
+
+
+@pytest.mark.parametrize("tilt", [0.6, 0.5 * np.pi, 2.0, np.pi])
+def test_the_compiled_input_limit_is_limit_input(tilt: float) -> None:
+    """The LQR's compiled law projects exactly as flat_model.limit_input (cone, ball, and a
+    tilt limit beyond 90 deg), for commands inside and far outside the limits."""
+    from trackdesigner.core.control.lqr import _limit_input_into
+
+    limits = ControlLimits(30.0, tilt, 3.0)
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        u = rng.normal(scale=rng.choice([2.0, 20.0, 80.0]), size=4)
+        want = limit_input(u, limits)
+        got = u.copy()
+        _limit_input_into(got, limits.max_thrust_mps2, limits.max_tilt_rad,
+                          limits.max_yaw_rate_rad_s)
+        assert np.allclose(got, want, atol=1e-12), (u, got, want)
+
+
+def test_the_compiled_law_is_the_paper_law() -> None:
+    """u = u_ref - K (x - x_ref) with the drag at the reference velocity added and its rate
+    in the jerk, yaw error wrapped: against the same formulas in numpy."""
+    from trackdesigner.core.control.flat_model import drag_accel, drag_accel_rate, wrap_angle
+
+    racer = get_vehicle("racer")
+    lqr = LQRController(racer, disturbance_observer=False)
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        ref = Reference(rng.normal(size=3), rng.normal(scale=5, size=3), rng.normal(size=3),
+                        float(rng.uniform(-3, 3)), float(rng.normal()), rng.normal(size=3))
+        state = ref.state + rng.normal(scale=0.3, size=7)
+        err = state - ref.state
+        err[6] = wrap_angle(err[6])
+        u = np.concatenate([ref.accel_mps2, [ref.yaw_rate_rad_s]]) - lqr.K @ err
+        u[:3] -= drag_accel(racer, ref.velocity_mps)
+        want = limit_input(u, lqr.limits)
+        jerk = ref.jerk_mps3 - drag_accel_rate(racer, ref.velocity_mps, ref.accel_mps2)
+        out = lqr.control(state, ref)
+        assert np.allclose(out.accel_des_mps2, want[:3], atol=1e-10)
+        assert out.yaw_rate_ff_rad_s == pytest.approx(want[3], abs=1e-10)
+        assert np.allclose(out.jerk_ff_mps3, jerk, atol=1e-10)

@@ -10,6 +10,7 @@ from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.sim.disturbances import NoiseConfig, WindConfig
 from trackdesigner.core.sim.simulation import SimConfig, Simulation, Termination, simulate
+from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle import dynamics as dyn
 from trackdesigner.core.vehicle.params import get_vehicle
 from trackdesigner.io.builtin import default_track
@@ -132,3 +133,75 @@ def test_the_reference_carries_the_jerk_to_the_controller(builtin_6mps) -> None:
     np.testing.assert_allclose(j[:-1], (a[1:] - a[:-1]) / dt)
     with pytest.raises(ValueError, match="jerk"):
         sim.set_reference(p, v, a, psi, rate, np.zeros((rows, 2)))
+
+
+def test_the_compiled_flat_state_is_the_euler_yaw() -> None:
+    """The simulator's compiled yaw is euler_zyx_from_quat's, at any attitude (inverted, and
+    within a milliradian of +-90 deg pitch, where only yaw - roll is defined), for
+    unnormalised quaternions as well."""
+    from trackdesigner.core.geometry.frames import euler_zyx_from_quat, quat_from_euler_zyx
+    from trackdesigner.core.sim.simulation import _flat_state_into
+    from trackdesigner.core.vehicle import dynamics as dyn
+
+    rng = np.random.default_rng(5)
+    quats = [rng.normal(size=4) for _ in range(200)]
+    quats += [quat_from_euler_zyx(y, p, r) for y in (-3.0, 0.4, 2.9)
+              for p in (-np.pi / 2 + 1e-3, -1.2, 0.0, np.pi / 2 - 1e-3)
+              for r in (-3.1, 0.0, 1.0)]
+    for q in quats:
+        x = np.zeros(dyn.STATE_SIZE)
+        x[:6] = rng.normal(size=6)
+        x[dyn.QUAT:dyn.QUAT + 4] = q
+        out = np.empty(7)
+        _flat_state_into(x, out)
+        want = euler_zyx_from_quat(np.asarray(q) / np.linalg.norm(q))[0]
+        assert np.allclose(out[:6], x[:6])
+        assert np.isclose(np.cos(out[6] - want), 1.0, atol=1e-9), (q, out[6], want)
+
+
+def _two_gates(offset_y: float = 0.0) -> Track:
+    from trackdesigner.core.track.model import Gate, StartPose
+
+    return Track("two", (Gate((8.0, offset_y, 2.0)), Gate((16.0, offset_y, 2.0))),
+                 start=StartPose((0.0, 0.0, 2.0), 0.0))
+
+
+@pytest.mark.parametrize("case", ["calm", "noisy_gusty", "crash", "logged"])
+def test_the_compiled_lqr_batches_fly_the_same_flight_as_stepping(case: str) -> None:
+    """run() flies an LQR in compiled batches; stepping the same flight period by period
+    (the designer's way) gives the same path, commands, referee and metrics, with noise and
+    gusts (the same draws in the same order) and through a crash (it stops in the same
+    period)."""
+    racer = get_vehicle("racer")
+    planned = _two_gates()
+    traj = plan_trajectory(planned, timing=TimingSpec(speed_mps=6.0)).trajectory
+    flown = _two_gates(0.7) if case == "crash" else planned  # the frame moved into the path
+    cfg = SimConfig(log=case == "logged",
+                    wind=WindConfig((1.0, -0.5, 0.0), 0.8 if case == "noisy_gusty" else 0.0),
+                    noise=NoiseConfig(0.02, 0.05, 0.01) if case == "noisy_gusty"
+                    else NoiseConfig())
+
+    def sim() -> Simulation:
+        return Simulation(flown, traj, racer, LQRController(racer), cfg,
+                          np.random.default_rng(11))
+
+    batched = sim().run()
+    stepper = sim()
+    while not stepper.done:
+        stepper.step()
+    stepped = stepper.result(0.0)
+    assert batched.termination == stepped.termination
+    if case == "crash":
+        assert batched.termination.value == "crashed"
+    assert batched.times_s.shape == stepped.times_s.shape
+    assert np.array_equal(batched.commands, stepped.commands)
+    m = batched.times_s.size
+    assert np.array_equal(batched.metrics["lap_times_s"], stepped.metrics["lap_times_s"])
+    assert batched.passage_times_s == stepped.passage_times_s
+    for key in ("rmse_position_m", "max_position_error_m", "gates_passed", "crash_reason",
+                "outcome", "max_tilt_deg" if case == "logged" else "sim_time_s"):
+        assert batched.metrics[key] == stepped.metrics[key], key
+    if case == "logged":
+        assert np.array_equal(batched.states, stepped.states)
+        assert np.array_equal(batched.inner_log, stepped.inner_log)
+    assert m > 0

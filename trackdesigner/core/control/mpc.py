@@ -48,7 +48,7 @@ planned (zero-order-hold) ``u_0 + d_0``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -61,6 +61,7 @@ from trackdesigner.core.control.flat_model import (
     flat_model,
 )
 from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
+from trackdesigner.core.control.observer import DisturbanceObserver, ObserverConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
@@ -80,6 +81,10 @@ class MPCConfig:
         rate_hz: Control rate; the prediction step is its period.
         Q, R: Diagonal state and input weights; ``terminal_factor``: S = factor * Q.
         drag_compensation: Add the known drag at the reference velocity to the command.
+        disturbance_observer: Estimate the unmodelled acceleration (:mod:`observer`) and
+            predict with it (offset-free MPC: it enters every step's offset like the drag
+            compensation); False: the paper's MPC.
+        observer: The observer's noise model.
         max_iter: OSQP iteration cap per step (a slow solve falls back instead of stalling).
             4000: a cold solve against the 92-plane thrust ball for a reference 40 m off
             needs about 2000 (25 ms); a warm one a few tens.
@@ -92,6 +97,8 @@ class MPCConfig:
     terminal_factor: float = 10.0
     drag_compensation: bool = True
     max_iter: int = 4000
+    disturbance_observer: bool = True
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
@@ -265,13 +272,18 @@ class MPCController:
                            A_sparse, lower, upper, verbose=False, warm_starting=True,
                            polishing=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=cfg.max_iter)
         self._fallback_lqr = LQRController(vehicle, cfg.rate_hz,
-                                           drag_compensation=cfg.drag_compensation)
+                                           drag_compensation=cfg.drag_compensation,
+                                           disturbance_observer=False)
+        self.observer = (DisturbanceObserver(self.dt_s, cfg.observer)
+                         if cfg.disturbance_observer else None)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous plan."""
+        """Forget the previous plan and the disturbance estimate."""
         self._plan: FloatArray | None = None
         self.solver_calls = 0
+        if self.observer is not None:
+            self.observer.reset()
 
     def _drag_terms(self, horizon: Horizon) -> FloatArray:
         """Per step, the acceleration added to the command for the drag, (N, 3)."""
@@ -303,7 +315,11 @@ class MPCController:
         # Yaw: the reference is continuous (unwrapped); move it to the turn nearest the state.
         rbar[:, 6] += 2 * math.pi * round((state[6] - horizon.states[0, 6]) / (2 * math.pi))
         ubar = horizon.inputs[:N].ravel()
-        d = self._drag_terms(horizon)
+        d = self._drag_terms(horizon)  # per step, what the command adds to the net accel
+        d_hat = (self.observer.update(state[:3], state[3:6]) if self.observer is not None
+                 else None)
+        if d_hat is not None:
+            d = d - d_hat[None, :]
         f = self._M1 @ state - self._M2 @ rbar.ravel() - self._r * ubar
         U = -(self._Hinv @ f)
         ng, rp = self._n_g, self._rows_per
@@ -357,6 +373,8 @@ class MPCController:
         if self.config.drag_compensation:
             jerk -= drag_accel_rate(self.vehicle, ref.velocity_mps, ref.accel_mps2)
         accel = u0[:3] + d[0] - 0.5 * self.dt_s * jerk  # the ramp averages u0 + d0
+        if self.observer is not None and d_hat is not None:
+            self.observer.commanded(u0[:3] - d_hat)
         return ControlOutput(accel, float(ref.yaw_rad), float(u0[3]), pred, rbar[:, :3],
                              fallback, jerk_ff_mps3=jerk)
 

@@ -86,6 +86,7 @@ class Wind:
         self._mean = np.array(config.mean_mps, dtype=float)
         self._std = config.gust_std_mps
         self._gust = (rng.normal(0.0, self._std, 3) if self._std > 0.0 else np.zeros(3))
+        self._still = np.zeros((0, 3))
 
     @property
     def config(self) -> WindConfig:
@@ -99,7 +100,8 @@ class Wind:
     def sample(self, n: int, dt_s: float) -> FloatArray:
         """Wind for the next ``n`` steps of ``dt_s`` seconds, shape (n, 3), m/s.
 
-        Row i is the wind during step i; the gust follows the exact discretisation
+        Row i is the wind during step i (without gusts the same array every call: read it,
+        do not write to it); the gust follows the exact discretisation
         ``g[k+1] = a g[k] + sqrt(1 - a^2) std e[k]``, ``a = exp(-dt/tau)``. Splitting a run
         into several calls gives the same values as one call.
         """
@@ -108,9 +110,14 @@ class Wind:
         dt = _number("dt_s", dt_s)
         if dt < 0.0:
             raise InvalidOptionError(f"dt_s must be >= 0, got {dt:g}")
-        n = int(n)
+        return self.next_steps(int(n), dt)
+
+    def next_steps(self, n: int, dt: float) -> FloatArray:
+        """:meth:`sample` without its checks (the simulator's, whose step is checked once)."""
         if self._std == 0.0 or n == 0:
-            return np.tile(self._mean, (n, 1))
+            if self._still.shape[0] != n:  # the same rows every call: made once
+                self._still = np.tile(self._mean, (n, 1))
+            return self._still
         a = math.exp(-dt / self._config.gust_time_constant_s)
         b = math.sqrt(max(0.0, 1.0 - a * a)) * self._std
         e = self._rng.standard_normal((n, 3))

@@ -391,6 +391,9 @@ def _advance(pos: FloatArray, times: FloatArray, gates: FloatArray, passages: np
     return True
 
 
+advance_referee = _advance  # the simulator's compiled LQR path calls the kernel directly
+
+
 def _pack_gates(track: Track, config: RaceConfig) -> FloatArray:
     """Per-gate geometry in the kernels' column layout, shape (n_gates, 19)."""
     r = config.drone_radius_m
@@ -444,19 +447,24 @@ class Referee:
         self._ptimes = np.full(self._passage_gates.size, np.nan)
         self._margin_m = c.bounds_margin_m
 
-    def update(self, positions: FloatArray, times: FloatArray) -> None:
+    def update(self, positions: FloatArray, times: FloatArray, *, checked: bool = True
+               ) -> None:
         """Advance along the path piece ``positions`` (n+1, 3) world m at ``times`` (n+1,) s.
 
         The first row repeats the last sample of the previous call (on the first call it is
-        the start, checked too). Times must be finite and non-decreasing.
-        """
+        the start, checked too). Times must be finite and non-decreasing. ``checked=False``
+        skips the shape checks (the simulator's own contiguous float64 arrays)."""
         if self._istate[1] != 0 or self._istate[0] >= self._ptimes.size:
             return
-        pos = np.ascontiguousarray(positions, dtype=np.float64)
-        t = np.ascontiguousarray(times, dtype=np.float64)
-        if pos.ndim != 2 or pos.shape[1] != 3 or t.shape != (pos.shape[0],) or t.size == 0:
-            raise ValueError(f"need positions (n+1, 3) and times (n+1,), got {pos.shape} and "
-                             f"{t.shape}")
+        if checked:
+            pos = np.ascontiguousarray(positions, dtype=np.float64)
+            t = np.ascontiguousarray(times, dtype=np.float64)
+            if pos.ndim != 2 or pos.shape[1] != 3 or t.shape != (pos.shape[0],) \
+                    or t.size == 0:
+                raise ValueError(f"need positions (n+1, 3) and times (n+1,), got {pos.shape} "
+                                 f"and {t.shape}")
+        else:
+            pos, t = positions, times
         if self._istate[3] == 0 and not self._arena and np.all(np.isfinite(pos[0])):
             # the start counts as inside the arena, like the track's start pose
             self._params[4:7] = np.minimum(self._params[4:7], pos[0] - self._margin_m)
@@ -509,6 +517,12 @@ class Referee:
     @property
     def finished(self) -> bool:
         return self.gates_passed == self.gates_total
+
+    @property
+    def racing(self) -> bool:
+        """Neither finished nor crashed (one cheap check: the simulator asks every period)."""
+        st = self._istate
+        return bool(st[1] == 0 and st[0] < self._ptimes.size)
 
     @property
     def crashed(self) -> bool:

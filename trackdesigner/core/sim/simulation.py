@@ -9,34 +9,41 @@ thread; randomness comes only from the ``numpy.random.Generator`` passed in.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 
 from trackdesigner.core.control.base import ControlOutput, Horizon, OuterController, Reference
+from trackdesigner.core.control.ilc import ILCConfig, LapLearner, lap_windows_s
+from trackdesigner.core.control.lqr import LQRController, lqr_law
 from trackdesigner.core.errors import InvalidOptionError, InvalidTrackError
-from trackdesigner.core.geometry.frames import euler_zyx_from_quat
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.sim.disturbances import NoiseConfig, StateNoise, Wind, WindConfig
-from trackdesigner.core.sim.referee import CrashReason, RaceConfig, Referee
+from trackdesigner.core.sim.referee import CrashReason, RaceConfig, Referee, advance_referee
 from trackdesigner.core.track.model import Track, effective_start
 from trackdesigner.core.vehicle import dynamics as dyn
 from trackdesigner.core.vehicle.inner import (
     LOG_COLUMNS,
+    MODE_ACCEL,
     InnerLoopGains,
     default_gains,
     new_inner_state,
     pack_gains,
     run_inner,
+    run_steps,
 )
 from trackdesigner.core.vehicle.params import Vehicle
 
 GROUND_START_M = 0.05  # a start pose at or below this height rests on the ground
+BATCH_PERIODS = 25  # the compiled LQR path runs this many outer periods per call
+_NO_POSITIONS = np.zeros((0, 3))  # the LQR predicts nothing (shared, never written)
 
 
 def _secant(a: FloatArray, dt_s: float) -> FloatArray:
@@ -56,6 +63,33 @@ def _held(v: FloatArray, a: FloatArray, dt_s: float) -> FloatArray:
     if v.shape[0] > 1:
         out[:-1] = np.diff(v, axis=0) / dt_s
     return out
+
+
+@njit(cache=True, nogil=True)
+def _flat_state_into(x: FloatArray, out: FloatArray) -> None:
+    """Position, velocity and the ZYX yaw of the rigid-body state ``x`` into ``out`` (7,):
+    the yaw extracted as :func:`~..geometry.frames.euler_zyx_from_quat` does (roll, then
+    pitch, then the yaw of what remains: exact at +-90 deg pitch too)."""
+    w, qx, qy, qz = x[dyn.QUAT], x[dyn.QUAT + 1], x[dyn.QUAT + 2], x[dyn.QUAT + 3]
+    n = w * w + qx * qx + qy * qy + qz * qz
+    s = 2.0 / n if n > 0.0 else 0.0
+    r00 = 1.0 - s * (qy * qy + qz * qz)
+    r01 = s * (qx * qy - w * qz)
+    r02 = s * (qx * qz + w * qy)
+    r10 = s * (qx * qy + w * qz)
+    r11 = 1.0 - s * (qx * qx + qz * qz)
+    r12 = s * (qy * qz - w * qx)
+    r20 = s * (qx * qz - w * qy)
+    r21 = s * (qy * qz + w * qx)
+    r22 = 1.0 - s * (qx * qx + qy * qy)
+    roll = math.atan2(r21, r22)
+    pitch = math.atan2(-r20, math.hypot(r21, r22))
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    for i in range(6):
+        out[i] = x[i]
+    out[6] = math.atan2(r10 * cp + r11 * sr * sp + r12 * cr * sp,
+                        r00 * cp + r01 * sr * sp + r02 * cr * sp)
 
 
 class Termination(Enum):
@@ -195,7 +229,12 @@ class Simulation:
     def __init__(self, track: Track, traj: Trajectory, vehicle: Vehicle,
                  controller: OuterController, config: SimConfig | None = None,
                  rng: np.random.Generator | None = None,
-                 gains: InnerLoopGains | None = None) -> None:
+                 gains: InnerLoopGains | None = None, ilc: ILCConfig | None = None,
+                 plant: Vehicle | None = None) -> None:
+        """``ilc``: learn a correction of the reference across laps (:mod:`~..control.ilc`)
+        on a closed track flown for more than one lap; None: fly the reference as planned.
+        ``plant``: the vehicle that really flies when it is not the one the controllers and
+        the inner loops are built for (``vehicle``), e.g. a mass error; None: the same."""
         self.config = cfg = config or SimConfig()
         if not 1e-4 <= cfg.physics_dt_s <= 0.01:
             raise InvalidOptionError(f"physics step must be 0.1-10 ms, got {cfg.physics_dt_s}")
@@ -215,9 +254,22 @@ class Simulation:
         if not (np.isfinite(self.duration_s) and self.duration_s > 0):
             raise InvalidOptionError(f"duration must be positive, got {self.duration_s}")
         self.params = dyn.pack_vehicle(vehicle)
+        self.plant = plant if plant is not None else vehicle
+        self.plant_params = dyn.pack_vehicle(plant) if plant is not None else self.params
         self.gains = pack_gains(gains or default_gains(vehicle))
         self.wind = Wind(cfg.wind, self.rng)
         self.noise = StateNoise(cfg.noise, self.rng)
+        self._dt_physics = float(cfg.physics_dt_s)
+        self._step_offsets = np.arange(self.n_inner + 1, dtype=np.float64) * self._dt_physics
+        law = getattr(controller, "command", None)  # a compiled law on plain arrays (LQR)
+        self._law: Callable[..., FloatArray] | None = law if callable(law) else None
+        self._jerk_ff = np.zeros(3)
+        # run() flies an LQR's periods in compiled batches (the same arithmetic, draws and
+        # referee as step by step; its solve times are not taken per period there)
+        self._batchable = isinstance(controller, LQRController)
+        n_cfg = cfg.noise
+        self._noisy = (n_cfg.position_std_m > 0.0 or n_cfg.velocity_std_mps > 0.0
+                       or n_cfg.yaw_std_rad > 0.0)
         self.referee = Referee(track, cfg.race)
         self.sampler = ReferenceSampler(traj)
         self.x = initial_state(track, traj, vehicle)
@@ -238,6 +290,11 @@ class Simulation:
         self._ref_jerk = _secant(a, controller.dt_s)
         self._ref_states = np.column_stack([p, v, psi])
         self._ref_inputs = np.column_stack([_held(v, a, controller.dt_s), rate])
+        self.passages_per_lap = max(1, len(track.passages) // max(1, track.laps))
+        self.learner: LapLearner | None = None
+        if ilc is not None and track.closed and track.laps > 1:
+            self.learner = LapLearner(self._outer_t, traj.gate_times_s, self.passages_per_lap,
+                                      controller.dt_s, ilc)
         m = n_outer * self.n_inner
         self.path = np.empty((m + 1, 3))
         self.path[0] = self.x[:3]
@@ -327,40 +384,123 @@ class Simulation:
 
     def flat_state(self) -> FloatArray:
         """What the controller sees: position, velocity, yaw (with the configured noise)."""
-        yaw = euler_zyx_from_quat(self.x[dyn.QUAT:dyn.QUAT + 4])[0]
-        p, v, psi = self.noise.apply(self.x[0:3], self.x[3:6], yaw)
-        return np.concatenate([p, v, [psi]])
+        out = np.empty(7)
+        _flat_state_into(self.x, out)
+        if self._noisy:
+            p, v, psi = self.noise.apply(out[0:3], out[3:6], float(out[6]))
+            out[0:3], out[3:6], out[6] = p, v, psi
+        return out
 
     def step(self) -> ControlOutput:
-        """Advance one outer-loop period (controller, then ``n_inner`` physics steps)."""
-        k, n = self.k, self.n_inner
-        horizon = None
-        if self.horizon_steps:
-            end = k + self.horizon_steps + 1
-            horizon = Horizon(self._ref_states[k:end], self._ref_inputs[k:end])
-        state, ref = self.flat_state(), self.reference_at(k)
-        t0 = time.perf_counter()
-        out = self.controller.control(state, ref, horizon)
-        self.solve_ms[k] = (time.perf_counter() - t0) * 1e3
-        self.fallbacks += int(out.fallback)
-        if self.predicted.shape[1] and out.predicted.shape == self.predicted.shape[1:]:
-            self.predicted[k] = out.predicted
-            self.predicted_reference[k] = out.reference_horizon
-        self.commands[k] = [*out.accel_des_mps2, out.yaw_des_rad, out.yaw_rate_ff_rad_s]
-        wind = self.wind.sample(n, self.config.physics_dt_s)
-        lo = k * n
-        log = self.inner_log[lo:lo + n] if self.config.log else self.inner_log
-        self.x = run_inner(self.x, self.ctrl, np.ascontiguousarray(out.accel_des_mps2, float),
-                           out.yaw_des_rad, out.yaw_rate_ff_rad_s, n, self.config.physics_dt_s,
-                           self.params, self.gains, wind, self.path[lo:lo + n + 1], log,
-                           self.states[lo:lo + n] if self.config.log else self.states,
-                           np.ascontiguousarray(out.jerk_ff_mps3, float))
-        times = self.t + np.arange(n + 1, dtype=np.float64) * self.config.physics_dt_s
-        self.referee.update(self.path[lo:lo + n + 1], times)
-        self.k += 1
-        self.t = self.k * self.controller.dt_s
+        """Advance one outer-loop period (controller, then ``n_inner`` physics steps); the
+        controller's output for it."""
+        out = self._advance()
+        if out is None:  # the compiled law's command, as an output
+            c = self.commands[self.k - 1]
+            out = ControlOutput(c[0:3].copy(), float(c[3]), float(c[4]), _NO_POSITIONS,
+                                _NO_POSITIONS, False, self._jerk_ff.copy())
         self.last_output = out
         return out
+
+    def _advance(self) -> ControlOutput | None:
+        """One outer-loop period; the controller's output, or None where the controller's
+        compiled law (the LQR's) ran on the precomputed rows without building one."""
+        k, n = self.k, self.n_inner
+        state = self.flat_state()
+        if self.learner is not None:  # the error against the planned reference
+            self.learner.record(k, self._ref[0][k] - self.learner.delta[k] - state[:3])
+        law = self._law
+        out: ControlOutput | None = None
+        t0 = time.perf_counter()
+        if law is not None:
+            p, v, a, psi, rate = self._ref
+            cmd = law(state, p[k], v[k], a[k], float(psi[k]), float(rate[k]),
+                      self._ref_jerk[k])
+            accel, yaw_des, yaw_ff, jerk = cmd[0:3], float(psi[k]), float(cmd[3]), cmd[4:7]
+            self._jerk_ff = jerk
+        else:
+            horizon = None
+            if self.horizon_steps:
+                end = k + self.horizon_steps + 1
+                horizon = Horizon(self._ref_states[k:end], self._ref_inputs[k:end])
+            out = self.controller.control(state, self.reference_at(k), horizon)
+            accel = np.ascontiguousarray(out.accel_des_mps2, dtype=float)
+            jerk = np.ascontiguousarray(out.jerk_ff_mps3, dtype=float)
+            yaw_des, yaw_ff = out.yaw_des_rad, out.yaw_rate_ff_rad_s
+        self.solve_ms[k] = (time.perf_counter() - t0) * 1e3
+        if out is not None:
+            self.fallbacks += int(out.fallback)
+            if self.predicted.shape[1] and out.predicted.shape == self.predicted.shape[1:]:
+                self.predicted[k] = out.predicted
+                self.predicted_reference[k] = out.reference_horizon
+        row = self.commands[k]
+        row[0:3] = accel
+        row[3], row[4] = yaw_des, yaw_ff
+        wind = self.wind.next_steps(n, self._dt_physics)
+        lo = k * n
+        log = self.inner_log[lo:lo + n] if self.config.log else self.inner_log
+        self.x = run_inner(self.x, self.ctrl, accel, yaw_des, yaw_ff, n, self._dt_physics,
+                           self.params, self.gains, wind, self.path[lo:lo + n + 1], log,
+                           self.states[lo:lo + n] if self.config.log else self.states,
+                           jerk, self.plant_params)
+        self.referee.update(self.path[lo:lo + n + 1], self.t + self._step_offsets,
+                            checked=False)
+        self.k += 1
+        self.t = self.k * self.controller.dt_s
+        if self.learner is not None and self.learner.due(self.t):
+            self._learn()
+        return out
+
+    def _advance_batch(self, periods: int) -> None:
+        """``periods`` outer periods of the LQR in one compiled call (not the first: the
+        referee's first update is the Python one), stopping after the period in which the
+        race ended, as :meth:`_advance` would; the random draws (noise, then the wind, per
+        period) come in the same order."""
+        ctrl = self.controller
+        assert isinstance(ctrl, LQRController)
+        n, k0 = self.n_inner, self.k
+        noise = np.zeros((periods, 7))
+        wind = np.empty((periods, n, 3))
+        for i in range(periods):
+            if self._noisy:
+                p, v, psi = self.noise.apply(np.zeros(3), np.zeros(3), 0.0)
+                noise[i, 0:3], noise[i, 3:6], noise[i, 6] = p, v, psi
+            wind[i] = self.wind.next_steps(n, self._dt_physics)
+        ob = ctrl.observer
+        obs = ((ob.s, ob.started, ob.m, ob.L, ob.A, ob.B, ob.config.max_accel_mps2)
+               if ob is not None else (ctrl._dummy_s, ctrl._dummy_flag, ctrl._dummy_m,
+                                       ctrl._dummy_L, ctrl._dummy_A, ctrl._dummy_B, 0.0))
+        o_s, o_started, o_m, o_L, o_A, o_B, o_limit = obs
+        r = self.referee
+        p, v, a, psi, rate = self._ref
+        log_on = self.config.log
+        x = self.x.copy()
+        done = _lqr_batch(
+            k0, periods, x, self.ctrl, p, v, a, psi, rate, self._ref_jerk, ctrl.K, ctrl._lim,
+            ctrl._drag, ob is not None, o_s, o_started, o_m, o_L, o_A, o_B, o_limit, noise,
+            wind, n, self._dt_physics,
+            self.controller.dt_s, self.params, self.gains, self.plant_params, self.path,
+            self.inner_log, self.states, log_on, self.commands, r._gates, r._passage_gates,
+            r._obstacles, r._params, r._istate, r._fstate, r._ptimes, ctrl._out)
+        self.x = x
+        self.solve_ms[k0:k0 + done] = np.nan
+        self._jerk_ff = ctrl._out[4:7].copy()
+        self.k = k0 + done
+        self.t = self.k * self.controller.dt_s
+
+    def _learn(self) -> None:
+        """The next lap's reference: the planned one plus the learned correction (position,
+        and its derivatives on the velocity and the acceleration)."""
+        learner = self.learner
+        assert learner is not None
+        dt = self.controller.dt_s
+        old = learner.delta.copy()
+        old_v = np.gradient(old, dt, axis=0)
+        old_a = np.gradient(old_v, dt, axis=0)
+        learner.corrections()
+        dv, da = learner.derivatives()
+        p, v, a, psi, rate = self._ref
+        self.set_reference(p - old + learner.delta, v - old_v + dv, a - old_a + da, psi, rate)
 
     def run(self, progress: Callable[[float], object] | None = None,
             before_step: Callable[[], object] | None = None) -> SimResult:
@@ -369,10 +509,14 @@ class Simulation:
         (e.g. a cancelled job)."""
         wall0 = time.perf_counter()
         every = max(1, self.n_outer_max // 100)
-        while not self.done:
+        referee, n_max = self.referee, self.n_outer_max
+        while referee.racing and self.k < n_max:
             if before_step is not None:
                 before_step()
-            self.step()
+            if self.k > 0 and self._batchable:
+                self._advance_batch(min(BATCH_PERIODS, n_max - self.k))
+            else:
+                self.last_output = self._advance() or self.last_output
             if progress is not None and self.k % every == 0:
                 progress(self.k / self.n_outer_max)
         return self.result(time.perf_counter() - wall0)
@@ -433,7 +577,9 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         verr = speed = tilt = np.zeros(1)
     sim_time = float(times[-1]) if times.size else 0.0
     length = float(np.sum(np.linalg.norm(np.diff(sim.path[:times.size + 1], axis=0), axis=1)))
-    solve = sim.solve_ms[:sim.k] if sim.k else np.zeros(1)
+    timed = sim.solve_ms[:sim.k]
+    timed = timed[np.isfinite(timed)]  # the compiled LQR batches are not timed per period
+    solve = timed if timed.size else np.zeros(1)
     return {
         "controller": sim.controller.name,
         "completed": term is Termination.FINISHED,
@@ -444,6 +590,7 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         "gates_total": r.gates_total,
         "lap_times_s": [float(x) for x in r.lap_times_s],
         "rmse_position_m": float(np.sqrt(np.mean(err**2))),
+        "lap_rmse_position_m": lap_rmse_m(sim, times, err),
         "max_position_error_m": float(err.max()),
         "rmse_velocity_mps": float(np.sqrt(np.mean(verr**2))),
         "mean_speed_mps": length / sim_time if sim_time > 0 else 0.0,
@@ -458,6 +605,77 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         "termination": term.value,
         "outcome": flight_outcome(term, r.gates_passed, sim.traj.gate_times_s, sim_time),
     }
+
+
+@njit(cache=True, nogil=True)
+def _lqr_batch(k0: int, periods: int, x: FloatArray, ctrl: FloatArray, p: FloatArray,
+               v: FloatArray, a: FloatArray, psi: FloatArray, rate: FloatArray,
+               jerk_ref: FloatArray, K: FloatArray, lim: FloatArray, drag: FloatArray,
+               observe: bool, s: FloatArray, started: np.ndarray, m: FloatArray, L: FloatArray,
+               A: FloatArray, B: FloatArray, obs_limit: float, noise: FloatArray,
+               wind: FloatArray, n: int, dt: float, dt_outer: float, params: FloatArray,
+               gains: FloatArray, plant: FloatArray, path: FloatArray, inner_log: FloatArray,
+               states: FloatArray, log_on: bool, commands: FloatArray, gates: FloatArray,
+               passage_gates: np.ndarray, obstacles: FloatArray, rparams: FloatArray,
+               istate: np.ndarray, fstate: FloatArray, ptimes: FloatArray, out: FloatArray
+               ) -> int:
+    """Outer periods k0 .. k0 + periods - 1 of an LQR flight (``x`` updated in place): per
+    period the flat state (plus ``noise[i]``), the LQR's law, the inner loops and the rigid
+    body (``wind[i]``), then the referee; stops after the period in which the race ended.
+    Returns the periods flown."""
+    state = np.empty(7)
+    target = np.empty(4)
+    times = np.empty(n + 1)
+    no_log = np.empty((0, inner_log.shape[1]))
+    no_states = np.empty((0, states.shape[1]))
+    for i in range(periods):
+        k = k0 + i
+        _flat_state_into(x, state)
+        for j in range(7):
+            state[j] += noise[i, j]
+        lqr_law(state, p[k], v[k], a[k], psi[k], rate[k], jerk_ref[k], K, lim, drag, observe,
+                s, started, m, L, A, B, obs_limit, out)
+        for j in range(3):
+            commands[k, j] = out[j]
+            target[j] = out[j]
+        commands[k, 3] = psi[k]
+        commands[k, 4] = out[3]
+        target[3] = psi[k]
+        lo = k * n
+        xn = run_steps(x, ctrl, MODE_ACCEL, target, out[3], n, dt, params, gains,
+                             wind[i], path[lo:lo + n + 1],
+                             inner_log[lo:lo + n] if log_on else no_log,
+                             states[lo:lo + n] if log_on else no_states, out[4:7].copy(), plant)
+        for j in range(x.shape[0]):
+            x[j] = xn[j]
+        t0 = k * dt_outer
+        for j in range(n + 1):
+            times[j] = t0 + j * dt
+        advance_referee(path[lo:lo + n + 1], times, gates, passage_gates, obstacles, rparams,
+                        istate, fstate, ptimes)
+        if istate[1] != 0 or istate[0] >= ptimes.shape[0]:
+            return i + 1
+    return periods
+
+
+def lap_rmse_m(sim: Simulation, times: FloatArray, err: FloatArray) -> list[float | None]:
+    """Position RMSE (m) against the planned reference per lap (:func:`~..control.ilc.
+    lap_windows_s`: a closed multi-lap track's lap ends at its last passage, the braking to
+    the hover after the last lap is in none; otherwise one lap, the whole flight); None for
+    a lap not flown."""
+    if not times.size:
+        return [None]
+    track = sim.track
+    if track.closed and track.laps > 1:
+        windows = lap_windows_s(sim.traj.gate_times_s, sim.passages_per_lap,
+                                float(times[-1]))
+    else:
+        windows = [(0.0, float(times[-1]))]
+    out: list[float | None] = []
+    for lo, hi in windows:
+        inside = (times > lo) & (times <= hi)
+        out.append(float(np.sqrt(np.mean(err[inside] ** 2))) if inside.any() else None)
+    return out
 
 
 def simulate(track: Track, traj: Trajectory, vehicle: Vehicle, controller: OuterController,

@@ -92,6 +92,7 @@ G_ATT_PERIOD = 21  # attitude period, physics steps (as float)
 GAINS_SIZE = 22
 
 _MODE_ACCEL, _MODE_ATTITUDE, _MODE_RATES = 0, 1, 2
+MODE_ACCEL = _MODE_ACCEL  # run_steps' mode for a world acceleration command
 
 
 @dataclass(frozen=True)
@@ -364,12 +365,15 @@ def mix(thrust_n: float, torque_nm: FloatArray, params: FloatArray) -> FloatArra
 
 
 @njit(cache=True, nogil=True)
-def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rate_ff: float,
+def run_steps(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rate_ff: float,
          n_steps: int, dt_s: float, params: FloatArray, gains: FloatArray, wind: FloatArray,
          path_out: FloatArray, log_out: FloatArray, state_out: FloatArray,
-         jerk_ff: FloatArray) -> FloatArray:
-    """The shared loop; ``target`` is (ax, ay, az, yaw), (roll, pitch, yaw, T) or (w, T);
-    ``jerk_ff`` (3,) the rate of the acceleration command (accel mode only)."""
+         jerk_ff: FloatArray, plant: FloatArray) -> FloatArray:
+    """The shared loop (the simulator's compiled LQR path calls it directly); ``target`` is
+    (ax, ay, az, yaw), (roll, pitch, yaw, T) or (w, T);
+    ``jerk_ff`` (3,) the rate of the acceleration command (accel mode only). The loops use
+    ``params`` (the vehicle they believe in), the rigid body ``plant`` (the one that flies:
+    the same vector, or e.g. a heavier one)."""
     xs = x.copy()
     work = np.empty((5, dyn.STATE_SIZE))
     torque = np.empty(3)
@@ -423,7 +427,7 @@ def _run(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, yaw_rat
                 log_out[i, LOG_ROTOR_CMD + j] = cmd[j]
             log_out[i, LOG_ROLL_SP] = ctrl[C_ROLL_SP]
             log_out[i, LOG_PITCH_SP] = ctrl[C_PITCH_SP]
-        dyn.rk4_into(xs, cmd, wind[i], params, dt_s, work, xs)
+        dyn.rk4_into(xs, cmd, wind[i], plant, dt_s, work, xs)
         for j in range(3):
             path_out[i + 1, j] = xs[dyn.POS + j]
         if keep_states:
@@ -437,7 +441,8 @@ def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_
               yaw_rate_ff: float, n_steps: int, dt_s: float, params: FloatArray,
               gains: FloatArray, wind: FloatArray, path_out: FloatArray, log_out: FloatArray,
               state_out: FloatArray | None = None,
-              jerk_ff: FloatArray | None = None) -> FloatArray:
+              jerk_ff: FloatArray | None = None,
+              plant: FloatArray | None = None) -> FloatArray:
     """Fly ``n_steps`` physics steps of ``dt_s`` s toward a desired world acceleration.
 
     The command moves on within the call: ``a(tau) = accel_des_world + jerk_ff tau`` (m/s^2,
@@ -451,18 +456,21 @@ def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_
     (n_steps, 3)). ``path_out`` (n_steps + 1, 3) gets the position at entry and after each
     step; ``log_out`` (n_steps, LOG_SIZE) the ``LOG_*`` columns (pass a (0, LOG_SIZE) array
     to skip); the optional ``state_out`` (n_steps, STATE_SIZE) the state after each step
-    (omit it, or pass (0, STATE_SIZE), to skip). Returns the new state; ``x`` is not
-    modified, ``ctrl`` (CTRL_SIZE,) is updated in place.
+    (omit it, or pass (0, STATE_SIZE), to skip). ``plant`` (PARAMS_SIZE,): the rigid body
+    that flies when it differs from the one the loops are tuned for (``params``; None: the
+    same), e.g. a mass error. Returns the new state; ``x`` is not modified, ``ctrl``
+    (CTRL_SIZE,) is updated in place.
     """
     target = np.empty(4)
     target[:3] = accel_des_world
     target[3] = yaw_des
     jerk = np.zeros(3) if jerk_ff is None else jerk_ff
+    body = params if plant is None else plant
     if state_out is None:
-        return _run(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains,
-                    wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)), jerk)
-    return _run(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains, wind,
-                path_out, log_out, state_out, jerk)
+        return run_steps(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains,
+                    wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)), jerk, body)
+    return run_steps(x, ctrl, _MODE_ACCEL, target, yaw_rate_ff, n_steps, dt_s, params, gains, wind,
+                path_out, log_out, state_out, jerk, body)
 
 
 @njit(cache=True, nogil=True)
@@ -473,8 +481,8 @@ def run_attitude(x: FloatArray, ctrl: FloatArray, roll_des: float, pitch_des: fl
     """As :func:`run_inner` with the attitude (ZYX Euler, rad) and collective thrust (N)
     commanded; the feed-forward is ``yaw_rate_ff`` about body z."""
     target = np.array([roll_des, pitch_des, yaw_des, thrust_n])
-    return _run(x, ctrl, _MODE_ATTITUDE, target, yaw_rate_ff, n_steps, dt_s, params, gains,
-                wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)), np.zeros(3))
+    return run_steps(x, ctrl, _MODE_ATTITUDE, target, yaw_rate_ff, n_steps, dt_s, params, gains,
+                wind, path_out, log_out, np.empty((0, dyn.STATE_SIZE)), np.zeros(3), params)
 
 
 @njit(cache=True, nogil=True)
@@ -485,5 +493,5 @@ def run_rates(x: FloatArray, ctrl: FloatArray, rate_sp_rad_s: FloatArray, thrust
     target = np.empty(4)
     target[:3] = rate_sp_rad_s
     target[3] = thrust_n
-    return _run(x, ctrl, _MODE_RATES, target, 0.0, n_steps, dt_s, params, gains, wind,
-                path_out, log_out, np.empty((0, dyn.STATE_SIZE)), np.zeros(3))
+    return run_steps(x, ctrl, _MODE_RATES, target, 0.0, n_steps, dt_s, params, gains, wind,
+                path_out, log_out, np.empty((0, dyn.STATE_SIZE)), np.zeros(3), params)
