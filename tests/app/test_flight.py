@@ -42,6 +42,7 @@ SHORT: dict[str, Any] = {
     "gates": [{"name": "A", "position": [6.0, 0.0, 1.5], "yaw_deg": 0.0},
               {"name": "B", "position": [12.0, 2.0, 1.5], "yaw_deg": 0.0}]}
 GET_LIVE_KEYS = {"controller", "speed", "vehicle", "wind", "seed", "drag_compensation",
+                 "disturbance_observer", "ilc",
                  "stretch_to_limits", "planner", "optimize", "alpha", "lap_time_s",
                  "mpc_horizon", "mpc_rate_hz", "timing", "limit_margin", "pieces"}
 
@@ -80,9 +81,10 @@ def test_the_cli_and_rest_defaults_are_the_same_spec() -> None:
 def test_cli_and_rest_build_the_same_flight(track: Track, controller: str) -> None:
     wind = WindConfig((1.0, 0.0, 0.0), 0.5, 2.0)
     cli = cli_spec("--controller", controller, "--speed", "4", "--wind", "1,0,0,0.5,2",
-                   "--seed", "7", "--no-drag-compensation")
+                   "--seed", "7", "--no-drag-compensation", "--no-disturbance-observer")
     rest = SimulationRequest.model_validate(
         {"controller": controller, "speed": 4.0, "seed": 7, "drag_compensation": False,
+         "disturbance_observer": False,
          "wind": {"mean": [1.0, 0.0, 0.0], "gust_std": 0.5, "tau": 2.0}}).to_spec()
     assert cli == rest and cli.wind == wind
     a, b = new_simulation(plan_flight(track, cli)), new_simulation(plan_flight(track, rest))
@@ -94,7 +96,10 @@ def test_cli_and_rest_build_the_same_flight(track: Track, controller: str) -> No
         assert sim.config.wind == wind and sim.config.noise == NoiseConfig()
         assert sim.duration_s == pytest.approx(sim.traj.duration_s + SimConfig.extra_time_s)
     assert type(a.controller) is type(b.controller)
+    assert a.controller.observer is None and b.controller.observer is None
     assert a.config == b.config and a.n_outer_max == b.n_outer_max
+    assert new_simulation(plan_flight(track, FlightSpec(controller=controller))
+                          ).controller.observer is not None  # on by default
 
 
 def test_the_cli_options_map_onto_the_spec() -> None:
@@ -172,3 +177,18 @@ def test_a_change_of_any_flight_setting_restarts_the_flight() -> None:
                    {"frame_border_m": 0.2}, {"mpc_horizon": 12}, {"seed": 1}):
         assert replace(base, **change).flight_key() != base.flight_key(), change
     assert replace(base, speed_mps=5.0).flight_key() == base.flight_key()
+
+
+@pytest.mark.parametrize("controller", ["lqr", "mpc"])
+def test_the_disturbance_observer_holds_the_line_in_a_steady_wind(track: Track,
+                                                                  controller: str) -> None:
+    """A 3 m/s cross wind the drag compensation does not know: the offset-free controllers
+    track the plan at least twice as closely as the paper's."""
+    wind = WindConfig((0.0, 3.0, 0.0), 0.0, 2.0)
+    rmse = {}
+    for observer in (False, True):
+        spec = FlightSpec(controller=controller, wind=wind, disturbance_observer=observer)
+        m = new_simulation(plan_flight(track, spec), log_flight=False).run().metrics
+        assert m["outcome"] == "finished", m
+        rmse[observer] = m["rmse_position_m"]
+    assert rmse[True] < 0.5 * rmse[False], rmse

@@ -20,7 +20,7 @@ def test_health_and_index(client: TestClient) -> None:
     page = client.get("/")
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
     assert 'href="/docs"' in page.text and "headless" in page.text
-    assert "fetch(\"/tracks\")" in page.text
+    assert "api(\"/tracks\")" in page.text and "Authorization" in page.text
 
 
 def test_openapi_lists_the_routes(client: TestClient) -> None:

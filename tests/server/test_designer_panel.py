@@ -104,12 +104,14 @@ def test_wind_drag_and_vehicle_reach_the_spec(designer) -> None:
     p.wind.value = (2.0, -1.0, 0.0)
     p.gusts.value = 0.5
     p.drag.value = False
+    p.observer.value = False
     p.vehicle.value = "crazyflie"
     p.speed.value = 1.5
     settle(d)
     spec = d.editor.spec
     assert spec.wind.mean_mps == (2.0, -1.0, 0.0) and spec.wind.gust_std_mps == 0.5
     assert not spec.drag_compensation and spec.vehicle == "crazyflie"
+    assert not spec.disturbance_observer
     assert d.editor.latest().plan.vehicle.name.lower().startswith("crazyflie")
 
 

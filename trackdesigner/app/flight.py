@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from trackdesigner.core.control.ilc import ILCConfig
 from trackdesigner.core.control.lqr import LQR_RATE_HZ, LQRController
 from trackdesigner.core.control.mpc import MPCConfig, MPCController
 from trackdesigner.core.errors import InvalidOptionError
@@ -73,6 +74,8 @@ class FlightSpec:
     wind: WindConfig = field(default_factory=WindConfig)
     seed: int = 0
     drag_compensation: bool = True
+    disturbance_observer: bool = True
+    ilc: bool = False
     feasible: bool = False
     planner: PlannerOptions = field(default_factory=lambda: PlannerOptions(hover=True))
     optimize: bool = False
@@ -117,13 +120,14 @@ class FlightSpec:
     def mpc_config(self) -> MPCConfig:
         """The MPC's settings (its weights are MPCConfig's; raises InvalidOptionError)."""
         return MPCConfig(horizon=self.mpc_horizon, rate_hz=self.mpc_rate_hz,
-                         drag_compensation=self.drag_compensation)
+                         drag_compensation=self.drag_compensation,
+                         disturbance_observer=self.disturbance_observer)
 
     def flight_key(self) -> tuple[Any, ...]:
         """What the flight depends on beyond the trajectory: a change restarts the flight."""
         return (self.controller, self.vehicle, self.wind, self.seed, self.drag_compensation,
-                self.mpc_horizon, self.mpc_rate_hz, self.lqr_rate_hz, self.noise,
-                self.duration_s, self.frame_border_m)
+                self.disturbance_observer, self.ilc, self.mpc_horizon, self.mpc_rate_hz,
+                self.lqr_rate_hz, self.noise, self.duration_s, self.frame_border_m)
 
     def to_dict(self) -> dict[str, Any]:
         """The REST view (``GET /live``)."""
@@ -132,6 +136,7 @@ class FlightSpec:
                 "wind": {"mean": list(w.mean_mps), "gust_std": w.gust_std_mps,
                          "tau": w.gust_time_constant_s},
                 "seed": self.seed, "drag_compensation": self.drag_compensation,
+                "disturbance_observer": self.disturbance_observer, "ilc": self.ilc,
                 "stretch_to_limits": self.feasible,
                 "planner": {"degree": o.degree, "minimize": DERIVATIVE_LABELS[o.minimize],
                             "within_opening": o.within_opening,
@@ -235,7 +240,8 @@ def build_controller(vehicle: Vehicle, spec: FlightSpec) -> Controller:
     """The outer controller ``spec`` names: the LQR at ``spec.lqr_rate_hz``, the MPC at
     ``spec``'s horizon and rate."""
     if spec.controller == "lqr":
-        return LQRController(vehicle, spec.lqr_rate_hz, drag_compensation=spec.drag_compensation)
+        return LQRController(vehicle, spec.lqr_rate_hz, drag_compensation=spec.drag_compensation,
+                             disturbance_observer=spec.disturbance_observer)
     if spec.controller == "mpc":
         return MPCController(vehicle, spec.mpc_config())
     raise InvalidOptionError(f"unknown controller {spec.controller!r} (lqr, mpc)")
@@ -256,11 +262,14 @@ def sim_config(spec: FlightSpec, vehicle: Vehicle, *, log: bool = True) -> SimCo
 
 
 def new_simulation(plan: Plan, *, log_flight: bool = True,
-                   controller: Controller | None = None) -> Simulation:
+                   controller: Controller | None = None,
+                   plant: Vehicle | None = None) -> Simulation:
     """A fresh flight of ``plan`` from the start, its generator seeded with ``spec.seed``
-    (``controller``: one to reuse, else :func:`build_controller`'s)."""
+    (``controller``: one to reuse, else :func:`build_controller`'s; ``plant``: the vehicle
+    that really flies when it is not the planned one, e.g. a sweep's mass error)."""
     spec, vehicle = plan.spec, plan.vehicle
     config = sim_config(spec, vehicle, log=log_flight)
     ctrl = controller if controller is not None else build_controller(vehicle, spec)
     return Simulation(plan.track, plan.trajectory, vehicle, ctrl,
-                      config, np.random.default_rng(spec.seed))
+                      config, np.random.default_rng(spec.seed),
+                      ilc=ILCConfig() if spec.ilc else None, plant=plant)

@@ -1,5 +1,5 @@
 """The ``trackdesigner`` command line: ``solve``, ``simulate``, ``experiment``, ``serve``,
-``convert``.
+``convert``, ``sweep``.
 
 Every option is checked before any work starts; a bad one ends with exit code 2 and a message
 naming the option (or file) and the reason. Exit codes: 0 done; 1 a failure of the machine
@@ -38,9 +38,12 @@ from trackdesigner.cli.options import (
     add_flight_arguments,
     add_planner_arguments,
     add_track_arguments,
+    cors_origin,
     port_number,
     repeat_count,
+    token_text,
 )
+from trackdesigner.cli.sweep import add_sweep_parser
 from trackdesigner.core.errors import TrackDesignerError
 
 __all__ = ["EXIT_ERROR", "EXIT_FLIGHT_FAILED", "EXIT_OK", "EXIT_USAGE", "UsageError",
@@ -101,12 +104,15 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", metavar="DIR", required=True, help="where to write the report")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     e.set_defaults(func=cmd_experiment, parser=e)
+    add_sweep_parser(sub)
     v = sub.add_parser(
         "serve", help="run the 3D designer with the REST API (or --headless: the API alone)",
         description="Serve the 3D designer (viser, in the browser: drag a gate's gizmo and "
                     "the spline re-solves while the MPC keeps flying it) and the REST API "
                     "(OpenAPI at /docs) with the live flight streamed on /live/stream. Binds "
-                    "127.0.0.1 by default; --host exposes it on purpose. Ctrl-C stops it.")
+                    "127.0.0.1 by default; --host exposes the API on purpose, with a token "
+                    "(generated and printed unless --token gives one), while the designer "
+                    "stays on 127.0.0.1 unless --public-designer. Ctrl-C stops it.")
     add_track_arguments(v)
     v.add_argument("--headless", action="store_true",
                    help="without the 3D designer (for scripts and CI)")
@@ -118,6 +124,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="REST API port; 0 picks a free one (default %(default)s)")
     v.add_argument("--data-dir", metavar="DIR",
                    help="where tracks are stored (default: the user's data directory)")
+    s = v.add_argument_group("sharing")
+    s.add_argument("--token", type=token_text, metavar="TOKEN",
+                   help="require 'Authorization: Bearer TOKEN' on every API route but /health "
+                        "(default: $TRACKDESIGNER_TOKEN; off loopback without either, one is "
+                        "generated and printed; an option is visible to this machine's other "
+                        "users in ps, the variable is not)")
+    s.add_argument("--public-designer", action="store_true",
+                   help="bind the 3D designer on --host too (it has NO authentication; by "
+                        "default it stays on 127.0.0.1: reach it with ssh -L)")
+    s.add_argument("--cors-origin", type=cors_origin, action="append", default=[],
+                   metavar="ORIGIN",
+                   help="allow cross-origin requests from this web origin, "
+                        "http(s)://host[:port] (repeatable; default: CORS off)")
     v.set_defaults(func=cmd_serve, parser=v)
     c = sub.add_parser(
         "convert", help="convert a track (FlightGoggles .yaml, lsy .toml, .json) to track JSON",

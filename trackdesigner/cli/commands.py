@@ -23,6 +23,7 @@ from trackdesigner.cli.options import (
     EXIT_OK,
     MAX_DURATION_S,
     UsageError,
+    api_token,
     check_host,
     check_output_dir,
     check_output_file,
@@ -135,6 +136,9 @@ def print_summary(s: dict[str, Any]) -> None:
         lines.append(f"race line      {r['pieces_per_segment']} pieces per segment, "
                      f"{r['iterations']} iterations in {r['rounds']} rounds, "
                      f"{r['touch_ups']} touch-ups"
+                     + (f", rotors {100 * r['rotor_floor_fraction']:.0f}-"
+                        f"{100 * r['rotor_peak_fraction']:.0f} % of max"
+                        if r["rotor_peak_fraction"] is not None else "")
                      + (" (CANCELLED: the best line so far)" if r["cancelled"] else ""))
     if "within_limits" in s:
         wl = s["within_limits"]
@@ -251,6 +255,9 @@ def print_flight(m: dict[str, Any]) -> None:
         f"gates          {m['gates_passed']}/{m['gates_total']}, lap times {laps} s",
         f"position error RMSE {m['rmse_position_m']:.3f} m, max {m['max_position_error_m']:.3f} m",
         f"velocity error RMSE {m['rmse_velocity_mps']:.3f} m/s",
+    ] + (["per lap        RMSE " + ", ".join("-" if x is None else f"{x:.4f}"
+                                              for x in m["lap_rmse_position_m"]) + " m"]
+         if len(m.get("lap_rmse_position_m", ())) > 1 else []) + [
         f"speed          mean {m['mean_speed_mps']:.2f} m/s, max {m['max_speed_mps']:.2f} m/s; "
         f"max tilt {m['max_tilt_deg']:.1f} deg",
         f"time           {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.3f} s "
@@ -299,19 +306,24 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 # --- serve and convert ------------------------------------------------------------------------
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from trackdesigner.server.serve import serve_designer, serve_headless
+    from trackdesigner.server.serve import access_for, serve_designer, serve_headless
 
     check_host(args.host)
     if args.data_dir:
         check_output_dir("--data-dir", args.data_dir)
     data_dir = Path(args.data_dir) if args.data_dir else None
+    access = access_for(args.host, api_token(args), tuple(dict.fromkeys(args.cors_origin)),
+                        args.public_designer)
     if args.headless:
         if args.track:
             raise UsageError("--headless serves the stored tracks and the built-in one; give "
                              "TRACK to the designer (without --headless)")
-        return serve_headless(args.host, args.api_port, data_dir)
+        if args.public_designer:
+            raise UsageError("--public-designer is for the 3D designer, which --headless does "
+                             "not run")
+        return serve_headless(args.host, args.api_port, data_dir, access)
     track = load_track_argument(args) if args.track else None
-    return serve_designer(track, args.host, args.port, args.api_port, data_dir)
+    return serve_designer(track, args.host, args.port, args.api_port, data_dir, access)
 
 
 def cmd_convert(args: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,7 +20,11 @@ from trackdesigner.core.control.lqr import LQR_RATE_HZ
 from trackdesigner.core.control.mpc import RACE_MPC, MPCConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.polynomial import hermite_order
-from trackdesigner.core.planning.minsnap import SUPPORTED_DEGREES, PlannerOptions
+from trackdesigner.core.planning.minsnap import (
+    MIN_GATE_SPEED_MPS,
+    SUPPORTED_DEGREES,
+    PlannerOptions,
+)
 from trackdesigner.core.planning.pipeline import (
     DEFAULT_LIMIT_MARGIN,
     DEFAULT_SPEED_MPS,
@@ -142,6 +147,61 @@ def noise_text(text: str) -> str:
     return text
 
 
+_ORIGIN = re.compile(r"(?P<scheme>https?)://"
+                     r"(?P<host>\[[0-9a-f:.]+\]|[a-z0-9](?:[a-z0-9.-]*[a-z0-9])?)"
+                     r"(?::(?P<port>[0-9]{1,5}))?")
+_DEFAULT_PORTS = {"http": 80, "https": 443}
+
+
+def cors_origin(text: str) -> str:
+    """``--cors-origin``: an origin ``http(s)://host[:port]``, as browsers send it (lower
+    case, without the scheme's default port)."""
+    m = _ORIGIN.fullmatch(text.strip().lower())
+    if m is None:
+        hint = (" (an origin has no path, not even a trailing /)"
+                if re.fullmatch(r"https?://[^/]+/.*", text.strip(), re.IGNORECASE) else "")
+        raise argparse.ArgumentTypeError(f"{text!r} is not an origin of the form "
+                                         f"http(s)://host[:port]{hint}")
+    scheme, host, port = m.group("scheme"), m.group("host"), m.group("port")
+    if port is not None and not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: the port must be 1-65535, got {port}")
+    keep = port is not None and int(port) != _DEFAULT_PORTS[scheme]
+    return f"{scheme}://{host}" + (f":{int(port)}" if keep else "")
+
+
+TOKEN_ENV = "TRACKDESIGNER_TOKEN"
+
+
+def _token_problem(token: str) -> str | None:
+    """What makes ``token`` unusable in a header (never echoing it)."""
+    if not token:
+        return "is empty"
+    if any(not 0x21 <= ord(c) <= 0x7E for c in token):
+        return "must be printable ASCII without spaces (it is sent in a header)"
+    return None
+
+
+def token_text(text: str) -> str:
+    """``--token``: a token fit for ``Authorization: Bearer`` (the message never shows it)."""
+    problem = _token_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"the token {problem}")
+    return text
+
+
+def api_token(args: argparse.Namespace) -> str | None:
+    """``--token``, else ``$TRACKDESIGNER_TOKEN`` (unset or empty: none)."""
+    if args.token is not None:
+        return str(args.token)
+    token = os.environ.get(TOKEN_ENV, "")
+    if not token:
+        return None
+    problem = _token_problem(token)
+    if problem is not None:
+        raise UsageError(f"{TOKEN_ENV}: the token {problem}")
+    return token
+
+
 # --- checks before any work -------------------------------------------------------------------
 
 def check_output_file(option: str, path: str, suffixes: Sequence[str]) -> None:
@@ -260,7 +320,8 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
     q.add_argument("--opening-fraction", type=fraction, default=0.5, metavar="F",
                    help="usable fraction of width and height with --within-opening "
                         "(default %(default)s)")
-    q.add_argument("--min-gate-speed", type=positive_up_to(MAX_SPEED_MPS), default=0.1,
+    q.add_argument("--min-gate-speed", type=positive_up_to(MAX_SPEED_MPS),
+                   default=MIN_GATE_SPEED_MPS,
                    metavar="MPS",
                    help="minimum speed along each gate's axis (default %(default)s)")
     q.add_argument("--no-hover", action="store_true",
@@ -292,6 +353,14 @@ def add_flight_arguments(f: argparse._ArgumentGroup) -> None:
                         "by default)")
     f.add_argument("--no-drag-compensation", action="store_true",
                    help="do not add the known drag at the reference velocity (paper set-up)")
+    f.add_argument("--no-disturbance-observer", action="store_true",
+                   help="without the disturbance observer (its estimate of the unmodelled "
+                        "acceleration: wind, model errors) in the LQR and the MPC (paper "
+                        "set-up)")
+    f.add_argument("--ilc", action="store_true",
+                   help="learn across laps (iterative learning control): each lap's "
+                        "reference is corrected by the last lap's tracking error, on a closed "
+                        "track flown for more than one lap; lap_rmse_position_m shows it")
 
 
 def add_disturbance_arguments(f: argparse._ArgumentGroup) -> None:
@@ -418,6 +487,8 @@ def flight_spec(args: argparse.Namespace, controller: str | None = None) -> Flig
         mpc_rate = args.rate or mpc.rate_hz
     return replace(spec, controller=controller or spec.controller, wind=parse_wind(args.wind),
                    noise=parse_noise(args.noise), seed=args.seed,
-                   drag_compensation=not args.no_drag_compensation, mpc_horizon=horizon,
+                   drag_compensation=not args.no_drag_compensation,
+                   disturbance_observer=not args.no_disturbance_observer, ilc=args.ilc,
+                   mpc_horizon=horizon,
                    mpc_rate_hz=mpc_rate, lqr_rate_hz=args.rate or LQR_RATE_HZ,
                    duration_s=args.duration, frame_border_m=args.frame_border)

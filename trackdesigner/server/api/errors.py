@@ -32,6 +32,22 @@ class Conflict(ServerError):
     """The request conflicts with the server's state (409)."""
 
 
+class Unauthorized(ServerError):
+    """The request lacks the server's token, or has a wrong one (401)."""
+
+    def __init__(self, msg: str, *, invalid_token: bool = False) -> None:
+        super().__init__(msg)
+        self.invalid_token = invalid_token
+
+
+def unauthorized_response(msg: str, *, invalid_token: bool = False) -> JSONResponse:
+    """401 with ``WWW-Authenticate: Bearer`` (RFC 6750: ``error="invalid_token"`` when a
+    token was sent but is not the server's) and the error at ``Authorization``."""
+    challenge = 'Bearer error="invalid_token"' if invalid_token else "Bearer"
+    return JSONResponse(_detail("Authorization", msg, "unauthorized"), status_code=401,
+                        headers={"WWW-Authenticate": challenge})
+
+
 def _detail(loc: str, msg: str, kind: str) -> dict:
     return {"detail": [{"loc": loc, "msg": msg, "type": kind}]}
 
@@ -51,6 +67,10 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(InvalidTrackError)
     async def invalid_track(_: Request, exc: InvalidTrackError) -> JSONResponse:
         return JSONResponse(_detail(exc.path, exc.reason, "invalid_track"), status_code=422)
+
+    @app.exception_handler(Unauthorized)
+    async def unauthorized(_: Request, exc: Unauthorized) -> JSONResponse:
+        return unauthorized_response(str(exc), invalid_token=exc.invalid_token)
 
     for exc_type, (loc, kind, status) in _PLAIN.items():
         app.add_exception_handler(exc_type, _plain_handler(loc, kind, status))

@@ -1,4 +1,5 @@
-"""A pure ASGI middleware refusing request bodies over a size limit with 413."""
+"""Limits that keep one client from starving the others: a pure ASGI middleware refusing
+request bodies over a size limit with 413, and the cap on ``/live/stream`` subscribers."""
 
 from __future__ import annotations
 
@@ -61,3 +62,25 @@ class BodySizeLimit:
         await send({"type": "http.response.start", "status": 413,
                     "headers": [(b"content-type", b"application/json")]})
         await send({"type": "http.response.body", "body": body.encode()})
+
+
+class StreamSlots:
+    """At most ``limit`` holders at once (the ``/live/stream`` subscribers); used from the
+    event loop only, so a plain counter is enough."""
+
+    def __init__(self, limit: int) -> None:
+        if limit < 1:
+            raise ValueError(f"max_stream_clients must be at least 1, got {limit}")
+        self.limit = limit
+        self.taken = 0
+
+    def acquire(self) -> bool:
+        """Take a slot; False when all are taken."""
+        if self.taken >= self.limit:
+            return False
+        self.taken += 1
+        return True
+
+    def release(self) -> None:
+        """Give a slot back (once per successful :meth:`acquire`)."""
+        self.taken = max(0, self.taken - 1)

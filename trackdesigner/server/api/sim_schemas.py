@@ -118,6 +118,12 @@ class FlightRequest(BaseModel):
         0, description="seed of the random draws (wind gusts)")
     drag_compensation: bool = Field(True, description="add the known drag at the reference "
                                                       "velocity to the command")
+    disturbance_observer: bool = Field(
+        True, description="estimate the unmodelled acceleration (wind, model errors) and take "
+                          "it off the command: offset-free LQR and MPC (false: the paper's)")
+    ilc: bool = Field(False, description="learn across laps (iterative learning control): "
+                                         "each lap's reference corrected by the last lap's "
+                                         "error, on a closed multi-lap track")
     feasible: bool = Field(False, description="stretch the timing until the trajectory meets "
                                               "the vehicle's limits")
 
@@ -164,7 +170,9 @@ class FlightRequest(BaseModel):
         mpc = RACE_MPC if self.timing == "race" else MPCConfig()
         return FlightSpec(controller=self.controller, speed_mps=speed,
                           vehicle=self.vehicle, wind=self.wind_config(), seed=self.seed,
-                          drag_compensation=self.drag_compensation, feasible=self.feasible,
+                          drag_compensation=self.drag_compensation,
+                          disturbance_observer=self.disturbance_observer, ilc=self.ilc,
+                          feasible=self.feasible,
                           timing_mode=self.timing_mode, limit_margin=self.margin,
                           pieces=self.pieces, mpc_horizon=mpc.horizon, mpc_rate_hz=mpc.rate_hz)
 
@@ -244,6 +252,9 @@ class LiveStatus(BaseModel):
     wind: dict[str, Any]
     seed: int
     drag_compensation: bool
+    disturbance_observer: bool = Field(True, description="the LQR's and the MPC's disturbance "
+                                                         "observer is on")
+    ilc: bool = Field(False, description="the flight learns across laps")
     stretch_to_limits: bool = Field(description="the timing is stretched until the vehicle's "
                                                 "limits hold (the request's feasible option)")
     feasible: bool | None = Field(description="the plan's verdict: within the vehicle's limits "

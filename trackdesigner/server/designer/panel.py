@@ -156,6 +156,14 @@ class Panel:
             self.mpc_rate = gui.add_number("MPC rate (Hz)", spec.mpc_rate_hz, min=5.0,
                                            max=200.0, step=1.0)
             self.drag = gui.add_checkbox("Drag compensation", spec.drag_compensation)
+            self.observer = gui.add_checkbox(
+                "Disturbance observer", spec.disturbance_observer,
+                hint="Estimate the wind and model errors and take them off the command "
+                     "(off: the paper's controllers)")
+            self.ilc = gui.add_checkbox(
+                "Learn across laps (ILC)", spec.ilc,
+                hint="Correct each lap's reference by the last lap's tracking error (a closed "
+                     "track flown for several laps)")
             self.wind = gui.add_vector3("Wind mean (m/s)", spec.wind.mean_mps, step=0.5)
             self.gusts = gui.add_number("Gust std (m/s)", spec.wind.gust_std_mps, min=0.0,
                                         max=10.0, step=0.1)
@@ -164,8 +172,8 @@ class Panel:
         self.play.on_click(self._on_play)
         self.reset.on_click(self._on_reset)
         self.time_scale.on_update(self._on_time_scale)
-        for h in (self.controller, self.mpc_horizon, self.mpc_rate, self.drag, self.wind,
-                  self.gusts, self.vehicle):
+        for h in (self.controller, self.mpc_horizon, self.mpc_rate, self.drag, self.observer,
+                  self.ilc, self.wind, self.gusts, self.vehicle):
             h.on_update(self._on_spec)
 
     def _build_planner(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
@@ -316,6 +324,8 @@ class Panel:
         s(self.mpc_horizon, "disabled", not mpc)
         s(self.mpc_rate, "disabled", not mpc)
         s(self.drag, "value", spec.drag_compensation)
+        s(self.observer, "value", spec.disturbance_observer)
+        s(self.ilc, "value", spec.ilc)
         s(self.wind, "value", tuple(spec.wind.mean_mps))
         s(self.gusts, "value", spec.wind.gust_std_mps)
         s(self.vehicle, "value", spec.vehicle)
@@ -428,7 +438,9 @@ class Panel:
         spec = replace(
             base, controller=CONTROLLERS[self.controller.value],
             speed_mps=float(self.speed.value), vehicle=self.vehicle.value, wind=wind,
-            drag_compensation=bool(self.drag.value), feasible=bool(self.feasible.value),
+            drag_compensation=bool(self.drag.value),
+            disturbance_observer=bool(self.observer.value), ilc=bool(self.ilc.value),
+            feasible=bool(self.feasible.value),
             planner=planner, optimize=mode in TIMING_MODES[1:4],
             timing_mode={TIMING_MODES[0]: "speed", LIMITS_MODE: "limits"}.get(mode, "optimize"),
             limit_margin=float(self.limit_margin.value),

@@ -1,6 +1,10 @@
 """The live flight: ``GET /live``, ``PUT /live`` (switch track and controller), its clock
 (``POST /live/pause``, ``/live/resume``, ``/live/reset``, ``PATCH /live`` with ``time_scale``,
 ``paused``) and the ``/live/stream`` websocket (the latest state at ``settings.live_rate_hz``).
+
+The websocket has a router of its own (:data:`stream_router`): it checks the token itself
+(``?token=`` or the header; closes with 1008 without it) and caps its subscribers at
+``settings.max_stream_clients`` (closes with 1013 beyond).
 """
 
 from __future__ import annotations
@@ -12,10 +16,15 @@ from typing import Any
 import anyio
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from trackdesigner.server.api.auth import stream_token_problem
 from trackdesigner.server.api.deps import LiveDep
 from trackdesigner.server.api.sim_schemas import LiveControls, LiveRequest, LiveStatus
 
 router = APIRouter(prefix="/live", tags=["live"])
+stream_router = APIRouter(prefix="/live", tags=["live"])
+
+POLICY_VIOLATION = 1008  # WebSocket close codes (RFC 6455, IANA)
+TRY_AGAIN_LATER = 1013
 
 
 @router.get("", response_model=LiveStatus)
@@ -93,13 +102,37 @@ async def _until_closed(websocket: WebSocket) -> None:
             return
 
 
-@router.websocket("/stream")
+@stream_router.websocket("/stream")
 async def stream(websocket: WebSocket) -> None:
     """JSON messages ``{"t", "position", "velocity", "attitude_wxyz", "reference_position",
     "predicted", "reference_horizon", "gates_passed", "lap", "crashed", ..., "paused",
-    "time_scale", "speed_mps", "position_error_m", "thrust_n"}``."""
-    live = websocket.app.state.live
-    await websocket.accept()
+    "time_scale", "speed_mps", "position_error_m", "thrust_n"}``. With a token: ``?token=``
+    or ``Authorization: Bearer``, else closed with 1008; beyond ``max_stream_clients``
+    subscribers, closed with 1013."""
+    state = websocket.app.state
+    await websocket.accept()  # first, so that the client sees the close code and reason
+    problem = stream_token_problem(websocket, state.settings.token)
+    if problem is not None:
+        await _close(websocket, POLICY_VIOLATION, problem)
+        return
+    slots = state.stream_slots
+    if not slots.acquire():
+        await _close(websocket, TRY_AGAIN_LATER,
+                     f"too many stream clients (at most {slots.limit}): try again later")
+        return
+    try:
+        await _serve_stream(websocket, state.live)
+    finally:
+        slots.release()
+
+
+async def _close(websocket: WebSocket, code: int, reason: str) -> None:
+    with contextlib.suppress(WebSocketDisconnect, OSError, RuntimeError):
+        await websocket.close(code=code, reason=reason)
+
+
+async def _serve_stream(websocket: WebSocket, live: Any) -> None:
+    """Send the latest state until the client goes away."""
     live.subscribe()
     try:
         async with anyio.create_task_group() as tg:

@@ -1,4 +1,5 @@
-"""``/health`` and the index page."""
+"""``/health`` and the index page: both open even when the server has a token (the page holds
+no data; its script sends the token it finds in the page's ``?token=`` to the API)."""
 
 from __future__ import annotations
 
