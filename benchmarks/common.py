@@ -1,6 +1,7 @@
 """What every benchmark does first: its command line (``--quick``, ``--json`` and its own
-options), one BLAS thread, and the process pinned to CPU 0 where ``os.sched_setaffinity``
-exists (the figures are for one core)."""
+options), one BLAS thread, and the process pinned to one core where
+``os.sched_setaffinity`` exists (the figures are for one core): the first of the CPUs it may
+use, CPU 0 unless started under e.g. ``taskset -c 1`` (two benchmarks side by side)."""
 
 from __future__ import annotations
 
@@ -26,5 +27,5 @@ def start(doc: str | None, quick_help: str, argv: Sequence[str] | None = None,
     limit_blas_threads()
     pinned = hasattr(os, "sched_setaffinity")
     if pinned:
-        os.sched_setaffinity(0, {0})
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     return args, pinned
