@@ -44,6 +44,7 @@ import numpy as np
 from trackdesigner.app.flight import MAX_FLIGHT_S, FlightSpec, new_simulation, plan_flight
 from trackdesigner.core.errors import InvalidOptionError, InvalidVehicleError, TrackDesignerError
 from trackdesigner.core.geometry.frames import quat_from_rotmat, rotmat_from_quat
+from trackdesigner.core.sim.disturbances import bounded_number
 from trackdesigner.core.track.model import Gate, Track
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 
@@ -62,20 +63,6 @@ RAY_INSTALL_HINT = 'pip install "trackdesigner[ray]"'
 OUTCOMES = ("finished", "crashed", "missed_gate", "time_limit", "plan_failed")
 
 Progress = Callable[[int, int], object]
-
-
-def _bounded(option: str, value: object, limit: float, unit: str) -> float:
-    """``value`` as a float in [0, limit], else InvalidOptionError naming ``option``."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise InvalidOptionError(f"{option} must be a number, got {type(value).__name__}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise InvalidOptionError(f"{option} must be finite, got {v}")
-    if v < 0.0:
-        raise InvalidOptionError(f"{option} must be >= 0 {unit}, got {v:g}")
-    if v > limit:
-        raise InvalidOptionError(f"{option} must be at most {limit:g} {unit}, got {v:g}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -101,7 +88,7 @@ class Perturbation:
                 ("gate_yaw_deg", "--perturb-gates YAW_DEG (gate_yaw_deg)", MAX_GATE_YAW_DEG,
                  "deg"),
                 ("mass_pct", "--perturb-mass (mass_pct)", MAX_MASS_PCT, "%")):
-            object.__setattr__(self, name, _bounded(option, getattr(self, name), limit, unit))
+            object.__setattr__(self, name, bounded_number(option, getattr(self, name), limit, unit))
 
     @classmethod
     def lsy_level2(cls, mass_pct: float = 0.0) -> Perturbation:

@@ -26,7 +26,8 @@ MAX_SAMPLES = 100_000_000
 
 def _number(what: str, value: object) -> float:
     """``value`` as a finite float, else InvalidOptionError naming ``what``."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+    if isinstance(value, bool | np.complexfloating) \
+            or not isinstance(value, int | float | np.number):
         raise InvalidOptionError(f"{what} must be a number, got {type(value).__name__}")
     try:
         v = float(value)
@@ -37,12 +38,15 @@ def _number(what: str, value: object) -> float:
     return v
 
 
-def _std(what: str, value: object, limit: float) -> float:
+def bounded_number(what: str, value: object, limit: float, unit: str = "") -> float:
+    """``value`` as a float in [0, limit], else InvalidOptionError naming ``what`` (and
+    ``unit`` after the bounds, when given)."""
     v = _number(what, value)
+    u = f" {unit}" if unit else ""
     if v < 0.0:
-        raise InvalidOptionError(f"{what} must be >= 0, got {v:g}")
+        raise InvalidOptionError(f"{what} must be >= 0{u}, got {v:g}")
     if v > limit:
-        raise InvalidOptionError(f"{what} must be at most {limit:g}, got {v:g}")
+        raise InvalidOptionError(f"{what} must be at most {limit:g}{u}, got {v:g}")
     return v
 
 
@@ -65,7 +69,7 @@ class WindConfig:
             raise InvalidOptionError(f"wind mean speed {speed:g} m/s exceeds {MAX_WIND_MPS:g}")
         object.__setattr__(self, "mean_mps", m)
         object.__setattr__(self, "gust_std_mps",
-                           _std("wind gust_std_mps", self.gust_std_mps, MAX_WIND_MPS))
+                           bounded_number("wind gust_std_mps", self.gust_std_mps, MAX_WIND_MPS))
         tau = _number("wind gust_time_constant_s", self.gust_time_constant_s)
         if not 0.0 < tau <= MAX_GUST_TIME_CONSTANT_S:
             raise InvalidOptionError(f"wind gust_time_constant_s must be in (0, "
@@ -145,7 +149,8 @@ class NoiseConfig:
         for name, limit in (("position_std_m", MAX_POSITION_STD_M),
                             ("velocity_std_mps", MAX_VELOCITY_STD_MPS),
                             ("yaw_std_rad", MAX_YAW_STD_RAD)):
-            object.__setattr__(self, name, _std(f"noise {name}", getattr(self, name), limit))
+            value = bounded_number(f"noise {name}", getattr(self, name), limit)
+            object.__setattr__(self, name, value)
 
 
 class StateNoise:
