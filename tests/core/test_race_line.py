@@ -69,10 +69,18 @@ def test_the_gradient_matches_finite_differences(pieces: int, hover: bool) -> No
     track = Track("posts", _square().gates, start=_square().start,
                   obstacles=(Pole((8.0, 6.0, 4.0), 0.3),))
     obj, x = _objective(track, pieces, hover, seed=pieces)
-    J, g = obj(x)
-    rng = np.random.default_rng(7)
+    J, _ = obj(x)
+    assert _gradient_checked(obj, x, min(x.size, 40), seed=7) >= 20 and J > 0
+
+
+def _gradient_checked(obj: race._Objective, x: np.ndarray, count: int, seed: int) -> int:
+    """Central differences of the objective at ``count`` random coordinates of ``x`` against
+    its analytic gradient (relative 2e-3 of the larger, or of a thousandth of the gradient's
+    largest entry); how many were checked."""
+    _, g = obj(x)
+    rng = np.random.default_rng(seed)
     checked = 0
-    for i in rng.choice(x.size, size=min(x.size, 40), replace=False):
+    for i in rng.choice(x.size, size=count, replace=False):
         h = 1e-5 * max(1.0, abs(x[i]))
         xp, xm = x.copy(), x.copy()
         xp[i] += h
@@ -81,7 +89,7 @@ def test_the_gradient_matches_finite_differences(pieces: int, hover: bool) -> No
         scale = max(abs(fd), abs(g[i]), 1e-3 * np.abs(g).max())
         assert abs(g[i] - fd) <= 2e-3 * scale, (i, g[i], fd)
         checked += 1
-    assert checked >= 20 and J > 0
+    return checked
 
 
 def test_passage_points_stay_inside_the_shrunk_opening_and_the_sphere() -> None:
@@ -235,21 +243,12 @@ def test_the_rotor_penalty_gradient_matches_finite_differences(vehicle: str) -> 
     x = race._initial_guess(course, None, limits)
     x[:course.N] -= 0.4  # faster than the limits: the rotors' bounds active
     obj.mu = 10.0
-    _, g = obj(x)
     X = obj.samples(*obj.coefficients(x), 5)
     loads = [race._rotor_penalty(X[1][i, j], X[2][i, j], X[3][i, j], X[4][i, j],
                                  obj.consts, np.zeros((4, 3)), np.zeros((12, 3)))[0]
              for i in range(X.shape[1]) for j in range(X.shape[2])]
     assert sum(p > 0 for p in loads) >= 5  # the rotors' term is in play
-    rng = np.random.default_rng(3)
-    for i in rng.choice(x.size, size=30, replace=False):
-        h = 1e-5 * max(1.0, abs(x[i]))
-        xp, xm = x.copy(), x.copy()
-        xp[i] += h
-        xm[i] -= h
-        fd = (obj(xp)[0] - obj(xm)[0]) / (2 * h)
-        scale = max(abs(fd), abs(g[i]), 1e-3 * np.abs(g).max())
-        assert abs(g[i] - fd) <= 2e-3 * scale, (i, g[i], fd)
+    assert _gradient_checked(obj, x, 30, seed=3) == 30
 
 
 def test_the_race_line_keeps_every_rotor_within_its_range() -> None:

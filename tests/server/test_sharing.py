@@ -26,11 +26,11 @@ from starlette.websockets import WebSocketDisconnect
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
-from trackdesigner.cli import main
 from trackdesigner.server.api.app import create_app
 from trackdesigner.server.api.settings import Settings
 from trackdesigner.server.serve import Access, access_for, designer_host, is_loopback
 
+from ..test_cli_inputs import usage_error
 from .test_live import _serve
 
 TOKEN = "s3cret-token_for.tests~1"
@@ -360,18 +360,6 @@ def test_serve_on_all_interfaces_keeps_the_designer_on_loopback(tmp_path: Path) 
 
 
 # --- the command line --------------------------------------------------------------------------
-
-def usage_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
-    """Run ``argv``; it must exit 2 (returned or raised by argparse) without a traceback."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    assert code == 2, argv
-    err = capsys.readouterr().err
-    assert "Traceback" not in err
-    return err
-
 
 @pytest.mark.parametrize("origin", ["example.com", "ftp://example.com", "http://example.com/",
                                     "http://example.com/app", "http://x:99999", "*",
