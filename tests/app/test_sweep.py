@@ -426,3 +426,27 @@ def test_the_ray_backend_without_ray_is_a_usage_error(short_file: str,
     args, func = sweep_command([short_file, "--runs", "2", "--backend", "ray"])
     with pytest.raises(UsageError, match="pip install"):
         func(args)
+
+
+def test_a_pass_that_one_mps_leaves_shallow_is_planned_faster_through() -> None:
+    """A perturbed AlphaPilot course (run 12 of the robustness sweep): the first plan only
+    touches the first gate's plane, the 1 m/s re-plan still goes only 0.19 m through it (less
+    than the clearance), and the 2 m/s one goes through every gate; the MPC flew the first
+    plan into a missed gate."""
+    from trackdesigner.app.flight import clearance_for, plan_trajectory_for
+    from trackdesigner.core.planning.clearance import passage_depths_m
+    from trackdesigner.core.sim.disturbances import parse_noise, parse_wind
+    from trackdesigner.core.track.model import with_effective_start
+    from trackdesigner.io.files import load_track
+
+    track = load_track(Path(__file__).resolve().parents[2] / "trackdesigner" / "data"
+                       / "tracks" / "alphapilot_2019_final_challenge.json")
+    flight = FlightSpec(vehicle="racer", wind=parse_wind("2,0,0,1"), noise=parse_noise("0.02"))
+    spec = SweepSpec(track, flight, runs=100, perturbation=Perturbation.lsy_level2(10.0))
+    moved = with_effective_start(perturbed_track(track, draw(spec, 12)))
+    racer = get_vehicle("racer")
+    clearance = clearance_for(racer)
+    plan = plan_trajectory_for(moved, flight, racer.limits, clearance=clearance)
+    assert plan.min_gate_speed_mps == 2.0
+    assert passage_depths_m(moved, plan.trajectory).min() >= clearance.required_m
+    assert plan.feasibility is not None and plan.feasibility.flyable

@@ -161,7 +161,7 @@ def planned_course(track: Track, n_segments: int, hover: bool = False) -> Track:
 MIN_GATE_SPEED_MPS = 0.1
 """Default lower bound of the speed along a gate's axis, m/s (the plan may pass slowly; where
 that leaves a pass that only touches the gate's plane, the pipeline plans again with
-:data:`~.pipeline.PASS_RETRY_SPEED_MPS`)."""
+:data:`~.pipeline.PASS_RETRY_SPEEDS_MPS`)."""
 
 
 @dataclass(frozen=True)

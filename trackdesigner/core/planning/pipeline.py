@@ -56,12 +56,15 @@ MAX_STRETCH_ROUNDS = 20
 REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
 TIMING_MODES = ("speed", "optimize", "limits", "race")
 RACE_LIMIT_MARGIN = 0.95  # the race line's default margin (the controller keeps authority)
-PASS_RETRY_SPEED_MPS = 1.0
-"""Gate speed bound of the second plan when the first passes a gate without going through:
-its path only touches the gate's plane and turns back (less than the drone's clearance
-beyond or behind it; the TOGT Split-S's lower gate: 0.1 mm at 0.19 m/s, and the MPC stayed
-2 cm short). The second plan is taken when it goes through every gate and is flyable where
-the first was."""
+PASS_RETRY_SPEEDS_MPS = (1.0, 2.0, 4.0)
+"""Gate speed bounds of the plans made again when a plan passes a gate without going
+through: its path only touches the gate's plane and turns back (less than the drone's
+clearance beyond or behind it; the TOGT Split-S's lower gate: 0.1 mm at 0.19 m/s, and the MPC
+stayed 2 cm short). In turn until a plan goes through every gate; each is kept when it goes
+deeper than the best so far and is flyable where the first plan was (the first not flyable
+one ends the search: a faster pass only hits more). Perturbed AlphaPilot gates needed 2 m/s
+where 1 m/s still left 7-19 cm."""
+PASS_RETRY_SPEED_MPS = PASS_RETRY_SPEEDS_MPS[0]
 RACE_RETRY_DEPTH_M = 0.05  # a race line this close to clear is planned once more, wider
 __all__ = ["DEFAULT_LIMIT_MARGIN", "DEFAULT_SPEED_MPS", "RACE_LIMIT_MARGIN", "TIMING_MODES",
            "PlanResult", "TimingSpec", "choose_durations", "plan_trajectory"]
@@ -142,7 +145,7 @@ class PlanResult:
         race: The ``"race"`` mode's optimisation record (None for the other modes).
         min_gate_speed_mps: The gate speed bound the trajectory was planned with (above the
             options' where a first plan only touched a gate's plane, see
-            :data:`PASS_RETRY_SPEED_MPS`).
+            :data:`PASS_RETRY_SPEEDS_MPS`).
     """
 
     trajectory: Trajectory
@@ -251,19 +254,23 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
         return _plan_race(track, planner, timing, limits, clearance, repair, progress)
     first = _plan_fixed_path(track, planner, timing, limits, make_feasible, clearance, repair)
     speed = planner.options.min_gate_speed_mps
-    shallow = passage_depths_m(track, first.trajectory) < clearance.required_m
-    if not shallow.any() or speed >= PASS_RETRY_SPEED_MPS:
-        return replace(first, min_gate_speed_mps=speed)
-    retry_planner = MinSnapPlanner(replace(planner.options,
-                                           min_gate_speed_mps=PASS_RETRY_SPEED_MPS))
-    second = _plan_fixed_path(track, retry_planner.for_track(track), timing, limits,
-                              make_feasible, clearance, repair)
-    through = not (passage_depths_m(track, second.trajectory) < clearance.required_m).any()
-    flyable = (first.feasibility is None or not first.feasibility.flyable
-               or (second.feasibility is not None and second.feasibility.flyable))
-    if through and flyable:
-        return replace(second, min_gate_speed_mps=PASS_RETRY_SPEED_MPS)
-    return replace(first, min_gate_speed_mps=speed)
+    need = clearance.required_m
+    best, best_speed = first, speed
+    best_depth = float(passage_depths_m(track, first.trajectory).min(initial=np.inf))
+    first_flyable = first.feasibility is None or bool(first.feasibility.flyable)
+    for retry in PASS_RETRY_SPEEDS_MPS:
+        if best_depth >= need or retry <= speed:
+            continue
+        retry_planner = MinSnapPlanner(replace(planner.options, min_gate_speed_mps=retry))
+        again = _plan_fixed_path(track, retry_planner.for_track(track), timing, limits,
+                                 make_feasible, clearance, repair)
+        if first_flyable and not (again.feasibility is not None
+                                  and again.feasibility.flyable):
+            break  # faster through the gates only hits more: stop here
+        depth = float(passage_depths_m(track, again.trajectory).min(initial=np.inf))
+        if depth > best_depth:
+            best, best_speed, best_depth = again, retry, depth
+    return replace(best, min_gate_speed_mps=best_speed)
 
 
 def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
@@ -330,7 +337,7 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                                  "limits")
     # The one-piece preview of a track without obstacles starts from straight lines alone
     # (the within-limits plan would be most of its time); otherwise that plan is the start.
-    # (Without the second plan a shallow pass would ask for, PASS_RETRY_SPEED_MPS: the race
+    # (Without the plans a shallow pass would ask for, PASS_RETRY_SPEEDS_MPS: the race
     # line crosses every gate by its own constraints, and on lsy 2025/26 the faster first
     # plan starts it better: 3.12 s against 5.26 s.)
     preview = timing.pieces == 1 and not track.obstacles
