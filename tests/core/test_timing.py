@@ -186,8 +186,12 @@ def test_within_limits_is_feasible_within_the_margin_and_never_slower(course: st
     # The plan meets every limit scaled by the margin (dense check), hence the limits too.
     assert check_feasibility(res.trajectory, margin_limits(limits, margin)).feasible
     assert res.feasibility is not None and res.feasibility.within_limits
-    # Never slower than the fastest constant speed within the same margin.
-    const = fastest_constant_speed(MinSnapPlanner(), track, margin_limits(limits, margin))
+    # Never slower than the fastest constant speed within the same margin, with the same
+    # planner (a plan that only touched a gate's plane was planned again with a higher gate
+    # speed bound: min_gate_speed_mps says which).
+    assert res.min_gate_speed_mps is not None
+    same = MinSnapPlanner(PlannerOptions(min_gate_speed_mps=res.min_gate_speed_mps))
+    const = fastest_constant_speed(same, track, margin_limits(limits, margin))
     assert const.feasible
     assert wl.constant_speed_mps == pytest.approx(const.speed_mps)
     assert res.trajectory.duration_s == pytest.approx(wl.lap_time_s)
