@@ -450,3 +450,26 @@ def test_a_pass_that_one_mps_leaves_shallow_is_planned_faster_through() -> None:
     assert plan.min_gate_speed_mps == 2.0
     assert passage_depths_m(moved, plan.trajectory).min() >= clearance.required_m
     assert plan.feasibility is not None and plan.feasibility.flyable
+
+
+def test_a_race_line_does_not_stall_at_a_perturbed_gate() -> None:
+    """lsy 2025/26 with level-2 gates (run 7 of a 10-run sweep): the race line once crawled
+    through the first gate at 0.01 m/s along its axis (a lap of 10.5 s against 3.1 s) and the
+    flight missed it. Every gate is now crossed at CROSSING_SPEED_MPS along its axis at
+    least (within the penalty's tolerance)."""
+    from trackdesigner.app.flight import plan_flight
+    from trackdesigner.core.planning.race import CROSSING_SPEED_MPS
+    from trackdesigner.io.files import load_track
+
+    track = load_track(Path(__file__).resolve().parents[2] / "trackdesigner" / "data"
+                       / "tracks" / "lsy_drone_racing_2025_26.json")
+    flight = FlightSpec(vehicle="crazyflie", timing_mode="race", limit_margin=0.85,
+                        race_gates="centre", mpc_horizon=50, mpc_rate_hz=100.0)
+    spec = SweepSpec(track, flight, runs=10, perturbation=Perturbation.lsy_level2(10.0))
+    plan = plan_flight(perturbed_track(track, draw(spec, 7)), flight)
+    traj = plan.trajectory
+    for k, gi in enumerate(plan.track.passages):
+        gate = plan.track.gates[gi]
+        along = (np.array(gate.rotation).T @ traj.evaluate(traj.gate_times_s[k], 1))[0]
+        assert along >= 0.9 * CROSSING_SPEED_MPS, (k, along)
+    assert traj.gate_times_s[-1] < 6.0

@@ -270,3 +270,18 @@ def test_the_race_line_keeps_every_rotor_within_its_range() -> None:
     assert aware.rotor_peak_fraction <= 1.0 and aware.rotor_floor_fraction >= bottom
     assert aware.lap_time_s > blind.lap_time_s  # the rotors cost time
     assert check_feasibility(aware.trajectory, limits, track=track, clearance=CLEAR).feasible
+
+
+def test_the_crossing_speed_gradient_matches_finite_differences() -> None:
+    """Durations five times the initial guess in a later penalty round: every gate is crossed
+    slower than CROSSING_SPEED_MPS along its axis, and the crossing term's gradient is still
+    exact."""
+    obj, x = _objective(_square(), 2, seed=5)
+    obj.mu = 10.0 * race.MU_START  # the speed term holds from the second round on
+    x[:obj.course.N] += np.log(5.0)
+    T, coef = obj.coefficients(x)
+    v = np.einsum("rl,rla->ra", race._end_rows(T[obj._cross_pieces], 1),
+                  coef[obj._cross_pieces])
+    along = np.sum(v * obj._cross_normals, axis=1)
+    assert np.all(along < race.CROSSING_SPEED_MPS), along  # the term is in play
+    assert _gradient_checked(obj, x, 30, seed=9) == 30

@@ -80,6 +80,7 @@ MU_START, MU_GROWTH, MU_ROUNDS = 1e2, 10.0, 6
 ROUND_SHARES = (8, 4, 3, 2, 2, 1)  # of the iterations, per penalty round (the first finds the line)
 MIN_THRUST_MPS2 = 2.5  # planned at least (a quarter g): near zero the mixer has no torque left
 CROSSING_COS = 0.2  # a gate is crossed with v . axis >= this * |v|
+CROSSING_SPEED_MPS = 1.0  # ... and v . axis >= this (from the second penalty round on)
 END_CLUSTER = (0.005, 0.015, 0.03, 0.05)  # extra samples near both ends of a piece
 PRELUDE_CHECK_DT_S = 0.005  # the one-piece prelude is checked for bodies at this step
 PRELUDE_EXCESS = 0.1  # a one-piece line this far beyond a limit is not a start
@@ -1227,15 +1228,23 @@ class _Objective:
         vh = v / sp[:, None]
         cos = np.sum(vh * normals, axis=1)
         g = CROSSING_COS - cos
-        hit = g > 0
-        if not hit.any():
+        # ... and, from the second round on (once the line has its shape: from the first, it
+        # changes which optimum the line settles in), at a speed along the axis: a stall at
+        # a gate is a poor optimum the direction alone allows (a perturbed lsy course was
+        # crawled through at 0.01 m/s)
+        g2 = ((CROSSING_SPEED_MPS - sp * cos) / CROSSING_SPEED_MPS if self.mu > MU_START
+              else np.full(cos.shape, -1.0))
+        hit, hit2 = g > 0, g2 > 0
+        if not (hit.any() or hit2.any()):
             return 0.0, gc, gT
         g = np.where(hit, g, 0.0)
+        g2 = np.where(hit2, g2, 0.0)
         dg_dv = -(normals - cos[:, None] * vh) / sp[:, None]
-        dh = self.mu * 3.0 * g**2
-        np.add.at(gc, pieces, dh[:, None, None] * b1[:, :, None] * dg_dv[:, None, :])
-        np.add.at(gT, pieces, dh * np.sum(dg_dv * acc, axis=1))
-        return self.mu * float(np.sum(g**3)), gc, gT
+        d = (self.mu * 3.0 * g**2)[:, None] * dg_dv \
+            - (self.mu * 3.0 * g2**2)[:, None] * normals / CROSSING_SPEED_MPS
+        np.add.at(gc, pieces, b1[:, :, None] * d[:, None, :])
+        np.add.at(gT, pieces, np.sum(d * acc, axis=1))
+        return self.mu * float(np.sum(g**3) + np.sum(g2**3)), gc, gT
 
 
     def _slabs(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
