@@ -200,9 +200,10 @@ def test_the_reference_stays_continuous_across_a_switch(gate: int, shift: tuple)
     if gate == 12:  # far from the drone: the new trajectory passes where the old one was
         assert residual < 0.03
     nb = round(BLEND_S / ctrl.dt_s)  # after the blend: the new trajectory
+    # (on the new trajectory's time, new.plan_time_s; new.t is the flight's clock, old.t)
+    assert new.t == old.t
     np.testing.assert_allclose(new._ref[0][new.k + nb],
-                               plan.trajectory.evaluate(new.t + nb * ctrl.dt_s
-                                                        + (t_new - new.t) % ctrl.dt_s),
+                               plan.trajectory.evaluate(new.plan_time_s + nb * ctrl.dt_s),
                                atol=0.05)
     assert np.linalg.norm(ref_new.velocity_mps - ref_old.velocity_mps) < 0.1
     assert new.referee.gates_passed == old.referee.gates_passed > 0

@@ -53,15 +53,20 @@ def retime(old: Simulation, new: Simulation, blend_s: float = BLEND_S) -> None:
     velocity, acceleration and its jerk, yaw) is blended smoothly from the old one to the new
     one over ``blend_s``: at the switch it equals the reference the old flight would have used next
     (continuous, also across a chain of quick switches), after ``blend_s`` it is the new
-    trajectory. Time on the new simulation's grid is ``k dt``; the new reference is sampled at
-    ``t_new + (j - k) dt``, so no rounding of ``t_new`` to the grid. The race state (gates
-    passed, passage times) is carried over.
+    trajectory.
+
+    Three clocks (s): the new simulation's grid ``k dt`` (the rows of its reference), the new
+    trajectory's time (row ``j`` is it at ``t_new + (j - k) dt``, no rounding of ``t_new`` to
+    the grid: ``new.reference_offset_s = t_new - k dt``, ``new.plan_time_s``) and the flight's
+    clock ``new.t``, which runs on from ``old.t`` (the time flown: the race state, gates passed
+    and passage times, is carried over on it). The old trajectory's time is
+    ``old.plan_time_s``, not ``old.t``.
     """
     dt = new.controller.dt_s
     old_traj, new_traj = old.traj, new.traj
     k_old = old.k
     q = old.reference_rows(k_old, 1)[0][0]
-    t_old = old.t
+    t_old = old.plan_time_s  # on the old trajectory's time axis (not the flight's clock)
     if t_old >= old_traj.duration_s:
         t_new = new_traj.duration_s + (t_old - old_traj.duration_s)
     else:
@@ -94,13 +99,24 @@ def retime(old: Simulation, new: Simulation, blend_s: float = BLEND_S) -> None:
         new_arr[sl] = (1.0 - w) * old_arr + w * new_arr[sl]
     psi[sl] = (1.0 - w[:, 0]) * opsi + w[:, 0] * psi[sl]
     rate[sl] = (1.0 - w[:, 0]) * orate + w[:, 0] * rate[sl]
-    new.set_reference(p, v, a, psi, rate, jerk)
+    new.set_reference(p, v, a, psi, rate, jerk, time_offset_s=offset)
     new.continue_from(old, k_new)
 
 
 def same_course(old: Track, new: Track) -> bool:
     """True if a flight of ``old`` can continue on ``new``: the same gates (by name) in the
-    same order, the same laps and open/closed; otherwise it can only start over."""
-    return (len(old.gates) == len(new.gates) and old.laps == new.laps
+    same order, the same laps and open/closed; otherwise it can only start over. Gates renamed
+    by their place (a reorder renumbers "G5", "G6") are told apart by where they are: a gate of
+    ``new`` standing exactly where another gate of ``old`` stood, and not where its own
+    predecessor stood, means the gates were reordered."""
+    if not (len(old.gates) == len(new.gates) and old.laps == new.laps
             and old.closed == new.closed
-            and [g.name for g in old.gates] == [g.name for g in new.gates])
+            and [g.name for g in old.gates] == [g.name for g in new.gates]):
+        return False
+    poses = {(g.position, g.quaternion_wxyz): i for i, g in enumerate(old.gates)}
+    for i, g in enumerate(new.gates):
+        j = poses.get((g.position, g.quaternion_wxyz))
+        if j is not None and j != i and (old.gates[i].position, old.gates[i].quaternion_wxyz) \
+                != (g.position, g.quaternion_wxyz):
+            return False
+    return True

@@ -275,7 +275,16 @@ class Simulation:
         self.x = initial_state(track, traj, vehicle)
         self.ctrl = new_inner_state()
         self.t = 0.0
+        """The flight's clock, s: the time flown (the referee's passage and lap times are on
+        it). ``clock_offset_s + k dt``; a flight continued from another one
+        (:meth:`continue_from`) goes on on that one's clock."""
         self.k = 0
+        """The outer step: the row of the precomputed reference the controller uses next."""
+        self.clock_offset_s = 0.0
+        """``t - k dt``, s: 0 unless the flight was continued from another one."""
+        self.reference_offset_s = 0.0
+        """The reference row ``k`` is the trajectory at ``k dt + reference_offset_s`` (s): 0
+        unless a re-timing put the reference between the grid's steps."""
         n_outer = int(np.ceil(self.duration_s / controller.dt_s - 1e-9))
         self.n_outer_max = n_outer
         self.horizon_steps = int(controller.horizon_steps)
@@ -320,6 +329,19 @@ class Simulation:
         return Reference(p[j], v[j], a[j], float(psi[j]), float(rate[j]), self._ref_jerk[j])
 
     @property
+    def plan_time_s(self) -> float:
+        """The trajectory's time (s) of the reference the controller tracks now (row ``k``;
+        during a re-timing's blend, of the trajectory blended into). It differs from the
+        flight's clock :attr:`t` once the flight was continued on another trajectory."""
+        return self.k * self.controller.dt_s + self.reference_offset_s
+
+    @property
+    def reference_position_m(self) -> FloatArray:
+        """The reference position (3,), world m, the controller tracks at the current state
+        (row ``k`` of the precomputed reference, blends included): the position error's."""
+        return self.reference_rows(self.k, 1)[0][0]
+
+    @property
     def outer_times_s(self) -> FloatArray:
         """Times (s) of the outer steps the reference is precomputed for, shape (K,)."""
         return self._outer_t
@@ -333,7 +355,8 @@ class Simulation:
         inside = idx < n
         out = tuple(x[np.minimum(idx, n - 1)].copy() for x in self._ref)
         if not inside.all():
-            extra = self.sampler.sample(idx[~inside] * self.controller.dt_s)
+            extra = self.sampler.sample(idx[~inside] * self.controller.dt_s
+                                        + self.reference_offset_s)
             for o, e in zip(out, extra, strict=True):
                 o[~inside] = e
         return out
@@ -346,14 +369,21 @@ class Simulation:
         out = self._ref_jerk[np.minimum(idx, n - 1)].copy()
         inside = idx < n
         if not inside.all():
-            out[~inside] = self.sampler.sample_jerk(idx[~inside] * self.controller.dt_s)
+            out[~inside] = self.sampler.sample_jerk(idx[~inside] * self.controller.dt_s
+                                                    + self.reference_offset_s)
         return out
 
     def set_reference(self, p: FloatArray, v: FloatArray, a: FloatArray, psi: FloatArray,
-                      rate: FloatArray, jerk: FloatArray | None = None) -> None:
+                      rate: FloatArray, jerk: FloatArray | None = None, *,
+                      time_offset_s: float | None = None) -> None:
         """Replace the precomputed reference (shapes as :meth:`reference_rows`, one row per
         outer step of :attr:`outer_times_s`): e.g. a blend from another trajectory. ``jerk``
-        (rows, 3) m/s^3; None: the secant of ``a`` to the next outer step."""
+        (rows, 3) m/s^3; None: the secant of ``a`` to the next outer step. ``time_offset_s``:
+        the rows are the trajectory at ``outer_times_s + time_offset_s`` (s; sets
+        :attr:`reference_offset_s`, where the reference is sampled past the rows and
+        :attr:`plan_time_s`); None: unchanged."""
+        if time_offset_s is not None and not math.isfinite(time_offset_s):
+            raise ValueError(f"the reference's time offset must be finite, got {time_offset_s}")
         rows = self._outer_t.shape[0]
         ref = tuple(np.array(x, dtype=float) for x in (p, v, a, psi, rate))
         shapes = ((rows, 3), (rows, 3), (rows, 3), (rows,), (rows,))
@@ -370,15 +400,20 @@ class Simulation:
         self._ref_states = np.column_stack([ref[0], ref[1], ref[3]])
         self._ref_inputs = np.column_stack([_held(ref[1], ref[2], self.controller.dt_s),
                                             ref[4]])
+        if time_offset_s is not None:
+            self.reference_offset_s = float(time_offset_s)
 
     def continue_from(self, other: Simulation, k: int) -> None:
         """Take over ``other``'s flight (rigid body and inner-loop state, the race so far) at
-        this simulation's outer step ``k``: the same vehicle flying on, another reference."""
+        this simulation's outer step ``k``: the same vehicle flying on, another reference.
+        The flight's clock :attr:`t` runs on from ``other.t`` (the time flown, whatever ``k``
+        is on this reference's grid), so the referee's times stay the time flown."""
         if not 0 <= k < self.n_outer_max:
             raise ValueError(f"step {k} is outside 0..{self.n_outer_max - 1}")
         self.x = other.x.copy()
         self.ctrl = other.ctrl.copy() if hasattr(other.ctrl, "copy") else other.ctrl
-        self.k, self.t = k, k * self.controller.dt_s
+        self.k, self.t = k, other.t
+        self.clock_offset_s = other.t - k * self.controller.dt_s
         self.path[k * self.n_inner] = self.x[:3]
         self.referee.carry_over(other.referee)
 
@@ -446,8 +481,8 @@ class Simulation:
         self.referee.update(self.path[lo:lo + n + 1], self.t + self._step_offsets,
                             checked=False)
         self.k += 1
-        self.t = self.k * self.controller.dt_s
-        if self.learner is not None and self.learner.due(self.t):
+        self.t = self.clock_offset_s + self.k * self.controller.dt_s
+        if self.learner is not None and self.learner.due(self.k * self.controller.dt_s):
             self._learn()
         return out
 
@@ -479,14 +514,15 @@ class Simulation:
             k0, periods, x, self.ctrl, p, v, a, psi, rate, self._ref_jerk, ctrl.K, ctrl._lim,
             ctrl._drag, ob is not None, o_s, o_started, o_m, o_L, o_A, o_B, o_limit, noise,
             wind, n, self._dt_physics,
-            self.controller.dt_s, self.params, self.gains, self.plant_params, self.path,
+            self.controller.dt_s, self.clock_offset_s, self.params, self.gains,
+            self.plant_params, self.path,
             self.inner_log, self.states, log_on, self.commands, r._gates, r._passage_gates,
             r._obstacles, r._params, r._istate, r._fstate, r._ptimes, ctrl._out)
         self.x = x
         self.solve_ms[k0:k0 + done] = np.nan
         self._jerk_ff = ctrl._out[4:7].copy()
         self.k = k0 + done
-        self.t = self.k * self.controller.dt_s
+        self.t = self.clock_offset_s + self.k * self.controller.dt_s
 
     def _learn(self) -> None:
         """The next lap's reference: the planned one plus the learned correction (position,
@@ -613,7 +649,8 @@ def _lqr_batch(k0: int, periods: int, x: FloatArray, ctrl: FloatArray, p: FloatA
                jerk_ref: FloatArray, K: FloatArray, lim: FloatArray, drag: FloatArray,
                observe: bool, s: FloatArray, started: np.ndarray, m: FloatArray, L: FloatArray,
                A: FloatArray, B: FloatArray, obs_limit: float, noise: FloatArray,
-               wind: FloatArray, n: int, dt: float, dt_outer: float, params: FloatArray,
+               wind: FloatArray, n: int, dt: float, dt_outer: float, t_offset: float,
+               params: FloatArray,
                gains: FloatArray, plant: FloatArray, path: FloatArray, inner_log: FloatArray,
                states: FloatArray, log_on: bool, commands: FloatArray, gates: FloatArray,
                passage_gates: np.ndarray, obstacles: FloatArray, rparams: FloatArray,
@@ -621,8 +658,8 @@ def _lqr_batch(k0: int, periods: int, x: FloatArray, ctrl: FloatArray, p: FloatA
                ) -> int:
     """Outer periods k0 .. k0 + periods - 1 of an LQR flight (``x`` updated in place): per
     period the flat state (plus ``noise[i]``), the LQR's law, the inner loops and the rigid
-    body (``wind[i]``), then the referee; stops after the period in which the race ended.
-    Returns the periods flown."""
+    body (``wind[i]``), then the referee (on the flight's clock, ``t_offset + k dt_outer``
+    s); stops after the period in which the race ended. Returns the periods flown."""
     state = np.empty(7)
     target = np.empty(4)
     times = np.empty(n + 1)
@@ -648,7 +685,7 @@ def _lqr_batch(k0: int, periods: int, x: FloatArray, ctrl: FloatArray, p: FloatA
                              states[lo:lo + n] if log_on else no_states, out[4:7].copy(), plant)
         for j in range(x.shape[0]):
             x[j] = xn[j]
-        t0 = k * dt_outer
+        t0 = t_offset + k * dt_outer
         for j in range(n + 1):
             times[j] = t0 + j * dt
         advance_referee(path[lo:lo + n + 1], times, gates, passage_gates, obstacles, rparams,

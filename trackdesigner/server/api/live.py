@@ -123,12 +123,15 @@ def flight_message(flight: Flight, out: ControlOutput | None, *, paused: bool = 
                    time_scale: float = 1.0) -> dict[str, Any]:
     """The ``/live/stream`` message of the flight's current state.
 
-    Besides the state: ``paused``, ``time_scale`` (simulated / wall time), ``speed_mps``
-    (|velocity|), ``position_error_m`` (|position - reference_position|) and ``thrust_n``
-    (:func:`rotor_thrust_n`).
+    ``t`` and ``lap_times_s`` are the time flown (s; monotonic across re-targets),
+    ``plan_t`` the current plan's time of the reference (it jumps when a re-target re-times
+    the flight). ``reference_position`` is the reference the controller tracks now (its
+    precomputed row, blends and re-timing included). Besides the state: ``paused``,
+    ``time_scale`` (simulated / wall time), ``speed_mps`` (|velocity|), ``position_error_m``
+    (|position - reference_position|) and ``thrust_n`` (:func:`rotor_thrust_n`).
     """
     sim, track = flight.sim, flight.plan.track
-    x, ref = sim.x, sim.sampler.sample(sim.t)[0][0]
+    x, ref = sim.x, sim.reference_position_m
     pos, vel = x[dyn.POS:dyn.POS + 3], x[dyn.VEL:dyn.VEL + 3]
     r = sim.referee
     n_gates = len(track.gates)
@@ -161,6 +164,7 @@ def flight_message(flight: Flight, out: ControlOutput | None, *, paused: bool = 
         "speed_mps": _num(float(np.linalg.norm(vel))),
         "position_error_m": _num(float(np.linalg.norm(pos - np.ravel(ref)))),
         "thrust_n": _num(rotor_thrust_n(sim)),
+        "plan_t": _num(sim.plan_time_s),
     }
 
 
@@ -357,9 +361,11 @@ class LiveSession:
                 self._yield.notify_all()  # the thread may take the step lock again
 
     def _continue_anchor_locked(self, old: Flight, new: Flight) -> None:
-        """``new`` takes over ``old``'s flight on another time axis: keep the clock's phase,
-        so its next step is due when ``old``'s was (``_lock`` held; no-op unless the clock
-        runs on ``old``). Re-anchoring at "now" instead would delay a step per take-over."""
+        """``new`` takes over ``old``'s flight: the anchor (on the flight's clock
+        ``sim.t``, which a re-timing continues, so the shift is 0) goes over with the clock's
+        phase kept, so its next step is due when ``old``'s was (``_lock`` held; no-op unless
+        the clock runs on ``old``). Re-anchoring at "now" instead would delay a step per
+        take-over."""
         if self._anchor_flight is old:
             self._anchor_sim += new.sim.t - old.sim.t
             self._anchor_flight = new
