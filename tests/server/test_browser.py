@@ -1,15 +1,17 @@
 """The 3D designer in a real browser: headless Chromium (Debian's, driven by Playwright) opens
-the viser page, the test drags a gate's transform gizmo WITH THE MOUSE, and the server sees the
-gate move, re-plans, and redraws the spline.
+the viser page; the first view shows every gate left of the panel; the test picks a gate in the
+panel's dropdown, drags that gate's transform gizmo WITH THE MOUSE at that first view (the
+selected gate's handles keep a constant size on screen), and the server sees the gate move,
+re-plans, and redraws the spline; a click on another gate's opening selects it.
 
 Locating the gizmo on screen: viser reports every browser's camera to the server
 (``client.camera``); its pose ``wxyz``/``position`` is T_world_camera in the OpenCV convention
 (+z forward, +y down, +x right), ``fov`` is the vertical field of view in radians. A world point
 ``p`` is at ``p_c = R.T @ (p - position)`` in the camera frame and at the canvas pixel
 ``(W/2 + f x_c/z_c, H/2 + f y_c/z_c)`` with ``f = (H/2) / tan(fov/2)``. The whole track is ~110 m
-across and a gizmo ~1 m, so the test first points the camera (server side, as any viser app may)
-at one gate from a few metres, then presses on that gizmo's local-z translate arrow part-way
-along its shaft and drags it upwards on screen.
+across; the selected gate's handles are ``GIZMO_PX`` pixels long at any distance, so the test
+presses on its local-z translate arrow part-way along its shaft at the first view and drags it
+upwards on screen.
 
 Needs ``playwright`` (Python) and a Chromium at /usr/bin/chromium (``apt-get install
 chromium``); ``playwright install`` is not used. Without them the test is skipped, unless
@@ -34,6 +36,8 @@ import viser.transforms as tf
 
 from trackdesigner.io.builtin import default_track
 from trackdesigner.server.designer import DESIGNER_THREADS, Designer
+from trackdesigner.server.designer.app import track_points
+from trackdesigner.server.designer.scene import GIZMO_PX
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader",
@@ -45,7 +49,7 @@ GATE = 7  # G8: mid-track, its neighbours far away
 CAMERA_OFFSET = np.array([-3.0, -3.5, 1.5])  # camera position in the gate's frame, m (~4.8 m)
 GRAB_FRACTIONS = (0.45, 0.35, 0.55)  # along the z arrow's shaft (one per attempt; the
 # rotation arcs meet the axes near 0.65, the cone starts at 0.8)
-DRAG_PX = 80.0
+DRAG_PX = 30.0  # at the first view a pixel is ~0.2 m
 DRAG_STEPS = 5
 TIMEOUT_S = 20.0  # generous: 2 cores, software WebGL, other test runs in parallel
 
@@ -179,6 +183,29 @@ def blue_at(page: Any, uv: np.ndarray, radius: float = 6.0) -> bool:
     return bool(np.any((b - r > 100) & (b - g > 40)))
 
 
+def panel_left(page: Any) -> float:
+    """The page x of the control panel's left edge (viser's panel, right of the canvas)."""
+    rect = page.get_by_text("Connected").first.evaluate(
+        "e => e.closest('.mantine-Paper-root').getBoundingClientRect().toJSON()")
+    return float(rect["left"])
+
+
+def pick(page: Any, label: str, option: str) -> None:
+    """Choose ``option`` in the panel's dropdown ``label`` with the mouse."""
+    box = page.get_by_label(label, exact=True)
+    box.scroll_into_view_if_needed()
+    box.click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def open_folder(page: Any, folder: str, inside_label: str) -> None:
+    """Unfold the panel's ``folder`` (folded at first) unless ``inside_label`` shows already."""
+    target = page.get_by_text(inside_label, exact=True).first
+    if not target.is_visible():
+        page.get_by_text(folder, exact=True).first.click()
+        target.wait_for(state="visible")
+
+
 def point_camera_at_gate(client: viser.ClientHandle, log: CameraLog, gate_pos: np.ndarray,
                          cam_pos: np.ndarray, page: Any) -> dict[str, Any]:
     """Move the browser's camera (server side) and return the pose the browser then reports."""
@@ -216,20 +243,31 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     next_frames(page, 2)
 
     # the projection convention, on the initial view (the whole track framed from a corner):
-    # every gate is in front of the camera and inside the canvas
+    # every gate's frame is in front of the camera, inside the canvas and left of the panel,
+    # and the track fills the free part of the window
     # (nothing was assigned to this client's camera yet: this is what the browser reported)
     wait_for(lambda: abs(client.camera.aspect - box["width"] / box["height"]) < 0.02,
              "the browser to report its camera for the whole canvas")
     cam0 = {"position": np.array(client.camera.position), "wxyz": np.array(client.camera.wxyz),
             "fov": float(client.camera.fov)}
-    uv0, depth0 = project(cam0, box, designer.track.gate_centres)
+    uv0, depth0 = project(cam0, box, track_points(designer.track))
     assert np.all(depth0 > 1.0), depth0
-    assert inside(uv0, box, margin=20.0), uv0
+    assert inside(uv0, box, margin=10.0), uv0
+    free_px = panel_left(page) - box["x"]
+    assert uv0[:, 0].max() < panel_left(page) - 10.0, (uv0[:, 0].max(), panel_left(page))
+    spread = uv0.max(axis=0) - uv0.min(axis=0)
+    assert spread[0] > 0.6 * free_px or spread[1] > 0.6 * box["height"], spread
 
-    # -- drag gate GATE's local z arrow upwards on screen --
-    gizmo = scene.gizmos[GATE]
+    # -- pick gate GATE in the dropdown: this browser's handles move to it --
+    view = designer.view(client.client_id)
+    assert view is not None and scene.selected(client.client_id) == 0
+    label = view.gate.options[GATE]
+    pick(page, "Gate", label)
+    wait_for(lambda: scene.selected(client.client_id) == GATE, "the dropdown to select the gate")
+    gizmo = scene._selected[client.client_id].gizmo  # this browser's variant, with handles
+
+    # -- drag gate GATE's local z arrow upwards on screen, at the first view --
     gate = designer.track.gates[GATE]
-    arrow_m = max(gate.width_m, gate.height_m) * 0.8  # the gizmo's scale (scene.py)
     before_pos = np.array(gizmo.position, dtype=float)
     before_spline = np.array(scene.spline.points, dtype=float)
     before_solves = editor.solves
@@ -249,19 +287,23 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
 
     attempts: list[str] = []
     moved, e_z = None, np.zeros(3)
+    f_px = (box["height"] / 2.0) / np.tan(cam0["fov"] / 2.0)
     for frac in GRAB_FRACTIONS:
-        # (re)point the camera: a drag that missed the arrow would have orbited it
+        # (re)set the first view: a drag that missed the arrow would have orbited it
         gate_pos = np.array(gizmo.position, dtype=float)
         r_gate = tf.SO3(np.array(gizmo.wxyz, dtype=float)).as_matrix()
         e_z = r_gate[:, 2]
-        cam_pos = gate_pos + r_gate @ CAMERA_OFFSET
-        cam = point_camera_at_gate(client, log, gate_pos, cam_pos, page)
+        cam_pos = cam0["position"]
+        cam = point_camera_at_gate(client, log, np.array(server.initial_camera.look_at),
+                                   cam_pos, page)
+        depth_m = project(cam, box, gate_pos[None])[1][0]
+        arrow_m = GIZMO_PX * depth_m / f_px  # the handles' length at the gate's depth
         uv, depth = project(cam, box, np.array([gate_pos, gate_pos + e_z * frac * arrow_m,
                                                 gate_pos + e_z * arrow_m]))
-        assert np.all(depth > 1.0) and inside(uv, box, margin=100.0), (uv, depth)
+        assert np.all(depth > 1.0) and inside(uv, box, margin=40.0), (uv, depth)
         centre, grab, tip = uv
-        # the arrow must point up on screen (so the drag below pulls along it)
-        assert tip[1] < centre[1] - 60.0, (centre, tip)
+        # the arrow must point up on screen (so the drag below pulls along it), grabbable
+        assert tip[1] < centre[1] - 0.5 * GIZMO_PX, (centre, tip)
         hit = page.evaluate("([x, y]) => document.elementFromPoint(x, y)?.tagName ?? null",
                             [float(grab[0]), float(grab[1])])
         assert hit == "CANVAS", f"something covers the gizmo at {grab}: {hit}"
@@ -284,7 +326,8 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
             moved = np.array(gizmo.position, dtype=float) - before_pos
             break
         # diagnose: is the (blue) z arrow drawn where the projection put it?
-        point_camera_at_gate(client, log, gate_pos, cam_pos, page)
+        point_camera_at_gate(client, log, np.array(server.initial_camera.look_at), cam_pos,
+                             page)
         attempts.append(f"grab at {frac:.2f} of the shaft, pixel {grab.round(1)}: drag events "
                         f"{phases}, shift {shift.round(3)}, wxyz {np.round(gizmo.wxyz, 3)}, "
                         f"z arrow drawn there: {blue_at(page, grab)}")
@@ -292,9 +335,9 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     assert moved is not None, "the mouse drag never moved the gizmo: " + "; ".join(attempts)
 
     assert phases[0] == "start" and "update" in phases, phases
-    # the gate moved along its local z (up), by a few decimetres
+    # the gate moved along its local z (up), by a metre or more (a pixel is ~0.2 m here)
     along = float(moved @ e_z)
-    assert along > 0.15, moved
+    assert along > 0.5, moved
     assert abs(along) > 0.8 * np.linalg.norm(moved), moved
 
     # the planner re-solved on the final pose and the spline changed
@@ -317,19 +360,32 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     name = designer.track.name
     wait_for(lambda: name in page.inner_text("body"), f"the status text naming {name!r}")
 
+    # a click on another gate's opening (from close by) selects that gate in this browser
+    other = designer.track.gates[3]
+    r_other = tf.SO3(np.array(other.quaternion_wxyz)).as_matrix()
+    cam = point_camera_at_gate(client, log, np.array(other.position),
+                               np.array(other.position) + r_other @ CAMERA_OFFSET, page)
+    (centre_px,), _ = project(cam, box, np.array(other.position)[None])
+    page.mouse.click(float(centre_px[0]), float(centre_px[1]))
+    wait_for(lambda: scene.selected(client.client_id) == 3, "a click on G4's opening")
+    page.get_by_label("Gate", exact=True).scroll_into_view_if_needed()
+    assert page.get_by_label("Gate", exact=True).input_value() == view.gate.options[3]
+
     # the panel, clicked in the browser: pause and play the flight, add a gate after the
-    # dragged (so selected) one; the scene gets its gizmo
+    # selected one; the scene gets its gizmo, named by its place
     flight = designer.flight
+    open_folder(page, "Flight", "Reset flight")
     page.get_by_role("button", name="Pause").click()
     wait_for(lambda: flight.paused, "the Pause button to pause the flight")
     page.get_by_role("button", name="Play").click()
     wait_for(lambda: not flight.paused, "the Play button to resume the flight")
     n_gates = len(editor.latest().track.gates)
-    assert designer.panel is not None and designer.panel.selected == GATE
     page.get_by_role("button", name="Add after").click()
     wait_for(lambda: len(scene.gizmos) == n_gates + 1, "Add after to add a gate and its gizmo")
     assert editor.wait_idle(TIMEOUT_S) and editor.latest().error is None
-    assert len(editor.latest().track.gates) == n_gates + 1
+    gates = editor.latest().track.gates
+    assert len(gates) == n_gates + 1
+    assert scene.selected(client.client_id) == 4  # the new gate, after G4
 
     shot = tmp_path / "designer.png"
     next_frames(page, 1)
@@ -356,6 +412,7 @@ def test_the_race_line_button_plans_in_the_background_and_the_flight_switches(
         before = d.editor.latest().plan.trajectory
         page.goto(f"http://127.0.0.1:{d.port}/")
         page.wait_for_selector("canvas", state="visible")
+        open_folder(page, "Race line", "Plan race line")
         button = page.get_by_role("button", name="Plan race line")
         button.scroll_into_view_if_needed()
         button.click()

@@ -22,6 +22,7 @@ from trackdesigner.server.designer.panel import (
     status_text,
 )
 
+from .browsers import Browser
 from .test_designer import drag
 
 
@@ -76,8 +77,9 @@ def test_the_panel_shows_the_design_spec(designer) -> None:
     assert p.speed.value == spec.speed_mps and p.degree.value == "5"
     assert p.minimize.value == "snap" and p.timing.value == LIMITS_MODE  # the default timing
     assert p.track_name.value == d.track.name
-    assert len(p.gate.options) == len(d.track.gates)
-    assert p.gate_position.value == pytest.approx(d.track.gates[0].position)
+    with Browser(d) as b:
+        assert len(b.view.gate.options) == len(d.track.gates)
+        assert b.view.gate_position.value == pytest.approx(d.track.gates[0].position)
 
 
 def test_flight_settings_restart_the_flight_with_them(flying) -> None:
@@ -163,57 +165,95 @@ def test_a_refused_setting_is_named_and_reverted(designer) -> None:
 
 
 def test_gate_buttons_edit_the_course_and_the_scene(designer) -> None:
-    d, p, _ = designer
+    d, _, _ = designer
     n = len(d.track.gates)
-    p.select(3)
-    p.order_buttons.value = "Add after"
-    settle(d)
-    track = d.editor.latest().track
-    assert len(track.gates) == n + 1 and len(d.scene.gizmos) == n + 1
-    assert len(p.gate.options) == n + 1 and p.gate.value == p.gate.options[4]
-    new_name = track.gates[4].name
-    p.order_buttons.value = "Up"
-    settle(d)
-    assert d.editor.latest().track.gates[3].name == new_name
-    p.order_buttons.value = "Delete"
-    settle(d)
-    names = [g.name for g in d.editor.latest().track.gates]
-    assert new_name not in names and len(names) == n
-    assert names == [g.name for g in d.track.gates]
+    with Browser(d) as b:
+        v = b.view
+        v.select(3)
+        v.order_buttons.value = "Add after"
+        settle(d)
+        track = d.editor.latest().track
+        assert len(track.gates) == n + 1 and len(d.scene.gizmos) == n + 1
+        assert len(v.gate.options) == n + 1 and v.gate.value == v.gate.options[4]
+        assert d.scene.selected(b.client_id) == 4  # its handles on the new gate
+        new = track.gates[4]
+        v.order_buttons.value = "Up"
+        settle(d)
+        assert d.editor.latest().track.gates[3].position == new.position
+        v.order_buttons.value = "Delete"
+        settle(d)
+        gates = d.editor.latest().track.gates
+        assert new.position not in [g.position for g in gates] and len(gates) == n
+        assert [g.position for g in gates] == [g.position for g in d.track.gates]
 
 
 def test_numeric_gate_edits_move_the_gizmo(designer) -> None:
-    d, p, _ = designer
-    p.select(2)
-    p.gate_position.value = (1.0, 2.0, 4.0)
-    p.gate_angles.value = (45.0, 10.0, 0.0)
-    p.gate_size.value = (2.0, 1.2)
-    settle(d)
-    g = d.editor.latest().track.gates[2]
-    assert g.position == (1.0, 2.0, 4.0) and (g.width_m, g.height_m) == (2.0, 1.2)
-    np.testing.assert_allclose(g.yaw_pitch_roll_deg, (45.0, 10.0, 0.0), atol=1e-9)
-    np.testing.assert_allclose(d.scene.gizmos[2].position, (1.0, 2.0, 4.0))
-    np.testing.assert_allclose(d.scene.gizmos[2].wxyz, g.quaternion_wxyz, atol=1e-9)
+    d, _, _ = designer
+    with Browser(d) as b:
+        v = b.view
+        v.select(2)
+        v.gate_position.value = (1.0, 2.0, 4.0)
+        v.gate_angles.value = (45.0, 10.0, 0.0)
+        v.gate_size.value = (2.0, 1.2)
+        settle(d)
+        g = d.editor.latest().track.gates[2]
+        assert g.position == (1.0, 2.0, 4.0) and (g.width_m, g.height_m) == (2.0, 1.2)
+        np.testing.assert_allclose(g.yaw_pitch_roll_deg, (45.0, 10.0, 0.0), atol=1e-9)
+        np.testing.assert_allclose(d.scene.gizmos[2].position, (1.0, 2.0, 4.0))
+        np.testing.assert_allclose(d.scene.gizmos[2].wxyz, g.quaternion_wxyz, atol=1e-9)
+        own = d.scene._selected[b.client_id].gizmo  # the browser's handles went along
+        np.testing.assert_allclose(own.position, (1.0, 2.0, 4.0))
 
 
 def test_a_refused_gate_edit_is_named_and_reverted(designer) -> None:
-    d, p, notes = designer
-    p.select(1)
-    old = d.editor.latest().track.gates[1]
-    p.gate_size.value = (0.0, 1.0)
-    settle(d)
-    assert notes.items == [] and d.errors and "width" in d.errors[-1]
-    assert d.editor.latest().track.gates[1] == old
-    assert p.gate_size.value == (old.width_m, old.height_m)
+    d, _, notes = designer
+    with Browser(d) as b:
+        v = b.view
+        v.select(1)
+        old = d.editor.latest().track.gates[1]
+        v.gate_size.value = (0.0, 1.0)
+        settle(d)
+        assert notes.items == [] and d.errors and "width" in d.errors[-1]
+        assert d.editor.latest().track.gates[1] == old
+        assert v.gate_size.value == (old.width_m, old.height_m)
 
 
-def test_dragging_a_gate_selects_it_and_updates_its_fields(designer) -> None:
-    d, p, _ = designer
-    target = np.array(d.track.gates[5].position) + np.array([0.0, 0.0, 1.0])
-    drag(d, 5, target)
-    settle(d)
-    assert p.selected == 5 and p.gate.value == p.gate.options[5]
-    assert p.gate_position.value == pytest.approx(tuple(target), abs=1e-4)
+def test_dragging_the_selected_gate_updates_its_fields(designer) -> None:
+    """A browser drags its own gizmo variant (the selected gate's handles); the move reaches
+    the track, its fields and the shared gizmo the other browsers see."""
+    from trackdesigner.server.designer import gizmo_name
+    from trackdesigner.server.designer.protocol import gizmo_update
+
+    d, _, _ = designer
+    with Browser(d) as b:
+        v = b.view
+        v.gate.value = v.gate.options[5]  # picked in the dropdown
+        assert d.scene.selected(b.client_id) == 5
+        target = np.array(d.track.gates[5].position) + np.array([0.0, 0.0, 1.0])
+        b.send(gizmo_update(gizmo_name(5), target, d.track.gates[5].quaternion_wxyz,
+                            owner=b.client_id))
+        assert wait_for(lambda: d.editor.latest().track.gates[5].position
+                        == pytest.approx(tuple(target)))
+        settle(d)
+        assert v.gate_position.value == pytest.approx(tuple(target), abs=1e-4)
+        np.testing.assert_allclose(d.scene.gizmos[5].position, target)
+
+
+def test_each_browser_selects_its_own_gate(designer) -> None:
+    """Selection is per browser: one picking a gate leaves the other's selection, fields
+    and handles alone; clicking a gate's opening selects it; a browser that leaves is
+    forgotten."""
+    d, _, _ = designer
+    with Browser(d) as a, Browser(d) as b:
+        a.view.gate.value = a.view.gate.options[3]
+        assert (d.scene.selected(a.client_id), d.scene.selected(b.client_id)) == (3, 0)
+        assert b.view.gate.value == b.view.gate.options[0]
+        assert b.view.gate_position.value == pytest.approx(d.track.gates[0].position)
+        d._gate_clicked(b.client_id, 7)  # what a click on gate 7's pane calls
+        assert (d.scene.selected(a.client_id), d.scene.selected(b.client_id)) == (3, 7)
+        assert b.view.gate_position.value == pytest.approx(d.track.gates[7].position)
+        left = a.client_id
+    assert wait_for(lambda: d.view(left) is None and d.scene.selected(left) is None)
 
 
 def test_track_name_edit(designer) -> None:
@@ -486,19 +526,23 @@ def test_the_drone_keeps_flying_through_a_continuous_drag(flying) -> None:
 
 
 def test_reordering_gates_starts_the_flight_over_moving_one_does_not(flying) -> None:
-    d, p, _ = flying
+    d, _, _ = flying
     assert wait_for(lambda: d.flight.latest().data["t"] > 0.5)
     number = d.flight.current().number
-    p.select(4)
-    p.gate_position.value = tuple(np.array(d.track.gates[4].position) + np.array([0, 0.5, 0]))
-    settle(d)
-    assert wait_for(lambda: d.flight.current().plan.track.gates[4].position
-                    == d.editor.latest().track.gates[4].position)
-    assert d.flight.current().number == number  # re-timed, flying on
-    p.order_buttons.value = "Down"
+    with Browser(d) as b:
+        p = b.view
+        p.select(4)
+        p.gate_position.value = tuple(np.array(d.track.gates[4].position)
+                                      + np.array([0, 0.5, 0]))
+        settle(d)
+        assert wait_for(lambda: d.flight.current().plan.track.gates[4].position
+                        == d.editor.latest().track.gates[4].position)
+        assert d.flight.current().number == number  # re-timed, flying on
+        p.order_buttons.value = "Down"
     settle(d)
     assert wait_for(lambda: d.flight.current().number > number)
-    assert d.flight.current().plan.track.gates[5].name == d.track.gates[4].name
+    moved = d.editor.latest().track.gates[5]  # gate 5 went down a place, renumbered
+    assert d.flight.current().plan.track.gates[5].position == moved.position
 
 
 def _drag_from_start(d: Designer, i: int, position: np.ndarray) -> None:
@@ -523,9 +567,10 @@ def test_undo_and_redo_walk_the_tracks_history(designer) -> None:
     moved = np.array(original.gates[3].position) + np.array([0.0, 0.0, 1.0])
     _drag_from_start(d, 3, moved)
     settle(d)
-    p.select(3)
-    p.order_buttons.value = "Add after"
-    settle(d)
+    with Browser(d) as b:
+        b.view.select(3)
+        b.view.order_buttons.value = "Add after"
+        settle(d)
     added = d.editor.latest().track
     assert len(added.gates) == len(original.gates) + 1
     p.history.value = "Undo"  # the gate added
@@ -604,41 +649,20 @@ def test_laps_closed_loop_and_start_pose(designer) -> None:
     assert p.start_position.value[2] == 0.0
 
 
-def test_follow_the_drone_moves_every_browsers_camera_behind_it(flying) -> None:
-    import asyncio
-
-    import viser
-    from websockets.asyncio.client import connect
-
-    from trackdesigner.server.designer.protocol import camera_message
-
-    d, p, _ = flying
-
-    async def run() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        async with connect(f"ws://127.0.0.1:{d.port}",
-                           subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
-            async def drain() -> None:
-                async for _ in ws:
-                    pass
-
-            task = asyncio.create_task(drain())
-            await ws.send(camera_message())
-            deadline = time.monotonic() + 10
-            while not d.server.get_clients():
-                assert time.monotonic() < deadline
-                await asyncio.sleep(0.02)
-            client = next(iter(d.server.get_clients().values()))
-            p.follow.value = True
-            await asyncio.sleep(2.0)
-            cam = np.array(client.camera.position), np.array(client.camera.look_at)
-            drone = np.array(d.scene.drone.position)
-            p.follow.value = False
-            task.cancel()
-            return cam[0], cam[1], drone
-
-    eye, target, drone = asyncio.run(run())
+def test_follow_the_drone_moves_only_that_browsers_camera(flying) -> None:
+    d, _, _ = flying
+    with Browser(d) as a, Browser(d) as b:
+        b_before = np.array(b.client.camera.position)
+        a.view.follow.value = True
+        time.sleep(2.0)
+        eye, target = np.array(a.client.camera.position), np.array(a.client.camera.look_at)
+        drone = np.array(d.scene.drone.position)
+        a.view.follow.value = False
+        np.testing.assert_allclose(b.client.camera.position, b_before)  # b was not moved
+    gate_m = d.scene.scale.gate_m  # 1.5 m: 6 m behind, 2.5 m above
     assert np.linalg.norm(target - drone) < 8.0  # looking at the drone (a little ahead)
-    assert 3.0 < np.linalg.norm(eye - drone) < 12.0 and eye[2] > drone[2] + 1.0  # behind, above
+    assert 2 * gate_m < np.linalg.norm(eye - drone) < 8 * gate_m
+    assert eye[2] > drone[2] + gate_m  # behind, above
 
 
 def test_a_non_finite_gizmo_pose_is_refused_by_name(designer) -> None:

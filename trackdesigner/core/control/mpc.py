@@ -72,6 +72,10 @@ MIN_SPECIFIC_THRUST_MPS2 = 0.5  # keep the thrust direction defined
 BALL_SUBDIVISIONS = 3  # the icosahedron's edges split in 3: 92 directions (97.2 % inscribed)
 
 
+MAX_HORIZON_STEPS = 200  # the longest prediction an MPCConfig accepts
+RATE_RANGE_HZ = (1.0, 1000.0)  # the MPC rates an MPCConfig accepts
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """MPC settings (the paper's: N = 10 at 20 Hz, Q, R, S = 10 Q).
@@ -102,10 +106,12 @@ class MPCConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
-                or not 1 <= self.horizon <= 200:
-            raise InvalidOptionError(f"MPC horizon must be 1-200 steps, got {self.horizon}")
-        if not (np.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 1000.0):
-            raise InvalidOptionError(f"MPC rate must be 1-1000 Hz, got {self.rate_hz}")
+                or not 1 <= self.horizon <= MAX_HORIZON_STEPS:
+            raise InvalidOptionError(f"MPC horizon must be 1-{MAX_HORIZON_STEPS} steps, got "
+                                     f"{self.horizon}")
+        lo, hi = RATE_RANGE_HZ
+        if not (np.isfinite(self.rate_hz) and lo <= self.rate_hz <= hi):
+            raise InvalidOptionError(f"MPC rate must be {lo:g}-{hi:g} Hz, got {self.rate_hz}")
         if len(self.Q) != N_STATE or len(self.R) != N_INPUT or min(self.R) <= 0 \
                 or min(self.Q) < 0 or not self.terminal_factor >= 0:
             raise InvalidOptionError("MPC weights: Q needs 7 values >= 0, R 4 values > 0, "

@@ -1,7 +1,8 @@
 """The 3D track designer (viser): ``app`` (the :class:`Designer`: server, threads, status),
 ``scene`` (gates, gizmos, spline, drone), ``editor`` (the planner thread), ``panel`` (the
 controls), ``files`` (the Files panel) with ``transfers`` (its import/export helpers) and
-``protocol`` (viser's wire format, for the benchmark and tests)."""
+``browser`` (each browser's own selection, gizmo handles and view) and ``protocol`` (viser's wire
+format, for the benchmark and tests)."""
 
 from trackdesigner.server.designer.app import DESIGNER_THREADS, Designer
 from trackdesigner.server.designer.editor import DesignSnapshot, Editor

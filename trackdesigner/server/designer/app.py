@@ -13,8 +13,9 @@ Threads (all joined by :meth:`Designer.stop`): viser's (server, callback pool), 
 thread (``trackdesigner-designer-render``).
 The render thread reads the latest flight snapshot at ``render_hz`` (>= 30 Hz; between the
 controller's steps, 20 Hz for the MPC, the pose is extrapolated with the snapshot's velocity)
-and the MPC horizons at ``horizon_hz``. Every browser sees the same scene (viser's scene API
-is shared; a reconnecting browser receives the whole scene).
+and the MPC horizons at ``horizon_hz``. Every browser sees the same track and flight (viser's
+shared scene and panel; a reconnecting browser receives the whole scene); each browser has its
+own selected gate, gizmo handles, chase camera and panel folding (:mod:`.browser`).
 """
 
 from __future__ import annotations
@@ -30,22 +31,25 @@ import numpy as np
 import viser
 
 from trackdesigner.app.flight import FlightSpec
+from trackdesigner.core.geometry.frames import rotmat_from_quat
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
-from trackdesigner.core.track.model import Track
+from trackdesigner.core.track.model import Pole, Track
 from trackdesigner.io.builtin import default_track
 from trackdesigner.server.api.live import LiveSession
 from trackdesigner.server.api.store import Store
+from trackdesigner.server.designer.browser import BrowserView
 from trackdesigner.server.designer.editor import DesignSnapshot, Editor
 from trackdesigner.server.designer.files import FilesPanel
 from trackdesigner.server.designer.panel import Panel
-from trackdesigner.server.designer.scene import DesignerScene
+from trackdesigner.server.designer.scene import DesignerScene, frame_view, gate_outline
 
 log = logging.getLogger(__name__)
 
 RENDER_THREAD = "trackdesigner-designer-render"
 PANEL_HZ = 10.0  # status and plots
-FOLLOW_BEHIND_M, FOLLOW_ABOVE_M, FOLLOW_AHEAD_S = 6.0, 2.5, 0.4  # the chase camera
+FOLLOW_BEHIND, FOLLOW_ABOVE, FOLLOW_AHEAD_S = 4.0, 1.7, 0.4  # the chase camera: openings
+# behind and above the drone, looking this far ahead
 FOLLOW_SMOOTHING = 0.25  # of the way to the new camera pose per rendered frame
 DESIGNER_THREADS = ("trackdesigner-designer-planner", RENDER_THREAD, "trackdesigner-live")
 
@@ -102,8 +106,10 @@ class Designer:
         self.store = store
         self._layout = 0
         self._flown: Trajectory | None = None
-        self._chase: tuple[FloatArray, FloatArray] | None = None  # chase camera (eye, target)
-        self._chase_heading = np.array([1.0, 0.0, 0.0])
+        self.views: dict[int, BrowserView] = {}  # client id -> that browser's own controls
+        self._views_lock = threading.Lock()
+        self._path: list[tuple[int, FloatArray, float]] = []  # (lap, position, error) flown
+        self._last_lap: tuple[FloatArray, FloatArray] | None = None  # its points, errors
         self._draw_lock = threading.Lock()
         self.frames = 0  # drone poses sent
         self.horizon_frames = 0
@@ -129,7 +135,8 @@ class Designer:
         self._frame_camera()
         editor = self.editor
         self.scene = DesignerScene(self.server, self.track, self._gate_moved,
-                                   on_drag_start=lambda i: editor.mark_undo_point())
+                                   on_drag_start=lambda i: editor.mark_undo_point(),
+                                   on_gate_clicked=self._gate_clicked)
         snap = self.editor.latest()
         self._layout = snap.layout
         self.scene.set_spline(snap.plan.trajectory, snap.feasibility)
@@ -138,10 +145,15 @@ class Designer:
             self.flight = self.factory(self.track, self.spec, self.store)
             self.flight.before_switch = self._switch_track
         self.panel = Panel(self.server, self.editor, flight=self.flight, notify=self.notify,
-                           on_colour_by_speed=self._colour_by_speed)
+                           on_colour_by_speed=self._colour_by_speed,
+                           on_show_flown=self._show_flown)
         self.files = FilesPanel(self.server.gui, current=self._current,
                                 open_track=self.open_track, store=self._store,
                                 notify=self.notify, order=4)
+        self.server.on_client_connect(self._client_connected)
+        self.server.on_client_disconnect(self._client_left)
+        for client in self.server.get_clients().values():
+            self._client_connected(client)
         self.editor.start()
         if self.flight is not None:
             self.flight.retarget(snap.plan)
@@ -199,8 +211,43 @@ class Designer:
     def _gate_moved(self, i: int, position: FloatArray, wxyz: FloatArray) -> None:
         assert self.editor is not None
         self.editor.post_move(i, position, wxyz)
-        if self.panel is not None:
-            self.panel.select(i)
+
+    # -- each browser's own view (viser's thread pool) --
+
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        """A browser arrived (or reloaded): its own View and Selected gate controls."""
+        if self.editor is None or self.scene is None or self._stop.is_set():
+            return
+        with self._views_lock:
+            if client.client_id in self.views:
+                return
+            self.views[client.client_id] = BrowserView(client, self.editor, self.scene,
+                                                       self.notify)
+
+    def _client_left(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            self.views.pop(client.client_id, None)
+        if self.scene is not None:
+            self.scene.forget(client.client_id)
+        for key in [k for k in self._notices if k[0] == client.client_id]:
+            self._notices.pop(key, None)
+
+    def view(self, client_id: int) -> BrowserView | None:
+        """The browser ``client_id``'s own controls (None: not connected)."""
+        with self._views_lock:
+            return self.views.get(client_id)
+
+    def _gate_clicked(self, client_id: int, i: int) -> None:
+        view = self.view(client_id)
+        if view is not None:
+            view.select(i)
+
+    def _show_flown(self, on: bool) -> None:
+        assert self.scene is not None
+        with self._draw_lock:
+            if on and self._last_lap is not None:
+                self.scene.set_flown(*self._last_lap)
+            self.scene.show_flown(on)
 
     def _switch_track(self, track: Track, spec: FlightSpec) -> None:
         """``PUT /live``: design ``track`` from now on (the planner's error propagates and
@@ -231,21 +278,30 @@ class Designer:
                 self._status.content = self._status_text(snap)
             if self.panel is not None:
                 self.panel.sync(snap)
+            with self._views_lock:
+                views = list(self.views.values())
+            for view in views:
+                try:
+                    view.sync(snap)
+                except Exception:  # a browser that just left
+                    log.debug("view sync failed", exc_info=True)
 
     def _frame_camera(self) -> None:
-        """Start browsers looking at the whole track from above one corner."""
+        """Start browsers looking at the whole track from above one corner, as close as
+        keeps every gate's frame (and the start) in the part of the window the panel leaves
+        free."""
         assert self.server is not None
-        lo, hi = self.track.bounds(0.0)
-        centre = (lo + hi) / 2.0
-        size = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
         cam = self.server.initial_camera
-        cam.look_at = tuple(centre)
-        cam.position = (centre[0] - 0.38 * size, centre[1] - 0.55 * size, centre[2] + 0.42 * size)
+        position, look_at = frame_view(track_points(self.track), float(cam.fov))
+        cam.look_at = tuple(look_at)
+        cam.position = tuple(position)
         cam.up = (0.0, 0.0, 1.0)
 
     def stop(self) -> None:
         """Stop every designer thread and the viser server (idempotent)."""
         self._stop.set()
+        with self._views_lock:
+            self.views.clear()
         if self._render is not None:
             self._render.join(5.0)
             self._render = None
@@ -307,6 +363,8 @@ class Designer:
                 if data["flight"] != last_flight:
                     last_flight = data["flight"]
                     self.scene.reset_trail()
+                    self._path.clear()
+                    self._last_lap = None
                 try:
                     self._draw(data, min(t0 - received, 0.1), t0 - last_horizon >= horizon_every)
                 except Exception:  # a client's socket closing: keep drawing for the others
@@ -315,31 +373,58 @@ class Designer:
                     last_horizon = t0
                 if self.panel is not None and t0 - last_panel >= 1.0 / PANEL_HZ:
                     last_panel = t0
+                    self._record_path(data)
                     try:
                         self.panel.update_live(data)
                     except Exception:
                         log.debug("panel update failed", exc_info=True)
             self._stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
-    def _follow(self, pos: FloatArray, vel: FloatArray) -> None:
-        """Chase camera for every browser: behind the drone along its horizontal velocity,
-        above it, looking a little ahead; smoothed so the view does not shake."""
-        assert self.server is not None
+    def _record_path(self, data: Any) -> None:
+        """Keep the flown positions and errors of this lap; at a lap's end it becomes the
+        last lap the ground-truth overlay draws (the lap so far until one is complete)."""
+        assert self.scene is not None and self.panel is not None
+        err, lap = data.get("position_error_m"), int(data.get("lap") or 0)
+        pos = np.array(data["position"], dtype=float)
+        if err is None or pos.shape != (3,) or not np.isfinite(pos).all() \
+                or data.get("paused"):
+            return
+        if self._path and self._path[-1][0] != lap:  # a lap ended: it is the last lap now
+            self._last_lap = (np.array([p for _, p, _ in self._path]),
+                              np.array([e for _, _, e in self._path]))
+            self._path.clear()
+        if not data["done"]:
+            self._path.append((lap, pos, float(err)))
+        if self.panel.show_flown.value:
+            pts = self._last_lap
+            if pts is None and len(self._path) >= 2:
+                pts = (np.array([p for _, p, _ in self._path]),
+                       np.array([e for _, _, e in self._path]))
+            if pts is not None:
+                with self._draw_lock:
+                    self.scene.set_flown(*pts)
+
+    def _follow(self, view: BrowserView, pos: FloatArray, vel: FloatArray) -> None:
+        """Chase camera for one browser: behind the drone along its horizontal velocity,
+        above it, looking a little ahead; smoothed so the view does not shake. Distances are
+        in gate openings (a 1.5 m gate: 6 m behind, 2.5 m above)."""
+        assert self.scene is not None
+        gate_m = self.scene.scale.gate_m
         v_h = np.array([vel[0], vel[1], 0.0])
         speed = float(np.linalg.norm(v_h))
-        heading = v_h / speed if speed > 0.5 else self._chase_heading
-        self._chase_heading = heading
-        eye = pos - FOLLOW_BEHIND_M * heading + np.array([0.0, 0.0, FOLLOW_ABOVE_M])
+        heading = v_h / speed if speed > 0.5 * gate_m else view.chase_heading
+        view.chase_heading = heading
+        eye = pos - FOLLOW_BEHIND * gate_m * heading + np.array([0.0, 0.0, FOLLOW_ABOVE * gate_m])
         target = pos + FOLLOW_AHEAD_S * vel
-        if self._chase is not None:
-            eye = self._chase[0] + FOLLOW_SMOOTHING * (eye - self._chase[0])
-            target = self._chase[1] + FOLLOW_SMOOTHING * (target - self._chase[1])
-        self._chase = (eye, target)
-        for client in self.server.get_clients().values():
-            with client.atomic():
-                client.camera.up_direction = (0.0, 0.0, 1.0)
-                client.camera.position = tuple(eye)
-                client.camera.look_at = tuple(target)
+        if view.chase is not None:
+            eye = view.chase[0] + FOLLOW_SMOOTHING * (eye - view.chase[0])
+            target = view.chase[1] + FOLLOW_SMOOTHING * (target - view.chase[1])
+        view.chase = (eye, target)
+        client = view.client
+        with client.atomic():
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+            client.camera.position = tuple(eye)
+            client.camera.look_at = tuple(target)
 
     def _draw(self, data: Any, age_s: float, horizons: bool) -> None:
         assert self.scene is not None
@@ -351,11 +436,35 @@ class Designer:
             pos = pos + np.array(data["velocity"], dtype=float) * age_s * scale
         self.scene.set_drone(pos, np.array(data["attitude_wxyz"], dtype=float))
         self.frames += 1
-        if self.panel is not None and self.panel.follow.value:
-            self._follow(pos, np.array(data["velocity"], dtype=float))
-        else:
-            self._chase = None  # start afresh next time
-        if horizons and data["predicted"]:
-            self.scene.set_horizons(np.array(data["predicted"], dtype=float),
-                                    np.array(data["reference_horizon"], dtype=float))
-            self.horizon_frames += 1
+        with self._views_lock:
+            views = list(self.views.values())
+        vel = np.array(data["velocity"], dtype=float)
+        for view in views:
+            if view.follow.value:
+                try:
+                    self._follow(view, pos, vel)
+                except Exception:  # a browser that just left
+                    log.debug("chase camera failed", exc_info=True)
+            else:
+                view.chase = None  # start afresh next time
+        if horizons:
+            predicted = np.array(data["predicted"] or np.zeros((0, 3)), dtype=float)
+            reference = np.array(data["reference_horizon"] or np.zeros((0, 3)), dtype=float)
+            self.scene.set_horizons(predicted, reference)
+            if predicted.size:
+                self.horizon_frames += 1
+
+
+def track_points(track: Track) -> FloatArray:
+    """What the first view must show: every gate's outer frame corners, the start and the
+    obstacles' centres, world m, shape (N, 3)."""
+    pts: list[FloatArray] = []
+    for gate in track.gates:
+        R = rotmat_from_quat(gate.quaternion_wxyz)
+        corners = gate_outline(gate, gate.border_m)[:, 0, :]
+        pts.extend(np.array(gate.position) + corners @ R.T)
+    if track.start is not None:
+        pts.append(np.array(track.start.position))
+    for obstacle in track.obstacles:
+        pts.append(np.array(obstacle.position if isinstance(obstacle, Pole) else obstacle.center))
+    return np.array(pts, dtype=float)

@@ -5,8 +5,9 @@ error, speed and thrust), *Flight* (play / pause / reset, speed-up, controller, 
 and rate, drag compensation, wind, vehicle), *Timing & planner* (constant speed or optimised
 with its knob, degree, minimised derivative, within the opening, stretch to the limits),
 *Race line* (pieces, plan in the background with a progress bar, cancel),
-*Gates* (select, add after, delete, reorder, numeric pose and size, names) and *Files*
-(:mod:`.files`).
+*Track* (name, closed loop, laps, start pose, undo / redo) and *Files* (:mod:`.files`). Each
+browser's own *View* and *Selected gate* are in :mod:`.browser`. The folders a user needs
+less often start folded, so the panel fits a laptop's screen.
 
 Threading: viser calls the controls' callbacks on its thread pool; they only post commands
 (:meth:`Editor.post_spec`, :meth:`Editor.post_edit`, the flight's pause / speed-up / reset)
@@ -31,7 +32,7 @@ import viser
 import viser.uplot as uplot
 
 from trackdesigner.app.flight import FlightSpec
-from trackdesigner.core.control.mpc import MPCConfig
+from trackdesigner.core.control.mpc import MAX_HORIZON_STEPS, RATE_RANGE_HZ, MPCConfig
 from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.geometry.polynomial import hermite_order
 from trackdesigner.core.geometry.types import vec3
@@ -74,38 +75,13 @@ def gate_label(i: int, name: str | None) -> str:
     return f"{i + 1}. {name}" if name else f"{i + 1}. (unnamed)"
 
 
-def continuity_for(degree: int) -> int:
-    """The paper's acceleration continuity where the degree allows it, else the highest."""
-    return min(ACCELERATION, hermite_order(degree))
+class Synced:
+    """Controls that Python also sets: a value assigned from Python fires the callbacks
+    synchronously in the assigning thread, so a thread-local flag tells our own sync apart
+    from the user's change."""
 
-
-class Panel:
-    """The panel's controls and their callbacks."""
-
-    def __init__(self, server: viser.ViserServer, editor: Editor, *, flight: Any | None,
-                 notify: Notify, on_select: Callable[[int], None] | None = None,
-                 on_colour_by_speed: Callable[[bool], None] | None = None) -> None:
-        self.server, self.editor, self.flight = server, editor, flight
-        self.notify = notify
-        self.on_select = on_select
-        self.on_colour_by_speed = on_colour_by_speed
+    def __init__(self) -> None:
         self._local = threading.local()
-        self._lock = threading.Lock()
-        self.selected = 0
-        self._plot: deque[tuple[float, float, float, float]] = deque(maxlen=PLOT_POINTS)
-        self._plot_flight = -1
-        self._crash_flight = -1
-        self._finish_flight = -1
-        snap = editor.latest()
-        gui = server.gui
-        self._build_live(gui)
-        self._build_flight(gui, snap.spec)
-        self._build_planner(gui, snap.spec)
-        self._build_race(gui)
-        self._build_gates(gui, snap.track)
-        self.sync(snap)
-
-    # -- the guard: is this callback the user's change or our own sync? --
 
     @property
     def _syncing(self) -> bool:
@@ -119,16 +95,51 @@ class Panel:
         finally:
             self._local.syncing = False
 
+
+def continuity_for(degree: int) -> int:
+    """The paper's acceleration continuity where the degree allows it, else the highest."""
+    return min(ACCELERATION, hermite_order(degree))
+
+
+class Panel(Synced):
+    """The shared panel's controls and their callbacks."""
+
+    def __init__(self, server: viser.ViserServer, editor: Editor, *, flight: Any | None,
+                 notify: Notify,
+                 on_colour_by_speed: Callable[[bool], None] | None = None,
+                 on_show_flown: Callable[[bool], None] | None = None) -> None:
+        super().__init__()
+        self.server, self.editor, self.flight = server, editor, flight
+        self.notify = notify
+        self.on_colour_by_speed = on_colour_by_speed
+        self.on_show_flown = on_show_flown
+        self._seen_scale: float | None = None  # the flight's time scale last shown
+        self._plot: deque[tuple[float, float, float, float]] = deque(maxlen=PLOT_POINTS)
+        self._plot_flight = -1
+        self._crash_flight = -1
+        self._finish_flight = -1
+        snap = editor.latest()
+        gui = server.gui
+        self._build_live(gui)
+        self._build_flight(gui, snap.spec)
+        self._build_planner(gui, snap.spec)
+        self._build_race(gui)
+        self._build_track(gui, snap.track)
+        self.sync(snap)
+
     # -- building --
 
     def _build_live(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("Live", order=0):
             self.status = gui.add_markdown("starting ...")
-            self.follow = gui.add_checkbox("Follow the drone", False,
-                                           hint="Chase camera for every browser (off: free)")
+            self.show_flown = gui.add_checkbox(
+                "Show flown path", False,
+                hint="The last lap as flown, coloured by the position error (dark: on the "
+                     "reference, bright: off it), beside the planned spline")
             self.plot_error = self._plot_handle(gui, "Position error (m)", "#d03030")
             self.plot_speed = self._plot_handle(gui, "Speed (m/s)", "#2060d0")
             self.plot_thrust = self._plot_handle(gui, "Thrust (N)", "#208040")
+        self.show_flown.on_update(self._on_show_flown)
 
     @staticmethod
     def _plot_handle(gui: viser.GuiApi, title: str, colour: str) -> Any:
@@ -142,7 +153,7 @@ class Panel:
             legend=uplot.Legend(show=False))
 
     def _build_flight(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
-        with gui.add_folder("Flight", order=1):
+        with gui.add_folder("Flight", order=1, expand_by_default=False):
             self.play = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE,
                                        hint="Pause or resume the simulated flight")
             self.reset = gui.add_button("Reset flight", icon=viser.Icon.REFRESH,
@@ -152,9 +163,9 @@ class Panel:
             self.controller = gui.add_dropdown("Controller", tuple(CONTROLLERS),
                                                initial_value="MPC")
             self.mpc_horizon = gui.add_number("MPC horizon (steps)", spec.mpc_horizon,
-                                              min=1, max=60, step=1)
-            self.mpc_rate = gui.add_number("MPC rate (Hz)", spec.mpc_rate_hz, min=5.0,
-                                           max=200.0, step=1.0)
+                                              min=1, max=MAX_HORIZON_STEPS, step=1)
+            self.mpc_rate = gui.add_number("MPC rate (Hz)", spec.mpc_rate_hz,
+                                           min=RATE_RANGE_HZ[0], max=RATE_RANGE_HZ[1], step=1.0)
             self.drag = gui.add_checkbox("Drag compensation", spec.drag_compensation)
             self.observer = gui.add_checkbox(
                 "Disturbance observer", spec.disturbance_observer,
@@ -177,7 +188,7 @@ class Panel:
             h.on_update(self._on_spec)
 
     def _build_planner(self, gui: viser.GuiApi, spec: FlightSpec) -> None:
-        with gui.add_folder("Timing & planner", order=2):
+        with gui.add_folder("Timing & planner", order=2, expand_by_default=False):
             self.timing = gui.add_dropdown("Timing", TIMING_MODES,
                                            initial_value=timing_label(spec))
             self.limit_margin = gui.add_number(
@@ -212,7 +223,7 @@ class Panel:
             h.on_update(self._on_spec)
 
     def _build_race(self, gui: viser.GuiApi) -> None:
-        with gui.add_folder("Race line", order=2.5):
+        with gui.add_folder("Race line", order=2.5, expand_by_default=False):
             self.race_pieces = gui.add_number(
                 "Pieces per segment", RACE_PIECES, min=1, max=8, step=1,
                 hint="Polynomial pieces between two gates (1: a quick preview)")
@@ -265,9 +276,10 @@ class Panel:
                                     "it now (the next change plans the panel's timing again)")
         self.notify(None, "Race line", f"lap {lap:.2f} s: the flight switches to it", False)
 
-    def _build_gates(self, gui: viser.GuiApi, track: Track) -> None:
-        with gui.add_folder("Gates", order=3):
-            self.track_name = gui.add_text("Track name", track.name)
+    def _build_track(self, gui: viser.GuiApi, track: Track) -> None:
+        with gui.add_folder("Track", order=2.8, expand_by_default=False):
+            self.track_name = gui.add_text("Track name", track.name,
+                                           hint="The track's name (saved in its file)")
             self.closed = gui.add_checkbox("Closed loop", track.closed,
                                            hint="Fly from the last gate back to the first")
             self.laps = gui.add_number("Laps", track.laps, min=1, max=MAX_LAPS, step=1)
@@ -277,38 +289,17 @@ class Panel:
             self.start_position = gui.add_vector3(
                 "Start position (m)", start.position if start else (0.0, 0.0, 0.0), step=0.1)
             self.start_yaw = gui.add_number(
-                "Start yaw (°)", math.degrees(start.yaw_rad) if start else 0.0, step=1.0)
-            self.gate = gui.add_dropdown("Gate", self._gate_options(track),
-                                         initial_value=self._gate_options(track)[0],
-                                         hint="Dragging a gate also selects it")
-            self.order_buttons = gui.add_button_group(
-                "Edit", ("Add after", "Delete", "Up", "Down"))
+                "Start yaw (°)", math.degrees(start.yaw_rad) if start else 0.0, step=0.1)
             self.history = gui.add_button_group("History", ("Undo", "Redo"),
                                                 hint="Undo or redo a change of the track "
                                                      "(a drag, an edit, a file opened)")
-            self.gate_name = gui.add_text("Gate name", track.gates[0].name or "")
-            self.gate_position = gui.add_vector3("Position (m)", track.gates[0].position,
-                                                 step=0.1)
-            self.gate_angles = gui.add_vector3("Yaw / pitch / roll (°)",
-                                               track.gates[0].yaw_pitch_roll_deg, step=1.0)
-            self.gate_size = gui.add_vector2(
-                "Width / height (m)", (track.gates[0].width_m, track.gates[0].height_m),
-                min=(0.05, 0.05), step=0.05)
         self.track_name.on_update(self._on_track_name)
         h: viser.GuiInputHandle[Any]
         for h in (self.closed, self.laps):
             h.on_update(self._on_course)
         for h in (self.has_start, self.start_position, self.start_yaw):
             h.on_update(self._on_start)
-        self.gate.on_update(self._on_gate_selected)
-        self.order_buttons.on_click(self._on_order)
         self.history.on_click(self._on_history)
-        for h in (self.gate_name, self.gate_position, self.gate_angles, self.gate_size):
-            h.on_update(self._on_gate_fields)
-
-    @staticmethod
-    def _gate_options(track: Track) -> tuple[str, ...]:
-        return tuple(gate_label(i, g.name) for i, g in enumerate(track.gates))
 
     # -- sync from the design (planner thread) --
 
@@ -353,37 +344,10 @@ class Panel:
         s(self.start_yaw, "disabled", track.start is None)
         if track.start is not None:
             s(self.start_position, "value", tuple(round(x, 4) for x in track.start.position))
-            s(self.start_yaw, "value", round(math.degrees(track.start.yaw_rad), 3))
+            s(self.start_yaw, "value", round(math.degrees(track.start.yaw_rad), 1) + 0.0)
         else:  # what switching the start on offers: under the trajectory's first point
             p0 = np.ravel(snap.plan.trajectory.evaluate(0.0))
             s(self.start_position, "value", (round(float(p0[0]), 3), round(float(p0[1]), 3), 0.0))
-        options = self._gate_options(track)
-        with self._lock:
-            self.selected = min(self.selected, len(track.gates) - 1)
-            selected = self.selected
-        if tuple(self.gate.options) != options:
-            s(self.gate, "options", options)
-        s(self.gate, "value", options[selected])
-        self._show_gate(track, selected)
-
-    def _show_gate(self, track: Track, i: int) -> None:
-        g = track.gates[i]
-        s = self._set
-        s(self.gate_name, "value", g.name or "")
-        s(self.gate_position, "value", tuple(round(x, 4) for x in g.position))
-        s(self.gate_angles, "value", tuple(round(a, 3) for a in g.yaw_pitch_roll_deg))
-        s(self.gate_size, "value", (g.width_m, g.height_m))
-
-    def select(self, i: int) -> None:
-        """Select gate ``i`` (a gizmo drag selects its gate)."""
-        track = self.editor.latest().track
-        if not 0 <= i < len(track.gates):
-            return
-        with self._lock:
-            changed, self.selected = self.selected != i, i
-        if changed:
-            self._set(self.gate, "value", self._gate_options(track)[i])
-            self._show_gate(track, i)
 
     # -- the user's changes (viser's thread pool) --
 
@@ -404,8 +368,13 @@ class Panel:
             ("Pause", viser.Icon.PLAYER_PAUSE)
         if self.play.label != label:
             self.play.label, self.play.icon = label, icon
+        # Only a change of the flight's own scale is shown (the REST API's): a snapshot taken
+        # before the user's pick still carries the old scale and must not undo the pick.
+        if time_scale == self._seen_scale:
+            return
+        self._seen_scale = time_scale
         shown = f"{time_scale:g}x"
-        if shown in TIME_SCALES:
+        if shown in TIME_SCALES and self.time_scale.value != shown:
             self._set(self.time_scale, "value", shown)
 
     def _on_reset(self, event: viser.GuiEvent) -> None:
@@ -467,6 +436,10 @@ class Panel:
         if self.on_colour_by_speed is not None:
             self.on_colour_by_speed(bool(self.by_speed.value))
 
+    def _on_show_flown(self, event: viser.GuiEvent) -> None:
+        if self.on_show_flown is not None:
+            self.on_show_flown(bool(self.show_flown.value))
+
     def _on_track_name(self, event: viser.GuiEvent) -> None:
         if self._syncing:
             return
@@ -496,61 +469,11 @@ class Panel:
         self.editor.post_edit("start pose",
                               lambda t: edits.set_start(t, position, yaw))
 
-    def _on_gate_selected(self, event: viser.GuiEvent) -> None:
-        if self._syncing:
-            return
-        options = tuple(self.gate.options)
-        value = self.gate.value
-        if value not in options:
-            return
-        i = options.index(value)
-        with self._lock:
-            self.selected = i
-        self._show_gate(self.editor.latest().track, i)
-        if self.on_select is not None:
-            self.on_select(i)
-
-    def _on_order(self, event: viser.GuiEvent) -> None:
-        with self._lock:
-            i = self.selected
-        action = self.order_buttons.value
-        if action == "Add after":
-            self.editor.post_edit(f"add a gate after gate {i}",
-                                  lambda t: edits.add_gate_after(t, i))
-            new_selected = i + 1
-        elif action == "Delete":
-            self.editor.post_edit(f"delete gate {i}", lambda t: edits.delete_gate(t, i))
-            new_selected = max(i - 1, 0)
-        else:
-            delta = -1 if action == "Up" else 1
-            self.editor.post_edit(f"move gate {i} {action.lower()}",
-                                  lambda t: edits.move_gate_in_order(t, i, delta))
-            new_selected = i + delta
-        with self._lock:
-            self.selected = max(new_selected, 0)
-
     def _on_history(self, event: viser.GuiEvent) -> None:
         undo = self.history.value == "Undo"
         done = self.editor.undo() if undo else self.editor.redo()
         if not done:
             self.notify(event.client, "Nothing to " + ("undo" if undo else "redo"), "", False)
-
-    def _on_gate_fields(self, event: viser.GuiEvent) -> None:
-        if self._syncing:
-            return
-        with self._lock:
-            i = self.selected
-        name = self.gate_name.value.strip() or None
-        position = tuple(float(x) for x in self.gate_position.value)
-        angles = tuple(float(x) for x in self.gate_angles.value)
-        width, height = (float(x) for x in self.gate_size.value)
-
-        def edit(track: Track) -> Track:
-            return edits.set_gate(track, i, position=position,
-                                  yaw_pitch_roll_deg=angles,
-                                  width_m=width, height_m=height, name=name)
-
-        self.editor.post_edit(f"gate {i}", edit)
 
     # -- live status (the render thread) --
 

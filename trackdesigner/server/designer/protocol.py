@@ -33,9 +33,12 @@ def camera_message(width_px: int = 1280, height_px: int = 720) -> bytes:
         "up_direction": [0.0, 0.0, 1.0]})
 
 
-def gizmo_update(name: str, position: Sequence[float], wxyz: Sequence[float]) -> bytes:
-    """What a browser sends while a transform gizmo is dragged (world m, wxyz)."""
+def gizmo_update(name: str, position: Sequence[float], wxyz: Sequence[float],
+                 owner: int | str = "") -> bytes:
+    """What a browser sends while a transform gizmo is dragged (world m, wxyz). ``owner``: the
+    scope of the gizmo's variant the browser drags, its client id for its own variant (the
+    designer's selected gate), "" for a shared one."""
     return msgspec.msgpack.encode({
         "type": "TransformControlsUpdateMessage", "name": name,
         "wxyz": [float(x) for x in wxyz], "position": [float(x) for x in position],
-        "owner": ""})
+        "owner": str(owner)})

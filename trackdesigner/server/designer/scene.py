@@ -6,23 +6,37 @@ Frames: the viser world is the track's world frame (z-up, metres); poses are wxy
 * ``/ground`` the ground grid and ``/ground/plane`` the ground as a surface (a path below it
   is hidden, as underground); ``/start`` the start pose (a frame); ``/arena`` the flight volume
   (a wireframe box, if the track has one); ``/obstacles/{i}`` the track's poles and boxes;
-* ``/gates/G{i}/gizmo`` gate ``i``'s transform gizmo (translate + rotate, its pose IS the gate's
-  pose); its children ``frame`` (the opening, line segments in the gate's y-z plane, and the
-  outer edge of the frame ``border``; a sphere waypoint is a translucent ``sphere``),
-  ``arrow`` (direction of flight, local +x) and ``label`` (the gate's name) move with it in the
-  browser without a round trip;
+* ``/gates/G{i}/gizmo`` gate ``i``'s transform gizmo (its pose IS the gate's pose); its
+  children ``frame`` (the opening, line segments in the gate's y-z plane, and the outer edge of
+  the frame ``border``; a sphere waypoint is a translucent ``sphere``), ``pane`` (an almost
+  clear surface in the opening: click it to select the gate), ``arrow`` (direction of flight,
+  local +x) and ``label`` (the gate's name) move with it in the browser without a round trip.
+  The shared (broadcast) gizmos show no handles; each browser's selected gate gets that
+  browser's own variant of the same node with translate and rotate handles of a constant size
+  on screen (viser draws a client's variant instead of the shared one, for that client only),
+  so stacked gates never show overlapping handles and one browser's selection is its own;
 * ``/spline`` the planned trajectory, green (or coloured by speed), red where it breaks
   the vehicle's limits;
 * ``/drone`` the quadrotor (children ``body``, ``arms``, ``label``), ``/trail`` its recent
   path;
-* ``/mpc/predicted`` (blue arrows) and ``/mpc/reference`` (red): the MPC's horizons.
+* ``/mpc/predicted`` (blue arrows) and ``/mpc/reference`` (red): the MPC's horizons (hidden
+  while the controller has none, e.g. the LQR);
+* ``/flown`` the flown path of the last lap, coloured by the position error (the ground-truth
+  overlay, hidden unless switched on).
+
+Sizes follow the track (:class:`SceneScale`): arrows, the start axes, labels, the drone and the
+grid are sized from the gates' openings and the track's extent, so a 2.5 m indoor course and a
+110 m outdoor one both read well.
 
 Every method only assigns to handles; they are called from the designer's threads.
 """
 
 from __future__ import annotations
 
+import logging
+import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,12 +54,19 @@ HORIZON_MAX = 200
 GREEN, RED, BLUE = (40, 200, 70), (230, 40, 40), (40, 90, 240)
 GATE_COLOUR, ARROW_COLOUR, TRAIL_COLOUR = (255, 140, 0), (255, 200, 0), (120, 120, 120)
 GROUND_COLOUR, OBSTACLE_COLOUR, ARENA_COLOUR = (110, 140, 110), (150, 60, 160), (90, 90, 200)
-ARROW_LENGTH_M = 1.0
+FLOWN_COLOURMAP = "plasma"  # the flown path's error colours (0 to FLOWN_ERROR_TOP_M and up)
+FLOWN_POINTS = 1500  # polyline points of the flown path (constant: its handle keeps its shape)
+FLOWN_ERROR_TOP_M = 0.25  # at least this error is the colour map's top
 SPLINE_PX, GATE_PX = 3.0, 3.0  # line widths in screen pixels: visible from across the track
-ARM_M = 0.15
+GIZMO_PX = 110.0  # the selected gate's handles, in screen pixels at any distance
+PANE_OPACITY = 0.06  # the clickable surface in a gate's opening
 POLE_UP = (1.0, 0.0, 0.0, 0.0)  # viser's cylinder axis is its local z (checked in the browser)
 
 GateMoved = Callable[[int, FloatArray, FloatArray], None]
+GateClicked = Callable[[int, int], None]  # (client id, gate index)
+ARM_M = 0.15  # the drawn drone's arm at SceneScale.drone 1
+
+log = logging.getLogger(__name__)
 
 
 def gizmo_name(i: int) -> str:
@@ -99,10 +120,88 @@ def spline_geometry(traj: Trajectory, report: FeasibilityReport | None,
     return segs, colours
 
 
-def quad_arms() -> FloatArray:
-    """Two crossed arms in the body frame (x forward), shape (2, 2, 3)."""
-    a = ARM_M / np.sqrt(2.0)
+@dataclass(frozen=True)
+class SceneScale:
+    """Marker sizes (m) for a track: ``gate_m`` the median gate opening (its larger side, or a
+    sphere's diameter), ``extent_m`` the larger horizontal side of the gates' bounding box."""
+
+    gate_m: float
+    extent_m: float
+
+    @classmethod
+    def of(cls, track: Track) -> SceneScale:
+        sizes = [2.0 * g.radius_m if g.is_sphere and g.radius_m else max(g.width_m, g.height_m)
+                 for g in track.gates]
+        lo, hi = track.bounds(0.0)
+        extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+        return cls(float(np.median(sizes)), max(extent, float(np.median(sizes))))
+
+    @property
+    def arrow_m(self) -> float:
+        """The direction-of-flight arrow: as long as the opening (1.5 m on a 1.5 m gate)."""
+        return self.gate_m
+
+    @property
+    def start_axes_m(self) -> float:
+        return 0.4 * self.gate_m
+
+    @property
+    def label_gap_m(self) -> float:
+        """Between a gate's top and its label."""
+        return 0.2 * self.gate_m
+
+    @property
+    def drone(self) -> float:
+        """The drone's drawing scale (1: a 0.3 m racer), kept to a fraction of the opening."""
+        return float(np.clip(self.gate_m / 1.5, 0.2, 1.0))
+
+    @property
+    def cell_m(self) -> float:
+        """The ground grid's cell: a power of ten, 10-100 cells across the track."""
+        return float(10.0 ** np.floor(np.log10(max(self.extent_m, 1e-3) / 10.0)))
+
+    @property
+    def margin_m(self) -> float:
+        """Ground beyond the gates on every side."""
+        return max(0.3 * self.extent_m, 2.0 * self.gate_m)
+
+
+def quad_arms(arm_m: float = ARM_M) -> FloatArray:
+    """Two crossed arms of ``arm_m`` from the centre in the body frame (x forward),
+    shape (2, 2, 3)."""
+    a = arm_m / np.sqrt(2.0)
     return np.array([[[a, a, 0], [-a, -a, 0]], [[a, -a, 0], [-a, a, 0]]], dtype=float)
+
+
+def error_colours(error_m: FloatArray, top_m: float = FLOWN_ERROR_TOP_M) -> FloatArray:
+    """Colours (N, 3) uint8 of position errors (N,) m on the flown path's colour map, 0 to
+    ``max(top_m, largest error)``."""
+    import matplotlib
+
+    top = max(top_m, float(np.max(error_m)) if error_m.size else 0.0)
+    rgba = matplotlib.colormaps[FLOWN_COLOURMAP](np.clip(error_m / top, 0.0, 1.0))
+    return (np.asarray(rgba)[:, :3] * 255.0).round().astype(np.uint8)
+
+
+def resample_polyline(points: FloatArray, values: FloatArray, n: int
+                      ) -> tuple[FloatArray, FloatArray]:
+    """``points`` (M, 3) with ``values`` (M,) at ``n`` points evenly spaced in index (M < n:
+    the last point repeated), so a fixed-shape handle can draw any length."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    v = np.asarray(values, dtype=float).reshape(-1)
+    if p.shape[0] == 0:
+        return np.zeros((n, 3)), np.zeros(n)
+    idx = np.minimum(np.round(np.linspace(0.0, p.shape[0] - 1, n)).astype(int), p.shape[0] - 1)
+    return p[idx], v[idx]
+
+
+@dataclass
+class _Selected:
+    """One browser's selected gate: its index and its own gizmo variant."""
+
+    index: int
+    gizmo: viser.TransformControlsHandle
+    dragging: bool = False
 
 
 class DesignerScene:
@@ -110,23 +209,26 @@ class DesignerScene:
 
     def __init__(self, server: viser.ViserServer, track: Track,
                  on_gate_moved: GateMoved,
-                 on_drag_start: Callable[[int], None] | None = None) -> None:
+                 on_drag_start: Callable[[int], None] | None = None,
+                 on_gate_clicked: GateClicked | None = None) -> None:
         self.server = server
         self.on_gate_moved = on_gate_moved
         self.on_drag_start = on_drag_start  # a browser starts dragging gate i
-        scene = server.scene
-        lo, hi = track.bounds(10.0)
-        centre = (lo + hi) / 2.0
-        size = float(max(hi[0] - lo[0], hi[1] - lo[1]))
-        self.ground = scene.add_grid("/ground", size, size, plane="xy", cell_size=1.0,
-                                     section_size=5.0, position=(centre[0], centre[1], 0.0))
-        scene.add_box("/ground/plane", color=GROUND_COLOUR, dimensions=(size, size, 0.002),
-                      opacity=0.55, position=(0.0, 0.0, -0.002), cast_shadow=False)
+        self.on_gate_clicked = on_gate_clicked  # a browser clicks gate i's opening
+        self.scale = SceneScale.of(track)
         self._environment: list[Any] = []
         self.gizmos: list[viser.TransformControlsHandle] = []
+        self._selected: dict[int, _Selected] = {}  # client id -> its selected gate
+        self._clients: dict[int, viser.ClientHandle] = {}
+        self._lock = threading.RLock()  # gizmos and selections (viser's pool, our threads)
+        self._track = track
         self._drawn: Trajectory | None = None
         self.colour_by_speed = False  # the panel's choice: green, or viridis by speed
         self._start: Any = None
+        self.ground: Any = None
+        self._ground_plane: Any = None
+        self._drone_parts: list[Any] = []
+        scene = server.scene
         self.set_track(track)
         start = track.start
         self.spline = scene.add_line_segments("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)),
@@ -134,10 +236,7 @@ class DesignerScene:
         p0 = np.array(start.position) if start is not None else track.gate_centres[0]
         self.drone = scene.add_frame("/drone", show_axes=True, axes_length=0.25,
                                      axes_radius=0.012, position=p0)
-        scene.add_box("/drone/body", color=(30, 30, 30), dimensions=(0.12, 0.08, 0.04))
-        scene.add_line_segments("/drone/arms", quad_arms(), (200, 30, 30), thickness=0.02)
-        scene.add_label("/drone/label", "drone", position=(0.0, 0.0, 0.25),
-                        anchor="bottom-center")  # findable from across the track
+        self._draw_drone()
         self._trail = np.repeat(p0[None], TRAIL_POINTS, axis=0)
         self._trail_len = 0
         self.trail = scene.add_line_segments("/trail", polyline_segments(self._trail),
@@ -149,58 +248,178 @@ class DesignerScene:
                                           head_length=0.15)
         self.reference = scene.add_line_segments("/mpc/reference", np.zeros((1, 2, 3)), RED,
                                                  thickness=3.0, thickness_units="screen")
+        self._size_horizons()
+        self.flown = scene.add_line_segments(
+            "/flown", np.zeros((FLOWN_POINTS - 1, 2, 3)), error_colours(np.zeros(1))[0],
+            thickness=4.0, thickness_units="screen", visible=False)
+
+    def _draw_drone(self) -> None:
+        """The drone's body, arms and label, sized by :attr:`SceneScale.drone`."""
+        for h in self._drone_parts:
+            h.remove()
+        k, scene = self.scale.drone, self.server.scene
+        self.drone.axes_length, self.drone.axes_radius = 0.25 * k, 0.012 * k
+        self._drone_parts = [
+            scene.add_box("/drone/body", color=(30, 30, 30),
+                          dimensions=(0.12 * k, 0.08 * k, 0.04 * k)),
+            scene.add_line_segments("/drone/arms", quad_arms(ARM_M * k), (200, 30, 30),
+                                    thickness=0.02 * k),
+            # below the drone: the gates' labels are above their frames
+            scene.add_label("/drone/label", "drone", position=(0.0, 0.0, -0.15 * k),
+                            anchor="top-center", font_screen_scale=0.8)]
+        if hasattr(self, "predicted"):
+            self._size_horizons()
+
+    def _size_horizons(self) -> None:
+        """The MPC's prediction arrows at the drone's scale."""
+        k = self.scale.drone
+        self.predicted.shaft_radius = 0.025 * k
+        self.predicted.head_radius = 0.07 * k
+        self.predicted.head_length = 0.15 * k
+
+    def _draw_ground(self, track: Track) -> None:
+        """The ground under the track: a grid and an opaque surface just below it (a path
+        under the ground is hidden by it, seen from above)."""
+        sc = self.scale
+        lo, hi = track.bounds(sc.margin_m)
+        centre = (lo + hi) / 2.0
+        size = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+        if self.ground is not None:
+            self.ground.remove()  # and its child, the plane
+        scene = self.server.scene
+        self.ground = scene.add_grid("/ground", size, size, plane="xy", cell_size=sc.cell_m,
+                                     section_size=5.0 * sc.cell_m,
+                                     position=(centre[0], centre[1], 0.0))
+        self._ground_plane = scene.add_box(
+            "/ground/plane", color=GROUND_COLOUR, dimensions=(size, size, 0.01 * sc.cell_m),
+            position=(0.0, 0.0, -0.01 * sc.cell_m), cast_shadow=False)
 
     def _add_gate(self, i: int, gate: Gate) -> viser.TransformControlsHandle:
         scene = self.server.scene
         name = gizmo_name(i)
-        size = 2.0 * gate.radius_m if gate.is_sphere and gate.radius_m else max(gate.width_m,
-                                                                                 gate.height_m)
+        sc = self.scale
         gizmo = scene.add_transform_controls(
-            name, scale=size * 0.8, position=gate.position,
-            wxyz=gate.quaternion_wxyz, disable_sliders=True, depth_test=False)
+            name, scale=GIZMO_PX, fixed=True, position=gate.position,
+            wxyz=gate.quaternion_wxyz, disable_axes=True, disable_rotations=True,
+            disable_sliders=True, depth_test=False)
         if gate.is_sphere and gate.radius_m:  # a waypoint: pass within the sphere, any way
-            scene.add_icosphere(f"{name}/sphere", radius=gate.radius_m, color=GATE_COLOUR,
-                                opacity=0.35, cast_shadow=False)
+            pane = scene.add_icosphere(f"{name}/sphere", radius=gate.radius_m,
+                                       color=GATE_COLOUR, opacity=0.35, cast_shadow=False)
             top = gate.radius_m
         else:
             scene.add_line_segments(f"{name}/frame", gate_outline(gate), GATE_COLOUR,
                                     thickness=GATE_PX, thickness_units="screen")
             scene.add_line_segments(f"{name}/frame/border", gate_outline(gate, gate.border_m),
                                     GATE_COLOUR, thickness=1.0, thickness_units="screen")
-            scene.add_arrows(f"{name}/arrow",
-                             np.array([[[0.0, 0, 0], [ARROW_LENGTH_M, 0, 0]]]),
-                             ARROW_COLOUR, shaft_radius=0.03, head_radius=0.08,
-                             head_length=0.2)
+            pane = scene.add_box(f"{name}/pane", color=GATE_COLOUR,
+                                 dimensions=(0.01 * sc.gate_m, gate.width_m, gate.height_m),
+                                 opacity=PANE_OPACITY, cast_shadow=False,
+                                 receive_shadow=False)
+            a = sc.arrow_m
+            scene.add_arrows(f"{name}/arrow", np.array([[[0.0, 0, 0], [a, 0, 0]]]),
+                             ARROW_COLOUR, shaft_radius=0.03 * a, head_radius=0.08 * a,
+                             head_length=0.2 * a)
             top = gate.height_m / 2.0 + gate.border_m
-        scene.add_label(f"{name}/label", gate.name or f"G{i}",
-                        position=(0.0, 0.0, top + 0.3), anchor="bottom-center")
+        scene.add_label(f"{name}/label", gate.name or f"G{i + 1}",
+                        position=(0.0, 0.0, top + sc.label_gap_m), anchor="bottom-center")
 
-        def moved(event: viser.TransformControlsEvent, index: int = i) -> None:
-            # viser's thread pool: only post the command (never plan here)
-            if event.phase == "start" and self.on_drag_start is not None:
-                self.on_drag_start(index)
-            self.on_gate_moved(index, np.array(event.target.position, dtype=float),
-                               np.array(event.target.wxyz, dtype=float))
+        def clicked(event: viser.SceneNodePointerEvent[Any], index: int = i) -> None:
+            if self.on_gate_clicked is not None:
+                self.on_gate_clicked(event.client_id, index)
 
-        gizmo.on_update(moved)
+        pane.on_click(clicked)
+        gizmo.on_update(self._moved_callback(i, None))
         return gizmo
+
+    def _moved_callback(self, i: int, client_id: int | None
+                        ) -> Callable[[viser.TransformControlsEvent], None]:
+        def moved(event: viser.TransformControlsEvent) -> None:
+            # viser's thread pool: only post the command (never plan here)
+            position = np.array(event.target.position, dtype=float)
+            wxyz = np.array(event.target.wxyz, dtype=float)
+            with self._lock:
+                sel = self._selected.get(client_id) if client_id is not None else None
+                if sel is not None and sel.gizmo is event.target:
+                    sel.dragging = event.phase != "end"
+                self._follow_drag(i, position, wxyz, event.target)
+            if event.phase == "start" and self.on_drag_start is not None:
+                self.on_drag_start(i)
+            self.on_gate_moved(i, position, wxyz)
+        return moved
+
+    def _follow_drag(self, i: int, position: FloatArray, wxyz: FloatArray,
+                     source: Any) -> None:
+        """Gate ``i`` is being dragged by ``source``: its shared gizmo and every other
+        browser's variant of it move along (the lock held)."""
+        if not np.isfinite(position).all() or not np.isfinite(wxyz).all():
+            return
+        if i < len(self.gizmos) and self.gizmos[i] is not source:
+            self.gizmos[i].position, self.gizmos[i].wxyz = position, wxyz
+        for sel in self._selected.values():
+            if sel.index == i and sel.gizmo is not source and not sel.dragging:
+                sel.gizmo.position, sel.gizmo.wxyz = position, wxyz
+
+    # -- each browser's selection (viser's pool, the planner thread) --
+
+    def select(self, client: viser.ClientHandle, i: int) -> None:
+        """Show ``client``'s handles on gate ``i`` (its own variant of the gate's gizmo;
+        the others' stay without handles)."""
+        with self._lock:
+            if not 0 <= i < len(self.gizmos):
+                return
+            old = self._selected.pop(client.client_id, None)
+            if old is not None:
+                try:
+                    old.gizmo.remove()
+                except Exception:  # the client left meanwhile
+                    log.debug("removing a gizmo variant failed", exc_info=True)
+            self._clients[client.client_id] = client
+            shared = self.gizmos[i]
+            gizmo = client.scene.add_transform_controls(
+                gizmo_name(i), scale=GIZMO_PX, fixed=True, position=shared.position,
+                wxyz=shared.wxyz, disable_sliders=True, depth_test=False)
+            gizmo.on_update(self._moved_callback(i, client.client_id))
+            self._selected[client.client_id] = _Selected(i, gizmo)
+
+    def selected(self, client_id: int) -> int | None:
+        """The gate ``client_id`` has selected (None: none, or unknown client)."""
+        with self._lock:
+            sel = self._selected.get(client_id)
+            return None if sel is None else sel.index
+
+    def forget(self, client_id: int) -> None:
+        """A browser left: drop its selection (its variants went with its connection)."""
+        with self._lock:
+            self._selected.pop(client_id, None)
+            self._clients.pop(client_id, None)
 
     # -- updates (called from the designer's threads) --
 
     def set_track(self, track: Track) -> None:
-        """(Re)draw every gate with its gizmo, the start pose, the obstacles and the arena,
-        for ``track``."""
-        for gizmo in self.gizmos:
-            gizmo.remove()
-        self.gizmos = [self._add_gate(i, gate) for i, gate in enumerate(track.gates)]
+        """(Re)draw every gate with its gizmo, the start pose, the obstacles, the arena and the
+        ground for ``track``; each browser keeps its selected gate (the last one if it went)."""
+        with self._lock:
+            scale = SceneScale.of(track)
+            rescaled = scale != self.scale or self.ground is None
+            self.scale, self._track = scale, track
+            if rescaled:
+                self._draw_ground(track)
+                if self._drone_parts:
+                    self._draw_drone()
+            for gizmo in self.gizmos:
+                gizmo.remove()
+            self.gizmos = [self._add_gate(i, gate) for i, gate in enumerate(track.gates)]
+            for client_id, sel in list(self._selected.items()):
+                self.select(self._clients[client_id], min(sel.index, len(track.gates) - 1))
         self._draw_environment(track)
         if self._start is not None:
             self._start.remove()
             self._start = None
         start = track.start
         if start is not None:
+            a = self.scale.start_axes_m
             self._start = self.server.scene.add_frame(
-                "/start", axes_length=0.6, axes_radius=0.03, position=start.position,
+                "/start", axes_length=a, axes_radius=0.05 * a, position=start.position,
                 wxyz=quat_from_euler_zyx(start.yaw_rad, 0.0, 0.0))
 
     def _draw_environment(self, track: Track) -> None:
@@ -230,10 +449,16 @@ class DesignerScene:
         self._environment = drawn
 
     def set_gate_poses(self, track: Track) -> None:
-        """Move the gizmos to the track's gate poses (not while a browser drags them)."""
-        for gizmo, gate in zip(self.gizmos, track.gates, strict=True):
-            gizmo.position = gate.position
-            gizmo.wxyz = gate.quaternion_wxyz
+        """Move the gizmos, shared and every browser's, to the track's gate poses (not the one
+        a browser is dragging)."""
+        with self._lock:
+            for gizmo, gate in zip(self.gizmos, track.gates, strict=True):
+                gizmo.position = gate.position
+                gizmo.wxyz = gate.quaternion_wxyz
+            for sel in self._selected.values():
+                if not sel.dragging and sel.index < len(track.gates):
+                    g = track.gates[sel.index]
+                    sel.gizmo.position, sel.gizmo.wxyz = g.position, g.quaternion_wxyz
 
     def set_spline(self, traj: Trajectory, report: FeasibilityReport | None) -> None:
         """Replace the spline's geometry (same shape every time)."""
@@ -264,8 +489,76 @@ class DesignerScene:
         self._trail_len = 0
 
     def set_horizons(self, predicted: FloatArray, reference: FloatArray) -> None:
-        """The MPC's predicted positions (blue) and reference (red), each (N, 3) world m."""
+        """The MPC's predicted positions (blue) and reference (red), each (N, 3) world m;
+        hidden when there is none (fewer than 2 points: the LQR has no horizon)."""
         for handle, pts in ((self.predicted, predicted), (self.reference, reference)):
             p = np.asarray(pts, dtype=float).reshape(-1, 3)[:HORIZON_MAX]
             if p.shape[0] >= 2 and np.isfinite(p).all():
                 handle.points = polyline_segments(p)  # type: ignore[assignment]  # viser casts to its props' dtype
+                if not handle.visible:
+                    handle.visible = True
+            elif handle.visible:
+                handle.visible = False
+
+    def set_flown(self, points: FloatArray, error_m: FloatArray) -> None:
+        """The ground-truth overlay: the flown positions (N, 3) world m coloured by their
+        position errors (N,) m (resampled to the handle's fixed length)."""
+        p, e = resample_polyline(points, error_m, FLOWN_POINTS)
+        if not np.isfinite(p).all():
+            return
+        colours = error_colours(e[:-1])
+        with self.server.atomic():
+            self.flown.points = polyline_segments(p)  # type: ignore[assignment]  # viser casts to its props' dtype
+            self.flown.colors = np.repeat(colours[:, None, :], 2, axis=1)  # type: ignore[assignment]  # viser casts to its props' dtype
+
+    def show_flown(self, on: bool) -> None:
+        """Show or hide the ground-truth overlay."""
+        self.flown.visible = on
+
+
+VIEW_FROM = (-0.38, -0.55, 0.42)  # the first view: from this side of the track, above it
+VIEW_ASPECT = 16.0 / 10.0  # the browser window assumed for the first view
+PANEL_FRACTION = 0.32  # of the window's width under viser's control panel (on the right)
+VIEW_FILL = 0.9  # of the free part of the window the track may fill
+
+
+def frame_view(points: FloatArray, fov_rad: float, aspect: float = VIEW_ASPECT,
+               panel: float = PANEL_FRACTION, fill: float = VIEW_FILL,
+               view_from: tuple[float, float, float] = VIEW_FROM
+               ) -> tuple[FloatArray, FloatArray]:
+    """The camera (position, look-at; world m) nearest the points (N, 3) that still shows
+    every one of them in the part of the window left of the panel: looking along
+    ``-view_from``, ``fov_rad`` the vertical field of view, ``aspect`` width / height,
+    ``panel`` the window's share covered on the right, ``fill`` the share of the free part
+    the points may use (the rest is margin). The camera is shifted sideways so the points'
+    centre sits in the middle of the free part."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    f = -np.asarray(view_from, dtype=float)
+    f /= np.linalg.norm(f)
+    right = np.cross(f, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, f)
+    centre = (p.min(axis=0) + p.max(axis=0)) / 2.0
+    rel = p - centre
+    x, y, depth = rel @ right, rel @ up, rel @ f
+    tv = float(np.tan(fov_rad / 2.0))
+    th = tv * aspect
+
+    def fits(d: float) -> bool:
+        z = d + depth
+        if np.any(z <= 1e-6):
+            return False
+        u = (x - panel * d * th) / (z * th)  # -1 left edge, +1 right edge of the window
+        v = y / (z * tv)
+        return bool(np.all(np.abs(u + panel) <= (1.0 - panel) * fill)
+                    and np.all(np.abs(v) <= fill))
+
+    radius = max(float(np.linalg.norm(rel, axis=1).max()), 0.5)
+    lo, hi = 0.0, radius / max(np.sin(min(fov_rad, 2 * np.arctan(th)) / 2.0), 1e-3) * 4.0
+    while not fits(hi):
+        hi *= 2.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    look_at = centre + panel * hi * th * right
+    return look_at - hi * f, look_at
