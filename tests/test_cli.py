@@ -190,3 +190,46 @@ def test_solve_race_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> 
     with pytest.raises(SystemExit) as exc:  # argparse's own check of the value
         main(["solve", track, "--race", "--pieces", "0"])
     assert exc.value.code == 2 and "--pieces" in capsys.readouterr().err
+
+
+def tall_gate_track(tmp_path: Path) -> Path:
+    """five-gate-loop with Gate3's frame reaching 0.10 m into the ground (a 6 m opening at
+    3 m: 3 - 3 - 0.1)."""
+    doc = json.loads((DATA / "five-gate-loop.json").read_text())
+    doc["gates"][2]["height"] = 6.0
+    path = tmp_path / "tall.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+WARNING = "the frame of Gate3 reaches 0.10 m into the ground"
+
+
+def test_solve_warns_of_a_frame_in_the_ground(capsys: pytest.CaptureFixture[str],
+                                              tmp_path: Path) -> None:
+    track = tall_gate_track(tmp_path)
+    main(["solve", str(track), "--speed", "2", "--json"])
+    assert json.loads(capsys.readouterr().out)["warnings"] == [WARNING]
+    main(["solve", str(track), "--speed", "2"])
+    assert f"warning        {WARNING}" in capsys.readouterr().out
+    assert run_json(capsys)["warnings"] == []  # the built-in track's frames are clear
+
+
+def test_convert_warns_of_a_frame_in_the_ground(capsys: pytest.CaptureFixture[str],
+                                                tmp_path: Path) -> None:
+    assert main(["convert", str(tall_gate_track(tmp_path)), str(tmp_path / "out.json")]) == 0
+    assert f"warning: {WARNING}" in capsys.readouterr().out
+
+
+def test_a_gate_below_the_ground_is_refused_naming_it(capsys: pytest.CaptureFixture[str],
+                                                      tmp_path: Path) -> None:
+    doc = json.loads((DATA / "five-gate-loop.json").read_text())
+    doc["gates"][3]["position"][2] = -1
+    bad = tmp_path / "low.json"
+    bad.write_text(json.dumps(doc))
+    for command in (["solve", str(bad)], ["convert", str(bad), str(tmp_path / "o.json")]):
+        assert main(command) == 2
+        err = capsys.readouterr().err
+        assert "gates[3].position[2]" in err and "Gate4" in err and "below the ground" in err
+        assert "got -1" in err
+    assert not (tmp_path / "o.json").exists()

@@ -179,7 +179,9 @@ def test_a_crash_says_what_was_hit(capsys: pytest.CaptureFixture[str]) -> None:
     assert code == 3 and m["crash_reason"] == "out_of_bounds"
     assert m["crash_detail"] == "the track's bounds"
     main(["simulate", "--wind", "0,30,0", "--duration", "8"])
-    assert "CRASHED (out_of_bounds: left the track's bounds)" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "CRASHED: left the track's bounds" in text
+    assert "out_of_bounds" not in text  # the JSON's raw name, not the printout's words
 
 
 @pytest.mark.parametrize("command", ["solve", "simulate"])

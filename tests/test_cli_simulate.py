@@ -85,3 +85,18 @@ def test_simulate_the_cpc_quadrotor_passes_every_gate(capsys: pytest.CaptureFixt
     m = json.loads(capsys.readouterr().out)
     assert not m["crashed"] and m["crash_reason"] is None
     assert m["gates_total"] == 15 and m["gates_passed"] == 15 and m["completed"]
+
+
+def test_simulate_reports_the_tracks_warnings(capsys: pytest.CaptureFixture[str],
+                                              tmp_path: Path) -> None:
+    doc = json.loads((DATA / "five-gate-loop.json").read_text())
+    doc["gates"][2]["height"] = 6.0  # Gate3's frame: 3 - 3 - 0.1 m
+    track = tmp_path / "tall.json"
+    track.write_text(json.dumps(doc))
+    warning = "the frame of Gate3 reaches 0.10 m into the ground"
+    main(["simulate", str(track), "--speed", "2", "--duration", "1", "--json"])
+    assert json.loads(capsys.readouterr().out)["warnings"] == [warning]
+    main(["simulate", str(track), "--speed", "2", "--duration", "1"])
+    assert f"warning        {warning}" in capsys.readouterr().out
+    main(["simulate", "--duration", "1", "--json"])
+    assert json.loads(capsys.readouterr().out)["warnings"] == []

@@ -130,3 +130,17 @@ def test_flightgoggles_files_keep_the_default_border() -> None:
         assert all(g.border_m == 0.1 for g in load(name).gates)
     assert [g.name for g in load("flightgoggles_challenge_hard.json").gates] == [
         "Gate2", "Gate13", "Gate9", "Gate1"]
+
+
+def test_only_the_togt_gates_reach_into_the_ground() -> None:
+    """No published gate's centre is below the ground (the reader refuses that); the TOGT
+    file's 2.4 m gates at 0.8-1.2 m reach into it (its source gives no frame, the 0.1 m
+    default border is ours): a warning, not a refusal."""
+    from trackdesigner.core.track.checks import ground_warnings
+
+    warned = {name: ground_warnings(load(name)) for name in FILES}
+    assert {name for name, w in warned.items() if w} == {"uzh_split_s_togt_gates.json"}
+    assert warned["uzh_split_s_togt_gates.json"] == tuple(
+        f"the frame of {g} reaches {d} m into the ground"
+        for g, d in (("Gate2", "0.30"), ("Gate3", "0.10"), ("Gate5", "0.50"),
+                     ("Gate6", "0.10"), ("Gate7", "0.10")))

@@ -473,3 +473,42 @@ def test_a_race_line_does_not_stall_at_a_perturbed_gate() -> None:
         along = (np.array(gate.rotation).T @ traj.evaluate(traj.gate_times_s[k], 1))[0]
         assert along >= 0.9 * CROSSING_SPEED_MPS, (k, along)
     assert traj.gate_times_s[-1] < 6.0
+
+
+# --- crash reasons in words -------------------------------------------------------------------
+
+def failed_runs(serial: SweepResult) -> list[dict[str, Any]]:
+    """The serial sweep's runs, the first one crashed into gate B's frame and the second out
+    of time."""
+    crashed = {**serial.runs[0], "outcome": "crashed", "crash_reason": "gate_frame",
+               "crash_detail": "the frame of B", "crash_position_m": [12.0, 2.0, 1.5],
+               "crash_time_s": 2.0, "lap_time_s": None}
+    slow = {**serial.runs[1], "outcome": "time_limit", "lap_time_s": None}
+    return [crashed, slow, *serial.runs[2:]]
+
+
+def test_the_report_says_what_happened_in_words(serial: SweepResult, tmp_path: Path) -> None:
+    runs = failed_runs(serial)
+    result = replace(serial, runs=tuple(runs), summary=summarize(runs, 1.0))
+    write_sweep(tmp_path, spec_of(), result)
+    page = (tmp_path / "report.html").read_text()
+    assert "hit a gate&#x27;s frame 1" in page and "ran out of time 1" in page
+    assert "<td>hit the frame of B</td>" in page
+    assert "gate_frame" not in page and "time_limit" not in page
+    doc = json.loads((tmp_path / "sweep.json").read_text())  # the JSON keeps the raw names
+    assert doc["summary"]["crash_reasons"] == {"gate_frame": 1, "time_limit": 1}
+    assert doc["runs"][0]["crash_reason"] == "gate_frame"
+
+
+def test_the_printout_says_what_happened_in_words(capsys: pytest.CaptureFixture[str]) -> None:
+    from trackdesigner.cli.sweep import print_sweep
+
+    runs = [record(0, "finished", 10.0), record(1, "crashed", reason="gate_frame"),
+            record(2, "crashed", reason="gate_frame"), record(3, "crashed", reason="ground"),
+            record(4, "crashed", reason="out_of_bounds"), record(5, "missed_gate"),
+            record(6, "plan_failed"), record(7, "crashed")]
+    print_sweep(summarize(runs, 1.0), "process", 2)
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("failures"))
+    assert line == ("failures       hit a gate's frame 2, hit the ground 1, missed a gate 1, "
+                    "left the track's bounds 1, could not be planned 1, crashed (no reason "
+                    "recorded) 1")  # in the JSON's order (by the raw names)

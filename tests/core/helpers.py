@@ -35,6 +35,8 @@ def random_track(rng: np.random.Generator, n: int, *, step_m: float = 10.0,
     """A random walk of gates, each roughly facing the next one."""
     pts = np.cumsum(rng.normal(size=(n, 3)) * [step_m, step_m, 0.2 * step_m], axis=0)
     pts[:, 2] += 5.0
+    if pts[:, 2].min() < 0.0:  # a gate's centre is not below the ground: lift the walk
+        pts[:, 2] += 1.0 - pts[:, 2].min()
     gates = []
     for i in range(n):
         d = pts[min(i + 1, n - 1)] - pts[max(i - 1, 0)]

@@ -113,8 +113,8 @@ def test_same_course_tells_a_reorder_from_a_move_even_when_names_follow_the_plac
                                                     gates[4].position[1] + 0.5,
                                                     gates[4].position[2]))
     assert same_course(track, dataclasses.replace(track, gates=tuple(
-        gates[:4] + [moved] + gates[5:])))
-    swapped = gates[:4] + [gates[5], gates[4]] + gates[6:]
+        [*gates[:4], moved, *gates[5:]])))
+    swapped = [*gates[:4], gates[5], gates[4], *gates[6:]]
     assert not same_course(track, dataclasses.replace(track, gates=tuple(swapped)))
     renumbered = [dataclasses.replace(g, name=o.name) for g, o in zip(swapped, gates,
                                                                        strict=True)]

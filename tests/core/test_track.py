@@ -112,3 +112,46 @@ def test_a_new_gate_copies_the_frame_and_the_shape_of_its_neighbour() -> None:
     added = add_gate_after(add_gate_after(track, 0), 2)
     assert added.gates[1].border_m == 0.16 and added.gates[1].shape == "rectangle"
     assert added.gates[3].shape == "sphere" and added.gates[3].radius_m == 0.3
+
+
+@pytest.mark.parametrize("gate", [
+    lambda: Gate((0.0, 0.0, -1.0), name="G3"),
+    lambda: Gate((0.0, 0.0, -1.0), name="G3", shape="sphere", radius_m=0.3),
+])
+def test_a_gate_centre_below_the_ground_is_refused_naming_the_gate_and_the_value(
+        gate: object) -> None:
+    with pytest.raises(InvalidTrackError) as info:
+        gate()  # type: ignore[operator]
+    assert info.value.path == "position[2]"
+    assert "G3" in info.value.reason and "below the ground" in info.value.reason
+    assert "-1" in info.value.reason
+
+
+def test_a_gate_centre_on_the_ground_is_accepted() -> None:
+    assert Gate((0.0, 0.0, 0.0)).position[2] == 0.0
+    with pytest.raises(InvalidTrackError, match=r"the gate is below the ground.*-0\.01"):
+        Gate((0.0, 0.0, -0.01))  # unnamed
+
+
+def test_edits_and_files_refuse_a_gate_below_the_ground() -> None:
+    from trackdesigner.core.track import edits
+    from trackdesigner.io.formats.track_json import track_from_dict
+
+    t = default_track()
+    with pytest.raises(InvalidTrackError) as info:
+        edits.set_gate(t, 2, position=(0.0, 0.0, -1.0))
+    assert info.value.path == "position[2]" and "G3" in info.value.reason
+    doc = {"name": "t", "gates": [{"position": [0, 0, 2]},
+                                  {"name": "G2", "position": [5, 0, -1]}]}
+    with pytest.raises(InvalidTrackError) as info:
+        track_from_dict(doc)
+    assert info.value.path == "gates[1].position[2]"
+    assert "G2" in str(info.value) and "got -1" in str(info.value)
+
+
+def test_a_start_below_the_ground_is_refused_by_name() -> None:
+    from trackdesigner.core.track.model import StartPose
+
+    with pytest.raises(InvalidTrackError, match=r"position\[2\].*below the ground"):
+        StartPose(position=(0.0, 0.0, -0.5))
+    assert StartPose(position=(0.0, 0.0, 0.0)).position[2] == 0.0

@@ -163,6 +163,7 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], str, bool]] = [
      False),  # JSON has no NaN; jsonschema lets a Python NaN through
     ("inf coordinate", _set("gates[3].position[1]", float("inf")), "gates[3].position[1]", True),
     ("huge coordinate", _set("gates[3].position[1]", 1e6), "gates[3].position[1]", True),
+    ("gate below the ground", _set("gates[3].position[2]", -1.0), "gates[3].position[2]", True),
     ("huge int", _set("gates[3].position[1]", 10**400), "gates[3].position[1]", True),
     ("bool coordinate", _set("gates[3].position[1]", True), "gates[3].position[1]", True),
     ("string coordinate", _set("gates[3].position[1]", "1.0"), "gates[3].position[1]", True),
@@ -274,10 +275,11 @@ def test_schema_accepts_written_documents_and_samples() -> None:
 # ---- property tests -------------------------------------------------------------------------
 
 coords = st.floats(-1e5, 1e5, allow_nan=False)
+heights = st.floats(0.0, 1e5, allow_nan=False)  # a gate's centre is not below the ground
 names = st.text(min_size=1, max_size=30)
 unit_quats = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
     lambda q: float(np.linalg.norm(q)) > 1e-3)
-gates = st.builds(Gate, position=st.tuples(coords, coords, coords), quaternion_wxyz=unit_quats,
+gates = st.builds(Gate, position=st.tuples(coords, coords, heights), quaternion_wxyz=unit_quats,
                   width_m=st.floats(1e-3, 100.0), height_m=st.floats(1e-3, 100.0),
                   name=st.none() | names)
 starts = st.none() | st.builds(StartPose, position=st.tuples(coords, coords, coords),
@@ -445,11 +447,11 @@ def test_null_arena_is_no_arena() -> None:
     SCHEMA.validate(doc)
 
 
-spheres = st.builds(Gate, position=st.tuples(coords, coords, coords),
+spheres = st.builds(Gate, position=st.tuples(coords, coords, heights),
                     quaternion_wxyz=st.just((1.0, 0.0, 0.0, 0.0)) | unit_quats,
                     border_m=st.floats(1e-3, 100.0), shape=st.just("sphere"),
                     radius_m=st.floats(1e-3, 100.0), name=st.none() | names)
-framed = st.builds(Gate, position=st.tuples(coords, coords, coords), quaternion_wxyz=unit_quats,
+framed = st.builds(Gate, position=st.tuples(coords, coords, heights), quaternion_wxyz=unit_quats,
                    width_m=st.floats(1e-3, 100.0), border_m=st.just(0.1) | st.floats(1e-3, 100.0))
 obstacle_items = st.one_of(
     st.builds(Pole, position=st.tuples(coords, coords, st.floats(1e-3, 1e5)),

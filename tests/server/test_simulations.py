@@ -102,6 +102,7 @@ def test_simulation_matches_the_cli(client: TestClient, tmp_path: Path,
     metrics = body["metrics"]
     assert metrics["controller"] == "mpc" and metrics["completed"] is True
     assert metrics["gates_passed"] == metrics["gates_total"] == 3
+    assert metrics["warnings"] == []  # the track's, as simulate --json's
 
     track_file = tmp_path / "short.json"
     track_file.write_text(json.dumps(SHORT_TRACK))

@@ -453,3 +453,35 @@ def test_plan_a_race_line(client: TestClient) -> None:
                              json={"timing": "race", "speed": 5.0}), 422, "speed", "race")
     assert_error(client.post(f"/tracks/{ident}/trajectory",
                              json={"timing": "race", "pieces": 9}), 422, "pieces")
+
+
+# --- the ground --------------------------------------------------------------------------------
+
+def test_a_gate_below_the_ground_is_refused_naming_it(client: TestClient) -> None:
+    doc = body()
+    doc["gates"][3]["position"][2] = -1.0
+    r = client.post("/tracks", json=doc)
+    assert_error(r, 422, "gates[3].position[2]", "below the ground")
+    assert "Gate4" in r.text and "-1" in r.text
+    ident = post(client, LOOP)
+    assert_error(client.put(f"/tracks/{ident}", json=doc), 422, "gates[3].position[2]")
+    text = json.dumps(doc).encode()
+    assert_error(upload(client, {"file": ("low.json", text)}), 422, "gates[3].position[2]")
+    assert len(client.get("/tracks").json()) == 1  # only LOOP was stored
+
+
+def test_a_frame_in_the_ground_is_a_warning_in_the_track_and_the_trajectory(
+        client: TestClient) -> None:
+    doc = body()
+    doc["gates"][2]["height"] = 6.0  # Gate3 at 3 m: its frame reaches 0.1 m into the ground
+    warning = "the frame of Gate3 reaches 0.10 m into the ground"
+    r = client.post("/tracks", json=doc)
+    assert r.status_code == 201 and r.json()["warnings"] == [warning]
+    ident = r.json()["id"]
+    assert client.get(f"/tracks/{ident}").json()["warnings"] == [warning]
+    r = client.post(f"/tracks/{ident}/trajectory", json={"speed": 4.0})
+    assert r.status_code == 200 and r.json()["warnings"] == [warning]
+    clear = post(client, LOOP)
+    assert "warnings" not in client.get(f"/tracks/{clear}").json()  # only when there are some
+    assert client.post(f"/tracks/{clear}/trajectory", json={"speed": 4.0}).json()[
+        "warnings"] == []

@@ -1,8 +1,11 @@
-"""The summary of a planning run: the ``solve --json`` object (the REST API returns the same)."""
+"""The summary of a planning run: the ``solve --json`` object (the REST API returns the same);
+and a flight's crash reasons and outcomes in words for the human printouts (the JSON outputs
+keep the raw names: ``gate_frame``, ``out_of_bounds``, ...)."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -16,10 +19,35 @@ from trackdesigner.core.planning.trajectory import (
     Trajectory,
     arc_length_m,
 )
+from trackdesigner.core.track.checks import ground_warnings
 from trackdesigner.core.track.model import Track
 
 SUMMARY_DT_S = 0.002
 MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
+CRASH_WORDS = {"gate_frame": "hit a gate's frame", "ground": "hit the ground",
+               "obstacle": "hit an obstacle", "out_of_bounds": "left the track's bounds"}
+OUTCOME_WORDS = {"finished": "finished", "crashed": "crashed", "missed_gate": "missed a gate",
+                 "time_limit": "ran out of time", "plan_failed": "could not be planned"}
+
+
+def crash_words(reason: str | None, detail: str | None = None) -> str:
+    """What happened, in words, from a flight's ``crash_reason`` and ``crash_detail`` (the
+    referee's phrase): "hit the frame of G4", "hit pole 2", "hit the ground", "left the
+    arena's bounds"; without a detail, the reason's words ("hit a gate's frame"); "crashed"
+    for no or an unknown reason."""
+    if detail:
+        return f"left {detail}" if reason == "out_of_bounds" else f"hit {detail}"
+    return CRASH_WORDS.get(reason or "", "crashed")
+
+
+def failure_words(key: str) -> str:
+    """A sweep's ``crash_reasons`` key in words: a crash reason (:func:`crash_words`) or an
+    outcome other than finishing ("missed a gate", "ran out of time", "could not be
+    planned"); an unknown key as it is."""
+    if key in CRASH_WORDS:
+        return CRASH_WORDS[key]
+    return OUTCOME_WORDS.get(key, "crashed (no reason recorded)" if key == "unknown" else key)
+
 
 
 def lap_time_s(traj: Trajectory) -> float:
@@ -46,12 +74,23 @@ def unflyable_message(result: PlanResult) -> str | None:
             f"{hint}")
 
 
+def track_warnings(track: Track) -> list[str]:
+    """What is odd about ``track`` though it is valid, in words (a gate's frame reaching into
+    the ground: :func:`~trackdesigner.core.track.checks.ground_warnings`); empty if nothing."""
+    return list(ground_warnings(track))
+
+
+def flight_summary(metrics: Mapping[str, Any], track: Track) -> dict[str, Any]:
+    """The ``simulate --json`` object: a flight's ``metrics`` and the ``warnings`` of the
+    ``track`` flown (:func:`track_warnings`)."""
+    return {**metrics, "warnings": track_warnings(track)}
+
 
 def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:
     """``track, segments, lap_time_s, max_speed_mps, max_accel_mps2, solve_ms, feasible,
-    violations`` and more; maxima sampled every ``SUMMARY_DT_S`` (at most
+    violations, warnings`` and more; maxima sampled every ``SUMMARY_DT_S`` (at most
     ``MAX_SUMMARY_SAMPLES`` samples), the maximum speed also from the feasibility check's
-    exact extrema."""
+    exact extrema; ``warnings`` are the track's (:func:`track_warnings`)."""
     traj = result.trajectory
     n = min(MAX_SUMMARY_SAMPLES, max(2, int(traj.duration_s / SUMMARY_DT_S) + 1))
     derivs = traj.evaluate_up_to(np.linspace(0.0, traj.duration_s, n), ACCELERATION)
@@ -79,6 +118,7 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
         "method": result.solution.method,
         "stretch": result.stretch,
         "start_position": [float(x) for x in traj.evaluate(0.0, POSITION)],
+        "warnings": track_warnings(track),
     }
     if result.timing is not None:
         out["timing"] = {"iterations": result.timing.iterations,

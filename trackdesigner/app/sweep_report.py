@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from trackdesigner.app.summary import OUTCOME_WORDS, crash_words, failure_words
 from trackdesigner.app.sweep import OUTCOMES, SweepResult, SweepSpec
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.files import atomic_write_text
@@ -232,7 +233,7 @@ def crash_figure(track: Track, runs: Sequence[dict[str, Any]]) -> str:
     for reason, pts in sorted(by_reason.items()):
         a = np.asarray(pts, dtype=float)
         ax.scatter(a[:, 0], a[:, 1], s=24, marker="x", color=REASON_COLOURS.get(reason, "k"),
-                   label=f"{reason} ({len(pts)})", zorder=3)
+                   label=f"{failure_words(reason)} ({len(pts)})", zorder=3)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -287,8 +288,10 @@ def report_html(spec: SweepSpec, result: SweepResult) -> str:
                               else None, " %", 1)),
         ("lap time", f"mean {_fmt(lap['mean'], ' s')}, p50 {_fmt(lap['p50'], ' s')}, "
                      f"p90 {_fmt(lap['p90'], ' s')}"),
-        ("outcomes", ", ".join(f"{k} {outcomes.get(k, 0)}" for k in OUTCOMES)),
-        ("failures", ", ".join(f"{k} {v}" for k, v in s["crash_reasons"].items()) or "none"),
+        ("outcomes", ", ".join(f"{OUTCOME_WORDS.get(k, k)} {outcomes.get(k, 0)}"
+                               for k in OUTCOMES)),
+        ("failures", ", ".join(f"{failure_words(k)} {v}" for k, v in s["crash_reasons"].items())
+         or "none"),
         ("wall time", f"{_fmt(s['wall_time_s'], ' s', 1)} ({_fmt(s['runs_per_s'], ' runs/s', 2)})"),
     ]
     figures = [("Success rate by perturbation size", success_figure(spec, result.runs),
@@ -315,8 +318,8 @@ def report_html(spec: SweepSpec, result: SweepResult) -> str:
         rows = []
         for r in failed[:100]:
             pos = r.get("crash_position_m")
-            rows.append([str(r["index"]), r["outcome"],
-                         r.get("crash_detail") or r.get("message") or "",
+            rows.append([str(r["index"]), OUTCOME_WORDS.get(r["outcome"], r["outcome"]),
+                         _what(r),
                          f"{r['gates_passed']}/{r['gates_total']}",
                          ", ".join(f"{x:.2f}" for x in pos) if pos else ""])
         body.append("<table><tr>" + "".join(f"<th>{esc(h)}</th>" for h in head) + "</tr>"
@@ -330,6 +333,14 @@ def report_html(spec: SweepSpec, result: SweepResult) -> str:
     return ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>trackdesigner sweep: "
             f"{esc(spec.track.name)}</title><style>{style}</style></head><body>\n"
             + "\n".join(body) + "\n</body></html>\n")
+
+
+def _what(run: dict[str, Any]) -> str:
+    """What ended a run that did not finish, in words: "hit the frame of G4" for a crash,
+    else the planner's message (or nothing)."""
+    if run["outcome"] == "crashed":
+        return crash_words(run.get("crash_reason"), run.get("crash_detail"))
+    return str(run.get("message") or "")
 
 
 def _kv(rows: Sequence[tuple[str, str]]) -> str:

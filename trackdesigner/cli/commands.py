@@ -156,9 +156,15 @@ def print_summary(s: dict[str, Any]) -> None:
                      f"segment {v['segment']:3d}: {v['worst']:.3g} > {v['limit']:.3g} {v['units']}")
     if len(s["violations"]) > 20:
         lines.append(f"  ... and {len(s['violations']) - 20} more")
+    lines += warning_lines(s.get("warnings", ()))
     if "out" in s:
         lines.append(f"wrote          {s['out']}")
     print("\n".join(lines))
+
+
+def warning_lines(warnings: Any) -> list[str]:
+    """The printout's lines of a summary's ``warnings`` (none: no lines)."""
+    return [f"warning        {w}" for w in warnings]
 
 
 # --- simulate and experiment ------------------------------------------------------------------
@@ -185,6 +191,7 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from trackdesigner.app.flight import new_simulation
+    from trackdesigner.app.summary import flight_summary
     from trackdesigner.app.warmup import notice_if_compiling
     from trackdesigner.io.files import atomic_write_text, save_trajectory
     from trackdesigner.io.flightlog import write_flight_csv, write_flight_png
@@ -195,7 +202,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     sim = new_simulation(plan)
     notice_if_compiling(quiet=args.json)
     result = run_with_progress(sim, show=not args.json and sys.stderr.isatty())
-    metrics = dict(result.metrics)
+    metrics = flight_summary(result.metrics, plan.track)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -243,10 +250,9 @@ def run_with_progress(sim: Simulation, show: bool) -> SimResult:
 
 
 def print_flight(m: dict[str, Any]) -> None:
-    detail = m.get("crash_detail")
-    crash = (f"CRASHED ({m['crash_reason']}: "
-             f"{'left' if m['crash_reason'] == 'out_of_bounds' else 'hit'} {detail})"
-             if detail else f"CRASHED ({m['crash_reason']})")
+    from trackdesigner.app.summary import crash_words
+
+    crash = f"CRASHED: {crash_words(m.get('crash_reason'), m.get('crash_detail'))}"
     status = {"finished": "finished", "crashed": crash,
               "missed_gate": "MISSED A GATE", "time_limit": "time limit"}[m["outcome"]]
     laps = ", ".join(f"{x:.2f}" for x in m["lap_times_s"]) or "-"
@@ -264,8 +270,9 @@ def print_flight(m: dict[str, Any]) -> None:
         f"({m['realtime_factor']:.0f}x real time)",
         f"controller     solve p50 {m['controller_solve_ms_p50']:.3f} ms, "
         f"p99 {m['controller_solve_ms_p99']:.3f} ms",
-    ] + ([f"wrote          {m['out']}/flight.csv, flight.png, trajectory.json, metrics.json"]
-         if "out" in m else [])))
+    ] + warning_lines(m.get("warnings", ())) + (
+        [f"wrote          {m['out']}/flight.csv, flight.png, trajectory.json, metrics.json"]
+        if "out" in m else [])))
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -327,6 +334,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
+    from trackdesigner.core.track.checks import ground_warnings
     from trackdesigner.io.files import save_track
 
     check_output_file("OUT", args.out, (".json",))
@@ -334,4 +342,6 @@ def cmd_convert(args: argparse.Namespace) -> int:
     save_track(args.out, track)
     print(f"wrote {args.out}: {track.name}, {plural(len(track.gates), 'gate')}"
           + (f", {track.laps} laps" if track.laps > 1 else ""))
+    for w in ground_warnings(track):
+        print(f"warning: {w}")
     return EXIT_OK

@@ -183,7 +183,9 @@ def _progress_bar(total: int, show: bool) -> Iterator[Progress | None]:
 
 
 def print_sweep(s: dict[str, Any], backend: str, workers: int) -> None:
-    """The human summary."""
+    """The human summary (the ways runs failed in words: "hit a gate's frame 2")."""
+    from trackdesigner.app.summary import failure_words
+
     lap = s["lap_time_s"]
 
     def sec(v: float | None) -> str:
@@ -196,8 +198,8 @@ def print_sweep(s: dict[str, Any], backend: str, workers: int) -> None:
         f"success        {finished}/{s['runs']} finished ({100 * rate:.1f} %)",
         f"lap time       mean {sec(lap['mean'])}, p50 {sec(lap['p50'])}, "
         f"p90 {sec(lap['p90'])}",
-        "failures       " + (", ".join(f"{k} {v}" for k, v in s["crash_reasons"].items())
-                             or "none"),
+        "failures       " + (", ".join(f"{failure_words(k)} {v}"
+                                       for k, v in s["crash_reasons"].items()) or "none"),
         f"time           {s['wall_time_s']:.1f} s wall, {speed} runs/s "
         f"({backend}, {workers} worker{'s' if workers != 1 else ''})",
     ]

@@ -1,5 +1,6 @@
-"""The race track: ``model`` (gates, start pose, laps, validated on construction) and ``edits``
-(the designer's track edits as pure ``Track -> Track`` functions)."""
+"""The race track: ``model`` (gates, start pose, laps, validated on construction), ``edits``
+(the designer's track edits as pure ``Track -> Track`` functions) and ``checks`` (warnings about
+a valid track, e.g. a gate's frame reaching into the ground)."""
 
 from trackdesigner.core.track.model import Gate, StartPose, Track
 

@@ -99,9 +99,10 @@ def check_positive(path: str, value: object, limit: float) -> float:
 
 @dataclass(frozen=True)
 class Gate:
-    """A gate: centre ``position`` (m, world), orientation ``quaternion_wxyz``, opening size (m),
-    ``border_m``: the frame's width around the opening (m). With ``shape="sphere"`` a waypoint
-    passed within ``radius_m`` (m) of the centre, no frame, no direction."""
+    """A gate: centre ``position`` (m, world; not below the ground, z >= 0), orientation
+    ``quaternion_wxyz``, opening size (m), ``border_m``: the frame's width around the opening
+    (m). With ``shape="sphere"`` a waypoint passed within ``radius_m`` (m) of the centre, no
+    frame, no direction."""
 
     position: tuple[float, float, float]
     quaternion_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
@@ -128,6 +129,11 @@ class Gate:
                 raise InvalidTrackError(key, f"must be positive, got {v:g}")
             object.__setattr__(self, attr, v)
         object.__setattr__(self, "name", check_name("name", self.name, required=False))
+        z = self.position[2]
+        if z < 0.0:
+            who = f"gate {self.name}" if self.name is not None else "the gate"
+            raise InvalidTrackError("position[2]", f"the centre of {who} is below the ground: "
+                                                   f"z must be >= 0 (the ground), got {z:g}")
         object.__setattr__(self, "border_m", check_positive("border", self.border_m,
                                                             MAX_GATE_SIZE_M))
         if self.shape not in GATE_SHAPES:
@@ -238,8 +244,11 @@ class StartPose:
     yaw_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", check_vector("position", self.position, 3,
-                                                          MAX_COORDINATE_M))
+        p = check_vector("position", self.position, 3, MAX_COORDINATE_M)
+        if p[2] < 0.0:
+            raise InvalidTrackError("position[2]", f"the start is below the ground: z must be "
+                                    f">= 0 (the ground), got {p[2]:g}")
+        object.__setattr__(self, "position", p)
         object.__setattr__(self, "yaw_rad", math.radians(
             check_finite("yaw_deg", math.degrees(self.yaw_rad), MAX_ANGLE_DEG)))
 

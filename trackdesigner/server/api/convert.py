@@ -12,7 +12,7 @@ import numpy as np
 from fastapi.exceptions import RequestValidationError
 
 from trackdesigner.app.flight import checked, clearance_for
-from trackdesigner.app.summary import plan_summary
+from trackdesigner.app.summary import plan_summary, track_warnings
 from trackdesigner.core.errors import PlanningError, TrackDesignerError
 from trackdesigner.core.planning.minsnap import MAX_DURATION_S, MIN_DURATION_S, PlannerOptions
 from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec, plan_trajectory
@@ -55,8 +55,10 @@ def track_from_body(body: TrackIn) -> Track:
 
 
 def track_document(ident: str, track: Track) -> dict[str, Any]:
-    """``{"id", ...track@1}`` as ``track_to_dict`` writes it."""
-    return {"id": ident, **track_to_dict(track)}
+    """``{"id", ...track@1}`` as ``track_to_dict`` writes it, and ``warnings`` (a list of
+    sentences) when the track has any (:func:`~trackdesigner.app.summary.track_warnings`)."""
+    warnings = track_warnings(track)
+    return {"id": ident, **track_to_dict(track), **({"warnings": warnings} if warnings else {})}
 
 
 def _file_problem(exc: TrackFileError) -> RequestValidationError:

@@ -32,6 +32,7 @@ from typing import Any, ClassVar, Generic, TypeVar
 import numpy as np
 
 from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight
+from trackdesigner.app.summary import flight_summary
 from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.flightlog import flight_table
@@ -146,7 +147,8 @@ def simulation_task(track: Track, spec: FlightSpec) -> Task:
         sim = new_simulation(plan_flight(track, spec))
         result = sim.run(ctx.progress, before_step=unless_stopped)
         names, table = flight_table(result)
-        return JobOutput(finite_json(dict(result.metrics)), FlightLog(tuple(names), table))
+        return JobOutput(finite_json(flight_summary(result.metrics, track)),
+                         FlightLog(tuple(names), table))
 
     return task
 

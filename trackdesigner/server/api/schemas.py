@@ -198,10 +198,15 @@ class TrackPublic(BaseModel):
     gates: list[GateOut]
     obstacles: list[ObstacleOut] | None = None
     arena: ArenaOut | None = None
+    warnings: list[str] | None = Field(
+        None, description="what is odd about the track though it is valid, in words (e.g. "
+                          "\"the frame of G3 reaches 0.12 m into the ground\"); only when "
+                          "there is something, and not part of track@1: drop it with the id "
+                          "before sending the document back")
 
     @model_serializer(mode="wrap")
     def _drop_absent(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
-        return _without_absent(handler, self, ("obstacles", "arena"))
+        return _without_absent(handler, self, ("obstacles", "arena", "warnings"))
 
 
 class TrackSummary(BaseModel):
@@ -501,6 +506,9 @@ class TrajectoryResponse(BaseModel):
     method: str
     stretch: float | None
     start_position: list[float]
+    warnings: list[str] = Field([], description="what is odd about the track though it is "
+                                                "valid, in words (e.g. a gate's frame reaching "
+                                                "into the ground)")
     timing: TimingOut | None = None
     within_limits: LimitsTimingOut | None = None
     race: RaceOut | None = None

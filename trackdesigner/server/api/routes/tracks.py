@@ -77,8 +77,8 @@ def import_track(
 @router.get("/{id}", response_model=TrackPublic, response_model_exclude_none=True,
             responses=_ERRORS_ID)
 def get_track(id: TrackId, store: StoreDep) -> dict[str, Any]:
-    """The stored track."""
-    return store.document(id)
+    """The stored track (with ``warnings``, if it has any)."""
+    return convert.track_document(id, store.get(id))
 
 
 @router.put("/{id}", response_model=TrackPublic, response_model_exclude_none=True,
