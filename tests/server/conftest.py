@@ -1,15 +1,25 @@
-"""Server fixtures: an app on a temporary data directory, with or without the live flight."""
+"""Server fixtures: an app on a temporary data directory, with or without the live flight; a
+headless Chromium page and a flying designer for the real-browser tests."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 
+from trackdesigner.io.builtin import default_track
 from trackdesigner.server.api.app import create_app
 from trackdesigner.server.api.settings import Settings
+from trackdesigner.server.designer import DESIGNER_THREADS, Designer
+
+from .browser_support import CHROMIUM, CHROMIUM_ARGS, TIMEOUT_S, VIEWPORT, unavailable
 
 
 @pytest.fixture
@@ -29,3 +39,51 @@ def live_client(tmp_path: Path) -> Iterator[TestClient]:
     """The same with the live flight running (real time)."""
     with TestClient(create_app(Settings(data_dir=tmp_path / "live", live=True))) as c:
         yield c
+
+
+# -- a real browser (tests/server/test_browser*.py) --
+
+@pytest.fixture
+def chromium() -> str:
+    """The Chromium executable, once playwright is known to be importable (else skip/fail)."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        unavailable("the playwright Python package is not installed")
+    exe = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
+    if exe is None:
+        unavailable(f"no Chromium at {CHROMIUM} (nor `chromium` on PATH)")
+    return exe
+
+
+@pytest.fixture
+def page(chromium: str) -> Iterator[Any]:
+    """A headless Chromium page (1280x800), closed afterwards."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS,
+                                     headless=True, timeout=60_000)
+        try:
+            pg = browser.new_page(viewport=VIEWPORT)
+            pg.set_default_timeout(TIMEOUT_S * 1000)
+            yield pg
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def live_designer() -> Iterator[Designer]:
+    """The designer with its live flight (the default), stopped afterwards, no thread left."""
+    d = Designer(default_track(), port=0)
+    d.start()
+    try:
+        yield d
+    finally:
+        d.stop()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(
+                t.name in DESIGNER_THREADS and t.is_alive() for t in threading.enumerate()):
+            time.sleep(0.05)
+        left = [t.name for t in threading.enumerate() if t.name in DESIGNER_THREADS]
+        assert not left, f"designer threads still alive after stop(): {left}"

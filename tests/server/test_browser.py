@@ -21,11 +21,9 @@ chromium``); ``playwright install`` is not used. Without them the test is skippe
 from __future__ import annotations
 
 import io
-import os
-import shutil
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,37 +32,18 @@ import pytest
 import viser
 import viser.transforms as tf
 
-from trackdesigner.io.builtin import default_track
-from trackdesigner.server.designer import DESIGNER_THREADS, Designer
+from trackdesigner.server.designer import Designer
 from trackdesigner.server.designer.app import track_points
 from trackdesigner.server.designer.scene import GIZMO_PX
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run"]
-VIEWPORT = {"width": 1280, "height": 800}
-REQUIRE_ENV = "TRACKDESIGNER_REQUIRE_BROWSER"
+from .browser_support import TIMEOUT_S
+
 GATE = 7  # G8: mid-track, its neighbours far away
 CAMERA_OFFSET = np.array([-3.0, -3.5, 1.5])  # camera position in the gate's frame, m (~4.8 m)
 GRAB_FRACTIONS = (0.45, 0.35, 0.55)  # along the z arrow's shaft (one per attempt; the
 # rotation arcs meet the axes near 0.65, the cone starts at 0.8)
 DRAG_PX = 30.0  # at the first view a pixel is ~0.2 m
 DRAG_STEPS = 5
-TIMEOUT_S = 20.0  # generous: 2 cores, software WebGL, other test runs in parallel
-
-
-def require_browser() -> bool:
-    return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
-
-
-def unavailable(reason: str) -> None:
-    """Skip, or fail when the environment demands the browser test (CI)."""
-    if require_browser():
-        pytest.fail(f"{reason}, but {REQUIRE_ENV} is set: the browser test must run here "
-                    f"(install it: apt-get install chromium; pip install -e '.[test]')",
-                    pytrace=False)
-    pytest.skip(f"{reason} (set {REQUIRE_ENV}=1 to make this a failure)")
 
 
 def wait_for(cond: Callable[[], Any], what: str, timeout_s: float = TIMEOUT_S) -> Any:
@@ -78,52 +57,6 @@ def wait_for(cond: Callable[[], Any], what: str, timeout_s: float = TIMEOUT_S) -
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout_s:.0f} s waiting for {what}")
         time.sleep(0.05)
-
-
-@pytest.fixture
-def chromium() -> str:
-    """The Chromium executable, once playwright is known to be importable (else skip/fail)."""
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        unavailable("the playwright Python package is not installed")
-    exe = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
-    if exe is None:
-        unavailable(f"no Chromium at {CHROMIUM} (nor `chromium` on PATH)")
-    return exe
-
-
-@pytest.fixture
-def page(chromium: str) -> Iterator[Any]:
-    """A headless Chromium page (1280x800), closed afterwards."""
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS,
-                                     headless=True, timeout=60_000)
-        try:
-            pg = browser.new_page(viewport=VIEWPORT)
-            pg.set_default_timeout(TIMEOUT_S * 1000)
-            yield pg
-        finally:
-            browser.close()
-
-
-@pytest.fixture
-def designer() -> Iterator[Designer]:
-    """The designer with its live flight (the default), stopped afterwards, no thread left."""
-    d = Designer(default_track(), port=0)
-    d.start()
-    try:
-        yield d
-    finally:
-        d.stop()
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and any(
-                t.name in DESIGNER_THREADS and t.is_alive() for t in threading.enumerate()):
-            time.sleep(0.05)
-        left = [t.name for t in threading.enumerate() if t.name in DESIGNER_THREADS]
-        assert not left, f"designer threads still alive after stop(): {left}"
 
 
 class CameraLog:
@@ -225,8 +158,9 @@ def point_camera_at_gate(client: viser.ClientHandle, log: CameraLog, gate_pos: n
 
 
 def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
-        chromium: str, designer: Designer, page: Any, tmp_path: Path) -> None:
+        chromium: str, live_designer: Designer, page: Any, tmp_path: Path) -> None:
     # (fixture order: skip before starting anything; the browser closes before the designer)
+    designer = live_designer
     assert designer.server is not None and designer.scene is not None
     assert designer.editor is not None
     server, scene, editor = designer.server, designer.scene, designer.editor

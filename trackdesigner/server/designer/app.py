@@ -34,6 +34,7 @@ from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.geometry.frames import rotmat_from_quat
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.track.checks import ground_warnings
 from trackdesigner.core.track.model import Pole, Track
 from trackdesigner.io.builtin import default_track
 from trackdesigner.server.api.live import LiveSession
@@ -328,6 +329,8 @@ class Designer:
         if feas is not None and feas.violations:
             first = feas.violations[0]
             text += f"\n\nFirst: {first.describe()}. {what_to_try(first.kind.value)}"
+        for warning in ground_warnings(snap.track):
+            text += f"\n\nWarning: {warning}."
         if snap.error is not None:
             text += f"\n\n**Re-plan failed** (keeping the last good spline): {snap.error}"
         return text

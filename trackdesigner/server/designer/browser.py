@@ -193,7 +193,7 @@ class BrowserView(Synced):
             image = self.client.get_render(height, width, transport_format="png",
                                            timeout=SCREENSHOT_TIMEOUT_S)
             name = f"trackdesigner-{time.strftime('%Y%m%d-%H%M%S')}.png"
-            self.client.send_file_download(name, png_bytes(image))
+            self.client.send_file_download(name, png_bytes(image), save_immediately=True)
         except Exception as exc:  # no answer from the browser in time, a closed tab
             log.debug("screenshot failed", exc_info=True)
             self.notify(self.client, "Screenshot failed", str(exc) or type(exc).__name__, True)

@@ -31,6 +31,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from trackdesigner.app import summary
 from trackdesigner.app.flight import FlightSpec
 from trackdesigner.core.control.mpc import MAX_HORIZON_STEPS, RATE_RANGE_HZ, MPCConfig
 from trackdesigner.core.errors import TrackDesignerError
@@ -515,13 +516,7 @@ class Panel(Synced):
 def crash_words(data: Any) -> str:
     """What happened, in words: "hit the frame of G4", "hit pole 2", "hit the ground",
     "left the track's bounds" (from a /live/stream message's crash_reason and crash_detail)."""
-    reason, detail = data.get("crash_reason"), data.get("crash_detail")
-    if reason == "out_of_bounds":
-        return f"left {detail or 'the track'}"
-    if detail:
-        return f"hit {detail}"
-    return {"ground": "hit the ground", "gate_frame": "hit a gate's frame",
-            "obstacle": "hit an obstacle"}.get(reason or "", "crashed")
+    return summary.crash_words(data.get("crash_reason"), data.get("crash_detail"))
 
 
 def status_text(data: Any) -> str:

@@ -530,8 +530,8 @@ def frame_view(points: FloatArray, fov_rad: float, aspect: float = VIEW_ASPECT,
     every one of them in the part of the window left of the panel: looking along
     ``-view_from``, ``fov_rad`` the vertical field of view, ``aspect`` width / height,
     ``panel`` the window's share covered on the right, ``fill`` the share of the free part
-    the points may use (the rest is margin). The camera is shifted sideways so the points'
-    centre sits in the middle of the free part."""
+    the points may use (the rest is margin). The camera is shifted sideways and up so the
+    points' picture sits in the middle of the free part."""
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     f = -np.asarray(view_from, dtype=float)
     f /= np.linalg.norm(f)
@@ -544,21 +544,33 @@ def frame_view(points: FloatArray, fov_rad: float, aspect: float = VIEW_ASPECT,
     tv = float(np.tan(fov_rad / 2.0))
     th = tv * aspect
 
-    def fits(d: float) -> bool:
+    def screen(d: float, a: float, b: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Window coordinates (-1 left / bottom, +1 right / top) seen from distance ``d``
+        with the look-at moved by ``a`` right and ``b`` up; and the depths."""
         z = d + depth
-        if np.any(z <= 1e-6):
-            return False
-        u = (x - panel * d * th) / (z * th)  # -1 left edge, +1 right edge of the window
-        v = y / (z * tv)
-        return bool(np.all(np.abs(u + panel) <= (1.0 - panel) * fill)
+        return (x - a) / (z * th), (y - b) / (z * tv), z
+
+    def fits(d: float, a: float, b: float) -> bool:
+        u, v, z = screen(d, a, b)
+        return bool(np.all(z > 1e-6) and np.all(np.abs(u + panel) <= (1.0 - panel) * fill)
                     and np.all(np.abs(v) <= fill))
 
-    radius = max(float(np.linalg.norm(rel, axis=1).max()), 0.5)
-    lo, hi = 0.0, radius / max(np.sin(min(fov_rad, 2 * np.arctan(th)) / 2.0), 1e-3) * 4.0
-    while not fits(hi):
-        hi *= 2.0
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
-    look_at = centre + panel * hi * th * right
-    return look_at - hi * f, look_at
+    def nearest(a: float, b: float) -> float:
+        radius = max(float(np.linalg.norm(rel, axis=1).max()), 0.5)
+        lo, hi = 0.0, 4.0 * radius / max(np.sin(min(fov_rad, 2 * np.arctan(th)) / 2.0), 1e-3)
+        while not fits(hi, a, b):
+            hi *= 2.0
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if fits(mid, a, b) else (mid, hi)
+        return hi
+
+    a = b = 0.0
+    d = nearest(a, b)
+    for _ in range(4):  # centre the picture in the free part, then come closer again
+        u, v, _ = screen(d, a, b)
+        a += ((u.min() + u.max()) / 2.0 + panel) * d * th
+        b += (v.min() + v.max()) / 2.0 * d * tv
+        d = nearest(a, b)
+    look_at = centre + a * right + b * up
+    return look_at - d * f, look_at
