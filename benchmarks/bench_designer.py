@@ -3,8 +3,8 @@
 Usage: ``python benchmarks/bench_designer.py [--quick] [--json]``.
 
 A websocket client connects to a real designer (viser, port 0, the built-in 15-gate track)
-exactly as the browser does, and sends the gizmo updates a drag sends
-(``TransformControlsUpdateMessage``: gate 6 moved 5 cm at a time). For each it measures the
+exactly as the browser does, selects gate 6 (its own gizmo variant, with handles) and sends
+the gizmo updates a drag sends (``TransformControlsUpdateMessage``: moved 5 cm at a time). For each it measures the
 wall time from the send to the arrival of the frame that carries the new ``/spline``
 geometry. Two set-ups: the scene and planner alone, and with the live MPC flight and its
 render thread streaming at the same time (what a user has). The process (server and client)
@@ -63,14 +63,16 @@ async def measure(designer: Designer, moves: int, gate_index: int = GATE) -> lis
         task = asyncio.create_task(drain())
         await ws.send(CAMERA)
         deadline = time.monotonic() + 10.0
-        while not designer.server.get_clients():  # type: ignore[union-attr]
+        while not designer.views:  # the browser's own view: its selection, its handles
             if time.monotonic() > deadline:
                 raise RuntimeError("the designer did not register the client")
             await asyncio.sleep(0.01)
-        await asyncio.sleep(1.0)  # the initial scene has arrived
+        client_id, view = next(iter(designer.views.items()))
+        view.select(gate_index)  # as the Gate dropdown or a click on the gate does
+        await asyncio.sleep(1.0)  # the initial scene and the handles have arrived
         for k in range(moves):
             pos = gate + np.array([0.0, 0.05 * ((k % 20) + 1), 0.0])
-            msg = gizmo_update(gizmo_name(gate_index), pos, q)
+            msg = gizmo_update(gizmo_name(gate_index), pos, q, owner=client_id)
             arrived.clear()
             t0 = time.perf_counter()
             await ws.send(msg)

@@ -7,6 +7,7 @@ Skipped without playwright and Chromium, unless ``TRACKDESIGNER_REQUIRE_BROWSER`
 
 from __future__ import annotations
 
+import io
 import itertools
 import re
 import time
@@ -231,12 +232,20 @@ def test_a_small_indoor_track_fills_the_view_over_the_ground(chromium: str, page
         assert box["x"] < px[0] < panel_left(page) and box["y"] < px[1] < box["height"], px
         png = page.screenshot(clip={"x": float(px[0]) - 4, "y": float(px[1]) - 4,
                                     "width": 9, "height": 9})
-        import io
-
         rgb = np.median(np.asarray(Image.open(io.BytesIO(png)).convert("RGB"),
                                    dtype=float).reshape(-1, 3), axis=0)
         assert rgb[1] > rgb[0] and rgb[1] > rgb[2], rgb  # green, as GROUND_COLOUR
         assert np.abs(rgb - np.array(GROUND_COLOUR)).max() < 90, rgb
+
+        # the flown path, coloured by its error (dark purple on the reference): drawn in
+        # its colours, not the grey viser's client gives a line whose colours change in place
+        d.panel.show_flown.value = True
+        wait_for(lambda: len(d._path) > 10 and d.scene.flown.visible, "the flown path")
+        time.sleep(1.0)
+        next_frames(page, 3)
+        shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), dtype=int)
+        r, g, bl = shot[..., 0], shot[..., 1], shot[..., 2]
+        assert np.count_nonzero((r < 90) & (g < 60) & (bl > 100)) > 30  # plasma's low end
 
         # Save view as PNG: the browser downloads this view, full HD
         button = page.get_by_role("button", name="Save view as PNG")

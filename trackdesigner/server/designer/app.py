@@ -49,6 +49,7 @@ log = logging.getLogger(__name__)
 
 RENDER_THREAD = "trackdesigner-designer-render"
 PANEL_HZ = 10.0  # status and plots
+FLOWN_EVERY_S = 0.5  # the flown path's redraw (a whole new line each time)
 FOLLOW_BEHIND, FOLLOW_ABOVE, FOLLOW_AHEAD_S = 4.0, 1.7, 0.4  # the chase camera: openings
 # behind and above the drone, looking this far ahead
 FOLLOW_SMOOTHING = 0.25  # of the way to the new camera pose per rendered frame
@@ -111,6 +112,7 @@ class Designer:
         self._views_lock = threading.Lock()
         self._path: list[tuple[int, FloatArray, float]] = []  # (lap, position, error) flown
         self._last_lap: tuple[FloatArray, FloatArray] | None = None  # its points, errors
+        self._flown_drawn = 0.0  # when the flown path was last sent (monotonic s)
         self._draw_lock = threading.Lock()
         self.frames = 0  # drone poses sent
         self.horizon_frames = 0
@@ -398,7 +400,9 @@ class Designer:
             self._path.clear()
         if not data["done"]:
             self._path.append((lap, pos, float(err)))
-        if self.panel.show_flown.value:
+        now = time.monotonic()
+        if self.panel.show_flown.value and now - self._flown_drawn >= FLOWN_EVERY_S:
+            self._flown_drawn = now
             pts = self._last_lap
             if pts is None and len(self._path) >= 2:
                 pts = (np.array([p for _, p, _ in self._path]),

@@ -55,7 +55,8 @@ GREEN, RED, BLUE = (40, 200, 70), (230, 40, 40), (40, 90, 240)
 GATE_COLOUR, ARROW_COLOUR, TRAIL_COLOUR = (255, 140, 0), (255, 200, 0), (120, 120, 120)
 GROUND_COLOUR, OBSTACLE_COLOUR, ARENA_COLOUR = (110, 140, 110), (150, 60, 160), (90, 90, 200)
 FLOWN_COLOURMAP = "plasma"  # the flown path's error colours (0 to FLOWN_ERROR_TOP_M and up)
-FLOWN_POINTS = 1500  # polyline points of the flown path (constant: its handle keeps its shape)
+FLOWN_POINTS = 800  # polyline points of the flown path (its lap resampled to these)
+FLOWN_PX = 4.0  # its width on screen
 FLOWN_ERROR_TOP_M = 0.25  # at least this error is the colour map's top
 SPLINE_PX, GATE_PX = 3.0, 3.0  # line widths in screen pixels: visible from across the track
 GIZMO_PX = 110.0  # the selected gate's handles, in screen pixels at any distance
@@ -233,6 +234,7 @@ class DesignerScene:
         start = track.start
         self.spline = scene.add_line_segments("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)),
                                               GREEN, thickness=SPLINE_PX, thickness_units="screen")
+        self._spline_colours = np.asarray(self.spline.colors)
         p0 = np.array(start.position) if start is not None else track.gate_centres[0]
         self.drone = scene.add_frame("/drone", show_axes=True, axes_length=0.25,
                                      axes_radius=0.012, position=p0)
@@ -249,9 +251,10 @@ class DesignerScene:
         self.reference = scene.add_line_segments("/mpc/reference", np.zeros((1, 2, 3)), RED,
                                                  thickness=3.0, thickness_units="screen")
         self._size_horizons()
+        self._flown_on = False
         self.flown = scene.add_line_segments(
-            "/flown", np.zeros((FLOWN_POINTS - 1, 2, 3)), error_colours(np.zeros(1))[0],
-            thickness=4.0, thickness_units="screen", visible=False)
+            "/flown", np.zeros((1, 2, 3)), (13, 8, 135), thickness=FLOWN_PX,
+            thickness_units="screen", visible=False)
 
     def _draw_drone(self) -> None:
         """The drone's body, arms and label, sized by :attr:`SceneScale.drone`."""
@@ -302,6 +305,7 @@ class DesignerScene:
             name, scale=GIZMO_PX, fixed=True, position=gate.position,
             wxyz=gate.quaternion_wxyz, disable_axes=True, disable_rotations=True,
             disable_sliders=True, depth_test=False)
+        pane: viser.IcosphereHandle | viser.BoxHandle
         if gate.is_sphere and gate.radius_m:  # a waypoint: pass within the sphere, any way
             pane = scene.add_icosphere(f"{name}/sphere", radius=gate.radius_m,
                                        color=GATE_COLOUR, opacity=0.35, cast_shadow=False)
@@ -461,12 +465,16 @@ class DesignerScene:
                     sel.gizmo.position, sel.gizmo.wxyz = g.position, g.quaternion_wxyz
 
     def set_spline(self, traj: Trajectory, report: FeasibilityReport | None) -> None:
-        """Replace the spline's geometry (same shape every time)."""
+        """Replace the spline's geometry (same shape every time). New colours (red parts,
+        colour by speed) re-create the node with them: viser 1.1's browser client draws a
+        line whose colours were updated in place in grey."""
         segs, colours = spline_geometry(traj, report, by_speed=self.colour_by_speed)
-        with self.server.atomic():
-            if traj is not self._drawn:  # the same trajectory, checked: colours only
-                self.spline.points = segs  # type: ignore[assignment]  # viser casts to its props' dtype
-            self.spline.colors = colours  # type: ignore[assignment]  # viser casts to its props' dtype
+        if not np.array_equal(colours, self._spline_colours):
+            self.spline = self.server.scene.add_line_segments(
+                "/spline", segs, colours, thickness=SPLINE_PX, thickness_units="screen")
+            self._spline_colours = colours
+        elif traj is not self._drawn:  # the same colours: the points alone
+            self.spline.points = segs  # type: ignore[assignment]  # viser casts to its props' dtype
         self.server.flush()  # send now, not at the end of viser's 1/60 s batching window
         self._drawn = traj
 
@@ -506,13 +514,15 @@ class DesignerScene:
         p, e = resample_polyline(points, error_m, FLOWN_POINTS)
         if not np.isfinite(p).all():
             return
-        colours = error_colours(e[:-1])
-        with self.server.atomic():
-            self.flown.points = polyline_segments(p)  # type: ignore[assignment]  # viser casts to its props' dtype
-            self.flown.colors = np.repeat(colours[:, None, :], 2, axis=1)  # type: ignore[assignment]  # viser casts to its props' dtype
+        colours = np.repeat(error_colours(e[:-1])[:, None, :], 2, axis=1)
+        # re-created, not updated: viser 1.1's client draws in-place colour updates grey
+        self.flown = self.server.scene.add_line_segments(
+            "/flown", polyline_segments(p), colours, thickness=FLOWN_PX,
+            thickness_units="screen", visible=self._flown_on)
 
     def show_flown(self, on: bool) -> None:
         """Show or hide the ground-truth overlay."""
+        self._flown_on = on
         self.flown.visible = on
 
 
