@@ -41,6 +41,26 @@ def live_client(tmp_path: Path) -> Iterator[TestClient]:
         yield c
 
 
+# -- the designer (tests/server/test_designer*.py; test_designer_panel.py has its own) --
+
+@pytest.fixture
+def designer() -> Iterator[Designer]:
+    """Scene and planner only (no flight thread)."""
+    d = Designer(default_track(), port=0, fly=False)
+    d.start()
+    yield d
+    d.stop()
+
+
+@pytest.fixture
+def flying() -> Iterator[Designer]:
+    """With the live flight."""
+    d = Designer(default_track(), port=0)
+    d.start()
+    yield d
+    d.stop()
+
+
 # -- a real browser (tests/server/test_browser*.py) --
 
 @pytest.fixture

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -56,23 +55,6 @@ def expected_spline(track: Track) -> np.ndarray:
     default spec: timing within the racer's limits)."""
     plan = plan_flight(track, FlightSpec())
     return spline_geometry(plan.trajectory, plan.feasibility)[0]
-
-
-@pytest.fixture
-def designer() -> Iterator[Designer]:
-    """Scene and planner only (no flight thread)."""
-    d = Designer(default_track(), port=0, fly=False)
-    d.start()
-    yield d
-    d.stop()
-
-
-@pytest.fixture
-def flying() -> Iterator[Designer]:
-    d = Designer(default_track(), port=0)
-    d.start()
-    yield d
-    d.stop()
 
 
 def test_scene_has_a_gizmo_per_gate_the_spline_and_the_drone(flying: Designer) -> None:

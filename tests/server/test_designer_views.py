@@ -6,8 +6,6 @@ flown path is drawn coloured by its error, warnings and panel ranges are right."
 from __future__ import annotations
 
 import dataclasses
-import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -73,22 +71,6 @@ def test_markers_are_sized_from_the_gates() -> None:
     assert small.drone < big.drone == 1.0
 
 
-@pytest.fixture
-def designer() -> Iterator[Designer]:
-    d = Designer(default_track(), port=0, fly=False)
-    d.start()
-    yield d
-    d.stop()
-
-
-@pytest.fixture
-def flying() -> Iterator[Designer]:
-    d = Designer(default_track(), port=0, fly=True)
-    d.start()
-    yield d
-    d.stop()
-
-
 def test_only_the_selected_gate_has_handles_each_browser_its_own(designer: Designer) -> None:
     d = designer
     assert d.scene is not None
@@ -150,11 +132,12 @@ def test_the_flown_path_is_drawn_coloured_by_the_error(flying: Designer) -> None
     d.panel.show_flown.value = True
     assert d.scene.flown.visible
     assert wait_for(lambda: len(d._path) > 20, 30.0)
-    time.sleep(0.3)
+    assert wait_for(lambda: np.asarray(d.scene.flown.points).shape[0] > 1, 10.0)
     pts = np.asarray(d.scene.flown.points)
-    flown = np.array([p for _, p, _ in d._path])
-    assert np.linalg.norm(pts[-1, 1] - flown[-1]) < 2.0  # the path so far, up to the drone
-    assert np.linalg.norm(pts[0, 0] - flown[0]) < 1e-9
+    flown = np.array([p for _, p, _ in d._path])  # the lap so far (no lap complete yet)
+    assert np.linalg.norm(pts[0, 0] - flown[0]) < 1e-5  # from the lap's start ... (float32)
+    assert np.linalg.norm(flown - pts[-1, 1], axis=1).min() < 1e-5  # ... along what was flown
+    assert np.ptp(pts.reshape(-1, 3), axis=0).max() > 5.0  # metres of it
     d.panel.show_flown.value = False
     assert not d.scene.flown.visible
     low, high = error_colours(np.array([0.0, 1.0]))
