@@ -240,12 +240,21 @@ def test_a_small_indoor_track_fills_the_view_over_the_ground(chromium: str, page
         # the flown path, coloured by its error (dark purple on the reference): drawn in
         # its colours, not the grey viser's client gives a line whose colours change in place
         d.panel.show_flown.value = True
-        wait_for(lambda: len(d._path) > 10 and d.scene.flown.visible, "the flown path")
+        wait_for(lambda: len(d._path) > 10 and d.scene.flown_shown, "the flown path")
         time.sleep(1.0)
         next_frames(page, 3)
         shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), dtype=int)
         r, g, bl = shot[..., 0], shot[..., 1], shot[..., 2]
-        assert np.count_nonzero((r < 90) & (g < 60) & (bl > 100)) > 30  # plasma's low end
+        # plasma's low end (13, 8, 135); not the drone's blue axis (0, 0, 255)
+        assert np.count_nonzero((r < 90) & (g < 60) & (bl > 100) & (bl < 200)) > 30
+
+        # the spline coloured by speed (viridis: its middle is teal), after its first frames
+        d.panel.by_speed.value = True
+        time.sleep(1.0)
+        next_frames(page, 3)
+        shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), dtype=int)
+        r, g, bl = shot[..., 0], shot[..., 1], shot[..., 2]
+        assert np.count_nonzero((r < 90) & (g > 110) & (g < 190) & (bl > 110) & (bl < 190)) > 30
 
         # Save view as PNG: the browser downloads this view, full HD
         button = page.get_by_role("button", name="Save view as PNG")

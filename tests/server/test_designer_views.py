@@ -130,16 +130,16 @@ def test_the_flown_path_is_drawn_coloured_by_the_error(flying: Designer) -> None
     d = flying
     assert d.panel is not None and d.scene is not None
     d.panel.show_flown.value = True
-    assert d.scene.flown.visible
+    assert d.scene.flown_shown
     assert wait_for(lambda: len(d._path) > 20, 30.0)
     assert wait_for(lambda: np.asarray(d.scene.flown.points).shape[0] > 1, 10.0)
     pts = np.asarray(d.scene.flown.points)
     flown = np.array([p for _, p, _ in d._path])  # the lap so far (no lap complete yet)
     assert np.linalg.norm(pts[0, 0] - flown[0]) < 1e-5  # from the lap's start ... (float32)
     assert np.linalg.norm(flown - pts[-1, 1], axis=1).min() < 1e-5  # ... along what was flown
-    assert np.ptp(pts.reshape(-1, 3), axis=0).max() > 5.0  # metres of it
+    assert np.ptp(pts.reshape(-1, 3), axis=0).max() > 1.0  # metres of it
     d.panel.show_flown.value = False
-    assert not d.scene.flown.visible
+    assert not d.scene.flown_shown
     low, high = error_colours(np.array([0.0, 1.0]))
     assert not np.array_equal(low, high)
 

@@ -15,7 +15,8 @@ Frames: the viser world is the track's world frame (z-up, metres); poses are wxy
   browser's own variant of the same node with translate and rotate handles of a constant size
   on screen (viser draws a client's variant instead of the shared one, for that client only),
   so stacked gates never show overlapping handles and one browser's selection is its own;
-* ``/spline`` the planned trajectory, green (or coloured by speed), red where it breaks
+* ``/spline`` the planned trajectory (its line a numbered child), green (or coloured by
+  speed), red where it breaks
   the vehicle's limits;
 * ``/drone`` the quadrotor (children ``body``, ``arms``, ``label``), ``/trail`` its recent
   path;
@@ -232,8 +233,13 @@ class DesignerScene:
         scene = server.scene
         self.set_track(track)
         start = track.start
-        self.spline = scene.add_line_segments("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)),
-                                              GREEN, thickness=SPLINE_PX, thickness_units="screen")
+        # A line's colours are set by re-creating it under a new name (viser 1.1's browser
+        # client draws a line whose colours changed in place, or that replaced a line of the
+        # same name, in grey): /spline and /flown are frames, their lines numbered children.
+        self._lines = 0
+        scene.add_frame("/spline", show_axes=False)
+        self.spline = self._new_line("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)), GREEN,
+                                     SPLINE_PX)
         self._spline_colours = np.asarray(self.spline.colors)
         p0 = np.array(start.position) if start is not None else track.gate_centres[0]
         self.drone = scene.add_frame("/drone", show_axes=True, axes_length=0.25,
@@ -251,10 +257,19 @@ class DesignerScene:
         self.reference = scene.add_line_segments("/mpc/reference", np.zeros((1, 2, 3)), RED,
                                                  thickness=3.0, thickness_units="screen")
         self._size_horizons()
-        self._flown_on = False
-        self.flown = scene.add_line_segments(
-            "/flown", np.zeros((1, 2, 3)), (13, 8, 135), thickness=FLOWN_PX,
-            thickness_units="screen", visible=False)
+        self._flown_frame = scene.add_frame("/flown", show_axes=False, visible=False)
+        self.flown = self._new_line("/flown", np.zeros((1, 2, 3)), (13, 8, 135), FLOWN_PX)
+
+    def _new_line(self, parent: str, segments: FloatArray, colours: Any, px: float,
+                  old: viser.LineSegmentsHandle | None = None) -> viser.LineSegmentsHandle:
+        """A line (segments (N, 2, 3), colours (N, 2, 3) uint8 or one RGB) ``px`` wide on
+        screen, under ``parent`` by a name not used before; ``old`` removed."""
+        if old is not None:
+            old.remove()
+        self._lines += 1
+        return self.server.scene.add_line_segments(
+            f"{parent}/line{self._lines}", segments, colours, thickness=px,
+            thickness_units="screen")
 
     def _draw_drone(self) -> None:
         """The drone's body, arms and label, sized by :attr:`SceneScale.drone`."""
@@ -465,13 +480,11 @@ class DesignerScene:
                     sel.gizmo.position, sel.gizmo.wxyz = g.position, g.quaternion_wxyz
 
     def set_spline(self, traj: Trajectory, report: FeasibilityReport | None) -> None:
-        """Replace the spline's geometry (same shape every time). New colours (red parts,
-        colour by speed) re-create the node with them: viser 1.1's browser client draws a
-        line whose colours were updated in place in grey."""
+        """Replace the spline's geometry (same shape every time); new colours (red parts,
+        colour by speed) come as a new line (see ``_new_line``)."""
         segs, colours = spline_geometry(traj, report, by_speed=self.colour_by_speed)
         if not np.array_equal(colours, self._spline_colours):
-            self.spline = self.server.scene.add_line_segments(
-                "/spline", segs, colours, thickness=SPLINE_PX, thickness_units="screen")
+            self.spline = self._new_line("/spline", segs, colours, SPLINE_PX, old=self.spline)
             self._spline_colours = colours
         elif traj is not self._drawn:  # the same colours: the points alone
             self.spline.points = segs  # type: ignore[assignment]  # viser casts to its props' dtype
@@ -515,15 +528,16 @@ class DesignerScene:
         if not np.isfinite(p).all():
             return
         colours = np.repeat(error_colours(e[:-1])[:, None, :], 2, axis=1)
-        # re-created, not updated: viser 1.1's client draws in-place colour updates grey
-        self.flown = self.server.scene.add_line_segments(
-            "/flown", polyline_segments(p), colours, thickness=FLOWN_PX,
-            thickness_units="screen", visible=self._flown_on)
+        self.flown = self._new_line("/flown", polyline_segments(p), colours, FLOWN_PX,
+                                    old=self.flown)
 
     def show_flown(self, on: bool) -> None:
         """Show or hide the ground-truth overlay."""
-        self._flown_on = on
-        self.flown.visible = on
+        self._flown_frame.visible = on
+
+    @property
+    def flown_shown(self) -> bool:
+        return bool(self._flown_frame.visible)
 
 
 VIEW_FROM = (-0.38, -0.55, 0.42)  # the first view: from this side of the track, above it
