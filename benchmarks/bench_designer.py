@@ -4,16 +4,16 @@ Usage: ``python benchmarks/bench_designer.py [--quick] [--json]``.
 
 A websocket client connects to a real designer (viser, port 0, the built-in 15-gate track)
 exactly as the browser does, selects gate 6 (its own gizmo variant, with handles) and sends
-the gizmo updates a drag sends (``TransformControlsUpdateMessage``: moved 5 cm at a time). For each it measures the
-wall time from the send to the arrival of the frame that carries the new ``/spline``
-geometry. Two set-ups: the scene and planner alone, and with the live MPC flight and its
-render thread streaming at the same time (what a user has). The process (server and client)
-is pinned to one core. Reported: median, 90th
-percentile and max per set-up, the solves per update, and (with the flight) the rates at
-which the drone's pose and the MPC horizons were sent meanwhile. The issue's targets: median
-<= 20 ms on the built-in track, pose >= 30 Hz, horizons >= 10 Hz; and <= 50 ms on a Split-S
-track where the clearance repair is active (the UZH TOGT Split-S with the cpc quadrotor,
-its split's upper gate dragged).
+the gizmo updates a drag sends (``TransformControlsUpdateMessage``: moved 5 cm at a time).
+For each it measures the wall time from the send to the arrival of the frame that carries
+the new ``/spline`` geometry. Two set-ups: the scene and planner alone, and with the live
+MPC flight and its render thread streaming at the same time (what a user has). The process
+(server and client) is pinned to one core. Reported: median, 90th percentile and max per
+set-up, the solves per update, and (with the flight) the rates at which the drone's pose and
+the MPC horizons were sent meanwhile. The issue's targets: median <= 20 ms on the built-in
+track, pose >= 30 Hz, horizons >= 10 Hz; and <= 50 ms on a Split-S track where the clearance
+repair is active (the UZH TOGT Split-S with the cpc quadrotor, its split's upper gate
+dragged).
 """
 
 from __future__ import annotations

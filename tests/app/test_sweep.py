@@ -512,3 +512,35 @@ def test_the_printout_says_what_happened_in_words(capsys: pytest.CaptureFixture[
     assert line == ("failures       hit a gate's frame 2, hit the ground 1, missed a gate 1, "
                     "left the track's bounds 1, could not be planned 1, crashed (no reason "
                     "recorded) 1")  # in the JSON's order (by the raw names)
+
+
+def test_lsy_level2_on_the_command_line_is_the_benchmarks_sweep() -> None:
+    """``--perturb-gates lsy-level2`` is lsy's 0.2 rad exactly: the command line builds the
+    SweepSpec that benchmarks/bench_robust_sweeps.py builds, so both draw the same runs."""
+    import argparse
+
+    from trackdesigner.app.flight import FlightSpec
+    from trackdesigner.app.sweep import Perturbation, SweepSpec, draw
+    from trackdesigner.cli.sweep import add_sweep_parser, sweep_spec_from_arguments
+    from trackdesigner.core.sim.disturbances import parse_noise, parse_wind
+    from trackdesigner.io.builtin import default_track
+
+    parser = argparse.ArgumentParser()
+    add_sweep_parser(parser.add_subparsers())
+    cli = sweep_spec_from_arguments(parser.parse_args(
+        ["sweep", "--vehicle", "racer", "--runs", "3", "--perturb-gates", "lsy-level2",
+         "--perturb-mass", "10", "--wind", "2,0,0,1", "--noise", "0.02"]))
+    bench = SweepSpec(default_track(), FlightSpec(
+        vehicle="racer", controller="mpc", wind=parse_wind("2,0,0,1"),
+        noise=parse_noise("0.02"), frame_border_m=None), runs=3, seed=0,
+        perturbation=Perturbation.lsy_level2(mass_pct=10.0))
+    assert cli.perturbation == bench.perturbation
+    assert cli.perturbation.gate_yaw_deg == pytest.approx(np.degrees(0.2), abs=1e-12)
+    assert cli.flight == bench.flight and cli.track == bench.track
+    for i in range(3):
+        assert draw(cli, i) == draw(bench, i)
+    approx = sweep_spec_from_arguments(parser.parse_args(
+        ["sweep", "--vehicle", "racer", "--runs", "3", "--perturb-gates", "0.15,0.1,11.5",
+         "--perturb-mass", "10", "--wind", "2,0,0,1", "--noise", "0.02"]))
+    assert draw(approx, 0).gate_offsets_m == draw(bench, 0).gate_offsets_m
+    assert draw(approx, 0).gate_yaw_deg != draw(bench, 0).gate_yaw_deg  # another sweep

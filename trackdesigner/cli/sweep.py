@@ -37,9 +37,18 @@ MAX_SWEEP_RUNS = 100_000
 MAX_WORKERS = 1024
 
 
+LSY_LEVEL2 = "lsy-level2"  # --perturb-gates: lsy_drone_racing's level 2, exactly
+
+
 def perturb_gates(text: str) -> tuple[float, float, float]:
     """An argparse type: ``XY,Z,YAW_DEG``, three numbers (m, m, degrees; the ranges are
-    checked by :class:`~trackdesigner.app.sweep.Perturbation`)."""
+    checked by :class:`~trackdesigner.app.sweep.Perturbation`), or ``lsy-level2``
+    (0.15 m, 0.1 m and 0.2 rad, lsy_drone_racing's level 2)."""
+    if text.strip().lower() == LSY_LEVEL2:
+        from trackdesigner.app.sweep import Perturbation
+
+        p = Perturbation.lsy_level2()
+        return p.gate_xy_m, p.gate_z_m, p.gate_yaw_deg
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"expected XY,Z,YAW_DEG (three numbers: metres, "
@@ -71,7 +80,7 @@ def add_sweep_parser(sub: Any) -> argparse.ArgumentParser:
                     "(--perturb-mass), the mean wind from a random direction and its own "
                     "gusts and noise, all drawn from --seed and the run's index (reproducible "
                     "whichever backend ran it). The planner knows the perturbed track. "
-                    "Example: trackdesigner sweep --runs 100 --perturb-gates 0.15,0.1,11.5 "
+                    "Example: trackdesigner sweep --runs 100 --perturb-gates lsy-level2 "
                     "--perturb-mass 10 --wind 2,0,0,1 --noise 0.02 --out sweep/")
     add_track_arguments(s)
     add_planner_arguments(s)
@@ -96,8 +105,9 @@ def add_sweep_parser(sub: Any) -> argparse.ArgumentParser:
     w.add_argument("--perturb-gates", type=perturb_gates, default=(0.0, 0.0, 0.0),
                    metavar="XY,Z,YAW_DEG",
                    help="move every gate by up to XY m along x and y and Z m along z, and "
-                        "turn it by up to YAW_DEG degrees about the vertical, uniformly "
-                        "(lsy_drone_racing level 2: 0.15,0.1,11.5; default 0,0,0)")
+                        "turn it by up to YAW_DEG degrees about the vertical, uniformly; "
+                        f"{LSY_LEVEL2}: lsy_drone_racing's level 2 (0.15 m, 0.1 m, 0.2 rad "
+                        "= 11.46 degrees; default 0,0,0)")
     w.add_argument("--perturb-mass", type=percent, default=0.0, metavar="PCT",
                    help="the flying vehicle's mass off by up to PCT %% (uniform; the "
                         "controllers keep the nominal model; default 0)")
