@@ -123,7 +123,7 @@ def _square_corners(yaw: float, pitch: float, roll: float, w: float, h: float,
        st.floats(0.2, 5.0), st.floats(0.2, 5.0), st.integers(0, 2**31))
 def test_flightgoggles_recovers_random_gate_poses(yaw: float, pitch: float, roll: float,
                                                    w: float, h: float, seed: int) -> None:
-    centre = np.array([3.0, -2.0, 4.0])
+    centre = np.array([3.0, -2.0, 6.0])  # high enough that the start stays above the ground
     axis = rotmat_from_quat(quat_from_euler_zyx(yaw, pitch, roll))[:, 0]
     start = centre - 5.0 * axis
     library = {"GateA": {"nominal_location": _square_corners(yaw, pitch, roll, w, h, centre,

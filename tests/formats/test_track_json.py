@@ -282,7 +282,7 @@ unit_quats = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
 gates = st.builds(Gate, position=st.tuples(coords, coords, heights), quaternion_wxyz=unit_quats,
                   width_m=st.floats(1e-3, 100.0), height_m=st.floats(1e-3, 100.0),
                   name=st.none() | names)
-starts = st.none() | st.builds(StartPose, position=st.tuples(coords, coords, coords),
+starts = st.none() | st.builds(StartPose, position=st.tuples(coords, coords, heights),
                                yaw_rad=st.floats(-60.0, 60.0))
 
 

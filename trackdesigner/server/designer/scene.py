@@ -240,7 +240,7 @@ class DesignerScene:
         scene.add_frame("/spline", show_axes=False)
         self.spline = self._new_line("/spline", np.zeros((SPLINE_SAMPLES - 1, 2, 3)), GREEN,
                                      SPLINE_PX)
-        self._spline_colours = np.asarray(self.spline.colors)
+        self._spline_colours: Any = np.asarray(self.spline.colors)  # uint8 (N, 2, 3)
         p0 = np.array(start.position) if start is not None else track.gate_centres[0]
         self.drone = scene.add_frame("/drone", show_axes=True, axes_length=0.25,
                                      axes_radius=0.012, position=p0)
