@@ -181,7 +181,8 @@ def test_two_browsers_keep_their_own_selection_camera_and_folders(
     wait_for(lambda: d.view(ca.client_id).follow.value, "A's chase camera on")
     time.sleep(2.0)
     drone = np.array(d.scene.drone.position)
-    assert np.linalg.norm(np.array(ca.camera.position) - drone) < 12.0  # A chases the drone
+    # A chases the drone (4 openings behind it, smoothed; the first view was > 80 m away)
+    assert np.linalg.norm(np.array(ca.camera.position) - drone) < 4 * 4.0 * d.scene.scale.gate_m
     assert log_a.latest() is not None and np.linalg.norm(
         log_a.latest()["position"] - a_before) > 1.0  # and A's browser went along
     np.testing.assert_allclose(cb.camera.position, b_before, atol=1e-6)  # B's: where it was
@@ -248,13 +249,6 @@ def test_a_small_indoor_track_fills_the_view_over_the_ground(chromium: str, page
         # plasma's low end (13, 8, 135); not the drone's blue axis (0, 0, 255)
         assert np.count_nonzero((r < 90) & (g < 60) & (bl > 100) & (bl < 200)) > 30
 
-        # the spline coloured by speed (viridis: its middle is teal), after its first frames
-        d.panel.by_speed.value = True
-        time.sleep(1.0)
-        next_frames(page, 3)
-        shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), dtype=int)
-        r, g, bl = shot[..., 0], shot[..., 1], shot[..., 2]
-        assert np.count_nonzero((r < 90) & (g > 110) & (g < 190) & (bl > 110) & (bl < 190)) > 30
 
         # Save view as PNG: the browser downloads this view, full HD
         button = page.get_by_role("button", name="Save view as PNG")

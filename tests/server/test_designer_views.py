@@ -181,3 +181,21 @@ def test_panel_ranges_decimals_and_folds(designer: Designer) -> None:
         b.view.select(2)
         angles = b.view.gate_angles.value
         assert all(round(a, 1) == a for a in angles), angles  # one decimal each
+
+
+def test_new_colours_come_as_a_new_line_never_an_in_place_update(designer: Designer) -> None:
+    """viser 1.1's browser client draws a line grey when its colours change in place or a
+    same-named line replaces it: the spline's new colours (colour by speed) are a new line
+    under a new name, the old one removed; a points-only change keeps the line."""
+    d = designer
+    assert d.scene is not None and d.panel is not None
+    scene = d.server.scene._handle_from_node_name
+    first = d.scene.spline
+    d.panel.by_speed.value = True
+    second = d.scene.spline
+    assert second.name != first.name and second.name.startswith("/spline/")
+    assert first.name not in scene and second.name in scene
+    assert not np.array_equal(np.asarray(second.colors), np.asarray(first.colors))
+    snap = d.editor.latest()
+    d.scene.set_spline(snap.plan.trajectory, snap.feasibility)  # the same colours again
+    assert d.scene.spline is second

@@ -45,6 +45,7 @@ from trackdesigner.app.flight import MAX_FLIGHT_S, FlightSpec, new_simulation, p
 from trackdesigner.core.errors import InvalidOptionError, InvalidVehicleError, TrackDesignerError
 from trackdesigner.core.geometry.frames import quat_from_rotmat, rotmat_from_quat
 from trackdesigner.core.sim.disturbances import bounded_number
+from trackdesigner.core.track.checks import vertical_reach_m
 from trackdesigner.core.track.model import Gate, Track
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 
@@ -178,11 +179,7 @@ class RunDraw:
 def gate_floor_z(gate: Gate) -> float:
     """The lowest centre height (m) at which ``gate``'s opening (a sphere: the sphere) stays
     ``MIN_OPENING_HEIGHT_M`` above the ground; a turn about world z leaves it unchanged."""
-    if gate.is_sphere:
-        return float(gate.radius_m or 0.0) + MIN_OPENING_HEIGHT_M
-    rot = gate.rotation
-    half = abs(rot[2, 1]) * 0.5 * gate.width_m + abs(rot[2, 2]) * 0.5 * gate.height_m
-    return float(half) + MIN_OPENING_HEIGHT_M
+    return vertical_reach_m(gate) + MIN_OPENING_HEIGHT_M
 
 
 def draw(spec: SweepSpec, index: int) -> RunDraw:

@@ -52,7 +52,7 @@ def perturb_gates(text: str) -> tuple[float, float, float]:
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"expected XY,Z,YAW_DEG (three numbers: metres, "
-                                         f"metres, degrees), got {text!r}")
+                                         f"metres, degrees) or {LSY_LEVEL2}, got {text!r}")
     try:
         xy, z, yaw = (float(p) for p in parts)
     except ValueError:

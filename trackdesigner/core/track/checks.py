@@ -12,15 +12,23 @@ from trackdesigner.core.track.model import Gate, Track
 GROUND_TOLERANCE_M = 1e-6  # a frame reaching less than this into the ground only touches it
 
 
+def vertical_reach_m(gate: Gate, grow_m: float = 0.0) -> float:
+    """How far (m) ``gate``'s opening, grown by ``grow_m`` on every side, reaches above and
+    below its centre along world z, with its pitch and roll (a turn about world z leaves it
+    unchanged); for a sphere gate, its radius plus ``grow_m``."""
+    if gate.is_sphere:
+        return float(gate.radius_m or 0.0) + grow_m
+    rot = gate.rotation
+    return float(abs(rot[2, 1]) * (0.5 * gate.width_m + grow_m)
+                 + abs(rot[2, 2]) * (0.5 * gate.height_m + grow_m))
+
+
 def frame_bottom_z(gate: Gate) -> float | None:
     """The height (m, world z) of the lowest point of ``gate``'s frame's outer edge, with its
     pitch and roll; None for a sphere gate (no frame)."""
     if gate.is_sphere:
         return None
-    rot = gate.rotation
-    half_w = 0.5 * gate.width_m + gate.border_m
-    half_h = 0.5 * gate.height_m + gate.border_m
-    return float(gate.position[2] - abs(rot[2, 1]) * half_w - abs(rot[2, 2]) * half_h)
+    return gate.position[2] - vertical_reach_m(gate, gate.border_m)
 
 
 def _length(x: float) -> str:

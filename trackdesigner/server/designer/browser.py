@@ -17,7 +17,6 @@ import io
 import logging
 import threading
 import time
-from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -200,5 +199,3 @@ class BrowserView(Synced):
         finally:
             self.screenshot.disabled = False
 
-
-ViewFactory = Callable[[viser.ClientHandle], BrowserView]

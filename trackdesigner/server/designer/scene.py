@@ -199,8 +199,9 @@ def resample_polyline(points: FloatArray, values: FloatArray, n: int
 
 @dataclass
 class _Selected:
-    """One browser's selected gate: its index and its own gizmo variant."""
+    """One browser's selected gate: the browser, the index and its own gizmo variant."""
 
+    client: viser.ClientHandle
     index: int
     gizmo: viser.TransformControlsHandle
     dragging: bool = False
@@ -221,9 +222,7 @@ class DesignerScene:
         self._environment: list[Any] = []
         self.gizmos: list[viser.TransformControlsHandle] = []
         self._selected: dict[int, _Selected] = {}  # client id -> its selected gate
-        self._clients: dict[int, viser.ClientHandle] = {}
         self._lock = threading.RLock()  # gizmos and selections (viser's pool, our threads)
-        self._track = track
         self._drawn: Trajectory | None = None
         self.colour_by_speed = False  # the panel's choice: green, or viridis by speed
         self._start: Any = None
@@ -392,13 +391,12 @@ class DesignerScene:
                     old.gizmo.remove()
                 except Exception:  # the client left meanwhile
                     log.debug("removing a gizmo variant failed", exc_info=True)
-            self._clients[client.client_id] = client
             shared = self.gizmos[i]
             gizmo = client.scene.add_transform_controls(
                 gizmo_name(i), scale=GIZMO_PX, fixed=True, position=shared.position,
                 wxyz=shared.wxyz, disable_sliders=True, depth_test=False)
             gizmo.on_update(self._moved_callback(i, client.client_id))
-            self._selected[client.client_id] = _Selected(i, gizmo)
+            self._selected[client.client_id] = _Selected(client, i, gizmo)
 
     def selected(self, client_id: int) -> int | None:
         """The gate ``client_id`` has selected (None: none, or unknown client)."""
@@ -410,7 +408,6 @@ class DesignerScene:
         """A browser left: drop its selection (its variants went with its connection)."""
         with self._lock:
             self._selected.pop(client_id, None)
-            self._clients.pop(client_id, None)
 
     # -- updates (called from the designer's threads) --
 
@@ -420,7 +417,7 @@ class DesignerScene:
         with self._lock:
             scale = SceneScale.of(track)
             rescaled = scale != self.scale or self.ground is None
-            self.scale, self._track = scale, track
+            self.scale = scale
             if rescaled:
                 self._draw_ground(track)
                 if self._drone_parts:
@@ -428,8 +425,8 @@ class DesignerScene:
             for gizmo in self.gizmos:
                 gizmo.remove()
             self.gizmos = [self._add_gate(i, gate) for i, gate in enumerate(track.gates)]
-            for client_id, sel in list(self._selected.items()):
-                self.select(self._clients[client_id], min(sel.index, len(track.gates) - 1))
+            for sel in list(self._selected.values()):
+                self.select(sel.client, min(sel.index, len(track.gates) - 1))
         self._draw_environment(track)
         if self._start is not None:
             self._start.remove()
@@ -466,18 +463,6 @@ class DesignerScene:
                                        dimensions=hi - lo,
                                        position=(lo + hi) / 2.0, wireframe=True))
         self._environment = drawn
-
-    def set_gate_poses(self, track: Track) -> None:
-        """Move the gizmos, shared and every browser's, to the track's gate poses (not the one
-        a browser is dragging)."""
-        with self._lock:
-            for gizmo, gate in zip(self.gizmos, track.gates, strict=True):
-                gizmo.position = gate.position
-                gizmo.wxyz = gate.quaternion_wxyz
-            for sel in self._selected.values():
-                if not sel.dragging and sel.index < len(track.gates):
-                    g = track.gates[sel.index]
-                    sel.gizmo.position, sel.gizmo.wxyz = g.position, g.quaternion_wxyz
 
     def set_spline(self, traj: Trajectory, report: FeasibilityReport | None) -> None:
         """Replace the spline's geometry (same shape every time); new colours (red parts,
