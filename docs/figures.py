@@ -111,7 +111,7 @@ FIGURES: list[Figure] = [
            values={"success": lambda d: _pct(d["success_rate"])}, rel=0.03, slow=True),
     # --- README.md: published race layouts, the shallow-pass re-plan ------------------------
     Figure("README.md", "The second plan is {lap_time_s:.2f} s instead of 64.86 s, flown clean.",
-           f"solve {T}uzh_split_s_togt_gates.json --vehicle cpc"),
+           f"solve {T}uzh_split_s_togt_gates.json --vehicle cpc", slow=True),  # 20 s loaded
     Figure("README.md",
            "AlphaPilot's first and tenth gates were passed the same way: {lap_time_s:.2f} s "
            "instead of 41.41 s.", f"solve {T}alphapilot_2019_final_challenge.json"),

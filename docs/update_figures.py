@@ -506,7 +506,8 @@ def main(argv: list[str] | None = None) -> int:
         return (not args.k or args.k in text) and not any(x in text for x in args.exclude)
     registry = load_registry()
     cache = RunCache()
-    texts = {doc: doc.read_text(encoding="utf-8") for doc in DOCS}
+    originals = {doc: doc.read_text(encoding="utf-8") for doc in DOCS}
+    texts = dict(originals)
     drift: list[str] = []
 
     for t in transcripts():
@@ -536,9 +537,13 @@ def main(argv: list[str] | None = None) -> int:
         print(p)
     if not args.check:
         for doc, text in texts.items():
-            if text != doc.read_text(encoding="utf-8"):
-                doc.write_text(text, encoding="utf-8")
-                print(f"wrote {doc.relative_to(REPO)}")
+            if text == originals[doc]:
+                continue
+            if doc.read_text(encoding="utf-8") != originals[doc]:
+                print(f"{_rel(doc)} changed while the commands ran: not written")
+                continue
+            doc.write_text(text, encoding="utf-8")
+            print(f"wrote {_rel(doc)}")
     print(f"{len(drift)} figure(s) off by more than the tolerance"
           + (" (written anew)" if drift and not args.check else ""))
     return 1 if drift and args.check else 0

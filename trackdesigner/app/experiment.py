@@ -230,7 +230,8 @@ def _findings(m: dict[str, dict[str, Any]]) -> dict[str, Any]:
 
     nodrag, drag = ratio("lqr_nodrag", "mpc_nodrag"), ratio("lqr_drag", "mpc_drag")
     text = [
-        f"Without drag compensation (the paper's set-up) the LQR's position RMSE is "
+        f"Without drag compensation (the paper's set-up when the disturbance observer is off) "
+        f"the LQR's position RMSE is "
         f"{nodrag:.2f}x the MPC's (the paper: about 2x).",
         f"With drag compensation: {drag:.2f}x; MPC position RMSE "
         f"{m['mpc_drag']['rmse_position_m']:.3f} m, "

@@ -294,8 +294,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     settings = {"track": track.name, "vehicle": plan.vehicle.name,
                 "timing": timing, "lap_s": round(traj.duration_s, 3),
                 "LQR": f"{spec.lqr_rate_hz:g} Hz",
-                "MPC": f"N = {spec.mpc_horizon} at {spec.mpc_rate_hz:g} Hz", "wind": args.wind,
-                "noise": args.noise, "seed": spec.seed}
+                "MPC": f"N = {spec.mpc_horizon} at {spec.mpc_rate_hz:g} Hz",
+                "disturbance observer": "on" if spec.disturbance_observer else "off",
+                "wind": args.wind, "noise": args.noise, "seed": spec.seed}
     doc = write_report(out, f"LQR against MPC on {track.name}", settings, runs, traj, track)
     save_trajectory(out / "trajectory.json", traj)
     failed = [r.key for r in runs if r.result.metrics["outcome"] in FAILED_OUTCOMES]
