@@ -192,9 +192,24 @@ def test_1001_gates_under_the_limit_is_422(client: TestClient) -> None:
     assert_error(client.post("/tracks", content=text, headers=JSON), 422, "gates", "1000")
 
 
-def test_wrong_content_type_is_422(client: TestClient) -> None:
-    r = client.post("/tracks", content=json.dumps(LOOP), headers={"content-type": "text/plain"})
-    assert r.status_code == 422
+@pytest.mark.parametrize("content_type", ["text/plain", "application/x-www-form-urlencoded",
+                                          None])
+def test_a_json_body_not_sent_as_json_is_422_saying_so(client: TestClient,
+                                                        content_type: str | None) -> None:
+    """curl's ``-d`` sends form encoding: the 422 names Content-Type and the fix, not
+    pydantic's "Input should be a valid dictionary" (issue 23)."""
+    headers = {} if content_type is None else {"content-type": content_type}
+    ident = post(client, LOOP)
+    for r in (client.post("/tracks", content=json.dumps(LOOP), headers=headers),
+              client.put(f"/tracks/{ident}", content=json.dumps(LOOP), headers=headers),
+              client.post(f"/tracks/{ident}/trajectory", content='{"speed": 5}',
+                          headers=headers)):
+        assert_error(r, 422, "Content-Type", "Content-Type: application/json")
+        assert str(content_type or "no content-type").lower() in r.text.lower()
+        assert "valid dictionary" not in r.text
+    assert len(client.get("/tracks").json()) == 1
+    # the upload route is multipart: its errors stay about its fields
+    assert_error(upload(client, {"x": ("a.json", b"{}")}), 422, "file", "required")
 
 
 # --- import ------------------------------------------------------------------------------------

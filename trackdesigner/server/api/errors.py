@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
+from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Request, params
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
@@ -52,11 +53,42 @@ def _detail(loc: str, msg: str, kind: str) -> dict:
     return {"detail": [{"loc": loc, "msg": msg, "type": kind}]}
 
 
+def is_json_type(content_type: str | None) -> bool:
+    """Whether a Content-Type header names JSON (``application/json`` or ``.../x+json``)."""
+    media = (content_type or "").split(";", 1)[0].strip().lower()
+    return media == "application/json" or media.endswith("+json")
+
+
+def takes_json_body(request: Request) -> bool:
+    """Whether the request's route reads a JSON body (not a form or an upload, nor no body)."""
+    body = getattr(request.scope.get("route"), "body_field", None)
+    return body is not None and not isinstance(body.field_info, params.Form)
+
+
+def content_type_problem(content_type: str | None, errors: Sequence[Any]) -> str | None:
+    """The message for a body refused because it was not sent as JSON (FastAPI then validates
+    the raw bytes, and its own message, "Input should be a valid dictionary...", hides the
+    cause), or None when the body was sent as JSON or no error is about the body."""
+    if is_json_type(content_type):
+        return None
+    if not any(tuple(e.get("loc", ()))[:1] == ("body",) for e in errors):
+        return None
+    got = (f"this request's Content-Type is {content_type.split(';', 1)[0].strip()!r}"
+           if content_type else "this request has no Content-Type")
+    return (f"send the body as JSON with Content-Type: application/json ({got}; with curl: "
+            "-H \"Content-Type: application/json\")")
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Map domain and validation errors to 4xx bodies that name the field and the reason."""
 
     @app.exception_handler(RequestValidationError)
-    async def validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+    async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        wrong_type = (content_type_problem(request.headers.get("content-type"), exc.errors())
+                      if takes_json_body(request) else None)
+        if wrong_type is not None:
+            return JSONResponse(_detail("Content-Type", wrong_type, "content_type"),
+                                status_code=422)
         items = []
         for e in exc.errors():
             loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body")
