@@ -198,3 +198,109 @@ def test_an_unreachable_lap_time_names_the_users_value(capsys: pytest.CaptureFix
     the lap asked for, not that total."""
     err = usage_error(capsys, ["solve", "--optimize-time", "--lap-time", "0.001"])
     assert "lap time 0.001 s" in err and "15 segments" in err and "braking" in err
+
+
+# --- input mistakes caught on reading, and the advice after planning (issue 23) -------------
+
+def loop_doc(**changes: object) -> dict[str, object]:
+    """The five-gate loop as an open, one-lap track (gates at z 1, 2, 3, 3, 2 m)."""
+    doc = json.loads((DATA / "five-gate-loop.json").read_text())
+    doc.update(closed=False, laps=1, **changes)
+    return doc
+
+
+def write(tmp_path: Path, name: str, doc: object) -> str:
+    path = tmp_path / name
+    path.write_text(json.dumps(doc))
+    return str(path)
+
+
+def test_a_ceiling_below_a_gate_is_refused_on_reading(capsys: pytest.CaptureFixture[str],
+                                                      tmp_path: Path) -> None:
+    track = write(tmp_path, "low.json", loop_doc(arena={"lower": [-10, -10, 0],
+                                                        "upper": [10, 10, 2.5]}))
+    err = usage_error(capsys, ["solve", track])
+    assert ("error: gates[2].position[2]: the centre of Gate3 (gate 3) is at z = 3.00 m, above "
+            "the arena's ceiling (arena.upper[2] = 2.50 m): a flight through it leaves the "
+            "arena; lower Gate3 to at most 2.00 m or raise the arena's ceiling to at least "
+            "3.50 m") in err
+    assert f"(while reading the track file {track})" in err
+
+
+@pytest.mark.parametrize("command", ["solve", "simulate"])
+def test_a_gate_inside_a_pole_is_refused_on_reading(capsys: pytest.CaptureFixture[str],
+                                                    tmp_path: Path, command: str) -> None:
+    track = write(tmp_path, "pole.json", loop_doc(obstacles=[
+        {"kind": "pole", "position": [6.0, 4.0, 5.0], "radius": 0.3}]))
+    err = usage_error(capsys, [command, track])
+    assert ("error: gates[2].position: Gate3 (gate 3) is blocked: its opening's centre is inside "
+            "the pole obstacles[0] (at x 6.00, y 4.00 m, radius 0.30 m, top 5.00 m), so no "
+            "drone can pass it; move the gate or the obstacle") in err
+
+
+def test_a_json_track_saved_as_yaml_is_read_as_json(capsys: pytest.CaptureFixture[str],
+                                                    tmp_path: Path) -> None:
+    track = write(tmp_path, "loop.yaml", loop_doc())
+    assert main(["solve", track, "--speed", "5", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["gates"] == 5
+
+
+def test_a_toml_saved_as_json_is_named_with_the_rename(capsys: pytest.CaptureFixture[str],
+                                                       tmp_path: Path) -> None:
+    (tmp_path / "level2.json").write_bytes((DATA / "level2.toml").read_bytes())
+    err = usage_error(capsys, ["solve", str(tmp_path / "level2.json")])
+    assert (f"error: {tmp_path / 'level2.json'}: holds an lsy_drone_racing level (TOML), not a "
+            f"trackdesigner track (JSON) as its suffix says; rename it to .toml") in err
+
+
+def test_a_yaml_without_its_library_says_why_the_library_is_looked_for(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    (tmp_path / "c.yaml").write_text("gates: [")
+    err = usage_error(capsys, ["solve", str(tmp_path / "c.yaml")])
+    assert (f"error: {tmp_path / 'nominal_gate_locations.yaml'}: no such file: "
+            f"{tmp_path / 'c.yaml'} is read as a FlightGoggles challenge (by its suffix), which "
+            f"needs its gate library") in err and "--gate-library FILE" in err
+
+
+def test_coincident_passages_name_both_gates_and_the_file(capsys: pytest.CaptureFixture[str],
+                                                          tmp_path: Path) -> None:
+    doc = loop_doc()
+    gates = doc["gates"]
+    assert isinstance(gates, list)
+    gates.insert(4, dict(gates[3], name="Gate4b"))
+    track = write(tmp_path, "twins.json", doc)
+    err = usage_error(capsys, ["solve", track])
+    assert ("error: passages 4 and 5, Gate4 (gate 4) and Gate4b (gate 5), coincide (closer than "
+            "0.001 m)") in err
+    assert f"(while planning the track file {track})" in err
+
+
+WALL = {"lower": [-10.0, -7.05, 0.0], "upper": [10.0, 10.0, 5.0]}  # Gate5 is at y = -7
+
+
+def test_leaving_the_arena_names_the_gates_and_the_wall(capsys: pytest.CaptureFixture[str],
+                                                        tmp_path: Path) -> None:
+    track = write(tmp_path, "wall.json", loop_doc(arena=WALL))
+    assert main(["solve", track]) == EXIT_FLIGHT_FAILED
+    err = capsys.readouterr().err
+    assert "the planned path is not flyable, even repaired: it leaves the arena by" in err
+    assert ("Gate5 (gate 5) away from the arena's wall at y = -7.05 m (arena.lower[1]) or move "
+            "the wall out") in err
+    assert "raise the gates" not in err
+
+
+def test_simulate_says_solve_refuses_the_plan_it_flies(capsys: pytest.CaptureFixture[str],
+                                                       tmp_path: Path) -> None:
+    """simulate flies a plan solve refuses (the flight shows what it hits) but says so first,
+    in solve's words, and lists it in the warnings; the exit code stays the flight's."""
+    track = write(tmp_path, "wall.json", loop_doc(arena=WALL))
+    assert main(["solve", track]) == EXIT_FLIGHT_FAILED
+    refused = capsys.readouterr().err.strip().removeprefix("trackdesigner solve: ")
+    code = main(["simulate", track, "--json"])
+    out = capsys.readouterr()
+    metrics = json.loads(out.out)
+    assert (f"trackdesigner simulate: warning: {refused}; flying it anyway (solve refuses it)"
+            in out.err)
+    assert metrics["warnings"][0] == refused
+    assert code == (EXIT_FLIGHT_FAILED if metrics["outcome"] in ("crashed", "missed_gate")
+                    else 0)

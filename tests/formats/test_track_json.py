@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx, rotmat_from_quat
+from trackdesigner.core.track.checks import check_layout
 from trackdesigner.core.track.model import Arena, Box, Gate, Pole, StartPose, Track
 from trackdesigner.io.files import track_schema
 from trackdesigner.io.formats.track_json import (
@@ -463,15 +464,34 @@ arenas = st.none() | st.tuples(small, small, small).map(
     lambda lo: Arena(lo, (lo[0] + 1.0, lo[1] + 2.0, lo[2] + 3.0)))
 
 
+def arena_around(gate_list: list[Gate], margins: tuple[float, ...]) -> Arena:
+    """An arena holding every gate's centre, ``margins`` (6, > 0) beyond them."""
+    pts = np.array([g.position for g in gate_list])
+    lo = np.maximum(pts.min(axis=0) - np.array(margins[:3]), -1e5)
+    hi = np.minimum(pts.max(axis=0) + np.array(margins[3:]), 1e5)
+    return Arena(tuple(lo), tuple(hi))
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(spheres | framed, min_size=1, max_size=5), st.lists(obstacle_items, max_size=4),
-       arenas)
+       arenas, st.booleans(), st.tuples(*[st.floats(1e-3, 100.0)] * 6))
 def test_random_extended_tracks_round_trip_exactly(gate_list: list[Gate],
                                                    obstacle_list: list[Pole | Box],
-                                                   arena: Arena | None) -> None:
+                                                   random_arena: Arena | None, around: bool,
+                                                   margins: tuple[float, ...]) -> None:
+    """Written and read back unchanged; a layout the reader refuses (a gate outside the arena,
+    one an obstacle blocks: check_layout) is refused at the same field (issue 23)."""
+    arena = arena_around(gate_list, margins) if around else random_arena
     track = Track("x", tuple(gate_list), obstacles=tuple(obstacle_list), arena=arena)
     doc = json.loads(track_to_json_text(track))
     SCHEMA.validate(doc)
+    try:
+        check_layout(track)
+    except InvalidTrackError as exc:
+        with pytest.raises(InvalidTrackError) as info:
+            track_from_dict(doc)
+        assert info.value.path == exc.path
+        return
     back = track_from_dict(doc)
     assert back.arena == track.arena
     for p, q in zip(back.obstacles, track.obstacles, strict=True):  # a yaw to ~1 ulp of degrees

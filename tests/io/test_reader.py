@@ -5,6 +5,7 @@ bad UTF-8, the gate library's rules and where errors point are the same everywhe
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -280,3 +281,56 @@ def test_finite_json_leaves_other_values_alone() -> None:
     marker: Callable[[], None] = lambda: None  # noqa: E731
     assert finite_json(marker) is marker and finite_json(None) is None
     assert finite_json(True) is True
+
+
+# --- the content, not only the suffix (issue 23) -------------------------------------------
+
+@pytest.mark.parametrize("name", ["loop.yaml", "loop.YML", "loop.toml"])
+def test_a_json_track_under_another_suffix_is_read_as_json_everywhere(
+        tmp_path: Path, client: TestClient, name: str) -> None:
+    """JSON is YAML too, but not a FlightGoggles challenge: no gate library is looked for."""
+    track = same_everywhere(tmp_path, client, name, data("five-gate-loop.json"))
+    assert track == read_track_text(data("five-gate-loop.json"), "five-gate-loop.json")
+    with pytest.raises(TrackFileError, match=r"only for a FlightGoggles .yaml challenge, and "
+                                             r"loop.yaml holds a trackdesigner track \(JSON\)"):
+        read_track_text(data("five-gate-loop.json"), "loop.yaml", gate_library_text=b"x: 1")
+
+
+@pytest.mark.parametrize(("source", "name", "words"), [
+    ("level2.toml", "level2.json", "holds an lsy_drone_racing level (TOML), not a trackdesigner "
+                                   "track (JSON) as its suffix says; rename it to .toml"),
+    (CHALLENGE, "hard.json", "holds a FlightGoggles challenge (YAML), not a trackdesigner track "
+                             "(JSON) as its suffix says; rename it to .yaml"),
+])
+def test_another_format_under_the_json_suffix_is_named_with_the_rename(
+        tmp_path: Path, client: TestClient, source: str, name: str, words: str) -> None:
+    with pytest.raises(TrackFileError) as info:
+        read_track_text(data(source), name)
+    assert (info.value.path, info.value.reason, info.value.kind) == (name, words, "suffix")
+    with pytest.raises(InvalidTrackError, match=re.escape(words)):
+        via_file(tmp_path, name, data(source), None)
+    [detail] = via_rest(client, name, data(source), None).json()["detail"]
+    assert detail["loc"] == "file" and words in detail["msg"]
+
+
+def test_a_missing_default_gate_library_says_why_it_is_looked_for(tmp_path: Path) -> None:
+    (tmp_path / "c.yaml").write_bytes(b"gates: [")
+    with pytest.raises(InvalidTrackError) as info:
+        load_track(tmp_path / "c.yaml")
+    assert info.value.path == str(tmp_path / LIBRARY)
+    assert info.value.reason == (
+        f"no such file: {tmp_path / 'c.yaml'} is read as a FlightGoggles challenge (by its "
+        f"suffix), which needs its gate library, by default {LIBRARY} beside it; give another "
+        f"with --gate-library FILE")
+
+
+def test_an_lsy_gate_above_its_safety_limits_names_the_files_keys() -> None:
+    text = data("level2.toml").decode() + ("\n[env.track.safety_limits]\n"
+                                           "pos_limit_low = [-3.0, -3.0, -0.1]\n"
+                                           "pos_limit_high = [3.0, 3.0, 1.0]\n")
+    with pytest.raises(InvalidTrackError) as info:
+        read_track_text(text, "level2.toml")
+    assert info.value.path == "env.track.gates[1].pos[2]"
+    assert ("above the arena's ceiling (env.track.safety_limits.pos_limit_high[2] = 1.00 m)"
+            in info.value.reason)
+    assert info.value.__notes__ == ["while reading the track file level2.toml"]

@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from trackdesigner.core.planning.feasibility import Violation
 from trackdesigner.core.planning.pipeline import PlanResult
 from trackdesigner.core.planning.race import RaceLine
 from trackdesigner.core.planning.trajectory import (
@@ -19,8 +20,11 @@ from trackdesigner.core.planning.trajectory import (
     Trajectory,
     arc_length_m,
 )
-from trackdesigner.core.track.checks import ground_warnings
+from trackdesigner.core.track.checks import gate_label, ground_warnings, obstacle_warnings
 from trackdesigner.core.track.model import Track
+
+if TYPE_CHECKING:
+    from trackdesigner.app.flight import Plan
 
 SUMMARY_DT_S = 0.002
 MAX_SUMMARY_SAMPLES = 200_000  # long trajectories are sampled more coarsely, not without bound
@@ -56,28 +60,90 @@ def lap_time_s(traj: Trajectory) -> float:
     return float(traj.gate_times_s[-1]) if traj.gate_times_s.size else traj.duration_s
 
 
-def unflyable_message(result: PlanResult) -> str | None:
+def unflyable_message(result: PlanResult | Plan, track: Track | None = None) -> str | None:
     """Why the plan is refused, naming the first broken rule, its gate or obstacle and its
-    segment, and what to try; None when the path keeps the clearance (or was not checked)."""
+    segment, and what to try (:func:`contact_advice`; with ``track``, the flown one, naming
+    the gates there); None when the path keeps the clearance (or was not checked)."""
     rep = result.feasibility
     if rep is None or rep.flyable:
         return None
     contacts = [v for v in rep.violations if v.kind.is_geometric]
     first, others = contacts[0], len(contacts) - 1
     more = f" (and {others} more)" if others > 0 else ""
-    if first.kind.value in ("gate_frame", "obstacle"):
-        hint = ("move the gates apart or turn the one before it, move the obstacle, or pass "
-                "--within-opening")
-    else:
-        hint = "raise the gates there or move them inside the arena"
+    hint = contact_advice(first, track, result.trajectory)
     return (f"the planned path is not flyable, even repaired: it {first.describe()}{more}; "
             f"{hint}")
 
 
+ARENA_FACES = {(2, True): "ceiling", (2, False): "floor"}
+_CONTACT_SAMPLES = 64  # over a contact's interval, to find the arena face it crosses
+
+
+def gates_around(track: Track, traj: Trajectory, t0_s: float, t1_s: float) -> list[str]:
+    """The gates (:func:`~trackdesigner.core.track.checks.gate_label`) passed between times
+    ``t0_s`` and ``t1_s`` of ``traj``, else those of the passages just before and after."""
+    times = np.asarray(traj.gate_times_s, dtype=float)
+    passages = track.passages
+    if times.size != len(passages) or not passages:
+        return []
+    inside = np.flatnonzero((times >= t0_s) & (times <= t1_s))
+    if inside.size:
+        idx = [int(p) for p in inside]
+    else:
+        after = int(np.searchsorted(times, 0.5 * (t0_s + t1_s)))
+        idx = [p for p in (after - 1, after) if 0 <= p < len(passages)]
+    return [gate_label(track, i) for i in dict.fromkeys(passages[p] for p in idx)]
+
+
+def arena_face(track: Track, traj: Trajectory, v: Violation) -> tuple[int, bool, float] | None:
+    """``(axis, upper, bound)`` of the arena face the contact ``v`` comes nearest or crosses
+    (sampled over its interval), None without an arena."""
+    arena = track.arena
+    if arena is None:
+        return None
+    t = np.linspace(v.t_start_s, v.t_end_s, _CONTACT_SAMPLES)
+    pos = np.asarray(traj.evaluate(np.clip(t, 0.0, traj.duration_s), POSITION)).reshape(-1, 3)
+    lo, hi = np.array(arena.lower), np.array(arena.upper)
+    margins = np.concatenate([pos - lo, hi - pos], axis=1)  # (M, 6): lower x,y,z, upper x,y,z
+    face = int(np.unravel_index(np.argmin(margins), margins.shape)[1])
+    axis, upper = face % 3, face >= 3
+    return axis, upper, float(hi[axis] if upper else lo[axis])
+
+
+def contact_advice(v: Violation, track: Track | None, traj: Trajectory) -> str:
+    """What to try against the contact ``v``, in the right direction and naming the gates
+    there when ``track`` is given: for the ground "raise G3 and G4", for the arena's ceiling
+    "lower G3 and G4 or raise the arena's ceiling (arena.upper[2] = 2.50 m)", for a wall "move
+    ... away from the arena's wall at x = 10.00 m", and so on."""
+    kind = v.kind.value
+    if kind in ("gate_frame", "obstacle"):
+        return ("move the gates apart or turn the one before it, move the obstacle, or pass "
+                "--within-opening")
+    names = gates_around(track, traj, v.t_start_s, v.t_end_s) if track else []
+    gates = " and ".join(names) if names else "the gates there"
+    if kind == "ground":
+        return f"raise {gates}, or fly slower through the dip"
+    face = arena_face(track, traj, v) if track is not None else None
+    if face is None:
+        return f"move {gates} away from the arena's boundary, or fly slower there"
+    axis, upper, bound = face
+    key = f"arena.{'upper' if upper else 'lower'}[{axis}]"
+    if axis == 2 and upper:
+        return (f"lower {gates} or raise the arena's ceiling ({key} = {bound:.2f} m), or fly "
+                f"slower there")
+    if axis == 2:
+        return (f"raise {gates} or lower the arena's floor ({key} = {bound:.2f} m), or fly "
+                f"slower there")
+    return (f"move {gates} away from the arena's wall at {'xyz'[axis]} = {bound:.2f} m ({key}) "
+            f"or move the wall out, or fly slower there")
+
+
 def track_warnings(track: Track) -> list[str]:
     """What is odd about ``track`` though it is valid, in words (a gate's frame reaching into
-    the ground: :func:`~trackdesigner.core.track.checks.ground_warnings`); empty if nothing."""
-    return list(ground_warnings(track))
+    the ground, an obstacle reaching into an opening:
+    :func:`~trackdesigner.core.track.checks.ground_warnings`, :func:`~.checks.obstacle_warnings`);
+    empty if nothing."""
+    return [*ground_warnings(track), *obstacle_warnings(track)]
 
 
 def flight_summary(metrics: Mapping[str, Any], track: Track) -> dict[str, Any]:

@@ -74,14 +74,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
         # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
         planner = MinSnapPlanner(spec.planner_options(limits))
-        with race_progress(spec, show=not args.json and sys.stderr.isatty()) as progress:
+        with planning_file(args), race_progress(spec, show=not args.json
+                                                and sys.stderr.isatty()) as progress:
             result = plan_trajectory_for(track, spec, limits, planner=planner,
                                          check=False, clearance=clearance, progress=progress)
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None
     result = checked(result, limits, track=track, clearance=clearance)
     summary = plan_summary(track, result, statistics.median(times))
-    refused = unflyable_message(result)
+    refused = unflyable_message(result, track)
     if args.out and refused is None:  # a path that hits something is not written
         save_trajectory(args.out, result.trajectory)
         summary["out"] = str(args.out)
@@ -179,14 +180,27 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
     track = load_track_argument(args)
     vehicle = load_vehicle(args.vehicle)
     check_limit_margin(args, vehicle.limits)
-    with race_progress(spec, show=not getattr(args, "json", False)
-                       and sys.stderr.isatty()) as progress:
+    with planning_file(args), race_progress(spec, show=not getattr(args, "json", False)
+                                            and sys.stderr.isatty()) as progress:
         plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle, progress=progress)
     if flight_duration_s(spec, plan.trajectory) > MAX_DURATION_S:  # only without --duration
         raise UsageError(f"the trajectory lasts {plan.trajectory.duration_s:.0f} s; a flight "
                          f"is simulated for at most {MAX_DURATION_S:.0f} s (pass --duration "
                          f"S to fly part of it, or a higher --speed)")
+    refused = unflyable_plan(plan)
+    if refused is not None:  # solve refuses this plan (exit 3); a flight shows what it hits
+        prog = args.parser.prog if hasattr(args, "parser") else "trackdesigner"
+        print(f"{prog}: warning: {refused}; flying it anyway (solve refuses it)",
+              file=sys.stderr)
     return plan
+
+
+def unflyable_plan(plan: Plan) -> str | None:
+    """What ``solve`` says of ``plan`` when it refuses it as not flyable (the same words,
+    :func:`~trackdesigner.app.summary.unflyable_message`), else None."""
+    from trackdesigner.app.summary import unflyable_message
+
+    return unflyable_message(plan, plan.track)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -203,6 +217,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     notice_if_compiling(quiet=args.json)
     result = run_with_progress(sim, show=not args.json and sys.stderr.isatty())
     metrics = flight_summary(result.metrics, plan.track)
+    refused = unflyable_plan(plan)
+    if refused is not None:
+        metrics["warnings"] = [refused, *metrics["warnings"]]
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -219,6 +236,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         print_flight(metrics)
     return EXIT_FLIGHT_FAILED if metrics["outcome"] in FAILED_OUTCOMES else EXIT_OK
+
+
+@contextmanager
+def planning_file(args: argparse.Namespace) -> Iterator[None]:
+    """Name the track file (TRACK) in a note on a planning error raised inside (the planner
+    names the passages and gates, not the file they came from)."""
+    from trackdesigner.core.errors import PlanningError
+
+    try:
+        yield
+    except PlanningError as exc:
+        if getattr(args, "track", None):
+            exc.add_note(f"while planning the track file {args.track}")
+        raise
 
 
 @contextmanager
@@ -334,7 +365,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
-    from trackdesigner.core.track.checks import ground_warnings
+    from trackdesigner.app.summary import track_warnings
     from trackdesigner.io.files import save_track
 
     check_output_file("OUT", args.out, (".json",))
@@ -342,6 +373,6 @@ def cmd_convert(args: argparse.Namespace) -> int:
     save_track(args.out, track)
     print(f"wrote {args.out}: {track.name}, {plural(len(track.gates), 'gate')}"
           + (f", {track.laps} laps" if track.laps > 1 else ""))
-    for w in ground_warnings(track):
+    for w in track_warnings(track):
         print(f"warning: {w}")
     return EXIT_OK

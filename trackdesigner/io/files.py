@@ -39,6 +39,7 @@ from trackdesigner.io.reader import (
     FLIGHTGOGGLES,
     MAX_FILE_BYTES,
     TRACK_SUFFIXES,
+    content_format,
     decode_text,
     read_track_text,
     too_large,
@@ -89,10 +90,17 @@ def load_track(path: PathLike, *, gate_library: PathLike | None = None) -> Track
             another format than FlightGoggles, or a bad document.
     """
     p = Path(path)
-    fmt = track_format(str(p), label=str(p))  # before reading anything
+    track_format(str(p), label=str(p))  # before reading anything
     text = read_text_file(p)
+    fmt = content_format(text, str(p), label=str(p))  # a JSON track saved as .yaml is JSON
     library = Path(gate_library) if gate_library is not None else (
         p.parent / DEFAULT_GATE_LIBRARY if fmt == FLIGHTGOGGLES else None)
+    if gate_library is None and library is not None and not library.exists():
+        raise InvalidTrackError(str(library), f"no such file: {p} is read as a FlightGoggles "
+                                              f"challenge (by its suffix), which needs its gate "
+                                              f"library, by default {DEFAULT_GATE_LIBRARY} "
+                                              f"beside it; give another with --gate-library "
+                                              f"FILE")
     library_text = read_text_file(library) if library is not None else None
     return read_track_text(text, str(p), gate_library_text=library_text, label=str(p),
                            gate_library_label=None if library is None else str(library))

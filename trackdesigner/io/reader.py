@@ -8,6 +8,10 @@ panel (``server/designer/transfers``, one upload at a time). Here, once:
   ``.yaml``/``.yml`` (a FlightGoggles challenge, which needs its gate library, by default
   :data:`DEFAULT_GATE_LIBRARY`) and ``.toml`` (an lsy_drone_racing level, named after the
   file's stem);
+* the content first: a track@1 JSON document is read as JSON whatever its suffix
+  (:func:`content_format`; JSON is YAML too, but not a FlightGoggles challenge), and a file
+  its suffix's reader refuses as a whole that holds another format is refused with a rename
+  ("t.json holds an lsy_drone_racing level (TOML) ...; rename it to .toml");
 * the decoding (:func:`decode_text`): UTF-8 with or without a BOM, at most ``max_bytes``
   (:data:`MAX_FILE_BYTES` for files, :data:`MAX_UPLOAD_BYTES` for uploads);
 * where errors point. Problems with a file itself (suffix, size, encoding, a missing or needless
@@ -22,9 +26,12 @@ No file access here (see :mod:`trackdesigner.io.files`).
 
 from __future__ import annotations
 
+import json
 import re
+import tomllib
 from collections.abc import Callable
 from pathlib import PurePosixPath
+from typing import Any
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.track.model import Track
@@ -152,6 +159,68 @@ def _located(exc: InvalidTrackError, label: str, library_label: str) -> InvalidT
     return exc
 
 
+FORMAT_WORDS = {TRACK_JSON: "a trackdesigner track (JSON)",
+                FLIGHTGOGGLES: "a FlightGoggles challenge (YAML)",
+                LSY: "an lsy_drone_racing level (TOML)"}
+SUFFIX_OF_FORMAT = {TRACK_JSON: ".json", FLIGHTGOGGLES: ".yaml", LSY: ".toml"}
+
+
+def holds_track_json(text: str) -> bool:
+    """Whether ``text`` is a JSON object with a ``gates`` list or a trackdesigner ``format``
+    (a track@1 document, whatever its file is called; JSON is YAML too, but not a
+    FlightGoggles challenge)."""
+    stripped = text.lstrip()
+    if not stripped.startswith("{"):
+        return False
+    try:
+        doc = json.loads(stripped)
+    except (ValueError, RecursionError):
+        return False
+    if not isinstance(doc, dict):
+        return False
+    fmt = doc.get("format")
+    return isinstance(doc.get("gates"), list) or (
+        isinstance(fmt, str) and fmt.startswith("trackdesigner/track"))
+
+
+def content_format(text: str, file_name: str | None, *, label: str | None = None) -> str:
+    """The format to read ``text`` in: :data:`TRACK_JSON` if it holds a track@1 document
+    (:func:`holds_track_json`) whatever the suffix, else the suffix's (:func:`track_format`)."""
+    fmt = track_format(file_name, label=label)
+    return TRACK_JSON if fmt != TRACK_JSON and holds_track_json(text) else fmt
+
+
+def sniffed_format(text: str) -> str | None:
+    """Which other format ``text`` parses as, for a file its suffix's reader cannot read:
+    :data:`LSY` (TOML with ``[env.track]``/gates), :data:`FLIGHTGOGGLES` (YAML with
+    ``gate_names``) or :data:`TRACK_JSON`; None if none."""
+    if holds_track_json(text):
+        return TRACK_JSON
+    try:
+        doc: Any = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+        doc = None
+    if isinstance(doc, dict) and (
+            (isinstance(doc.get("env"), dict) and "track" in doc["env"]) or "track" in doc):
+        return LSY
+    try:
+        return FLIGHTGOGGLES if flightgoggles_role(text) == "challenge" else None
+    except InvalidTrackError:
+        return None
+
+
+def _misnamed(label: str, fmt: str, text: str) -> InvalidTrackError | None:
+    """An error "X.json holds an lsy_drone_racing level (TOML); rename it to .toml" when
+    ``text``, which the reader of ``fmt`` (the suffix's) refused as a whole, is another
+    format's; None otherwise."""
+    other = sniffed_format(text)
+    if other is None or other == fmt:
+        return None
+    return TrackFileError(label, f"holds {FORMAT_WORDS[other]}, not "
+                                 f"{FORMAT_WORDS[fmt]} as its suffix says; rename it to "
+                                 f"{SUFFIX_OF_FORMAT[other]}", "suffix")
+
+
 def read_track_text(content: bytes | bytearray | str, file_name: str | None, *,
                     gate_library_text: bytes | bytearray | str | None = None,
                     label: str | None = None, gate_library_label: str | None = None,
@@ -177,11 +246,16 @@ def read_track_text(content: bytes | bytearray | str, file_name: str | None, *,
     label = label or file_label(file_name)
     library_label = gate_library_label or DEFAULT_GATE_LIBRARY
     fmt = track_format(file_name, label=label)
+    text = decode_text(content, label, max_bytes=max_bytes)
+    if fmt != TRACK_JSON and holds_track_json(text):
+        if gate_library_text is not None:
+            raise TrackFileError(library_label, f"{NEEDLESS_GATE_LIBRARY}, and {label} holds "
+                                                f"{FORMAT_WORDS[TRACK_JSON]}", "needless")
+        fmt = TRACK_JSON  # JSON is YAML too: read as what it is
     if fmt == FLIGHTGOGGLES and gate_library_text is None:
         raise TrackFileError(library_label, MISSING_GATE_LIBRARY, "missing")
     if fmt != FLIGHTGOGGLES and gate_library_text is not None:
         raise TrackFileError(library_label, NEEDLESS_GATE_LIBRARY, "needless")
-    text = decode_text(content, label, max_bytes=max_bytes)
     try:
         if fmt == TRACK_JSON:
             return track_from_json_text(text)
@@ -196,7 +270,8 @@ def read_track_text(content: bytes | bytearray | str, file_name: str | None, *,
     except InvalidTrackError as exc:
         located = _located(exc, label, library_label)
         if located is not exc:
-            raise located from None
+            misnamed = _misnamed(label, fmt, text) if exc.path in (_DOCUMENT, _CHALLENGE) else None
+            raise (misnamed or located) from None
         exc.add_note(f"while reading the track file {file_name or label}")
         raise
 
@@ -211,9 +286,11 @@ __all__ = [
     "TRACK_JSON",
     "TRACK_SUFFIXES",
     "TrackFileError",
+    "content_format",
     "decode_text",
     "file_label",
     "flightgoggles_half",
+    "holds_track_json",
     "read_track_text",
     "track_format",
 ]

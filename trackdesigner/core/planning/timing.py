@@ -38,6 +38,7 @@ from trackdesigner.core.planning.minsnap import (
     segment_count,
 )
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
+from trackdesigner.core.track.checks import gate_label
 from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
@@ -88,8 +89,11 @@ def segment_lengths(track: Track, hover: bool = False) -> FloatArray:
     if close.size:
         i = int(close[0])
         off = int(track.start is not None)
-        what = (f"passages {i - off + 1} and {i - off + 2}" if i >= off
-                else "the start and the first gate")
+        passages = track.passages
+        what = (f"passages {i - off + 1} and {i - off + 2}, "
+                + " and ".join(gate_label(track, passages[p % len(passages)])
+                               for p in (i - off, i - off + 1)) + "," if i >= off
+                else f"the start and the first gate, {gate_label(track, passages[0])},")
         if hover and i == d.size - 1:
             what = "the last gate and the hover after it (an arena wall?)"
         raise PlanningError(f"{what} coincide (closer than {MIN_SEPARATION_M} m); "

@@ -25,6 +25,7 @@ from typing import Any
 
 from trackdesigner.core.errors import InvalidTrackError
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.track.checks import check_layout
 from trackdesigner.core.track.model import (
     MAX_ANGLE_DEG,
     MAX_COORDINATE_M,
@@ -46,6 +47,9 @@ LSY_GATE_BORDER_M = 0.16  # (0.72 - 0.4) / 2: assets/gate.xml, the col_* boxes
 LSY_POLE_RADIUS_M = 0.015  # assets/obstacle.xml: capsule radius
 DEFAULT_NAME = "lsy"
 MAX_ANGLE_RAD = math.radians(MAX_ANGLE_DEG)
+
+
+_LIMIT_KEYS = {"lower": "pos_limit_low", "upper": "pos_limit_high"}  # arena side -> key
 
 
 def _find_track(doc: dict[str, Any]) -> tuple[str, Any]:
@@ -162,5 +166,10 @@ def track_from_lsy_toml(text: str, *, name: str | None = None,
         yaw = _rpy(path, d0, required=False)[2]  # at rest: only the heading is kept
         with error_prefix(path):
             start = StartPose(position=pos, yaw_rad=yaw)
-    return Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start,
-                 obstacles=tuple(obstacles), arena=arena)
+    result = Track(name=name, gates=tuple(gates), closed=False, laps=1, start=start,
+                   obstacles=tuple(obstacles), arena=arena)
+    limits_key = join(base, "safety_limits")
+    check_layout(result, position_path=lambda i: join(join(gates_path, i), "pos"),
+                 arena_bound=lambda side, k: join(join(limits_key, _LIMIT_KEYS[side]), k),
+                 obstacle_path=lambda j: join(join(base, "obstacles"), j))
+    return result

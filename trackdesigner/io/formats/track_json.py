@@ -23,6 +23,7 @@ from trackdesigner.core.geometry.frames import (
     quat_normalize,
 )
 from trackdesigner.core.geometry.types import quat4, vec3
+from trackdesigner.core.track.checks import check_layout
 from trackdesigner.core.track.model import (
     MAX_ANGLE_DEG,
     MAX_COORDINATE_M,
@@ -233,8 +234,10 @@ def track_from_dict(doc: object) -> Track:
     obstacles = tuple(_obstacle_from_dict(f"obstacles[{i}]", o)
                       for i, o in enumerate(raw_obstacles))
     arena = _arena_from_dict(d["arena"]) if d.get("arena") is not None else None
-    return Track(name=name, gates=gates, closed=closed, laps=laps,
-                 start=start, obstacles=obstacles, arena=arena)
+    track = Track(name=name, gates=gates, closed=closed, laps=laps,
+                  start=start, obstacles=obstacles, arena=arena)
+    check_layout(track)  # a gate outside the arena or blocked by an obstacle
+    return track
 
 
 def gate_to_dict(gate: Gate) -> dict[str, Any]:

@@ -31,10 +31,11 @@ import numpy as np
 import viser
 
 from trackdesigner.app.flight import FlightSpec
+from trackdesigner.app.summary import contact_advice, track_warnings
 from trackdesigner.core.geometry.frames import rotmat_from_quat
 from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.planning.feasibility import Violation
 from trackdesigner.core.planning.trajectory import Trajectory
-from trackdesigner.core.track.checks import ground_warnings
 from trackdesigner.core.track.model import Pole, Track
 from trackdesigner.io.builtin import default_track
 from trackdesigner.server.api.live import LiveSession
@@ -64,13 +65,16 @@ def default_flight(track: Track, spec: FlightSpec, store: Store | None) -> LiveS
     return LiveSession(store, track=track, spec=spec, run=True)
 
 
-def what_to_try(kind: str) -> str:
-    """A suggestion for the first broken rule of a plan (a violation kind's value)."""
+def what_to_try(first: Violation, track: Track, traj: Trajectory) -> str:
+    """A suggestion for the first broken rule of a plan of ``track`` (for the ground and the
+    arena in the right direction, naming the gates there: :func:`contact_advice`)."""
+    kind = first.kind.value
     if kind in ("gate_frame", "obstacle"):
         return ("Try moving the gates apart or turning the one before it, or Within opening "
                 "(Timing & planner).")
     if kind in ("ground", "arena"):
-        return "Try raising the gates there, or a lower speed through the turn."
+        advice = contact_advice(first, track, traj)
+        return f"Try to {advice}."
     return "Try the Within limits timing or a lower speed (Timing & planner)."
 
 
@@ -330,8 +334,8 @@ class Designer:
                 f"{traj.duration_s:.2f} s{what}, {ok}; solve {solve}")
         if feas is not None and feas.violations:
             first = feas.violations[0]
-            text += f"\n\nFirst: {first.describe()}. {what_to_try(first.kind.value)}"
-        for warning in ground_warnings(snap.track):
+            text += f"\n\nFirst: {first.describe()}. {what_to_try(first, snap.track, traj)}"
+        for warning in track_warnings(snap.track):
             text += f"\n\nWarning: {warning}."
         if snap.error is not None:
             text += f"\n\n**Re-plan failed** (keeping the last good spline): {snap.error}"

@@ -38,6 +38,7 @@ from trackdesigner.io.reader import (
     decode_text,
     file_label,
     flightgoggles_half,
+    holds_track_json,
     read_track_text,
     track_format,
 )
@@ -111,7 +112,8 @@ def import_upload(filename: str, content: bytes, library: bytes | GateLibrary | 
         InvalidTrackError: anything else wrong, naming the file or the field.
     """
     name = file_label(filename)
-    if track_format(filename, label=name) != FLIGHTGOGGLES:
+    if track_format(filename, label=name) != FLIGHTGOGGLES or holds_track_json(
+            decode_text(content, name, max_bytes=MAX_UPLOAD_BYTES)):  # a JSON track as .yaml
         return read_track_text(content, filename, label=name, max_bytes=MAX_UPLOAD_BYTES)
     role, text = flightgoggles_half(content, filename, label=name, max_bytes=MAX_UPLOAD_BYTES)
     if library is not None and not isinstance(library, GateLibrary):
