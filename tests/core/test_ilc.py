@@ -101,3 +101,31 @@ def test_a_single_lap_has_one_rmse_and_learning_is_off() -> None:
     m = sim.run().metrics
     assert sim.learner is None
     assert m["lap_rmse_position_m"] == [pytest.approx(m["rmse_position_m"], rel=1e-9)]
+
+
+def test_the_lqr_learns_in_its_compiled_batches_as_step_by_step() -> None:
+    """The LQR flies ``run()``'s periods in compiled batches: the learning must reach them
+    (it once did nothing there, every lap's RMSE the same with and without it), and the
+    batches learn exactly what the same flight stepped period by period learns."""
+    racer = get_vehicle("racer")
+    track = _square(3)
+    traj = plan_trajectory(track, PlannerOptions(hover=True), TimingSpec(mode="limits"),
+                           limits=racer.limits).trajectory
+
+    def sim(ilc: ILCConfig | None) -> Simulation:
+        return Simulation(track, traj, racer, LQRController(racer), SimConfig(log=False),
+                          np.random.default_rng(0), ilc=ilc)
+
+    plain = sim(None).run().metrics["lap_rmse_position_m"]
+    batched = sim(ILCConfig()).run().metrics
+    stepped = sim(ILCConfig())
+    while not stepped.done:
+        stepped.step()
+    by_step = stepped.result(1.0).metrics["lap_rmse_position_m"]
+    learned = batched["lap_rmse_position_m"]
+    assert batched["outcome"] == "finished", batched
+    assert isinstance(plain, list) and isinstance(learned, list) and isinstance(by_step, list)
+    assert learned[0] == pytest.approx(plain[0], rel=1e-9)  # nothing learned yet
+    assert learned[2] < 0.7 * plain[2], (learned, plain)
+    assert learned[1] < plain[1], (learned, plain)
+    assert learned == pytest.approx(by_step, rel=1e-6), (learned, by_step)

@@ -106,6 +106,21 @@ class LapLearner:
             return False
         return t_s >= self.passage_times_s[(j + 1) * self.P - 1]
 
+    def next_due_step(self, dt_s: float) -> int | None:
+        """The first outer step ``k`` at which :meth:`due` holds for ``t = k dt_s`` (a
+        simulator flying several periods at once stops there to learn); None when no
+        learning is left."""
+        j = self.lap_done
+        if j + 1 >= self.laps:
+            return None
+        t_due = float(self.passage_times_s[(j + 1) * self.P - 1])
+        k = max(0, math.ceil(t_due / dt_s))
+        while k > 0 and self.due((k - 1) * dt_s):
+            k -= 1
+        while not self.due(k * dt_s):
+            k += 1
+        return k
+
     def corrections(self) -> tuple[np.ndarray, FloatArray]:
         """Learn from lap ``lap_done`` for the next: the outer steps whose correction changed
         (indices) and their new corrections (n, 3). Advances ``lap_done``.

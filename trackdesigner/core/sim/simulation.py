@@ -490,7 +490,8 @@ class Simulation:
         """``periods`` outer periods of the LQR in one compiled call (not the first: the
         referee's first update is the Python one), stopping after the period in which the
         race ended, as :meth:`_advance` would; the random draws (noise, then the wind, per
-        period) come in the same order."""
+        period) come in the same order. With learning across laps the errors are recorded as
+        :meth:`_advance` records them, and :meth:`run` ends a batch where a lap is learned."""
         ctrl = self.controller
         assert isinstance(ctrl, LQRController)
         n, k0 = self.n_inner, self.k
@@ -521,8 +522,16 @@ class Simulation:
         self.x = x
         self.solve_ms[k0:k0 + done] = np.nan
         self._jerk_ff = ctrl._out[4:7].copy()
+        learner = self.learner
+        if learner is not None:  # the errors _advance records, against the planned reference
+            ks = np.arange(k0, k0 + done)
+            seen = self.path[ks * n] + noise[:done, 0:3]  # the position the law was given
+            for i, k in enumerate(ks):
+                learner.record(int(k), p[k] - learner.delta[k] - seen[i])
         self.k = k0 + done
         self.t = self.clock_offset_s + self.k * self.controller.dt_s
+        if learner is not None and learner.due(self.k * self.controller.dt_s):
+            self._learn()
 
     def _learn(self) -> None:
         """The next lap's reference: the planned one plus the learned correction (position,
@@ -550,7 +559,12 @@ class Simulation:
             if before_step is not None:
                 before_step()
             if self.k > 0 and self._batchable:
-                self._advance_batch(min(BATCH_PERIODS, n_max - self.k))
+                periods = min(BATCH_PERIODS, n_max - self.k)
+                due = (self.learner.next_due_step(self.controller.dt_s)
+                       if self.learner is not None else None)
+                if due is not None and due > self.k:  # stop where the next lap is learned
+                    periods = min(periods, due - self.k)
+                self._advance_batch(periods)
             else:
                 self.last_output = self._advance() or self.last_output
             if progress is not None and self.k % every == 0:
