@@ -34,7 +34,7 @@ from trackdesigner.core.planning.pipeline import (
     plan_trajectory,
 )
 from trackdesigner.core.planning.race import RACE_PIECES, Progress, RaceLine
-from trackdesigner.core.planning.timing import LimitsTimingResult
+from trackdesigner.core.planning.timing import LimitsTimingResult, Status
 from trackdesigner.core.planning.trajectory import DERIVATIVE_NAMES, Trajectory
 from trackdesigner.core.planning.yaw import resolve_yaw
 from trackdesigner.core.sim.disturbances import NoiseConfig, WindConfig
@@ -166,17 +166,19 @@ class Plan:
 def plan_trajectory_for(track: Track, spec: FlightSpec, limits: VehicleLimits, *,
                         planner: MinSnapPlanner | None = None, check: bool = True,
                         clearance: ClearanceConfig | None = None,
-                        progress: Progress | None = None) -> PlanResult:
+                        progress: Progress | None = None,
+                        status: Status | None = None) -> PlanResult:
     """The planner's run for ``spec`` (its options and timing; with ``spec.feasible`` the
     timing stretched to ``limits``). ``check=False`` leaves the feasibility check to
     :func:`checked` unless the stretch or the ``"limits"`` timing needs it; ``planner``: a
     kept planner to warm-start (its options must be ``spec.planner_options(limits)``);
-    ``progress``: the race line's progress callback."""
+    ``progress``: the race line's progress callback; ``status``: the planning's (every
+    round of the within-limits timing, the repair, the retries)."""
     return plan_trajectory(track, spec.planner_options(limits), spec.timing(),
                            limits=limits if check or spec.feasible
                            or spec.timing_mode in ("limits", "race") else None,
                            make_feasible=spec.feasible, planner=planner,
-                           clearance=clearance, progress=progress)
+                           clearance=clearance, progress=progress, status=status)
 
 
 def flight_duration_s(spec: FlightSpec, trajectory: Trajectory) -> float:
@@ -188,7 +190,8 @@ def flight_duration_s(spec: FlightSpec, trajectory: Trajectory) -> float:
 
 def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX_FLIGHT_S,
                 planner: MinSnapPlanner | None = None, check: bool = True, *,
-                vehicle: Vehicle | None = None, progress: Progress | None = None) -> Plan:
+                vehicle: Vehicle | None = None, progress: Progress | None = None,
+                status: Status | None = None) -> Plan:
     """Plan ``spec``'s trajectory through ``track``; raises TrackDesignerError (planning,
     options) with the reason.
 
@@ -197,11 +200,13 @@ def plan_flight(track: Track, spec: FlightSpec, max_flight_s: float | None = MAX
     ``spec.planner_options(vehicle.limits)``);
     ``check=False`` leaves the feasibility check to :func:`checked` (unless ``spec.feasible``
     needs it to stretch the timing); ``vehicle``: the vehicle to fly (default: the preset
-    ``spec.vehicle`` names); ``progress``: the race line's progress callback.
+    ``spec.vehicle`` names); ``progress``: the race line's progress callback; ``status``:
+    the other planning steps' (:data:`~trackdesigner.core.planning.timing.Status`).
     """
     vehicle = vehicle if vehicle is not None else get_vehicle(spec.vehicle)
     result = plan_trajectory_for(track, spec, vehicle.limits, planner=planner, check=check,
-                                 clearance=clearance_for(vehicle), progress=progress)
+                                 clearance=clearance_for(vehicle), progress=progress,
+                                 status=status)
     duration = flight_duration_s(spec, result.trajectory)
     if max_flight_s is not None and not duration <= max_flight_s:
         raise InvalidOptionError(

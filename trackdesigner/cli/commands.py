@@ -33,11 +33,14 @@ from trackdesigner.cli.options import (
     planning_spec,
     timing_mode,
 )
+from trackdesigner.cli.status import StatusLine, status_line
 from trackdesigner.io.formats import finite_json
 
 if TYPE_CHECKING:
     from trackdesigner.app.flight import FlightSpec, Plan
+    from trackdesigner.app.warmup import StartUp
     from trackdesigner.core.planning.race import Progress
+    from trackdesigner.core.planning.timing import Status
     from trackdesigner.core.sim.simulation import SimResult, Simulation
 
 FAILED_OUTCOMES = ("crashed", "missed_gate")  # simulate's "outcome" that exits 3
@@ -74,9 +77,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
         # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
         planner = MinSnapPlanner(spec.planner_options(limits))
-        with race_progress(spec, show=not args.json and sys.stderr.isatty()) as progress:
+        with planning_status(spec, show=not args.json) as (progress, status):
             result = plan_trajectory_for(track, spec, limits, planner=planner,
-                                         check=False, clearance=clearance, progress=progress)
+                                         check=False, clearance=clearance, progress=progress,
+                                         status=status)
         times.append((time.perf_counter() - t0) * 1e3)
     assert result is not None
     result = checked(result, limits, track=track, clearance=clearance)
@@ -179,9 +183,9 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
     track = load_track_argument(args)
     vehicle = load_vehicle(args.vehicle)
     check_limit_margin(args, vehicle.limits)
-    with race_progress(spec, show=not getattr(args, "json", False)
-                       and sys.stderr.isatty()) as progress:
-        plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle, progress=progress)
+    with planning_status(spec, show=not getattr(args, "json", False)) as (progress, status):
+        plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle, progress=progress,
+                           status=status)
     if flight_duration_s(spec, plan.trajectory) > MAX_DURATION_S:  # only without --duration
         raise UsageError(f"the trajectory lasts {plan.trajectory.duration_s:.0f} s; a flight "
                          f"is simulated for at most {MAX_DURATION_S:.0f} s (pass --duration "
@@ -192,17 +196,19 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
 def cmd_simulate(args: argparse.Namespace) -> int:
     from trackdesigner.app.flight import new_simulation
     from trackdesigner.app.summary import flight_summary
-    from trackdesigner.app.warmup import notice_if_compiling
     from trackdesigner.io.files import atomic_write_text, save_trajectory
     from trackdesigner.io.flightlog import write_flight_csv, write_flight_png
 
     if args.out:
         check_output_dir("--out", args.out)
     plan = plan_from_arguments(args, args.controller)
+    start = start_up(plan, quiet=args.json)
     sim = new_simulation(plan)
-    notice_if_compiling(quiet=args.json)
-    result = run_with_progress(sim, show=not args.json and sys.stderr.isatty())
+    result = run_with_progress(sim, show=not args.json)
     metrics = flight_summary(result.metrics, plan.track)
+    # the flight's wall time and real-time factor are the flight's alone (warm kernels)
+    metrics["startup_s"] = start.startup_s
+    metrics["compile_s"] = start.compile_s
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -222,25 +228,37 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 @contextmanager
-def race_progress(spec: FlightSpec, show: bool) -> Iterator[Progress | None]:
-    """A progress bar on stderr for the race line's optimisation (None: no bar, or not a
-    race line)."""
-    if not show or spec.timing_mode != "race":
-        yield None
+def planning_status(spec: FlightSpec, show: bool
+                    ) -> Iterator[tuple[Progress | None, Status | None]]:
+    """The planning's progress on stderr (:mod:`.status`): the race line's callback (None
+    unless a race line) and every other step's; (None, None) unless ``show``."""
+    if not show:
+        yield None, None
         return
-    from tqdm import tqdm
+    with StatusLine(first="planning") as line:
+        yield (line.progress if spec.timing_mode == "race" else None), line
 
-    with tqdm(total=100, unit="%", desc="race line", leave=False) as bar:
-        def progress(fraction: float, message: str) -> None:
-            bar.update(int(fraction * 100) - bar.n)
-            bar.set_postfix_str(message, refresh=False)
-        yield progress
+
+def start_up(plan: Plan, *, quiet: bool, log_flight: bool = True) -> StartUp:
+    """:func:`~trackdesigner.app.warmup.warm_up` before the flight's clock starts, with the
+    compile notice and the kernel being compiled on stderr (unless ``quiet``)."""
+    from trackdesigner.app.warmup import notice_if_compiling, warm_up
+
+    cold = notice_if_compiling(quiet=quiet)
+    with status_line(not quiet, "compiling the simulator" if cold
+                     else "loading the simulator") as line:
+        return warm_up(plan, log_flight=log_flight,
+                       on_compile=lambda name: line(f"compiling the simulator: {name}"))
 
 
 def run_with_progress(sim: Simulation, show: bool) -> SimResult:
-    """Fly ``sim`` to the end, with a progress bar on stderr if ``show``."""
+    """Fly ``sim`` to the end, with a progress bar on stderr if ``show`` (a tqdm bar on a
+    terminal, a line every few seconds off one)."""
     if not show:
         return sim.run()
+    if not sys.stderr.isatty():
+        with StatusLine(first="simulating") as line:
+            return sim.run(lambda fraction: line(f"simulating {100 * fraction:3.0f} %"))
     from tqdm import tqdm
 
     with tqdm(total=100, unit="%", desc="simulating", leave=False) as bar:
@@ -267,7 +285,11 @@ def print_flight(m: dict[str, Any]) -> None:
         f"speed          mean {m['mean_speed_mps']:.2f} m/s, max {m['max_speed_mps']:.2f} m/s; "
         f"max tilt {m['max_tilt_deg']:.1f} deg",
         f"time           {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.3f} s "
-        f"({m['realtime_factor']:.0f}x real time)",
+        f"({m['realtime_factor']:.0f}x real time)"
+        + (f"; start-up before it {m['startup_s']:.2f} s"
+           + (f", of which compiling the simulator {m['compile_s']:.1f} s (first run only)"
+              if m.get("compile_s") else "")
+           if "startup_s" in m else ""),
         f"controller     solve p50 {m['controller_solve_ms_p50']:.3f} ms, "
         f"p99 {m['controller_solve_ms_p99']:.3f} ms",
     ] + warning_lines(m.get("warnings", ())) + (
@@ -313,7 +335,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 # --- serve and convert ------------------------------------------------------------------------
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from trackdesigner.server.serve import access_for, serve_designer, serve_headless
+    from trackdesigner.server.serve import (
+        access_for,
+        exit_promptly,
+        serve_designer,
+        serve_headless,
+    )
 
     check_host(args.host)
     if args.data_dir:
@@ -328,9 +355,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         if args.public_designer:
             raise UsageError("--public-designer is for the 3D designer, which --headless does "
                              "not run")
-        return serve_headless(args.host, args.api_port, data_dir, access)
+        return exit_promptly(serve_headless(args.host, args.api_port, data_dir, access))
     track = load_track_argument(args) if args.track else None
-    return serve_designer(track, args.host, args.port, args.api_port, data_dir, access)
+    return exit_promptly(serve_designer(track, args.host, args.port, args.api_port, data_dir,
+                                        access))
 
 
 def cmd_convert(args: argparse.Namespace) -> int:

@@ -161,8 +161,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     spec = sweep_spec_from_arguments(args)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     notice_if_compiling(quiet=args.json)
-    show = sys.stderr.isatty()
-    with _progress_bar(spec.runs, show) as progress:
+    show = sys.stderr.isatty() or not args.json
+    with _progress_bar(spec.runs, min(workers, spec.runs), show) as progress:
         result = run_sweep(spec, workers=workers, backend=args.backend,
                            ray_address=args.ray_address, progress=progress)
     summary = dict(result.summary)
@@ -179,16 +179,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 @contextmanager
-def _progress_bar(total: int, show: bool) -> Iterator[Progress | None]:
-    """A tqdm bar on stderr counting the finished runs (None: no bar)."""
+def _progress_bar(total: int, parallel: int, show: bool) -> Iterator[Progress | None]:
+    """The finished runs on stderr (:class:`~.status.StatusLine`: a status line on a
+    terminal, a line every few seconds off one, repeated with the elapsed time while a long
+    run goes on); None: nothing shown."""
     if not show:
         yield None
         return
-    from tqdm import tqdm
+    from trackdesigner.cli.status import StatusLine
 
-    with tqdm(total=total, unit="run", desc="sweep", leave=False, file=sys.stderr) as bar:
-        def progress(done: int, total: int) -> None:
-            bar.update(done - bar.n)
+    def words(done: int) -> str:
+        going = min(parallel, total - done)
+        return f"sweep: {done}/{total} runs done, {going} in progress"
+
+    with StatusLine(first=words(0)) as line:
+        def progress(done: int, total_: int) -> None:
+            line(words(done))
         yield progress
 
 

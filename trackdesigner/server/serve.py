@@ -113,8 +113,30 @@ def serve_designer(track: Track | None, host: str, port: int, api_port: int,
         _print_designer(host, where, bound)
         return _serve(host, api_port, data_dir, designer, access)
     finally:
+        from trackdesigner.server.api.live import SHUTDOWN_JOIN_S
+
         with contextlib.redirect_stdout(io.StringIO()):  # "(viser) Server stopped"
-            designer.stop()
+            designer.stop(SHUTDOWN_JOIN_S)
+
+
+LEFT_RUNNING = ("trackdesigner-live",)  # threads a shutdown does not wait for (a compile)
+
+
+def exit_promptly(code: int) -> int:
+    """``code``, after a clean shutdown; if a live flight's thread is still compiling the
+    simulator (nothing interrupts numba; the shutdown waited ``SHUTDOWN_JOIN_S`` for it),
+    the process ends here at once (``os._exit``, the streams flushed): the interpreter's
+    finalization would wait for the compile (seconds). numba writes each cache file whole
+    (a temporary file, then a rename), so no half-written kernel is left."""
+    import os
+    import threading
+
+    if any(t.is_alive() and t.name in LEFT_RUNNING for t in threading.enumerate()):
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)
+    return code
 
 
 def _tunnel(host: str, port: int) -> str:

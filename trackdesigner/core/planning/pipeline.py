@@ -40,6 +40,7 @@ from trackdesigner.core.planning.repair import RepairingPlanner
 from trackdesigner.core.planning.timing import (
     DEFAULT_LIMIT_MARGIN,
     LimitsTimingResult,
+    Status,
     TimingResult,
     constant_speed_durations,
     optimize_durations,
@@ -214,7 +215,8 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
                     timing: TimingSpec | None = None, *, limits: VehicleLimits | None = None,
                     make_feasible: bool = False, planner: MinSnapPlanner | None = None,
                     clearance: ClearanceConfig | None = None, repair: bool = True,
-                    progress: Progress | None = None) -> PlanResult:
+                    progress: Progress | None = None, status: Status | None = None
+                    ) -> PlanResult:
     """Plan the minimum-derivative trajectory through ``track``.
 
     A track without a start pose is planned from its
@@ -239,6 +241,9 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
             limits.
         progress: The race line's progress callback (see :data:`~.race.Progress`; other
             modes do not call it).
+        status: Told what the planning does at every round of its longer steps (the
+            within-limits timing, the path's repair, the retries; :data:`~.timing.Status`),
+            in every mode (the race line's own rounds go to ``progress``).
     """
     if planner is None:
         planner = MinSnapPlanner(options)
@@ -251,8 +256,9 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
         raise InvalidOptionError("make_feasible needs vehicle limits")
     clearance = clearance if clearance is not None else ClearanceConfig()
     if timing.mode == "race":
-        return _plan_race(track, planner, timing, limits, clearance, repair, progress)
-    first = _plan_fixed_path(track, planner, timing, limits, make_feasible, clearance, repair)
+        return _plan_race(track, planner, timing, limits, clearance, repair, progress, status)
+    first = _plan_fixed_path(track, planner, timing, limits, make_feasible, clearance, repair,
+                             status)
     speed = planner.options.min_gate_speed_mps
     need = clearance.required_m
     best, best_speed = first, speed
@@ -262,8 +268,10 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
         if best_depth >= need or retry <= speed:
             continue
         retry_planner = MinSnapPlanner(replace(planner.options, min_gate_speed_mps=retry))
+        if status is not None:
+            status(f"planning again for a deeper pass: gate speed {retry:g} m/s")
         again = _plan_fixed_path(track, retry_planner.for_track(track), timing, limits,
-                                 make_feasible, clearance, repair)
+                                 make_feasible, clearance, repair, status)
         if first_flyable and not (again.feasibility is not None
                                   and again.feasibility.flyable):
             break  # faster through the gates only hits more: stop here
@@ -275,7 +283,8 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
 
 def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                      limits: VehicleLimits | None, make_feasible: bool,
-                     clearance: ClearanceConfig, repair: bool) -> PlanResult:
+                     clearance: ClearanceConfig, repair: bool, status: Status | None = None
+                     ) -> PlanResult:
     """:func:`plan_trajectory` for every mode but the race line, with one planner."""
     solver = RepairingPlanner(planner, track, clearance) if repair else planner
     limits_result = None
@@ -291,7 +300,8 @@ def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                 raise InvalidOptionError("the timing mode 'limits' (within the vehicle's "
                                          "limits) needs the vehicle's limits")
             limits_result = within_limits_durations(solver, track, limits,
-                                                    margin=timing.limit_margin)
+                                                    margin=timing.limit_margin,
+                                                    status=_in_round(status, round_))
             T, timing_result = limits_result.durations_s, None
         elif timing.optimize:  # the optimiser differentiates the plain QP; repaired after
             T, timing_result = choose_durations(planner, track, timing)
@@ -302,6 +312,8 @@ def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
             break
         repairing.frozen = False
         before = repairing.state()
+        if status is not None:
+            status(f"repairing the path (round {round_ + 1})")
         sol = solver.solve(track, T)
         last = repairing.last
         if (last is None or last.rounds == 1 or timing.optimize
@@ -309,13 +321,17 @@ def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
             break  # clean without new rows, nothing new to time (or a fixed optimum): done
     if repairing is not None:
         repairing.frozen = False
+    if status is not None and limits is not None:
+        status("checking the trajectory against the limits")
     report = (check_feasibility(sol.trajectory, limits, track=track, clearance=clearance)
               if limits is not None else None)
     stretch = 1.0
     if make_feasible and report is not None and limits is not None:
-        for _ in range(MAX_STRETCH_ROUNDS):
+        for k in range(MAX_STRETCH_ROUNDS):
             if report.within_limits:  # slowing down does not move a path off a frame
                 break
+            if status is not None:
+                status(f"stretching the timing into the limits (round {k + 1})")
             lam = stretch_factor_estimate(report)
             stretch *= lam
             sol = solver.solve(track, T * stretch)
@@ -326,7 +342,7 @@ def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
 
 def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                limits: VehicleLimits | None, clearance: ClearanceConfig, repair: bool,
-               progress: Progress | None) -> PlanResult:
+               progress: Progress | None, status: Status | None = None) -> PlanResult:
     """The race line: warm-started from the within-limits plan at the same margin (its path
     clears the bodies, so the optimisation starts on the right side of every obstacle; a
     one-piece preview without obstacles from straight lines only),
@@ -341,9 +357,11 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     # line crosses every gate by its own constraints, and on lsy 2025/26 the faster first
     # plan starts it better: 3.12 s against 5.26 s.)
     preview = timing.pieces == 1 and not track.obstacles
+    if status is not None and not preview:
+        status("race line: its start, the within-limits plan")
     warm = None if preview else _plan_fixed_path(
         track, planner, replace(timing, mode="limits"), limits, False, clearance,
-        repair).trajectory
+        repair, _prefixed(status, "race line's start: ")).trajectory
     hover = hover_point(track) if planner.options.hover else None
     line = optimise_race_line(track, limits, clearance, timing.race_options(),
                               hover_point=hover, initial=warm, progress=progress)
@@ -381,6 +399,19 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     sol = Solution(traj, traj.cost, "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))
     return PlanResult(traj, sol, None, report, stretch, None, line)
+
+
+def _in_round(status: Status | None, round_: int) -> Status | None:
+    """``status`` naming the timing-repair round after the first."""
+    return status if round_ == 0 else _prefixed(status, f"repair round {round_ + 1}: ")
+
+
+def _prefixed(status: Status | None, prefix: str) -> Status | None:
+    """``status`` with every message prefixed."""
+    if status is None:
+        return None
+    outer = status
+    return lambda message: outer(prefix + message)
 
 
 def _deepest_contact(report: FeasibilityReport) -> float | None:

@@ -15,6 +15,7 @@ re-scaling alpha, ``alpha' = alpha (sum T / lap)^(2r)``, and a Newton polish.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -290,6 +291,11 @@ def optimize_durations(planner: MinSnapPlanner, track: Track, *, alpha: float | 
 
 # --- within the vehicle's limits ------------------------------------------------------------
 
+Status = Callable[[str], object]
+"""``status(message)``: what a planning step is doing now (a round of the within-limits
+timing, a probe of the constant speed, a repair round), called at every round so that a
+caller can show progress; core never prints it."""
+
 DEFAULT_LIMIT_MARGIN = 0.9
 SEGMENT_SAMPLES = 24  # per segment, ends included, for the per-segment ratios
 LIMITS_MAX_ITER = 40
@@ -397,7 +403,8 @@ class ConstantSpeedResult:
 
 def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: VehicleLimits, *,
                            rel_tol: float = CONSTANT_SPEED_REL_TOL,
-                           min_speed_mps: float = 0.05) -> ConstantSpeedResult:
+                           min_speed_mps: float = 0.05, status: Status | None = None
+                           ) -> ConstantSpeedResult:
     """The fastest constant speed whose plan meets ``limits``, by bisection on the speed.
 
     The bisection runs on the quick per-segment check (:func:`segment_ratios`), bracketed
@@ -405,7 +412,7 @@ def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: Vehicl
     :func:`~.feasibility.check_feasibility` (the dense check), slowing down by ``rel_tol``
     steps until that passes too. At a constant speed the plans at two speeds are time-scalings
     of each other (exactly while no gate-speed bound is active), so the ratio at one speed
-    predicts the next probe closely.
+    predicts the next probe closely. ``status`` is told each probe.
     """
     probes = 0
     hover = planner.options.hover
@@ -413,6 +420,8 @@ def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: Vehicl
     def ratio(v: float) -> tuple[float, Solution]:
         nonlocal probes
         probes += 1
+        if status is not None:
+            status(f"fastest constant speed: probe {probes}, {v:.3g} m/s")
         sol = planner.solve(track, constant_speed_durations(track, v, hover))
         return float(segment_ratios(sol.trajectory, limits).max()), sol
 
@@ -432,8 +441,10 @@ def fastest_constant_speed(planner: MinSnapPlanner, track: Track, limits: Vehicl
         else:
             hi = mid
     for _ in range(50):  # the dense check has the last word
-        sol = planner.solve(track, constant_speed_durations(track, lo, hover))
         probes += 1
+        if status is not None:
+            status(f"fastest constant speed: dense check {probes}, {lo:.3g} m/s")
+        sol = planner.solve(track, constant_speed_durations(track, lo, hover))
         if check_feasibility(sol.trajectory, limits).feasible:
             return ConstantSpeedResult(lo, constant_speed_durations(track, lo, hover), True, probes)
         if lo <= min_speed_mps:
@@ -505,7 +516,8 @@ def _neighbours(q: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def within_limits_durations(planner: MinSnapPlanner, track: Track, limits: VehicleLimits, *,
                             margin: float = DEFAULT_LIMIT_MARGIN,
-                            max_iter: int = LIMITS_MAX_ITER) -> LimitsTimingResult:
+                            max_iter: int = LIMITS_MAX_ITER, status: Status | None = None
+                            ) -> LimitsTimingResult:
     """The fastest durations, segment by segment, whose plan stays within ``margin`` of
     ``limits`` (thrust, tilt, body rates, yaw rate, speed).
 
@@ -520,9 +532,10 @@ def within_limits_durations(planner: MinSnapPlanner, track: Track, limits: Vehic
     segment is within ``SHRINK_TOLERANCE`` of a limit or next to one that is (converged), or
     at ``max_iter``. Each iterate that the quick check passes is confirmed by the dense
     :func:`~.feasibility.check_feasibility`; the fastest confirmed one is returned.
+    ``status`` (optional) is told every probe and round (:data:`Status`).
     """
     lim = margin_limits(limits, margin)
-    const = fastest_constant_speed(planner, track, lim)
+    const = fastest_constant_speed(planner, track, lim, status=status)
     const_lap = float(const.durations_s.sum())
     T = const.durations_s.copy()
     gain = np.ones_like(T)
@@ -531,6 +544,9 @@ def within_limits_durations(planner: MinSnapPlanner, track: Track, limits: Vehic
     converged, reason, rounds, stalled = False, f"iteration cap ({max_iter}) reached", 0, 0
     while rounds < max_iter:
         rounds += 1
+        if status is not None:
+            best = f", best lap {best_lap:.2f} s" if math.isfinite(best_lap) else ""
+            status(f"within-limits timing: round {rounds}/{max_iter}{best}")
         sol = planner.solve(track, T)
         q = segment_ratios(sol.trajectory, lim) / LIMITS_TARGET
         lap = float(T.sum())

@@ -58,7 +58,9 @@ def create_app(settings: Settings | None = None, live_session: LiveSession | Non
             yield
         finally:
             if own_live:
-                app.state.live.stop()
+                from trackdesigner.server.api.live import SHUTDOWN_JOIN_S
+
+                app.state.live.stop(SHUTDOWN_JOIN_S)
             app.state.sweeps.shutdown()
             app.state.jobs.shutdown()
 

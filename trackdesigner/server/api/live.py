@@ -69,6 +69,10 @@ RESTART_DELAY_S = 1.0
 MAX_CATCHUP_S = 1.0  # further behind the wall clock (a stalled machine): skip ahead, no burst
 DECIMALS = 5
 JOIN_TIMEOUT_S = 5.0
+SHUTDOWN_JOIN_S = 1.0
+"""How long the process's shutdown waits for the live thread: it may be compiling the
+simulator's kernels (a first run), which nothing interrupts; it is a daemon thread and ends
+with the process (numba writes each cache file whole: a temporary file, then a rename)."""
 MIN_TIME_SCALE = 0.05
 MAX_TIME_SCALE = 20.0
 
@@ -227,16 +231,17 @@ class LiveSession:
                                         daemon=True)
         self._thread.start()
 
-    def stop(self) -> None:
-        """End the thread promptly (it waits on an Event) and join it."""
+    def stop(self, timeout_s: float = JOIN_TIMEOUT_S) -> None:
+        """End the thread promptly (it waits on an Event) and join it, for at most
+        ``timeout_s`` (a shutdown passes ``SHUTDOWN_JOIN_S``: a compile is not waited for)."""
         self._stop.set()
         self._wake.set()
         with self._lock:
             self._yield.notify_all()
         if self._thread is not None:
-            self._thread.join(JOIN_TIMEOUT_S)
+            self._thread.join(timeout_s)
             if self._thread.is_alive():
-                log.warning("the live flight thread did not stop within %s s", JOIN_TIMEOUT_S)
+                log.warning("the live flight thread did not stop within %s s", timeout_s)
             self._thread = None
 
     @property

@@ -300,18 +300,20 @@ class Designer:
         cam.position = tuple(position)
         cam.up = (0.0, 0.0, 1.0)
 
-    def stop(self) -> None:
-        """Stop every designer thread and the viser server (idempotent)."""
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop every designer thread and the viser server (idempotent), waiting for each
+        thread at most ``timeout_s`` (the process's shutdown passes a short one: the live
+        flight may be compiling the simulator, which nothing interrupts)."""
         self._stop.set()
         with self._views_lock:
             self.views.clear()
         if self._render is not None:
-            self._render.join(5.0)
+            self._render.join(timeout_s)
             self._render = None
         if self.editor is not None:
-            self.editor.stop()
+            self.editor.stop(timeout_s)
         if self.flight is not None:
-            self.flight.stop()
+            self.flight.stop(timeout_s)
         if self.server is not None:
             self.server.stop()
         self.server = None

@@ -329,16 +329,17 @@ class Editor:
         self._thread = threading.Thread(target=self._loop, name=PLANNER_THREAD, daemon=True)
         self._thread.start()
 
-    def stop(self) -> None:
+    def stop(self, timeout_s: float = JOIN_TIMEOUT_S) -> None:
+        """Stop the planner and race threads, waiting for each at most ``timeout_s``."""
         with self._cond:
             self._stop = True
             self._cond.notify_all()
         self._race_cancel.set()
         if self._thread is not None:
-            self._thread.join(JOIN_TIMEOUT_S)
+            self._thread.join(timeout_s)
             self._thread = None
         if self._race_thread is not None:
-            self._race_thread.join(JOIN_TIMEOUT_S)
+            self._race_thread.join(timeout_s)
             self._race_thread = None
 
     # -- the planner thread --
