@@ -28,7 +28,8 @@ class FakeClock:
 
 def test_the_status_line_shows_the_latest_message_every_period_with_the_time() -> None:
     clock, out = FakeClock(), io.StringIO()
-    line = StatusLine(out, tty=False, every_s=2.0, clock=clock, heartbeat=False, first="start")
+    line = StatusLine(out, tty=False, every_s=2.0, clock=clock, heartbeat=False, first="start",
+                      first_s=2.0)
     line("round 1")
     clock.t += 1.0
     line("round 2")  # quicker than a period: nothing yet
@@ -43,6 +44,24 @@ def test_the_status_line_shows_the_latest_message_every_period_with_the_time() -
     line.tick()
     assert out.getvalue().splitlines() == ["round 2 (2 s)", "round 2 (8 s)"]
     line.close()
+
+
+def test_the_first_showing_comes_sooner_than_the_period() -> None:
+    clock, out = FakeClock(), io.StringIO()
+    line = StatusLine(out, tty=False, every_s=3.0, clock=clock, heartbeat=False,
+                      first="planning", first_s=1.0)
+    clock.t += 0.5
+    line.tick()
+    assert line.shown == 0  # a quick step shows nothing
+    clock.t += 0.5
+    line.tick()
+    assert out.getvalue() == "planning (1 s)\n"
+    clock.t += 2.0
+    line.tick()
+    assert line.shown == 1  # then once a period
+    clock.t += 1.0
+    line.tick()
+    assert line.shown == 2
 
 
 def test_on_a_terminal_the_status_line_is_redrawn_and_cleared() -> None:

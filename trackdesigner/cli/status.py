@@ -6,7 +6,7 @@ steps (:data:`~trackdesigner.core.planning.timing.Status`), the race line its fr
 simulator's start-up the kernel it compiles. :class:`StatusLine` shows the latest message
 with the time the step has taken, and a heartbeat thread shows it again every ``every_s``,
 so no step is silent for longer than that, not even one that does not call back (a numba
-compile, one long QP). A step quicker than ``every_s`` shows nothing.
+compile, one long QP). A step quicker than ``first_s`` (1 s) shows nothing.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from types import TracebackType
 from typing import TextIO
 
 TERMINAL_EVERY_S = 2.0  # a terminal's status line is redrawn this often
-LINES_EVERY_S = 4.0  # off a terminal, at most one line this often (a wait over 5 s prints)
+LINES_EVERY_S = 3.0  # off a terminal, at most one line this often (a wait over 5 s prints)
+FIRST_S = 1.0  # the first showing: a step quicker than this shows nothing
 TICK_S = 0.25  # the heartbeat's poll
 
 
@@ -30,18 +31,22 @@ class StatusLine:
     Call it with a message (a :data:`~trackdesigner.core.planning.timing.Status`); use
     :meth:`progress` as a race line's progress callback. ``tty``: redraw one line (``\\r``)
     and clear it at the end; else one line per showing. ``heartbeat=False`` starts no thread
-    (then :meth:`tick` shows what is due; tests drive it with ``clock``)."""
+    (then :meth:`tick` shows what is due; tests drive it with ``clock``). The first showing
+    comes ``first_s`` after the start (sooner than the period: the step before may have
+    been silent, e.g. the imports)."""
 
     def __init__(self, stream: TextIO | None = None, *, tty: bool | None = None,
                  every_s: float | None = None, clock: Callable[[], float] = time.monotonic,
-                 heartbeat: bool = True, first: str = "") -> None:
+                 heartbeat: bool = True, first: str = "", first_s: float = FIRST_S
+                 ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(tty if tty is not None else self.stream.isatty())
         self.every_s = every_s if every_s is not None else (
             TERMINAL_EVERY_S if self.tty else LINES_EVERY_S)
         self.clock = clock
         self.message = first
-        self.started = self.last_shown = clock()
+        self.started = clock()
+        self.last_shown = self.started - self.every_s + min(first_s, self.every_s)
         self.shown = 0  # lines (or redraws) written
         self._width = 0  # of the status line drawn (tty)
         self._lock = threading.Lock()
