@@ -12,6 +12,7 @@ from __future__ import annotations
 import html
 import io
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -159,12 +160,15 @@ def horizon_figure(run: Run, traj: Trajectory, track: Track, window_s: float = 1
     return data
 
 
-def run_experiment(plan: Plan) -> list[Run]:
+def run_experiment(plan: Plan, on_run: Callable[[str], object] | None = None) -> list[Run]:
     """The four flights of ``plan`` (its spec's controller and drag compensation replaced),
     each a fresh :func:`~trackdesigner.app.flight.new_simulation` seeded with the spec's seed
-    (the same disturbances)."""
+    (the same disturbances); ``on_run(words)`` is told each flight as it starts."""
     runs = []
-    for name, comp in RUNS:
+    for i, (name, comp) in enumerate(RUNS):
+        if on_run is not None:
+            on_run(f"flight {i + 1}/{len(RUNS)}: {name.upper()}"
+                   + ("" if comp else ", no drag compensation"))
         spec = replace(plan.spec, controller=name, drag_compensation=comp)
         runs.append(Run(name, comp, new_simulation(replace(plan, spec=spec)).run()))
     return runs

@@ -298,15 +298,18 @@ def print_flight(m: dict[str, Any]) -> None:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from trackdesigner.app.experiment import run_experiment, write_report
-    from trackdesigner.app.warmup import notice_if_compiling
     from trackdesigner.io.files import save_trajectory
 
     check_output_dir("--out", args.out)
     plan = plan_from_arguments(args)
     spec, track, traj = plan.spec, plan.track, plan.trajectory
-    notice_if_compiling(quiet=args.json)
-    runs = run_experiment(plan)
+    for controller in ("lqr", "mpc"):  # the compile is in neither flight's solve times
+        start_up(replace(plan, spec=replace(spec, controller=controller)), quiet=args.json)
+    with status_line(not args.json, "flying") as line:
+        runs = run_experiment(plan, on_run=line)
     out = Path(args.out)
     timing = {"optimize": f"optimised {spec.speed_mps:g} m/s",
               "speed": f"constant speed {spec.speed_mps:g} m/s",
