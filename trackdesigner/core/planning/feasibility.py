@@ -431,7 +431,7 @@ def _speed_stationary_points(traj: Trajectory) -> tuple[np.ndarray, FloatArray]:
         inside = real & (roots.real > 0.0) & (roots.real < traj.durations_s[group][:, None])
         rows, cols = np.nonzero(inside)
         segs.append(group[rows])
-        taus.append(roots.real[rows, cols])
+        taus.append(roots.real[rows, cols].astype(np.float64, copy=False))  # float64 for the stubs
     if not segs:
         return empty
     return np.concatenate(segs), np.concatenate(taus)
