@@ -26,7 +26,6 @@ from trackdesigner.io.files import (
 )
 
 DATA = Path(__file__).resolve().parent / "data"
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "tracks"
 
 
 def trajectory(degree: int = 7) -> Trajectory:
@@ -45,18 +44,11 @@ def leftovers(directory: Path) -> list[str]:
     ("flightgoggles-hard.json", 4, "flightgoggles-hard"),
     ("challenge_hard.yaml", 4, "Challenge Hard"),
     ("level2.toml", 4, "level2"),
+    ("lsy-2025.json", 4, "lsy-2025"),
 ])
 def test_load_samples(name: str, gates: int, track_name: str) -> None:
     track = load_track(DATA / name)
     assert (len(track.gates), track.name) == (gates, track_name)
-
-
-@pytest.mark.parametrize("relative", ["flightgoggles/challenge_hard.yaml", "lsy/level2.toml",
-                                      "lsy-2025.json"])
-def test_load_shared_samples(relative: str) -> None:
-    if not (SHARED / relative).exists():
-        pytest.skip("../shared/tracks not available")
-    assert len(load_track(SHARED / relative).gates) == 4
 
 
 def test_yaml_with_explicit_and_missing_gate_library(tmp_path: Path) -> None:

@@ -1,5 +1,5 @@
-"""FlightGoggles and lsy_drone_racing importers: the shared samples against the reference JSONs,
-geometry of the fitted gate frames, and every malformed input's named error."""
+"""FlightGoggles and lsy_drone_racing importers: the samples in tests/data against the reference
+JSONs, geometry of the fitted gate frames, and every malformed input's named error."""
 
 from __future__ import annotations
 
@@ -22,31 +22,19 @@ from trackdesigner.io.formats.flightgoggles import track_from_flightgoggles
 from trackdesigner.io.formats.lsy import track_from_lsy_toml
 from trackdesigner.io.formats.track_json import track_from_json_text
 
-DATA = Path(__file__).resolve().parents[1] / "data"
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "tracks"
-SHARED_INPUTS = {"challenge_hard.yaml": "flightgoggles/challenge_hard.yaml",
-                 "nominal_gate_locations.yaml": "flightgoggles/nominal_gate_locations.yaml",
-                 "level2.toml": "lsy/level2.toml", "flightgoggles-hard.json":
-                 "flightgoggles-hard.json", "lsy-2025.json": "lsy-2025.json"}
+DATA = Path(__file__).resolve().parents[1] / "data"  # copies of the samples, see SOURCES.md
 
 
 def sample(name: str) -> str:
-    """A sample file's text: the copy in tests/data, else the shared one."""
-    local = DATA / name
-    if local.exists():
-        return local.read_text()
-    shared = SHARED / SHARED_INPUTS[name]
-    if not shared.exists():
-        pytest.skip(f"sample {name} not found")
-    return shared.read_text()
+    """A sample file's text, from tests/data (a missing file fails the test)."""
+    return (DATA / name).read_text(encoding="utf-8")
 
 
-@pytest.mark.parametrize("name", sorted(SHARED_INPUTS))
-def test_local_copies_match_shared_samples(name: str) -> None:
-    shared = SHARED / SHARED_INPUTS[name]
-    if not shared.exists():
-        pytest.skip("../shared/tracks not available")
-    assert (DATA / name).read_text() == shared.read_text()
+def test_every_sample_cites_its_source() -> None:
+    sources = (DATA / "SOURCES.md").read_text(encoding="utf-8")
+    files = sorted(p.name for p in DATA.iterdir() if p.name != "SOURCES.md")
+    assert files, "tests/data is empty"
+    assert [f for f in files if f"| `{f}` |" not in sources] == []
 
 
 def fg_track(**kw: object) -> Track:
@@ -296,13 +284,6 @@ def test_lsy_poles_border_and_arena() -> None:
     custom = track_from_lsy_toml(sample("level2.toml"), gate_border_m=0.09, pole_radius_m=0.05)
     pole = custom.obstacles[0]
     assert custom.gates[0].border_m == 0.09 and isinstance(pole, Pole) and pole.radius_m == 0.05
-
-
-def test_lsy_shared_level2_gives_the_same_track() -> None:
-    shared = SHARED / "lsy" / "level2.toml"
-    if not shared.exists():
-        pytest.skip("no shared level2.toml")
-    assert track_from_lsy_toml(shared.read_text()) == track_from_lsy_toml(sample("level2.toml"))
 
 
 @pytest.mark.parametrize(("text", "kwargs", "path"), [

@@ -311,8 +311,6 @@ def test_schema_accepts_random_written_tracks(track: Track) -> None:
 
 def test_packaged_default_track_is_valid() -> None:
     res = resources.files("trackdesigner").joinpath("data/default_track.json")
-    if not res.is_file():
-        pytest.skip("no default_track.json in the package data")
     text = res.read_text(encoding="utf-8")
     SCHEMA.validate(json.loads(text))
     track = track_from_json_text(text)

@@ -1,6 +1,6 @@
 """The designer's "Files" panel on a real viser server (port 0) with a fake browser client:
-every import kind from the shared samples (FlightGoggles in both orders), every bad upload
-named, downloads byte-identical to what the CLI writes, and the server store roundtrip."""
+every import kind from the samples in tests/data (FlightGoggles in both orders), every bad
+upload named, downloads byte-identical to what the CLI writes, and the server store roundtrip."""
 
 from __future__ import annotations
 
@@ -40,19 +40,11 @@ from trackdesigner.server.designer.transfers import (
 )
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "tracks"
-SAMPLES = {"five-gate-loop.json": "five-gate-loop.json",
-           "challenge_hard.yaml": "flightgoggles/challenge_hard.yaml",
-           "nominal_gate_locations.yaml": "flightgoggles/nominal_gate_locations.yaml",
-           "level2.toml": "lsy/level2.toml"}
 
 
 def sample(name: str) -> bytes:
-    """A shared sample's bytes (else the copy in tests/data)."""
-    for path in (SHARED / SAMPLES[name], DATA / name):
-        if path.exists():
-            return path.read_bytes()
-    pytest.skip(f"sample {name} not found")
+    """A sample's bytes, from tests/data (see its SOURCES.md; a missing file fails)."""
+    return (DATA / name).read_bytes()
 
 
 CHALLENGE, LIBRARY = "challenge_hard.yaml", "nominal_gate_locations.yaml"
