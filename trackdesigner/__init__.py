@@ -7,17 +7,19 @@ command line stay quick)::
 
     track = default_track()                      # or load_track("course.json")
     racer = get_vehicle("racer")
-    plan = plan_trajectory(track, timing=TimingSpec(speed_mps=9.0), limits=racer.limits)
+    plan = plan_trajectory(track)                # as `trackdesigner solve`: within the
+                                                 # racer's limits (also takes a file's path)
+    fixed = plan_trajectory(track, timing=TimingSpec(speed_mps=9.0))   # constant 9 m/s
     result = simulate(track, plan.trajectory, racer, LQRController(racer))
 
-Each name's home is the module in ``_EXPORTS``; the layers are described in
-``docs/architecture.md``.
+``plan_trajectory`` plans with ``trackdesigner solve``'s defaults (the racer, within 90 % of
+its limits); the planner alone is ``trackdesigner.core.planning.pipeline.plan_trajectory``.
+Each name's home is the module in ``_EXPORTS``; ``__all__`` (and ``dir()``) lists them; the
+layers are described in ``docs/architecture.md``.
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import TYPE_CHECKING, Any
+import importlib as _importlib
+import typing as _typing
 
 from trackdesigner import _numba_cache
 
@@ -34,7 +36,7 @@ _EXPORTS: dict[str, str] = {
     "load_track": "trackdesigner.io.files",
     "save_track": "trackdesigner.io.files",
     # planning
-    "plan_trajectory": "trackdesigner.core.planning.pipeline",
+    "plan_trajectory": "trackdesigner.app.public",  # the core planner with solve's defaults
     "TimingSpec": "trackdesigner.core.planning.pipeline",
     "PlanResult": "trackdesigner.core.planning.pipeline",
     "PlannerOptions": "trackdesigner.core.planning.minsnap",
@@ -100,21 +102,23 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> _typing.Any:
     """Import a public name from its home module on first use (PEP 562)."""
     home = _EXPORTS.get(name)
     if home is None:
         raise AttributeError(f"module 'trackdesigner' has no attribute {name!r}")
-    value = getattr(importlib.import_module(home), name)
+    value = getattr(_importlib.import_module(home), name)
     globals()[name] = value
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+    """The public API only (``__all__``), not the module's helpers or submodules."""
+    return sorted(__all__)
 
 
-if TYPE_CHECKING:  # what the type checker sees (the same names, imported eagerly)
+if _typing.TYPE_CHECKING:  # what the type checker sees (the same names, imported eagerly)
+    from trackdesigner.app.public import plan_trajectory
     from trackdesigner.core.control.lqr import LQRController
     from trackdesigner.core.control.mpc import MPCConfig, MPCController
     from trackdesigner.core.errors import (
@@ -127,7 +131,7 @@ if TYPE_CHECKING:  # what the type checker sees (the same names, imported eagerl
     )
     from trackdesigner.core.planning.feasibility import check_feasibility
     from trackdesigner.core.planning.minsnap import MinSnapPlanner, PlannerOptions
-    from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec, plan_trajectory
+    from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec
     from trackdesigner.core.planning.trajectory import Trajectory
     from trackdesigner.core.sim.simulation import SimConfig, SimResult, Simulation, simulate
     from trackdesigner.core.track.model import Gate, StartPose, Track

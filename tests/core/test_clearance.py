@@ -9,7 +9,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import trackdesigner
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx
 from trackdesigner.core.planning import clearance as cl
@@ -21,7 +20,7 @@ from trackdesigner.core.planning.clearance import (
     pole_clearance,
 )
 from trackdesigner.core.planning.feasibility import ViolationKind, check_feasibility
-from trackdesigner.core.planning.pipeline import TimingSpec
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Arena, Box, Gate, Pole, StartPose, Track
 from trackdesigner.core.vehicle.params import get_vehicle
@@ -115,8 +114,8 @@ def test_pole_and_box_clearance_against_brute_force() -> None:
 
 
 def test_speed_bounds_bound_the_speed() -> None:
-    traj = trackdesigner.plan_trajectory(load_track(SPLIT_S),
-                                         timing=TimingSpec(speed_mps=8.0)).trajectory
+    traj = plan_trajectory(load_track(SPLIT_S),
+                           timing=TimingSpec(speed_mps=8.0)).trajectory
     bounds = cl.speed_bounds(traj, 4)
     t = np.linspace(0.0, traj.duration_s, 200_001)
     speed = np.linalg.norm(traj.evaluate(t, 1), axis=1)
@@ -296,8 +295,8 @@ def _brute_force_runs(track: Track, traj: Trajectory, n: int) -> list[tuple[str,
 def test_the_uzh_split_s_goes_below_the_ground() -> None:
     track = load_track(SPLIT_S)
     assert len(track.gates) == 7
-    traj = trackdesigner.plan_trajectory(track, timing=TimingSpec(speed_mps=8.0),
-                                         repair=False).trajectory  # the paper's path
+    traj = plan_trajectory(track, timing=TimingSpec(speed_mps=8.0),
+                           repair=False).trajectory  # the paper's path
     found = check_clearance(track, traj, CFG)
     dips = [v for v in found if v.kind is ViolationKind.GROUND]
     assert len(dips) >= 3  # the Split-S of every lap
@@ -320,8 +319,8 @@ def test_the_uzh_split_s_goes_below_the_ground() -> None:
 
 def test_the_built_in_track_at_8_mps_is_clear() -> None:
     track = default_track()
-    traj = trackdesigner.plan_trajectory(track, timing=TimingSpec(speed_mps=8.0),
-                                         repair=False).trajectory
+    traj = plan_trajectory(track, timing=TimingSpec(speed_mps=8.0),
+                           repair=False).trajectory
     assert check_clearance(track, traj, CFG) == []
 
 

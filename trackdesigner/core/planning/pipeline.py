@@ -226,7 +226,9 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
     Args:
         track: The course.
         options: Planner options (degree, derivative, continuity, opening, yaw).
-        timing: How durations are chosen (default: constant 8 m/s).
+        timing: How durations are chosen (default: constant 8 m/s; the package-level
+            ``trackdesigner.plan_trajectory`` defaults to ``trackdesigner solve``'s timing,
+            within the racer's limits).
         limits: Vehicle limits to check the result against (and, for the ``"limits"`` timing,
             to plan to; that mode refuses to run without them).
         make_feasible: Stretch the timing uniformly until ``limits`` are met.
@@ -240,6 +242,10 @@ def plan_trajectory(track: Track, options: PlannerOptions | None = None,
         progress: The race line's progress callback (see :data:`~.race.Progress`; other
             modes do not call it).
     """
+    if not isinstance(track, Track):
+        raise TypeError(f"plan_trajectory: track must be a Track, got {type(track).__name__} "
+                        f"(read a file with trackdesigner.load_track, or call "
+                        f"trackdesigner.plan_trajectory, which takes a path)")
     if planner is None:
         planner = MinSnapPlanner(options)
     elif options is not None and options != planner.options:

@@ -718,6 +718,65 @@ def lap_rmse_m(sim: Simulation, times: FloatArray, err: FloatArray) -> list[floa
 def simulate(track: Track, traj: Trajectory, vehicle: Vehicle, controller: OuterController,
              config: SimConfig | None = None, rng: np.random.Generator | None = None,
              progress: Callable[[float], object] | None = None) -> SimResult:
-    """Fly ``traj`` through ``track`` with ``controller`` and return the result."""
+    """Fly ``traj`` through ``track`` with ``controller`` in the simulator, refereed, and
+    return the run.
+
+    The quadrotor starts at rest at the track's start pose (without one, before gate 1, where
+    the planner begins). Every ``controller.dt_s`` the outer controller (LQR or MPC on the
+    flat model) turns the reference into an acceleration and yaw command; the flatness map,
+    an attitude PD at 500 Hz and a body-rate PID at 1 kHz turn it into rotor commands; the
+    rigid body (rotor thrust and yaw torque, first-order motor lag, quadratic drag, ground
+    contact) is integrated with RK4 every ``config.physics_dt_s`` (1 ms). The referee counts a
+    gate when the drone's path crosses its plane inside the opening, forwards, in course
+    order; touching a gate frame, an obstacle or the ground, or leaving the arena (else the
+    track's box widened by 10 m), is a crash. The run ends when every passage is flown, at a
+    crash, or at the time limit.
+
+    Frames and units: world frame z up, metres, seconds, radians; quaternions wxyz, body to
+    world; body rates in the body frame.
+
+    Args:
+        track: The course: the gates the referee counts, its obstacles and arena.
+        traj: The reference, world frame, time from 0 s (e.g. ``plan.trajectory`` of
+            ``trackdesigner.plan_trajectory``); past its end the reference goes on at its
+            final velocity (at rest after the planner's braking to a hover).
+        vehicle: The quadrotor flown (mass, inertia, rotors, drag, limits), e.g.
+            ``get_vehicle("racer")``; the controller must be built for the same one.
+        controller: The outer loop: ``LQRController(vehicle)`` (50 Hz) or
+            ``MPCController(vehicle)`` (N = 10 at 20 Hz); its period must be a multiple of
+            the physics step.
+        config: Physics step, time limit (default the trajectory's duration + 5 s), wind,
+            state noise, the referee's frame border and drone radius, whether to keep the
+            per-step log (default :class:`SimConfig`).
+        rng: The generator for the wind gusts and the noise (default
+            ``np.random.default_rng(0)``: the same run every time).
+        progress: Called with the fraction done (0 to 1), about every 1 % of the time limit.
+
+    Returns:
+        A :class:`SimResult`: ``termination`` (``FINISHED``, ``CRASHED``, ``TIME_LIMIT``),
+        ``crash_reason``, ``gates_passed`` of ``gates_total``, ``lap_times_s`` and
+        ``passage_times_s`` (s); per physics step ``times_s`` (M,) and ``states`` (M, 17):
+        position (m) and velocity (m/s) in the world frame, the attitude quaternion (wxyz,
+        body to world), the body rates (rad/s) and the four rotor speeds (rad/s), with the
+        reference there (``reference_position`` (M, 3), ``reference_velocity`` (M, 3),
+        ``reference_yaw`` (M,)); per controller step ``commands`` and ``solve_ms``; and
+        ``metrics``, the numbers ``trackdesigner simulate --json`` prints (e.g.
+        ``rmse_position_m``, ``max_speed_mps``).
+
+    Raises:
+        InvalidOptionError: a physics step outside 0.1-10 ms, a controller period that is
+            not a multiple of it, or a time limit that is not positive.
+        InvalidTrackError: a start pose below the ground.
+
+    Example::
+
+        from trackdesigner import (LQRController, default_track, get_vehicle,
+                                   plan_trajectory, simulate)
+
+        track, racer = default_track(), get_vehicle("racer")
+        plan = plan_trajectory(track)      # as `trackdesigner solve`: within the racer's limits
+        result = simulate(track, plan.trajectory, racer, LQRController(racer))
+        print(result.termination.value, result.gates_passed, result.metrics["rmse_position_m"])
+    """
     return Simulation(track, traj, vehicle, controller, config, rng).run(progress)
 
