@@ -3,7 +3,8 @@
 Resources (the track store, the simulation worker pool, the live flight, the stream's
 subscriber slots) are created in the lifespan and reached by the routes through
 ``request.app.state`` (see ``deps.py``). With ``settings.token``, every route but
-``GET /health`` (and the index page and the docs) needs it (see ``auth.py``).
+``GET /health`` (and the index page and the docs, served offline by ``docs.py``) needs it
+(see ``auth.py``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
 from trackdesigner import __version__
+from trackdesigner.server.api import docs
 from trackdesigner.server.api.auth import TokenAuth, token_dependency
+from trackdesigner.server.api.docs import install_docs
 from trackdesigner.server.api.errors import install_error_handlers
 from trackdesigner.server.api.limits import BodySizeLimit, StreamSlots
 from trackdesigner.server.api.settings import Settings
@@ -64,15 +67,17 @@ def create_app(settings: Settings | None = None, live_session: LiveSession | Non
 
     app = FastAPI(title="trackdesigner", version=__version__, lifespan=lifespan,
                   description="Drone-racing tracks, minimum-snap trajectories, simulated "
-                              "flights with LQR and MPC, and the live flight.")
+                              "flights with LQR and MPC, and the live flight.",
+                  docs_url=None, redoc_url=None)  # served from the package (docs.py)
+    install_docs(app)
     # The last added runs first: CORS (its preflights need no token, and a 401 carries its
     # headers), then the token (before any body is read), then the body limit.
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     if settings.token is not None:
-        open_paths = frozenset(p for p in ("/health", "/", app.docs_url, app.redoc_url,
-                                           app.openapi_url, app.swagger_ui_oauth2_redirect_url)
+        open_paths = frozenset(p for p in ("/health", "/", app.openapi_url, *docs.OPEN_PATHS)
                                if p is not None)
-        app.add_middleware(TokenAuth, token=settings.token, open_paths=open_paths)
+        app.add_middleware(TokenAuth, token=settings.token, open_paths=open_paths,
+                           open_prefixes=(docs.ASSETS_URL,))
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])

@@ -87,13 +87,20 @@ ASGIApp = Callable[[Scope, Any, Any], Awaitable[None]]
 
 class TokenAuth:
     """401 (``WWW-Authenticate: Bearer``) for an HTTP request without the token, except on
-    ``open_paths``; WebSockets pass (their route checks the token and closes with 1008)."""
+    ``open_paths`` and below ``open_prefixes`` (folders: ``/docs-assets`` opens
+    ``/docs-assets/...``); WebSockets pass (their route checks the token and closes with
+    1008)."""
 
-    def __init__(self, app: ASGIApp, token: str, open_paths: frozenset[str]) -> None:
+    def __init__(self, app: ASGIApp, token: str, open_paths: frozenset[str],
+                 open_prefixes: tuple[str, ...] = ()) -> None:
         self.app, self.token, self.open_paths = app, token, open_paths
+        self.open_prefixes = tuple(p.rstrip("/") + "/" for p in open_prefixes)
+
+    def _open(self, path: str) -> bool:
+        return path in self.open_paths or path.startswith(self.open_prefixes)
 
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
-        if scope["type"] != "http" or scope.get("path") in self.open_paths:
+        if scope["type"] != "http" or self._open(str(scope.get("path", ""))):
             await self.app(scope, receive, send)
             return
         problem = header_problem(Headers(scope=scope).get("authorization"), self.token)
