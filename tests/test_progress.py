@@ -238,3 +238,21 @@ def test_serve_stopped_during_the_first_compile_exits_without_waiting_for_it(
          "print(kernels_cached())"], env=env, capture_output=True, text=True, timeout=120)
     assert check.stdout.strip() == "False", check  # it did not wait for the compile
     assert not list(cache.rglob("*.tmp.*"))
+
+
+def test_status_shows_with_json_only_on_a_terminal(monkeypatch) -> None:
+    """--json keeps a script's stderr quiet; at a terminal a person is never left in silence."""
+    import argparse
+    import io
+
+    from trackdesigner.cli.commands import shows_status
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.setattr("sys.stderr", io.StringIO())
+    assert shows_status(argparse.Namespace(json=False))
+    assert not shows_status(argparse.Namespace(json=True))
+    monkeypatch.setattr("sys.stderr", Tty())
+    assert shows_status(argparse.Namespace(json=True))

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 if TYPE_CHECKING:
     from trackdesigner.app.flight import Plan
 
-FIRST_COMPILE_S = "10-40"  # measured: 10 s on an idle 2-core machine, 45 s on a busy one
+FIRST_COMPILE_S = "10-80"  # measured: 10 s on an idle 2-core machine, 42-80 s on a busy one
 
 
 def kernels() -> list[Any]:

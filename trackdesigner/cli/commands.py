@@ -77,7 +77,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         # Timed: building and solving (and, with --feasible, the checks of the stretch loop).
         t0 = time.perf_counter()
         planner = MinSnapPlanner(spec.planner_options(limits))
-        with planning_file(args), planning_status(spec, show=not args.json) as (progress,
+        with planning_file(args), planning_status(spec, show=shows_status(args)) as (progress,
                                                                                 status):
             result = plan_trajectory_for(track, spec, limits, planner=planner,
                                          check=False, clearance=clearance, progress=progress,
@@ -184,8 +184,8 @@ def plan_from_arguments(args: argparse.Namespace, controller: str | None = None)
     track = load_track_argument(args)
     vehicle = load_vehicle(args.vehicle)
     check_limit_margin(args, vehicle.limits)
-    with planning_file(args), planning_status(spec, show=not getattr(args, "json", False)
-                                              ) as (progress, status):
+    with (planning_file(args),
+          planning_status(spec, show=shows_status(args)) as (progress, status)):
         plan = plan_flight(track, spec, max_flight_s=None, vehicle=vehicle, progress=progress,
                            status=status)
     if flight_duration_s(spec, plan.trajectory) > MAX_DURATION_S:  # only without --duration
@@ -217,9 +217,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.out:
         check_output_dir("--out", args.out)
     plan = plan_from_arguments(args, args.controller)
-    start = start_up(plan, quiet=args.json)
+    start = start_up(plan, quiet=not shows_status(args))
     sim = new_simulation(plan)
-    result = run_with_progress(sim, show=not args.json)
+    result = run_with_progress(sim, show=shows_status(args))
     metrics = flight_summary(result.metrics, plan.track)
     refused = unflyable_plan(plan)
     if refused is not None:
@@ -257,6 +257,13 @@ def planning_file(args: argparse.Namespace) -> Iterator[None]:
         if getattr(args, "track", None):
             exc.add_note(f"while planning the track file {args.track}")
         raise
+
+
+def shows_status(args: argparse.Namespace) -> bool:
+    """Whether a command shows what it is doing on stderr: always, but with ``--json`` only
+    on a terminal (a script reading the JSON gets a quiet stderr; a person at a terminal is
+    never left waiting in silence)."""
+    return not getattr(args, "json", False) or sys.stderr.isatty()
 
 
 @contextmanager
@@ -339,8 +346,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     plan = plan_from_arguments(args)
     spec, track, traj = plan.spec, plan.track, plan.trajectory
     for controller in ("lqr", "mpc"):  # the compile is in neither flight's solve times
-        start_up(replace(plan, spec=replace(spec, controller=controller)), quiet=args.json)
-    with status_line(not args.json, "flying") as line:
+        start_up(replace(plan, spec=replace(spec, controller=controller)),
+                 quiet=not shows_status(args))
+    with status_line(shows_status(args), "flying") as line:
         runs = run_experiment(plan, on_run=line)
     out = Path(args.out)
     timing = {"optimize": f"optimised {spec.speed_mps:g} m/s",

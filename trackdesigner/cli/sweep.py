@@ -160,8 +160,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         check_output_dir("--out", args.out)
     spec = sweep_spec_from_arguments(args)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    notice_if_compiling(quiet=args.json)
     show = sys.stderr.isatty() or not args.json
+    notice_if_compiling(quiet=not show)
     with _progress_bar(spec.runs, min(workers, spec.runs), show) as progress:
         result = run_sweep(spec, workers=workers, backend=args.backend,
                            ray_address=args.ray_address, progress=progress)
