@@ -13,30 +13,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
+from tests.doc_support import REPO, load_update_figures
 from trackdesigner.cli import build_parser
 
-REPO = Path(__file__).resolve().parent.parent
-
-
-def _load() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("update_figures",
-                                                  REPO / "docs" / "update_figures.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("update_figures", mod)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-U = _load()
+U = load_update_figures()
 TRANSCRIPTS = U.transcripts()
 COMMAND_LINES = U.command_lines()
 # Flags written in inline code that belong to a script, not to the trackdesigner command.

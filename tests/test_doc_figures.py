@@ -9,28 +9,13 @@ included, must be in its doc exactly once, so the registry and the docs cannot p
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
+from tests.doc_support import REPO, load_update_figures
 
-
-def _load() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("update_figures",
-                                                  REPO / "docs" / "update_figures.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("update_figures", mod)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-U = _load()
+U = load_update_figures()
 FIGURES = U.load_registry().FIGURES
 QUICK = [f for f in FIGURES if not f.slow]
 CACHE = U.RunCache()  # one run per distinct command in the session
