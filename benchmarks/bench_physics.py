@@ -1,6 +1,7 @@
 """Physics benchmarks: simulated steps per second of the compiled dynamics and inner loops.
 
-Usage: ``python benchmarks/bench_physics.py [--vehicle racer|crazyflie] [--quick] [--json]``.
+Usage: ``python benchmarks/bench_physics.py [--vehicle racer|crazyflie|cf2x|cf21B_500] [--quick]
+[--json]``.
 
 Measured (``time.perf_counter``; compilation and a warm-up run excluded; median over several
 runs; one core: the process is pinned to CPU 0 where ``os.sched_setaffinity`` exists, and
@@ -124,7 +125,7 @@ def run(vehicle_name: str, quick: bool) -> list[dict[str, Any]]:
 
 def main(argv: list[str] | None = None) -> int:
     args, pinned = start(__doc__, "few repetitions (smoke test)", argv, lambda ap: ap.add_argument(
-        "--vehicle", default="racer", choices=("racer", "crazyflie")))
+        "--vehicle", default="racer", choices=("racer", "crazyflie", "cf2x", "cf21B_500")))
     cases = run(args.vehicle, args.quick)
     env = {"python": platform.python_version(), "numpy": np.__version__,
            "numba": numba.__version__, "pinned_cpu": 0 if pinned else None,

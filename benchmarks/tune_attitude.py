@@ -1,7 +1,7 @@
 """Attitude step responses of the inner loops, per axis, for tuning ``default_gains``.
 
-Usage: ``python benchmarks/tune_attitude.py [--vehicle racer|crazyflie] [--plot FILE.png]
-[--period N] [--json]``.
+Usage: ``python benchmarks/tune_attitude.py [--vehicle racer|crazyflie|cf2x|cf21B_500]
+[--plot FILE.png] [--period N] [--json]``.
 
 From hover (level, yaw 0, 100 m up so the ground never matters), ``run_attitude`` commands a
 step of roll +-20 deg, pitch +-20 deg or yaw +-45 deg with the other two angles held at 0 and
@@ -158,7 +158,8 @@ def _plot(rows: list[dict[str, Any]], path: str, title: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="racer", choices=("racer", "crazyflie"))
+    ap.add_argument("--vehicle", default="racer",
+                    choices=("racer", "crazyflie", "cf2x", "cf21B_500"))
     ap.add_argument("--plot", metavar="FILE.png")
     ap.add_argument("--period", type=int, help="attitude loop period, physics steps")
     ap.add_argument("--json", action="store_true")

@@ -36,6 +36,18 @@ def test_solve_each_format(capsys: pytest.CaptureFixture[str], name: str, vehicl
     assert out["segments"] >= 3 and out["flyable"] is True
 
 
+@pytest.mark.parametrize("vehicle", ["cf21B_500", "cf2x"])
+def test_solve_accepts_the_crazyflie_presets(capsys: pytest.CaptureFixture[str],
+                                             vehicle: str) -> None:
+    """--vehicle takes the lsy course's cf21B_500 and the classic cf2x (crazyflie's alias):
+    the lsy 2025/26 course within the vehicle's limits."""
+    track = Path(__file__).parents[1] / "trackdesigner/data/tracks/lsy_drone_racing_2025_26.json"
+    out = run_json(capsys, str(track), "--vehicle", vehicle)
+    assert out["flyable"] is True and out["feasible"] is True
+    assert main(["solve", str(track), "--vehicle", "cf21b_500"]) == 2  # names are exact
+    assert "cf21B_500" in capsys.readouterr().err
+
+
 def test_solve_refuses_a_path_it_cannot_repair(capsys: pytest.CaptureFixture[str],
                                                tmp_path: Path) -> None:
     """The racer in the crazyflie's 0.4 m gates: no repair clears its 0.21 m; exit 3, the

@@ -286,3 +286,75 @@ def test_cpc_preset_is_rpg_time_optimal_quad() -> None:
     assert cpc.max_body_rates_rad_s == (15.0, 15.0, 0.3)
     assert set(PRESET_SOURCES["cpc"]) == {f for f in vars(cpc) if f != "name"}
     assert "cpc" in PRESETS and "cpc" in VEHICLES
+
+
+def test_cf21B_500_is_crazyflows_first_principles_drone() -> None:
+    """crazyflow 0.4.0's dynamics/first_principles/params.toml [cf21B_500], refit to k w^2:
+    the max and the min thrust per rotor exact, the rotor lag the mean of crazyflow's spin-up
+    and spin-down time constants at hover, lsy_drone_racing's 50 Hz state interface."""
+    v = get_vehicle("cf21B_500")
+    assert v.name == "cf21B_500" and v.mass_kg == 0.0434
+    assert v.inertia_kg_m2 == (25e-6, 28e-6, 49e-6)
+    assert v.arm_length_m == 0.035355 and v.rotor_inertia_kg_m2 == 38.93e-9
+    k1, k2 = -3.133427287299859e-7, 4.407354891648379e-10  # rpm2thrust
+    rpm_max = v.max_rotor_speed_rad_s * 30.0 / math.pi
+    assert k1 * rpm_max + k2 * rpm_max**2 == pytest.approx(0.2, rel=1e-12)  # thrust_max
+    assert v.thrust_coefficient_n_s2 * v.max_rotor_speed_rad_s**2 == pytest.approx(0.2)
+    assert v.thrust_coefficient_n_s2 * v.min_rotor_speed_rad_s**2 == pytest.approx(
+        0.02136263065537499)  # thrust_min
+    assert v.thrust_to_weight == pytest.approx(0.8 / (0.0434 * GRAVITY_MPS2))
+    assert v.thrust_to_weight == pytest.approx(1.88, abs=0.005)  # issue 24's "about 1.88 g"
+    # the hover rotor speed within 1 % of crazyflow's curve (15,900 rpm)
+    rpm_hover = (-k1 + math.sqrt(k1 * k1 + 4 * k2 * 0.0434 * GRAVITY_MPS2 / 4)) / (2 * k2)
+    assert v.hover_rotor_speed_rad_s == pytest.approx(rpm_hover * math.pi / 30.0, rel=0.01)
+    a_up, b_up, a_dn, b_dn = (13.996001897562685, 0.00011093207920685363, 5.933168530682111,
+                              0.00031951312393561264)  # rotor_dyn_coef
+    taus = (1 / (a_up + 2 * b_up * rpm_hover), 1 / (a_dn + 2 * b_dn * rpm_hover))
+    assert v.motor_time_constant_s == pytest.approx(sum(taus) / 2)
+    assert 0.055 < v.motor_time_constant_s < 0.065  # issue 24's "near 0.06 s at hover"
+    t1, t2 = 1.65886356219615e-9, 2.4693477924534137e-12  # rpm2torque
+    ratio = (t1 * rpm_hover + t2 * rpm_hover**2) / (k1 * rpm_hover + k2 * rpm_hover**2)
+    assert v.torque_coefficient_nm_s2 == pytest.approx(ratio * v.thrust_coefficient_n_s2)
+    assert v.linear_drag_coefficient_kg_s == 0.021643637770852733  # drag_matrix xx, yy
+    assert v.drag_coefficient_kg_m == 0.0 and v.aero_moment_coefficient_nm_s2 == (0, 0, 0)
+    assert v.command_rate_hz == 50.0 and v.attitude_rate_hz == 500.0
+    sources = PRESET_SOURCES["cf21B_500"]
+    assert all("crazyflow 0.4.0" in sources[k] for k in (
+        "mass_kg", "inertia_kg_m2", "arm_length_m", "thrust_coefficient_n_s2",
+        "torque_coefficient_nm_s2", "motor_time_constant_s", "linear_drag_coefficient_kg_s"))
+    assert "lsy_drone_racing commit eb891d0" in sources["command_rate_hz"]
+
+
+def test_cf2x_and_crazyflie_are_one_preset() -> None:
+    """``crazyflie`` is an alias of ``cf2x``: the same object (its name stays "crazyflie", so
+    flight records and the tuned inner-loop gains are unchanged), the same sources; both
+    names are accepted wherever a preset is."""
+    from trackdesigner.core.vehicle.inner import default_gains
+    from trackdesigner.server.api.schemas import VEHICLES
+
+    assert get_vehicle("cf2x") is get_vehicle("crazyflie")
+    assert get_vehicle("cf2x").name == "crazyflie"
+    assert PRESET_SOURCES["cf2x"] is PRESET_SOURCES["crazyflie"]
+    assert load_vehicle("cf2x") is get_vehicle("crazyflie")
+    assert default_gains(get_vehicle("cf2x")) == default_gains(get_vehicle("crazyflie"))
+    assert {"cf2x", "crazyflie", "cf21B_500"} <= set(VEHICLES)
+    # the classic Crazyflie declares no interface rates (its vehicle files stay as they were)
+    assert get_vehicle("cf2x").command_rate_hz == get_vehicle("cf2x").attitude_rate_hz == 0.0
+
+
+def test_interface_rates_are_optional_and_round_trip(tmp_path) -> None:
+    """command_rate_hz / attitude_rate_hz: optional (0, not declared), written by
+    vehicle_to_dict, read back from a file; negative or non-numeric refused by name."""
+    doc = vehicle_to_dict(get_vehicle("cf21B_500"))
+    assert doc["command_rate_hz"] == 50.0 and doc["attitude_rate_hz"] == 500.0
+    path = tmp_path / "cfb.json"
+    path.write_text(json.dumps(doc))
+    assert load_vehicle(path) == get_vehicle("cf21B_500")
+    old = {k: x for k, x in doc.items() if k not in ("command_rate_hz", "attitude_rate_hz")}
+    v = vehicle_from_dict(old)
+    assert v.command_rate_hz == 0.0 and v.attitude_rate_hz == 0.0
+    assert v == replace(get_vehicle("cf21B_500"), command_rate_hz=0.0, attitude_rate_hz=0.0)
+    for key, bad in (("command_rate_hz", -50.0), ("attitude_rate_hz", "fast"),
+                     ("command_rate_hz", math.inf)):
+        with pytest.raises(InvalidVehicleError, match=key):
+            vehicle_from_dict(doc | {key: bad})

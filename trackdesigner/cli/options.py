@@ -333,8 +333,8 @@ def add_planner_arguments(p: argparse.ArgumentParser) -> None:
                         "quadrotor's 0.3), then zero (default auto)")
     v = p.add_argument_group("vehicle")
     v.add_argument("--vehicle", default="racer", metavar="NAME|FILE",
-                   help="vehicle preset (racer, crazyflie, cpc) or a vehicle .json file "
-                        "(default %(default)s)")
+                   help="vehicle preset (racer, cpc, cf21B_500, cf2x, crazyflie = cf2x) or a "
+                        "vehicle .json file (default %(default)s)")
     v.add_argument("--feasible", action="store_true",
                    help="stretch the timing until the trajectory meets the vehicle's limits")
 

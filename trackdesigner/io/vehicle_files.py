@@ -10,7 +10,8 @@ from trackdesigner.core.vehicle.params import PRESETS, Vehicle, get_vehicle, veh
 
 
 def load_vehicle(name_or_path: str | Path) -> Vehicle:
-    """A preset by name (``"racer"``, ``"crazyflie"``), else a vehicle read from a .json file.
+    """A preset by name (``"racer"``, ``"cf21B_500"``, ``"crazyflie"``, ...), else a vehicle
+    read from a .json file.
 
     The file holds one JSON object with the keys documented in
     :mod:`trackdesigner.core.vehicle.params`.

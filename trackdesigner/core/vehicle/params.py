@@ -18,7 +18,15 @@ A vehicle JSON document is an object with exactly the keys of :class:`Vehicle`'s
 ``aero_moment_coefficient_nm_s2`` ([x, y, z]: M = -|w| C w, body frame), ``max_tilt_rad``
 (0 < tilt <= pi; pi: no tilt limit, the vehicle may fly inverted), ``max_body_rates_rad_s``
 ([roll, pitch, yaw]), ``max_speed_mps``; optional (default 0):
-``linear_drag_coefficient_kg_s`` (F = -k v, world frame) and ``min_rotor_speed_rad_s``.
+``linear_drag_coefficient_kg_s`` (F = -k v, world frame), ``min_rotor_speed_rad_s``,
+``command_rate_hz`` (the rate at which the vehicle's high-level interface takes state setpoints,
+e.g. lsy_drone_racing's 50 Hz state interface) and ``attitude_rate_hz`` (the rate of its onboard
+attitude loop); 0 means not declared (the simulator's own rates apply).
+
+Preset names: ``racer``, ``cpc``, ``cf21B_500`` (the Crazyflie 2.1 Brushless of the lsy drone
+racing course, crazyflow's parameters), ``cf2x`` (the classic Crazyflie 2.x, Förster's
+identification) and ``crazyflie``, an alias of ``cf2x``: the same object, whose ``name`` stays
+``"crazyflie"`` (flight records and the tuned inner-loop gains keep that name).
 """
 
 from __future__ import annotations
@@ -141,6 +149,8 @@ class Vehicle:
     max_speed_mps: float
     linear_drag_coefficient_kg_s: float = 0.0
     min_rotor_speed_rad_s: float = 0.0
+    command_rate_hz: float = 0.0
+    attitude_rate_hz: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -308,9 +318,10 @@ _VECTOR_FIELDS = frozenset({"inertia_kg_m2", "aero_moment_coefficient_nm_s2",
                             "max_body_rates_rad_s"})
 _NON_NEGATIVE = frozenset({"rotor_inertia_kg_m2", "drag_coefficient_kg_m",
                            "aero_moment_coefficient_nm_s2", "linear_drag_coefficient_kg_s",
-                           "min_rotor_speed_rad_s"})
+                           "min_rotor_speed_rad_s", "command_rate_hz", "attitude_rate_hz"})
 _FIELD_NAMES = tuple(f.name for f in fields(Vehicle))
-_OPTIONAL_FIELDS = frozenset({"linear_drag_coefficient_kg_s", "min_rotor_speed_rad_s"})
+_OPTIONAL_FIELDS = frozenset({"linear_drag_coefficient_kg_s", "min_rotor_speed_rad_s",
+                              "command_rate_hz", "attitude_rate_hz"})
 
 
 def _check_number(key: str, value: object, *, allow_zero: bool = False) -> float:
@@ -396,8 +407,120 @@ CPC = Vehicle(
     max_speed_mps=30.0,
 )
 
+# The lsy drone racing course's Crazyflie 2.1 Brushless, as crazyflow 0.4.0 simulates it
+# (first-principles dynamics; the issue-24 measurements used this release). crazyflow's thrust
+# and torque are quadratic polynomials of the rotor speed in rpm with a linear term, and its
+# rotor dynamics are asymmetric and speed-dependent; ours are k w^2 and one first-order lag,
+# fitted below where the flight depends on them (max and min thrust exact, the lag at hover).
+_CFW = ("crazyflow 0.4.0 (PyPI, crazyflow-0.4.0-py3-none-any.whl sha256 db6d6041...cf0d1; "
+        "utiasDSL/crazyflow) crazyflow/dynamics/first_principles/params.toml, table [cf21B_500]")
+_LSY = ("utiasDSL/lsy_drone_racing commit eb891d061cea7bb881b969784a6bdd953c0d4720 "
+        "config/level2.toml")
+_CFB_MASS_KG = 0.0434  # params.toml line 113
+_CFB_THRUST_MAX_N = 0.2  # per rotor, line 120
+_CFB_THRUST_MIN_N = 0.02136263065537499  # per rotor, line 119
+_CFB_RPM2THRUST = (0.0, -3.133427287299859e-7, 4.407354891648379e-10)  # N, by power; line 123
+_CFB_RPM2TORQUE = (0.0, 1.65886356219615e-9, 2.4693477924534137e-12)  # N m, by power; line 124
+_CFB_ROTOR_DYN = (13.996001897562685, 0.00011093207920685363,  # spin-up: 1/s, 1/(s rpm)
+                  5.933168530682111, 0.00031951312393561264)  # spin-down; line 125
+_RPM_TO_RAD_S = math.pi / 30.0
+
+
+def _cfb_rpm_at(thrust_n: float) -> float:
+    """crazyflow's rotor speed (rpm) giving ``thrust_n`` N on its cf21B_500 thrust curve."""
+    _, k1, k2 = _CFB_RPM2THRUST
+    return (-k1 + math.sqrt(k1 * k1 + 4.0 * k2 * thrust_n)) / (2.0 * k2)
+
+
+def _cfb_poly(coef: tuple[float, float, float], rpm: float) -> float:
+    return coef[0] + coef[1] * rpm + coef[2] * rpm * rpm
+
+
+_CFB_HOVER_RPM = _cfb_rpm_at(_CFB_MASS_KG * GRAVITY_MPS2 / 4.0)  # 15,900 rpm
+_CFB_MAX_W = _cfb_rpm_at(_CFB_THRUST_MAX_N) * _RPM_TO_RAD_S  # 2268.3 rad/s (21,661 rpm)
+_CFB_KF = _CFB_THRUST_MAX_N / _CFB_MAX_W**2  # 3.887e-8 N/(rad/s)^2
+_CFB_TORQUE_PER_THRUST_M = (_cfb_poly(_CFB_RPM2TORQUE, _CFB_HOVER_RPM)
+                            / _cfb_poly(_CFB_RPM2THRUST, _CFB_HOVER_RPM))  # 6.11e-3 m
+# d(rpm)/dt = a (c - r) + b (c^2 - r^2): the small-signal time constant at r is 1 / (a + 2 b r)
+_CFB_TAU_UP_S = 1.0 / (_CFB_ROTOR_DYN[0] + 2.0 * _CFB_ROTOR_DYN[1] * _CFB_HOVER_RPM)  # 0.0571
+_CFB_TAU_DOWN_S = 1.0 / (_CFB_ROTOR_DYN[2] + 2.0 * _CFB_ROTOR_DYN[3] * _CFB_HOVER_RPM)  # 0.0621
+
+CF21B_500 = Vehicle(
+    name="cf21B_500",
+    mass_kg=_CFB_MASS_KG,
+    inertia_kg_m2=(25e-6, 28e-6, 49e-6),
+    arm_length_m=0.035355,
+    thrust_coefficient_n_s2=_CFB_KF,
+    torque_coefficient_nm_s2=_CFB_TORQUE_PER_THRUST_M * _CFB_KF,  # 2.38e-10
+    motor_time_constant_s=0.5 * (_CFB_TAU_UP_S + _CFB_TAU_DOWN_S),  # 0.0596
+    rotor_inertia_kg_m2=38.93e-9,
+    max_rotor_speed_rad_s=_CFB_MAX_W,
+    drag_coefficient_kg_m=0.0,
+    aero_moment_coefficient_nm_s2=(0.0, 0.0, 0.0),
+    max_tilt_rad=math.radians(40.0),
+    max_body_rates_rad_s=(10.0, 10.0, 3.5),
+    max_speed_mps=30.0 / 3.6,
+    linear_drag_coefficient_kg_s=0.021643637770852733,
+    min_rotor_speed_rad_s=math.sqrt(_CFB_THRUST_MIN_N / _CFB_KF),  # 741.3 rad/s
+    command_rate_hz=50.0,
+    attitude_rate_hz=500.0,
+)
+
+CF2X = CRAZYFLIE
+"""The classic Crazyflie 2.x (Förster's identification): ``crazyflie`` is the same object."""
+
 PRESETS: MappingProxyType[str, Vehicle] = MappingProxyType(
-    {"racer": RACER, "crazyflie": CRAZYFLIE, "cpc": CPC})
+    {"racer": RACER, "crazyflie": CRAZYFLIE, "cf2x": CF2X, "cpc": CPC, "cf21B_500": CF21B_500})
+
+_CF21B_500_SOURCES = MappingProxyType({
+    "mass_kg": f"{_CFW}: mass = 0.0434 (line 113; drone-models 0.1.0, commit 77f04ab, "
+               "data/params.toml: 0.04338)",
+    "inertia_kg_m2": f"{_CFW}: J = diag(25e-6, 28e-6, 49e-6) (lines 114-118)",
+    "arm_length_m": f"{_CFW}: L = 0.035355, 'distance of the motors to the body axes', i.e. "
+                    "the per-axis arm (line 121; 0.05 m centre to rotor)",
+    "thrust_coefficient_n_s2": f"{_CFW}: thrust_max = 0.2 N per motor (line 120) on rpm2thrust "
+                               "= [0, -3.133e-7, 4.407e-10] N by power of rpm (line 123) is "
+                               "21,661 rpm = 2268.3 rad/s; k_f = 0.2 / 2268.3^2 = 3.887e-8 "
+                               "(our k w^2 has no linear term: max thrust exact, hover at "
+                               "1654.8 against crazyflow's 1665.0 rad/s, 0.6 % apart)",
+    "torque_coefficient_nm_s2": f"{_CFW}: rpm2torque = [0, 1.659e-9, 2.469e-12] (line 124) over "
+                                "rpm2thrust at hover (15,900 rpm) is 6.11e-3 m of torque per "
+                                "newton; k_q = 6.11e-3 k_f = 2.38e-10 (crazyflow's Mellinger "
+                                "mixer assumes thrust2torque 5.94e-3, control/mellinger/"
+                                "params.toml line 128)",
+    "motor_time_constant_s": f"{_CFW}: rotor_dyn_coef = [13.996, 1.109e-4, 5.933, 3.195e-4] "
+                             "(line 125), d(rpm)/dt = a (c - r) + b (c^2 - r^2) up / down; at "
+                             "hover (15,900 rpm) the small-signal time constants are 1 / (a + "
+                             "2 b r) = 0.0571 s up and 0.0621 s down, their mean 0.0596 s (one "
+                             "symmetric lag here; from 0.064/0.094 s at min to 0.053/0.051 s "
+                             "at max thrust)",
+    "rotor_inertia_kg_m2": f"{_CFW}: prop_inertia = 38.93e-9 (line 122)",
+    "max_rotor_speed_rad_s": f"{_CFW}: thrust_max 0.2 N per motor (line 120) on the thrust "
+                             "curve: 21,661 rpm = 2268.3 rad/s (thrust-to-weight 1.879)",
+    "drag_coefficient_kg_m": f"{_CFW}: no quadratic drag term (0)",
+    "aero_moment_coefficient_nm_s2": f"{_CFW}: no aerodynamic moment (0)",
+    "max_tilt_rad": "design choice, 40 deg: crazyflow's state interface and lsy_drone_racing's "
+                    "attitude action space (race_core.py build_action_space: roll and pitch "
+                    "within +-pi/2) bound nothing tighter; 40 deg is the largest whole degree "
+                    "at which level flight (1.31 g) leaves 30 % of the 1.88 g max thrust, "
+                    "the headroom every tilt-limited preset keeps",
+    "max_body_rates_rad_s": "design choice as cf2x: 10 rad/s roll/pitch, 3.5 rad/s yaw; the "
+                            "torque authority at hover (~480 rad/s^2 roll) reaches 10 rad/s in "
+                            "0.02 s",
+    "max_speed_mps": "design choice as cf2x (gym-pybullet-drones' 30 km/h, 8.33 m/s); level "
+                     "flight at it needs 60 % of the max thrust against the linear drag",
+    "linear_drag_coefficient_kg_s": f"{_CFW}: drag_matrix diag(-0.02164, -0.02164, -0.02477) "
+                                    "N/(m/s) in the body frame (lines 131-135); the horizontal "
+                                    "0.02164 here, isotropic in the world frame (the vertical "
+                                    "is 14 % larger in crazyflow)",
+    "min_rotor_speed_rad_s": f"{_CFW}: thrust_min = 0.02136 N per motor (line 119): "
+                             "sqrt(0.02136 / k_f) = 741.3 rad/s (the min thrust exact; "
+                             "crazyflow's curve puts it at 7327 rpm = 767.2 rad/s)",
+    "command_rate_hz": f"{_LSY}: [env] freq = 50, control_mode = 'state' (lines 46, 48): the "
+                       "state setpoints come at 50 Hz",
+    "attitude_rate_hz": f"{_LSY}: [sim] attitude_freq = 500, freq = 500 (lines 32-33): the "
+                        "onboard (Mellinger) attitude loop and the physics at 500 Hz",
+})
 
 PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxyType({
     "racer": MappingProxyType({
@@ -426,6 +549,9 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
                          "same 15.2 m/s the former 67 deg tilt limit gave.)",
         "linear_drag_coefficient_kg_s": f"{_FG}: no linear drag term (0)",
         "min_rotor_speed_rad_s": f"{_FG}: rotor speeds clamped at 0",
+        "command_rate_hz": f"{_FG}: not declared (0; FlightGoggles takes rate commands at the "
+                           "client's rate)",
+        "attitude_rate_hz": f"{_FG}: not declared (0)",
     }),
     "crazyflie": MappingProxyType({
         "mass_kg": f"{_FORSTER}: mass 0.027 kg",
@@ -456,6 +582,10 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
         "linear_drag_coefficient_kg_s": f"{_FORSTER}: drag_coeff_xy 9.1785e-7 kg/rad times the "
                                         "summed hover rotor speed (4 x 1516 rad/s) = 5.6e-3",
         "min_rotor_speed_rad_s": "rotor speeds clamped at 0 (as gym-pybullet-drones)",
+        "command_rate_hz": "not declared (0): the classic Crazyflie has no fixed setpoint rate "
+                           "here; the simulator's controller rate applies",
+        "attitude_rate_hz": "not declared (0): the simulator's inner loops apply (the stock "
+                            "firmware runs its attitude PID at 500 Hz)",
     }),
     "cpc": MappingProxyType({
         "mass_kg": f"{_CPC}: mass 0.85",
@@ -484,8 +614,12 @@ PRESET_SOURCES: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxy
                          "time-optimal laps peak near 20 m/s)",
         "linear_drag_coefficient_kg_s": f"{_CPC}: no drag (0)",
         "min_rotor_speed_rad_s": f"{_CPC}: thrust_min 0 N per rotor",
+        "command_rate_hz": f"{_CPC}: not declared (0; the papers fly an MPC at their own rate)",
+        "attitude_rate_hz": f"{_CPC}: not declared (0)",
     }),
+    "cf21B_500": _CF21B_500_SOURCES,
 })
+PRESET_SOURCES = MappingProxyType(dict(PRESET_SOURCES) | {"cf2x": PRESET_SOURCES["crazyflie"]})
 
 
 def get_vehicle(name: str) -> Vehicle:
