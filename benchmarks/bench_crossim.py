@@ -1,0 +1,263 @@
+"""Cross-simulator check (issue 24): our simulator against lsy's crazyflow on the cf21B_500.
+
+Usage: ``python benchmarks/bench_crossim.py [--quick] [--json] [--axis x|z|both]``.
+
+Needs crazyflow (``pip install -e .[crazyflow]``, best in a venv of its own: it pulls JAX and
+MuJoCo); run with this package importable, e.g. ``PYTHONPATH=. /work/venv-crazyflow/bin/python
+benchmarks/bench_crossim.py``. Without crazyflow it prints our half and says crazyflow is
+missing (exit 1).
+
+**Hover-to-hover 1 m step, like for like.** Both simulators fly the same command through the
+same kind of interface: a raw position setpoint at 50 Hz (the cf21B_500's ``command_rate_hz``,
+lsy_drone_racing's state interface), velocity, acceleration and yaw zero, jumping by 1 m along
+x (or z) after a settled hover at 1 m. crazyflow 0.4.0 takes it through its state interface
+(``Control.state``: the firmware's Mellinger position controller, then its attitude loop at
+500 Hz, first-principles physics at 500 Hz, as lsy_drone_racing's level 2 configures it); ours
+through the LQR at 50 Hz (its disturbance observer on, our defaults) and our inner loops (body
+rate at 1 kHz, attitude at 500 Hz) on our physics at 1 kHz, once with its disturbance
+observer (our default) and once without. Each simulator thus flies with its own position
+controller: the figures compare vehicle-plus-stock-loop, not the physics alone. Printed: rise
+time (10-90 %), overshoot, settling time (into +-5 % of the step for good), the final error and
+the largest excursion off the step's axis.
+
+crazyflow's half is not run in CI (the test venv has no crazyflow); ``our_step`` and
+``step_metrics`` are tested there (tests/test_bench_crossim_smoke.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from trackdesigner.core.control.lqr import LQRController
+from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.planning.trajectory import Trajectory
+from trackdesigner.core.sim.simulation import SimConfig, Simulation
+from trackdesigner.core.track.model import Gate, StartPose, Track
+from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
+
+HOVER_M = (0.0, 0.0, 1.0)
+"""Where both simulators hover before the step, world m."""
+STEP_M = 1.0
+SETTLE_BAND = 0.05
+"""Settling: the response stays within this fraction of the step around the target."""
+CRAZYFLOW_VERSION = "0.4.0"
+AXES = {"x": 0, "z": 2}
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """A step response's figures; times from the step command, s."""
+
+    rise_s: float | None
+    """10 % to 90 % of the step (None: never reached 90 %)."""
+    overshoot_pct: float
+    """Largest excursion beyond the target, % of the step (0 if none)."""
+    settling_s: float | None
+    """From the command until the response stays within SETTLE_BAND of the step (None: not
+    within the record)."""
+    final_error_m: float
+    """Target minus the last recorded position, m."""
+
+
+def step_metrics(t: FloatArray, y: FloatArray, y0: float, y1: float,
+                 band: float = SETTLE_BAND) -> StepMetrics:
+    """Figures of a step from ``y0`` to ``y1`` recorded as ``y`` at times ``t`` (s, from the
+    step command at 0; both shape (N,)); the crossings are interpolated between samples."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    step = y1 - y0
+    if step == 0:
+        raise ValueError("the step must be non-zero")
+    frac = (y - y0) / step
+
+    def first_crossing(level: float) -> float | None:
+        idx = np.flatnonzero(frac >= level)
+        if idx.size == 0:
+            return None
+        i = int(idx[0])
+        if i == 0:
+            return float(t[0])
+        f0, f1 = frac[i - 1], frac[i]
+        return float(t[i - 1] + (level - f0) / (f1 - f0) * (t[i] - t[i - 1]))
+
+    t10, t90 = first_crossing(0.1), first_crossing(0.9)
+    rise = None if t10 is None or t90 is None else t90 - t10
+    overshoot = max(0.0, float(np.max(frac)) - 1.0) * 100.0
+    outside = np.flatnonzero(np.abs(frac - 1.0) > band)
+    if outside.size == 0:
+        settling: float | None = float(t[0])
+    elif outside[-1] == t.size - 1:
+        settling = None
+    else:
+        settling = float(t[outside[-1] + 1])
+    return StepMetrics(rise, overshoot, settling, float(y1 - y[-1]))
+
+
+def _hover_track(axis: int, step_m: float) -> Track:
+    """A start pose at the hover point and one far gate (never reached): the referee's box
+    holds the step."""
+    far = np.array(HOVER_M) + 4.0 * np.eye(3)[0] + step_m * np.eye(3)[axis]
+    return Track("step", (Gate(tuple(float(c) for c in far)),),
+                 start=StartPose(HOVER_M, 0.0))
+
+
+def _hover_trajectory(duration_s: float) -> Trajectory:
+    """Hold the hover point for ``duration_s`` (one constant quintic segment)."""
+    coeffs = np.zeros((1, 3, 6))
+    coeffs[0, :, 0] = HOVER_M
+    return Trajectory(np.array([duration_s]), coeffs, np.array([duration_s]))
+
+
+def our_step(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M, hover_s: float = 1.0,
+             after_s: float = 5.0, *, disturbance_observer: bool = True
+             ) -> tuple[FloatArray, FloatArray]:
+    """Our simulator's response to a raw position step: hover at ``HOVER_M`` for ``hover_s``,
+    then the LQR's position reference jumps by ``step_m`` along world ``axis`` (0 x, 2 z),
+    velocity and acceleration zero (at the vehicle's ``command_rate_hz``, 50 Hz if not
+    declared), the LQR's disturbance observer on (our default) or off. Returns times from the
+    step command (s, shape (N,)) and positions (N, 3), m, one per physics step from the
+    command on."""
+    rate = vehicle.command_rate_hz or 50.0
+    lqr = LQRController(vehicle, rate_hz=rate, disturbance_observer=disturbance_observer)
+    total = hover_s + after_s
+    sim = Simulation(_hover_track(axis, step_m), _hover_trajectory(total), vehicle, lqr,
+                     SimConfig(duration_s=total, extra_time_s=0.0, log=False))
+    rows = sim.outer_times_s.size
+    p, v, a, psi, rate_ref = sim.reference_rows(0, rows)
+    p = np.tile(np.array(HOVER_M), (rows, 1))
+    k_step = round(hover_s * rate)
+    p[k_step:, axis] += step_m
+    sim.set_reference(p, np.zeros_like(v), np.zeros_like(a), np.zeros_like(psi),
+                      np.zeros_like(rate_ref))
+    sim.run()
+    n = sim.k * sim.n_inner + 1
+    t = np.arange(n) * sim.config.physics_dt_s - k_step / rate
+    keep = t >= 0.0
+    return t[keep], sim.path[:n][keep].copy()
+
+
+def crazyflow_step(axis: int = 0, step_m: float = STEP_M, hover_s: float = 10.0,
+                   after_s: float = 5.0) -> tuple[FloatArray, FloatArray]:
+    """crazyflow's response to the same step through its state interface (cf21B_500, physics
+    and attitude loop at 500 Hz, setpoints at 50 Hz): a take-off to ``HOVER_M`` held for
+    ``hover_s`` (its position controller's integral settles slowly: it flies with a 0.0393 kg
+    mass model against the 0.0434 kg plant), then the step. Returns times from the step
+    command (s) and positions (N, 3), one per physics step from the command on."""
+    import crazyflow  # noqa: F401  (sets SCIPY_ARRAY_API before scipy loads)
+    from crazyflow.control import Control
+    from crazyflow.drones import Drone
+    from crazyflow.sim import Sim
+
+    freq, rate = 500, 50
+    sim = Sim(drone=Drone.cf21B_500, control=Control.state, freq=freq, state_freq=rate,
+              attitude_freq=500, device="cpu")
+    sim.reset()
+    cmd = np.zeros((1, 1, 16))
+    cmd[..., 0:3] = HOVER_M
+    cmd[..., 12] = 1.0  # quaternion xyzw: level, yaw 0
+    per = freq // rate
+    for _ in range(round(hover_s * rate)):
+        sim.state_control(cmd)
+        sim.step(per)
+    cmd[..., axis] += step_m
+    times, pos = [0.0], [np.asarray(sim.data.states.pos)[0, 0].copy()]
+    for k in range(round(after_s * freq)):
+        if k % per == 0:
+            sim.state_control(cmd)
+        sim.step(1)
+        times.append((k + 1) / freq)
+        pos.append(np.asarray(sim.data.states.pos)[0, 0].copy())
+    return np.array(times), np.array(pos)
+
+
+def step_case(t: FloatArray, pos: FloatArray, axis: int) -> dict[str, object]:
+    """The figures of one recorded step (from its first sample to the target 1 m on)."""
+    y0 = float(pos[0, axis])
+    m = step_metrics(t, pos[:, axis], y0, y0 + STEP_M)
+    other = [i for i in range(3) if i != axis]
+    return {"rise_s": m.rise_s, "overshoot_pct": m.overshoot_pct, "settling_s": m.settling_s,
+            "final_error_m": m.final_error_m,
+            "cross_axis_peak_m": float(np.max(np.abs(pos[:, other] - pos[0, other])))}
+
+
+def _fmt(x: object, unit: str = "") -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.3f}{unit}"
+    return str(x)
+
+
+def _crazyflow_available() -> bool:
+    try:
+        import crazyflow  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="shorter hover before the step")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--axis", choices=("x", "z", "both"), default="both")
+    args = ap.parse_args(argv)
+    vehicle = get_vehicle("cf21B_500")
+    axes = ["x", "z"] if args.axis == "both" else [args.axis]
+    have_cf = _crazyflow_available()
+    results: dict[str, dict[str, object]] = {}
+    for name in axes:
+        axis = AXES[name]
+        t0 = time.perf_counter()
+        ours = step_case(*our_step(vehicle, axis), axis)
+        ours["wall_s"] = time.perf_counter() - t0
+        case: dict[str, object] = {"ours": ours, "ours_no_observer": step_case(
+            *our_step(vehicle, axis, disturbance_observer=False), axis)}
+        if have_cf:
+            t0 = time.perf_counter()
+            theirs = step_case(*crazyflow_step(axis, hover_s=5.0 if args.quick else 10.0), axis)
+            theirs["wall_s"] = time.perf_counter() - t0
+            case["crazyflow"] = theirs
+            for key in ("rise_s", "overshoot_pct"):
+                a, b = ours[key], theirs[key]
+                if isinstance(a, float) and isinstance(b, float) and b != 0:
+                    case[f"{key}_diff_pct"] = (a - b) / abs(b) * 100.0
+        results[name] = case
+    out = {"vehicle": vehicle.name, "step_m": STEP_M, "hover_m": HOVER_M,
+           "command_rate_hz": vehicle.command_rate_hz,
+           "crazyflow": CRAZYFLOW_VERSION if have_cf else None, "steps": results}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"cf21B_500, hover-to-hover {STEP_M:.0f} m step, raw position setpoint at "
+              f"{vehicle.command_rate_hz:.0f} Hz (settling: within {SETTLE_BAND:.0%})")
+        print(f"{'axis':5}{'simulator':22}{'rise 10-90':>12}{'overshoot':>11}{'settling':>10}"
+              f"{'final err':>11}{'cross-axis':>12}")
+        for name, case in results.items():
+            for sim_name, label in (("ours", "ours (LQR 50 Hz)"),
+                                    ("ours_no_observer", "ours (LQR, no DOB)"),
+                                    ("crazyflow", f"crazyflow {CRAZYFLOW_VERSION}")):
+                r = case.get(sim_name)
+                if not isinstance(r, dict):
+                    continue
+                print(f"{name:5}{label:22}{_fmt(r['rise_s'], ' s'):>12}"
+                      f"{_fmt(r['overshoot_pct'], ' %'):>11}{_fmt(r['settling_s'], ' s'):>10}"
+                      f"{_fmt(r['final_error_m'], ' m'):>11}"
+                      f"{_fmt(r['cross_axis_peak_m'], ' m'):>12}")
+            if "rise_s_diff_pct" in case:
+                print(f"{'':5}ours vs crazyflow: rise {case['rise_s_diff_pct']:+.1f} %, "
+                      f"overshoot {case.get('overshoot_pct_diff_pct', float('nan')):+.1f} %")
+    if not have_cf:
+        print("crazyflow is not installed (pip install -e .[crazyflow]): only our half ran",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
