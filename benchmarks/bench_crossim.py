@@ -1,6 +1,7 @@
 """Cross-simulator check (issue 24): our simulator against lsy's crazyflow on the cf21B_500.
 
-Usage: ``python benchmarks/bench_crossim.py [--quick] [--json] [--axis x|z|both]``.
+Usage: ``python benchmarks/bench_crossim.py [--quick] [--json] [--axis x|z|both|none]
+[--track TRACK.json ...] [--timing limits|race ...]``.
 
 Needs crazyflow (``pip install -e .[crazyflow]``, best in a venv of its own: it pulls JAX and
 MuJoCo); run with this package importable, e.g. ``PYTHONPATH=. /work/venv-crazyflow/bin/python
@@ -20,6 +21,12 @@ controller: the figures compare vehicle-plus-stock-loop, not the physics alone. 
 time (10-90 %), overshoot, settling time (into +-5 % of the step for good), the final error and
 the largest excursion off the step's axis.
 
+**A planned trajectory** (``--track``): planned for the cf21B_500 at each ``--timing``, flown
+in ours (the LQR at 50 Hz) and in crazyflow through its state interface (position, velocity,
+acceleration and yaw of the plan at 50 Hz, as lsy_drone_racing's state controller sends them),
+from rest at the track's start; both recorded paths are judged by our referee (gates, the first
+contact with a frame, a pole or the ground), with the RMS and largest distance to the plan.
+
 crazyflow's half is not run in CI (the test venv has no crazyflow); ``our_step`` and
 ``step_metrics`` are tested there (tests/test_bench_crossim_smoke.py).
 """
@@ -28,9 +35,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
+
+if "scipy" not in sys.modules:  # crazyflow refuses to load unless scipy came up in this mode
+    os.environ.setdefault("SCIPY_ARRAY_API", "1")
 
 import numpy as np
 
@@ -175,6 +186,87 @@ def crazyflow_step(axis: int = 0, step_m: float = STEP_M, hover_s: float = 10.0,
     return np.array(times), np.array(pos)
 
 
+def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0
+                  ) -> tuple[FloatArray, FloatArray]:
+    """Fly ``traj`` in crazyflow through its state interface, as lsy_drone_racing's state
+    controller does: the reference position, velocity, acceleration and yaw sampled at 50 Hz
+    (held at the end), from rest at the track's start. Returns times (s) and positions (N, 3),
+    one per 500 Hz physics step, the start first."""
+    import crazyflow  # noqa: F401
+    import jax.numpy as jnp
+    from crazyflow.control import Control
+    from crazyflow.drones import Drone
+    from crazyflow.sim import Sim
+
+    from trackdesigner.core.sim.simulation import ReferenceSampler
+    from trackdesigner.core.track.model import effective_start
+
+    freq, rate = 500, 50
+    per = freq // rate
+    sim = Sim(drone=Drone.cf21B_500, control=Control.state, freq=freq, state_freq=rate,
+              attitude_freq=500, device="cpu")
+    sim.reset()
+    start = np.array(effective_start(track).position, dtype=float)
+    pos0 = jnp.asarray(start, dtype=sim.data.states.pos.dtype)[None, None]
+    sim.data = sim.data.replace(states=sim.data.states.replace(pos=pos0))
+    sampler = ReferenceSampler(traj)
+    n = round((traj.duration_s + extra_s) * freq)
+    cmd = np.zeros((1, 1, 16))
+    times, pos = [0.0], [start.copy()]
+    for k in range(n):
+        if k % per == 0:
+            p, v, a, psi, _ = sampler.sample(k / freq)
+            cmd[0, 0, 0:3], cmd[0, 0, 3:6], cmd[0, 0, 6:9] = p[0], v[0], a[0]
+            half = 0.5 * float(psi[0])
+            cmd[0, 0, 9:13] = (0.0, 0.0, np.sin(half), np.cos(half))  # xyzw
+            sim.state_control(cmd)
+        sim.step(1)
+        times.append((k + 1) / freq)
+        pos.append(np.asarray(sim.data.states.pos)[0, 0].copy())
+    return np.array(times), np.array(pos)
+
+
+def judge(track: Track, traj: Trajectory, times: FloatArray, pos: FloatArray,
+          race: object) -> dict[str, object]:
+    """Our referee on a recorded path (gates, first crash) and the tracking error against
+    ``traj`` over the plan's duration."""
+    from trackdesigner.core.sim.referee import RaceConfig, Referee
+    from trackdesigner.core.sim.simulation import ReferenceSampler
+
+    assert isinstance(race, RaceConfig)
+    ref = Referee(track, race)
+    ref.update(pos, times)
+    p_ref = ReferenceSampler(traj).sample(times)[0]
+    inside = times <= traj.duration_s
+    err = np.linalg.norm(pos - p_ref, axis=1)[inside]
+    return {"gates_passed": ref.gates_passed, "gates_total": ref.gates_total,
+            "finished": ref.finished, "crash": ref.crash_detail,
+            "crash_time_s": ref.crash_time_s,
+            "lap_s": ref.passage_times_s[-1] if ref.finished else None,
+            "rmse_m": float(np.sqrt(np.mean(err**2))), "max_error_m": float(err.max())}
+
+
+def plan_case(track_path: str, timing: str) -> dict[str, object]:
+    """Plan ``track_path`` for the cf21B_500 (``timing``: the CLI's default ``limits`` or
+    ``race``), fly it in ours (the LQR at 50 Hz, our defaults otherwise) and in crazyflow;
+    both judged by our referee with the same drone radius and gate frames."""
+    from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight, sim_config
+    from trackdesigner.io.files import load_track
+
+    track = load_track(track_path)
+    spec = FlightSpec(vehicle="cf21B_500", controller="lqr", timing_mode=timing)
+    plan = plan_flight(track, spec)
+    sim = new_simulation(plan, log_flight=False)
+    sim.run()
+    m = sim.k * sim.n_inner + 1
+    ours = judge(track, plan.trajectory, np.arange(m) * sim.config.physics_dt_s,
+                 sim.path[:m], sim_config(spec, plan.vehicle).race)
+    t, p = crazyflow_fly(track, plan.trajectory)
+    theirs = judge(track, plan.trajectory, t, p, sim_config(spec, plan.vehicle).race)
+    return {"track": track.name, "timing": timing,
+            "plan_s": float(plan.trajectory.duration_s), "ours": ours, "crazyflow": theirs}
+
+
 def step_case(t: FloatArray, pos: FloatArray, axis: int) -> dict[str, object]:
     """The figures of one recorded step (from its first sample to the target 1 m on)."""
     y0 = float(pos[0, axis])
@@ -205,10 +297,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter hover before the step")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--axis", choices=("x", "z", "both"), default="both")
+    ap.add_argument("--axis", choices=("x", "z", "both", "none"), default="both")
+    ap.add_argument("--track", action="append", default=[], metavar="TRACK",
+                    help="also plan this track for the cf21B_500 and fly it in both "
+                         "(repeatable; needs crazyflow)")
+    ap.add_argument("--timing", choices=("limits", "race"), action="append",
+                    help="the plans' timing (repeatable; default limits)")
     args = ap.parse_args(argv)
     vehicle = get_vehicle("cf21B_500")
-    axes = ["x", "z"] if args.axis == "both" else [args.axis]
+    axes = {"both": ["x", "z"], "none": []}.get(args.axis, [args.axis])
     have_cf = _crazyflow_available()
     results: dict[str, dict[str, object]] = {}
     for name in axes:
@@ -223,14 +320,20 @@ def main(argv: list[str] | None = None) -> int:
             theirs = step_case(*crazyflow_step(axis, hover_s=5.0 if args.quick else 10.0), axis)
             theirs["wall_s"] = time.perf_counter() - t0
             case["crazyflow"] = theirs
-            for key in ("rise_s", "overshoot_pct"):
-                a, b = ours[key], theirs[key]
-                if isinstance(a, float) and isinstance(b, float) and b != 0:
-                    case[f"{key}_diff_pct"] = (a - b) / abs(b) * 100.0
+            for variant in ("ours", "ours_no_observer"):
+                mine = case[variant]
+                assert isinstance(mine, dict)
+                for key in ("rise_s", "overshoot_pct"):
+                    a, b = mine[key], theirs[key]
+                    if isinstance(a, float) and isinstance(b, float) and b != 0:
+                        case[f"{variant}_{key}_diff_pct"] = (a - b) / abs(b) * 100.0
         results[name] = case
+    flights = [plan_case(path, timing) for path in args.track
+               for timing in (args.timing or ["limits"])] if have_cf else []
     out = {"vehicle": vehicle.name, "step_m": STEP_M, "hover_m": HOVER_M,
            "command_rate_hz": vehicle.command_rate_hz,
-           "crazyflow": CRAZYFLOW_VERSION if have_cf else None, "steps": results}
+           "crazyflow": CRAZYFLOW_VERSION if have_cf else None, "steps": results,
+           "flights": flights}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -249,9 +352,20 @@ def main(argv: list[str] | None = None) -> int:
                       f"{_fmt(r['overshoot_pct'], ' %'):>11}{_fmt(r['settling_s'], ' s'):>10}"
                       f"{_fmt(r['final_error_m'], ' m'):>11}"
                       f"{_fmt(r['cross_axis_peak_m'], ' m'):>12}")
-            if "rise_s_diff_pct" in case:
-                print(f"{'':5}ours vs crazyflow: rise {case['rise_s_diff_pct']:+.1f} %, "
-                      f"overshoot {case.get('overshoot_pct_diff_pct', float('nan')):+.1f} %")
+            for variant, label in (("ours", "ours"), ("ours_no_observer", "ours, no DOB,")):
+                if f"{variant}_rise_s_diff_pct" in case:
+                    over = case.get(f"{variant}_overshoot_pct_diff_pct", float("nan"))
+                    print(f"{'':5}{label} against crazyflow: rise "
+                          f"{case[f'{variant}_rise_s_diff_pct']:+.1f} %, overshoot "
+                          f"{over:+.1f} %")
+        for f in flights:
+            print(f"{f['track']} ({f['timing']}, plan {f['plan_s']:.2f} s):")
+            for sim_name in ("ours", "crazyflow"):
+                r = f[sim_name]
+                assert isinstance(r, dict)
+                print(f"  {sim_name:10} gates {r['gates_passed']}/{r['gates_total']}, lap "
+                      f"{_fmt(r['lap_s'], ' s')}, RMSE {r['rmse_m']:.3f} m, max error "
+                      f"{r['max_error_m']:.3f} m, crash: {r['crash'] or 'none'}")
     if not have_cf:
         print("crazyflow is not installed (pip install -e .[crazyflow]): only our half ran",
               file=sys.stderr)
