@@ -22,10 +22,11 @@ time (10-90 %), overshoot, settling time (into +-5 % of the step for good), the 
 the largest excursion off the step's axis.
 
 **A planned trajectory** (``--track``): planned for the cf21B_500 at each ``--timing``, flown
-in ours (the LQR at 50 Hz) and in crazyflow through its state interface (position, velocity,
-acceleration and yaw of the plan at 50 Hz, as lsy_drone_racing's state controller sends them),
-from rest at the track's start; both recorded paths are judged by our referee (gates, the first
-contact with a frame, a pole or the ground), with the RMS and largest distance to the plan.
+in ours (the LQR at 50 Hz, with and without its disturbance observer) and in crazyflow through
+its state interface (position, velocity, acceleration and yaw of the plan at 50 Hz, as
+lsy_drone_racing's state controller sends them), from rest at the track's start; the paths
+are judged by our referee (gates, the first contact with a frame, a pole, the ground or the
+arena's walls), with the RMS and largest distance to the plan over its duration.
 
 crazyflow's half is not run in CI (the test venv has no crazyflow); ``our_step`` and
 ``step_metrics`` are tested there (tests/test_bench_crossim_smoke.py).
@@ -38,7 +39,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 if "scipy" not in sys.modules:  # crazyflow refuses to load unless scipy came up in this mode
     os.environ.setdefault("SCIPY_ARRAY_API", "1")
@@ -186,6 +187,70 @@ def crazyflow_step(axis: int = 0, step_m: float = STEP_M, hover_s: float = 10.0,
     return np.array(times), np.array(pos)
 
 
+def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
+                       hover_s: float = 2.0, after_s: float = 5.0, *,
+                       disturbance_observer: bool = True) -> tuple[FloatArray, FloatArray]:
+    """The same step with *our* outer loop on crazyflow: our LQR at 50 Hz on crazyflow's
+    state, its acceleration command turned into crazyflow's attitude interface (roll, pitch,
+    yaw, collective thrust) every 500 Hz physics step the way our inner loop does (thrust
+    ``m (a + g e_z)`` on the current body z, clipped to the rotors' range; the attitude whose
+    z axis is ``a + g e_z`` at the reference yaw), crazyflow's Mellinger attitude loop and
+    physics below. Only the plant and the attitude loop differ from :func:`our_step`. Starts
+    at hover (rotors at the hover speed). Returns times from the step (s) and positions."""
+    import crazyflow  # noqa: F401
+    import jax.numpy as jnp
+    from crazyflow.control import Control
+    from crazyflow.drones import Drone
+    from crazyflow.sim import Sim
+    from scipy.spatial.transform import Rotation
+
+    from trackdesigner.core.vehicle.params import GRAVITY_MPS2
+
+    freq, rate = 500, round(vehicle.command_rate_hz or 50.0)
+    per = freq // rate
+    sim = Sim(drone=Drone.cf21B_500, control=Control.attitude, freq=freq, attitude_freq=500,
+              device="cpu")
+    sim.reset()
+    st = sim.data.states
+    hover_rpm = 15899.876687344424  # cf21B_500's thrust curve at m g / 4 (params.py)
+    sim.data = sim.data.replace(states=st.replace(
+        pos=jnp.asarray(HOVER_M, dtype=st.pos.dtype)[None, None],
+        rotor_vel=jnp.full_like(st.rotor_vel, hover_rpm)))
+    lqr = LQRController(vehicle, rate_hz=rate, disturbance_observer=disturbance_observer)
+    lqr.reset()
+    target = np.array(HOVER_M)
+    zero = np.zeros(3)
+    tmin, tmax = vehicle.min_thrust_n, vehicle.max_thrust_n
+    n_hover, n = round(hover_s * freq), round((hover_s + after_s) * freq)
+    times, pos = [], []
+    accel = zero
+    for k in range(n):
+        if k == n_hover:
+            target[axis] += step_m
+        p = np.asarray(sim.data.states.pos)[0, 0].astype(float)
+        q = np.asarray(sim.data.states.quat)[0, 0].astype(float)  # xyzw
+        rot = Rotation.from_quat(q)
+        if k % per == 0:
+            v = np.asarray(sim.data.states.vel)[0, 0].astype(float)
+            yaw = float(rot.as_euler("xyz")[2])
+            state = np.array([*p, *v, yaw])
+            accel = lqr.command(state, target, zero, zero, 0.0, 0.0, zero)[:3].copy()
+        f = accel + np.array([0.0, 0.0, GRAVITY_MPS2])
+        body_z = rot.as_matrix()[:, 2]
+        thrust = float(np.clip(vehicle.mass_kg * f @ body_z, tmin, tmax))
+        z_des = f / np.linalg.norm(f)
+        y_des = np.cross(z_des, [1.0, 0.0, 0.0])
+        y_des /= np.linalg.norm(y_des)
+        x_des = np.cross(y_des, z_des)
+        rpy = Rotation.from_matrix(np.column_stack([x_des, y_des, z_des])).as_euler("xyz")
+        sim.attitude_control(np.array([[[*rpy, thrust]]]))
+        sim.step(1)
+        if k + 1 >= n_hover:
+            times.append((k + 1 - n_hover) / freq)
+            pos.append(np.asarray(sim.data.states.pos)[0, 0].copy())
+    return np.array(times), np.array(pos)
+
+
 def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0
                   ) -> tuple[FloatArray, FloatArray]:
     """Fly ``traj`` in crazyflow through its state interface, as lsy_drone_racing's state
@@ -256,15 +321,20 @@ def plan_case(track_path: str, timing: str) -> dict[str, object]:
     track = load_track(track_path)
     spec = FlightSpec(vehicle="cf21B_500", controller="lqr", timing_mode=timing)
     plan = plan_flight(track, spec)
-    sim = new_simulation(plan, log_flight=False)
-    sim.run()
-    m = sim.k * sim.n_inner + 1
-    ours = judge(track, plan.trajectory, np.arange(m) * sim.config.physics_dt_s,
-                 sim.path[:m], sim_config(spec, plan.vehicle).race)
+    race = sim_config(spec, plan.vehicle).race
+    out: dict[str, object] = {"track": track.name, "timing": timing,
+                              "plan_s": float(plan.trajectory.duration_s),
+                              "plan_lap_s": float(plan.trajectory.gate_times_s[-1])}
+    for name, observer in (("ours", True), ("ours_no_observer", False)):
+        flown = replace(plan, spec=replace(spec, disturbance_observer=observer))
+        sim = new_simulation(flown, log_flight=False)
+        sim.run()
+        m = sim.k * sim.n_inner + 1
+        out[name] = judge(track, plan.trajectory, np.arange(m) * sim.config.physics_dt_s,
+                          sim.path[:m], race)
     t, p = crazyflow_fly(track, plan.trajectory)
-    theirs = judge(track, plan.trajectory, t, p, sim_config(spec, plan.vehicle).race)
-    return {"track": track.name, "timing": timing,
-            "plan_s": float(plan.trajectory.duration_s), "ours": ours, "crazyflow": theirs}
+    out["crazyflow"] = judge(track, plan.trajectory, t, p, race)
+    return out
 
 
 def step_case(t: FloatArray, pos: FloatArray, axis: int) -> dict[str, object]:
@@ -320,6 +390,9 @@ def main(argv: list[str] | None = None) -> int:
             theirs = step_case(*crazyflow_step(axis, hover_s=5.0 if args.quick else 10.0), axis)
             theirs["wall_s"] = time.perf_counter() - t0
             case["crazyflow"] = theirs
+            case["crazyflow_our_lqr"] = step_case(*crazyflow_step_lqr(vehicle, axis), axis)
+            case["crazyflow_our_lqr_no_observer"] = step_case(
+                *crazyflow_step_lqr(vehicle, axis, disturbance_observer=False), axis)
             for variant in ("ours", "ours_no_observer"):
                 mine = case[variant]
                 assert isinstance(mine, dict)
@@ -344,7 +417,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, case in results.items():
             for sim_name, label in (("ours", "ours (LQR 50 Hz)"),
                                     ("ours_no_observer", "ours (LQR, no DOB)"),
-                                    ("crazyflow", f"crazyflow {CRAZYFLOW_VERSION}")):
+                                    ("crazyflow", f"crazyflow {CRAZYFLOW_VERSION}"),
+                                    ("crazyflow_our_lqr", "crazyflow, our LQR"),
+                                    ("crazyflow_our_lqr_no_observer", "crazyflow, LQR no DOB")):
                 r = case.get(sim_name)
                 if not isinstance(r, dict):
                     continue
@@ -359,11 +434,11 @@ def main(argv: list[str] | None = None) -> int:
                           f"{case[f'{variant}_rise_s_diff_pct']:+.1f} %, overshoot "
                           f"{over:+.1f} %")
         for f in flights:
-            print(f"{f['track']} ({f['timing']}, plan {f['plan_s']:.2f} s):")
-            for sim_name in ("ours", "crazyflow"):
+            print(f"{f['track']} ({f['timing']}, planned lap {f['plan_lap_s']:.2f} s):")
+            for sim_name in ("ours", "ours_no_observer", "crazyflow"):
                 r = f[sim_name]
                 assert isinstance(r, dict)
-                print(f"  {sim_name:10} gates {r['gates_passed']}/{r['gates_total']}, lap "
+                print(f"  {sim_name:17} gates {r['gates_passed']}/{r['gates_total']}, lap "
                       f"{_fmt(r['lap_s'], ' s')}, RMSE {r['rmse_m']:.3f} m, max error "
                       f"{r['max_error_m']:.3f} m, crash: {r['crash'] or 'none'}")
     if not have_cf:
