@@ -17,7 +17,9 @@ x (or z) after a settled hover at 1 m. crazyflow 0.4.0 takes it through its stat
 through the LQR at 50 Hz (its disturbance observer on, our defaults) and our inner loops (body
 rate at 1 kHz, attitude at 500 Hz) on our physics at 1 kHz, once with its disturbance
 observer (our default) and once without. Each simulator thus flies with its own position
-controller: the figures compare vehicle-plus-stock-loop, not the physics alone. Printed: rise
+controller: the figures compare vehicle-plus-stock-loop, not the physics alone. To compare the
+plants, the same step is also flown by *our* LQR on crazyflow (through its attitude interface,
+:func:`crazyflow_step_lqr`): then only the physics and the attitude loop differ. Printed: rise
 time (10-90 %), overshoot, settling time (into +-5 % of the step for good), the final error and
 the largest excursion off the step's axis.
 
