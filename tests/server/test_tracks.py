@@ -298,6 +298,19 @@ def test_plan_with_time_optimisation_and_options(client: TestClient) -> None:
     assert r.json()["stretch"] > 1.0 and r.json()["violations"] == []
 
 
+def test_plan_for_the_crazyflie_presets(client: TestClient) -> None:
+    """The REST plan takes the cf21B_500 and cf2x presets by name and names them back;
+    an unknown name is refused listing them."""
+    ident = post(client, LOOP)
+    for name in ("cf21B_500", "cf2x"):
+        r = client.post(f"/tracks/{ident}/trajectory",
+                        json={"speed": 2.0, "vehicle": name, "feasible": True})
+        assert r.status_code == 200, r.text
+        assert r.json()["vehicle"] == name and r.json()["feasible"] is True
+    r = client.post(f"/tracks/{ident}/trajectory", json={"speed": 2.0, "vehicle": "cf21b"})
+    assert r.status_code == 422 and "cf21B_500" in r.text
+
+
 BAD_PLANS = {
     "speed and optimize": ({"speed": 5, "optimize_time": True, "alpha": 1}, "speed", "not both"),
     "alpha without optimize": ({"alpha": 1.0}, "alpha", "optimize_time"),
