@@ -349,6 +349,34 @@ def step_case(t: FloatArray, pos: FloatArray, axis: int) -> dict[str, object]:
             "cross_axis_peak_m": float(np.max(np.abs(pos[:, other] - pos[0, other])))}
 
 
+COMPARISONS = (
+    ("ours", "crazyflow", "ours against crazyflow's own state controller"),
+    ("ours_no_observer", "crazyflow", "ours (no DOB) against crazyflow's own state controller"),
+    ("ours", "crazyflow_our_lqr", "the same LQR on both plants"),
+    ("ours_no_observer", "crazyflow_our_lqr_no_observer", "the same LQR (no DOB) on both plants"),
+)
+"""(ours, theirs, label): the step figures compared, ``(ours - theirs) / |theirs|``."""
+
+
+def step_differences(case: dict[str, object]) -> dict[str, dict[str, float | None]]:
+    """Relative differences (%) of rise time and overshoot for each of ``COMPARISONS`` whose
+    two cases ``case`` holds; None where a figure is missing or the reference is zero."""
+    out: dict[str, dict[str, float | None]] = {}
+    for mine, theirs, label in COMPARISONS:
+        a_case, b_case = case.get(mine), case.get(theirs)
+        if not isinstance(a_case, dict) or not isinstance(b_case, dict):
+            continue
+        row: dict[str, float | None] = {}
+        for key in ("rise_s", "overshoot_pct"):
+            a, b = a_case.get(key), b_case.get(key)
+            if isinstance(a, float) and isinstance(b, float) and b != 0:
+                row[key] = (a - b) / abs(b) * 100.0
+            else:
+                row[key] = None
+        out[label] = row
+    return out
+
+
 def _fmt(x: object, unit: str = "") -> str:
     if x is None:
         return "-"
@@ -395,13 +423,7 @@ def main(argv: list[str] | None = None) -> int:
             case["crazyflow_our_lqr"] = step_case(*crazyflow_step_lqr(vehicle, axis), axis)
             case["crazyflow_our_lqr_no_observer"] = step_case(
                 *crazyflow_step_lqr(vehicle, axis, disturbance_observer=False), axis)
-            for variant in ("ours", "ours_no_observer"):
-                mine = case[variant]
-                assert isinstance(mine, dict)
-                for key in ("rise_s", "overshoot_pct"):
-                    a, b = mine[key], theirs[key]
-                    if isinstance(a, float) and isinstance(b, float) and b != 0:
-                        case[f"{variant}_{key}_diff_pct"] = (a - b) / abs(b) * 100.0
+            case["diff_pct"] = step_differences(case)
         results[name] = case
     flights = [plan_case(path, timing) for path in args.track
                for timing in (args.timing or ["limits"])] if have_cf else []
@@ -429,12 +451,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"{_fmt(r['overshoot_pct'], ' %'):>11}{_fmt(r['settling_s'], ' s'):>10}"
                       f"{_fmt(r['final_error_m'], ' m'):>11}"
                       f"{_fmt(r['cross_axis_peak_m'], ' m'):>12}")
-            for variant, label in (("ours", "ours"), ("ours_no_observer", "ours, no DOB,")):
-                if f"{variant}_rise_s_diff_pct" in case:
-                    over = case.get(f"{variant}_overshoot_pct_diff_pct", float("nan"))
-                    print(f"{'':5}{label} against crazyflow: rise "
-                          f"{case[f'{variant}_rise_s_diff_pct']:+.1f} %, overshoot "
-                          f"{over:+.1f} %")
+            diffs = case.get("diff_pct", {})
+            assert isinstance(diffs, dict)
+            for label, d in diffs.items():
+                print(f"{'':5}{label}: rise {_fmt(d['rise_s'], ' %')}, overshoot "
+                      f"{_fmt(d['overshoot_pct'], ' %')}")
         for f in flights:
             print(f"{f['track']} ({f['timing']}, planned lap {f['plan_lap_s']:.2f} s):")
             for sim_name in ("ours", "ours_no_observer", "crazyflow"):

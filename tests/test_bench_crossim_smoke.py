@@ -77,3 +77,17 @@ def test_main_without_crazyflow_prints_our_half(bench: ModuleType, monkeypatch, 
     assert out["crazyflow"] is None and set(out["steps"]) == {"z"}
     assert {"ours", "ours_no_observer"} == set(out["steps"]["z"])
     assert "crazyflow is not installed" in captured.err
+
+
+def test_step_differences_pair_the_cases(bench: ModuleType) -> None:
+    """Each comparison present in a case gives (ours - theirs) / |theirs| in %; a missing
+    case is left out, a missing figure is None."""
+    case = {"ours": {"rise_s": 0.5, "overshoot_pct": 6.0},
+            "crazyflow": {"rise_s": 0.4, "overshoot_pct": 4.0},
+            "ours_no_observer": {"rise_s": None, "overshoot_pct": 1.0}}
+    d = bench.step_differences(case)
+    own = "ours against crazyflow's own state controller"
+    assert d[own]["rise_s"] == pytest.approx(25.0) and d[own]["overshoot_pct"] == 50.0
+    no_dob = d["ours (no DOB) against crazyflow's own state controller"]
+    assert no_dob["rise_s"] is None and no_dob["overshoot_pct"] == pytest.approx(-75.0)
+    assert "the same LQR on both plants" not in d
