@@ -60,11 +60,17 @@ def test_every_inline_flag_is_an_option() -> None:
     for doc in U.DOCS:
         text = U.FENCE_RE.sub("", doc.read_text(encoding="utf-8"))
         for m in U.INLINE_RE.finditer(text):
-            if re.match(r"\s*(python|curl|ssh|pip)\b", m.group(1)):
+            named = re.search(r"\b((?:benchmarks|docs)/\w+\.py)\b", m.group(1))
+            if not named and re.match(r"\s*(python|curl|ssh|pip)\b", m.group(1)):
                 continue
             for flag in re.findall(r"(?<![\w-])--[a-zA-Z][\w-]*", m.group(1)):
-                script = SCRIPT_FLAGS.get(flag)
-                if flag in known or (script and flag in (REPO / script).read_text()):
+                # a script's own flags: the script must define them
+                script = named.group(1) if named else SCRIPT_FLAGS.get(flag)
+                if script:
+                    if f'"{flag}"' not in (REPO / script).read_text(encoding="utf-8"):
+                        unknown.append(f"{doc.relative_to(REPO)}: {script} has no {flag}")
+                    continue
+                if flag in known:
                     continue
                 unknown.append(f"{doc.relative_to(REPO)}: {flag} in `{m.group(1)}`")
     assert not unknown, "\n".join(unknown)
