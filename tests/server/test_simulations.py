@@ -33,7 +33,7 @@ UNPLANNABLE: dict[str, Any] = {"name": "twins", "gates": [{"position": [0.0, 0.0
 UNPLANNABLE_REASON = "coincide"
 HEX32 = re.compile(r"^[0-9a-f]{32}$")
 TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_solve_ms_p50",
-               "controller_solve_ms_p99"}
+               "controller_solve_ms_p99", "startup_s", "compile_s"}
 
 
 def post_track(client: TestClient, doc: dict[str, Any]) -> str:
@@ -112,6 +112,10 @@ def test_simulation_matches_the_cli(client: TestClient, tmp_path: Path,
     expected = json.loads(capsys.readouterr().out)
     expected.pop("out")
     assert set(metrics) == set(expected)
+    # the warm-up before the flight's clock: the wall time and real-time factor are the flight's
+    assert metrics["startup_s"] >= metrics["compile_s"] >= 0.0
+    assert metrics["realtime_factor"] == pytest.approx(metrics["sim_time_s"]
+                                                       / metrics["wall_time_s"], rel=1e-6)
     for key in set(expected) - TIMING_KEYS:
         assert metrics[key] == expected[key], key
 

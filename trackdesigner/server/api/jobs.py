@@ -33,6 +33,7 @@ import numpy as np
 
 from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight
 from trackdesigner.app.summary import flight_summary
+from trackdesigner.app.warmup import warm_up
 from trackdesigner.core.errors import TrackDesignerError
 from trackdesigner.core.track.model import Track
 from trackdesigner.io.flightlog import flight_table
@@ -144,11 +145,16 @@ def simulation_task(track: Track, spec: FlightSpec) -> Task:
             if ctx.stop.is_set():
                 raise Cancelled("cancelled: the server shut down")
 
-        sim = new_simulation(plan_flight(track, spec))
+        plan = plan_flight(track, spec)
+        unless_stopped()
+        start = warm_up(plan)  # the compile (first run) is not the flight's wall time
+        sim = new_simulation(plan)
         result = sim.run(ctx.progress, before_step=unless_stopped)
         names, table = flight_table(result)
-        return JobOutput(finite_json(flight_summary(result.metrics, track)),
-                         FlightLog(tuple(names), table))
+        metrics = flight_summary(result.metrics, track)
+        metrics["startup_s"] = start.startup_s
+        metrics["compile_s"] = start.compile_s
+        return JobOutput(finite_json(metrics), FlightLog(tuple(names), table))
 
     return task
 
