@@ -51,15 +51,15 @@ def test_the_frame_is_turned_by_its_pitch_and_roll() -> None:
     tilted = turned(1.0, pitch_deg=60.0, **tall)  # half the height's extent remains vertical
     assert frame_bottom_z(tilted) == pytest.approx(1.0 - 0.5 * 1.6)
     assert ground_warnings(Track("t", (turned(0.5, pitch_deg=60.0, **tall),))) == (
-        "the frame of gate 0 reaches 0.30 m into the ground",)
+        "the frame of gate 1 reaches 0.30 m into the ground",)
 
 
 def test_unnamed_gates_are_named_by_index_and_spheres_have_no_frame() -> None:
     track = Track("t", (Gate((0.0, 0.0, 0.1), shape="sphere", radius_m=1.0),
                         Gate((5.0, 0.0, 0.0)), Gate((9.0, 0.0, 0.849)), Gate((9.0, 0.0, 2.0))))
     assert frame_bottom_z(track.gates[0]) is None
-    assert ground_warnings(track) == ("the frame of gate 1 reaches 0.85 m into the ground",
-                                      "the frame of gate 2 reaches 1.0 mm into the ground")
+    assert ground_warnings(track) == ("the frame of gate 2 reaches 0.85 m into the ground",
+                                      "the frame of gate 3 reaches 1.0 mm into the ground")
 
 
 # --- check_layout: mistakes refused on reading (issue 23) ------------------------------------

@@ -194,7 +194,7 @@ def test_a_pole_crossed_between_two_samples_is_found() -> None:
     assert hit.t_start_s == pytest.approx(0.5037 - half / v, abs=1e-6)
     assert hit.t_end_s == pytest.approx(0.5037 + half / v, abs=1e-6)
     assert hit.worst_value == pytest.approx(-0.01, abs=1e-5)
-    assert hit.describe().startswith("hits pole obstacle 0 by 0.2")
+    assert hit.describe().startswith("hits pole 1 (obstacles[0]) by 0.2")
     # over the top of the pole: clear
     assert check_clearance(_track(obstacles=(pole,)),
                            _line((-50.0, 0.0, 3.25), (v, 0.0, 0.0), 1.0), CFG) == []

@@ -321,7 +321,7 @@ def test_each_gate_has_its_own_border_unless_the_config_overrides_it() -> None:
     assert not ref.crashed and ref.crash_detail is None and ref.crash_index is None
     unnamed = Referee(Track("w", (gate((0.0, 0.0, 5.0)),)), RaceConfig(frame_border_m=0.5))
     fly(unnamed, *path)
-    assert unnamed.crash_detail == "the frame of gate 0"
+    assert unnamed.crash_detail == "the frame of gate 1"
     assert RaceConfig().frame_border_m is None
 
 
@@ -359,7 +359,7 @@ def test_pole_crash_is_found_between_coarse_samples() -> None:
     track = Track("p", (gate((10.0, 0.0, 2.0)),), obstacles=(pole,))
     ref = Referee(track)
     ref.update(np.array([[-5.0, 0.2, 2.0], [5.0, 0.2, 2.0]]), np.array([0.0, 1.0]))
-    assert ref.crash_reason is CrashReason.OBSTACLE and ref.crash_detail == "pole 0"
+    assert ref.crash_reason is CrashReason.OBSTACLE and ref.crash_detail == "pole 1 (obstacles[0])"
     x = -np.sqrt(0.25 ** 2 - 0.2 ** 2)  # the centre 0.1 + 0.15 from the axis
     assert ref.crash_time_s == pytest.approx((x + 5.0) / 10.0, abs=1e-9)
     ref = Referee(track)  # over the top (3.0 + 0.15 < 3.2)
@@ -373,7 +373,7 @@ def test_box_crash_follows_the_yaw_and_ends_the_race() -> None:
                   obstacles=(Pole((0.0, 9.0, 1.0), 0.1), box))
     ref = Referee(track)
     fly(ref, *polyline([(-5.0, 0.8, 1.0), (5.0, 0.8, 1.0)]))
-    assert ref.crash_reason is CrashReason.OBSTACLE and ref.crash_detail == "box 1"
+    assert ref.crash_reason is CrashReason.OBSTACLE and ref.crash_detail == "box 2 (obstacles[1])"
     assert ref.crash_index == 1 and ref.gates_passed == 1  # the second gate is behind the box
     assert ref.crash_time_s == pytest.approx((5.0 - 0.1 - 0.15) / SPEED, abs=1e-9)
     unturned = Track("b", track.gates, obstacles=(Box((0.0, 0.0, 1.0), (2.0, 0.2, 2.0)),))

@@ -379,7 +379,7 @@ def _track_bodies(track: Track, traj: Trajectory | None, config: ClearanceConfig
             local = gate_local(p, centres[j], rotations[j])
             return frame_clearance(local, half_open[j], borders[j], half_depth)
 
-        names = tuple(track.gates[i].name or f"gate {i}" for i in framed)
+        names = tuple(track.gates[i].name or f"gate {i + 1}" for i in framed)  # 1-based
         outer = half_open + borders[:, None]
         radii = np.sqrt(np.sum(outer**2, axis=1) + half_depth**2)
         bodies.append(_Bodies(ViolationKind.GATE_FRAME, frames, tuple(framed), names,

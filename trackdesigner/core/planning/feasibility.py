@@ -129,8 +129,8 @@ class Violation:
         elif kind is ViolationKind.GATE_FRAME:
             what = f"clips the frame of {self.name} by {_metres(self.depth_m)}"
         elif kind is ViolationKind.OBSTACLE:
-            what = (f"hits {self.obstacle_kind} obstacle {self.obstacle} by "
-                    f"{_metres(self.depth_m)}")
+            what = (f"hits {self.obstacle_kind} {self.obstacle + 1} (obstacles[{self.obstacle}]) "
+                    f"by {_metres(self.depth_m)}")
         else:
             label = kind.value.replace("_", " ")
             if kind is ViolationKind.THRUST and w < self.limit:

@@ -542,17 +542,18 @@ class Referee:
     @property
     def crash_detail(self) -> str | None:
         """What the drone hit, a short phrase: "the frame of G4" (the gate's name, else
-        "gate 3", its index), "pole 2" / "box 0" (the index in ``track.obstacles``), "the
-        ground", "the arena's bounds" / "the track's bounds"; None without a crash."""
+        "gate 3", its place in the course, 1-based), "pole 2 (obstacles[1])" / "box 1
+        (obstacles[0])" (1-based, with the index in ``track.obstacles``), "the ground", "the
+        arena's bounds" / "the track's bounds"; None without a crash."""
         reason, index = self.crash_reason, self.crash_index
         if reason is None:
             return None
         if reason is CrashReason.GATE_FRAME and index is not None:
             gate = self._track.gates[index]
-            return f"the frame of {gate.name if gate.name is not None else f'gate {index}'}"
+            return f"the frame of {gate.name if gate.name is not None else f'gate {index + 1}'}"
         if reason is CrashReason.OBSTACLE and index is not None:
             kind = "pole" if isinstance(self._track.obstacles[index], Pole) else "box"
-            return f"{kind} {index}"
+            return f"{kind} {index + 1} (obstacles[{index}])"
         if reason is CrashReason.GROUND:
             return "the ground"
         return "the arena's bounds" if self._arena else "the track's bounds"

@@ -47,13 +47,14 @@ def _length(x: float) -> str:
 
 def ground_warnings(track: Track) -> tuple[str, ...]:
     """One warning per gate whose frame reaches below the ground, in course order, naming the
-    gate (its name, else "gate <index>", 0-based as in crash details) and by how much: "the
-    frame of G3 reaches 0.12 m into the ground". Empty when every frame is clear."""
+    gate (its name, else "gate <n>", its place in the course, 1-based as in crash details)
+    and by how much: "the frame of G3 reaches 0.12 m into the ground". Empty when every frame
+    is clear."""
     out = []
     for i, gate in enumerate(track.gates):
         bottom = frame_bottom_z(gate)
         if bottom is not None and bottom < -GROUND_TOLERANCE_M:
-            label = gate.name if gate.name is not None else f"gate {i}"
+            label = gate.name if gate.name is not None else f"gate {i + 1}"
             out.append(f"the frame of {label} reaches {_length(-bottom)} into the ground")
     return tuple(out)
 
