@@ -129,7 +129,8 @@ class Violation:
         elif kind is ViolationKind.GATE_FRAME:
             what = f"clips the frame of {self.name} by {_metres(self.depth_m)}"
         elif kind is ViolationKind.OBSTACLE:
-            what = (f"hits {self.obstacle_kind} {self.obstacle + 1} (obstacles[{self.obstacle}]) "
+            j = self.obstacle if self.obstacle is not None else -1
+            what = (f"hits {self.obstacle_kind} {j + 1} (obstacles[{j}]) "
                     f"by {_metres(self.depth_m)}")
         else:
             label = kind.value.replace("_", " ")
