@@ -15,11 +15,13 @@ from trackdesigner.server.designer import Designer
 from trackdesigner.server.designer.browser import BrowserView
 from trackdesigner.server.designer.protocol import camera_message, frame_payload
 
+from .browser_support import POLL_S, TIMEOUT_S
+
 
 class Browser:
     """One connected client of ``designer``; use as a context manager."""
 
-    def __init__(self, designer: Designer, timeout_s: float = 20.0) -> None:
+    def __init__(self, designer: Designer, timeout_s: float = TIMEOUT_S) -> None:
         self.designer = designer
         self.frames: list[bytes] = []  # decompressed msgpack of every frame received
         self._loop = asyncio.new_event_loop()
@@ -36,7 +38,7 @@ class Browser:
                 self.client_id = min(new)
                 break
             assert time.monotonic() < deadline, "the designer built no view for the browser"
-            time.sleep(0.02)
+            time.sleep(POLL_S)
 
     def _run(self) -> None:
         from websockets.asyncio.client import connect
@@ -73,13 +75,13 @@ class Browser:
 
     def send(self, message: bytes) -> None:
         """Send ``message`` (msgpack bytes) as this browser."""
-        asyncio.run_coroutine_threadsafe(self._ws.send(message), self._loop).result(10.0)
+        asyncio.run_coroutine_threadsafe(self._ws.send(message), self._loop).result(TIMEOUT_S)
 
     def close(self) -> None:
         """Leave: the connection closes (the designer forgets this browser)."""
         if self._thread.is_alive():
             self._loop.call_soon_threadsafe(self._task.cancel)
-        self._thread.join(10.0)
+        self._thread.join(TIMEOUT_S)
         assert not self._thread.is_alive(), "the browser did not close"
 
     def __enter__(self) -> Browser:

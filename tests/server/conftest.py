@@ -8,6 +8,7 @@ import shutil
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,15 @@ from trackdesigner.server.api.app import create_app
 from trackdesigner.server.api.settings import Settings
 from trackdesigner.server.designer import DESIGNER_THREADS, Designer
 
-from .browser_support import CHROMIUM, CHROMIUM_ARGS, TIMEOUT_S, VIEWPORT, unavailable
+from .browser_support import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    TIMEOUT_MS,
+    TIMEOUT_S,
+    VIEWPORT,
+    save_artefacts,
+    unavailable,
+)
 
 
 @pytest.fixture
@@ -76,20 +85,58 @@ def chromium() -> str:
     return exe
 
 
-@pytest.fixture
-def page(chromium: str) -> Iterator[Any]:
-    """A headless Chromium page (1280x800), closed afterwards."""
+@contextmanager
+def chromium_pages(exe: str, names: tuple[str, ...], request: pytest.FixtureRequest,
+                   tmp_path: Path) -> Iterator[list[Any]]:
+    """One headless Chromium per name (each its own window with focus, as two users' are),
+    a 1280x800 page each, traced; on the test's failure the hook below saves their
+    screenshots and traces in ``tmp_path / "browser"``."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS,
-                                     headless=True, timeout=60_000)
+        browsers = []
         try:
-            pg = browser.new_page(viewport=VIEWPORT)
-            pg.set_default_timeout(TIMEOUT_S * 1000)
-            yield pg
+            pages = []
+            for _ in names:
+                browsers.append(pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS,
+                                                   headless=True, timeout=TIMEOUT_MS))
+                context = browsers[-1].new_context(viewport=VIEWPORT)
+                context.set_default_timeout(TIMEOUT_MS)
+                context.tracing.start(snapshots=True)
+                pages.append(context.new_page())
+            request.node.browser_pages = list(zip(names, pages, strict=True))
+            request.node.browser_artefacts = tmp_path / "browser"
+            yield pages
         finally:
-            browser.close()
+            request.node.browser_pages = []
+            for browser in browsers:
+                browser.close()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """A failed browser test: its pages' screenshots and traces, named in the report."""
+    outcome = yield
+    report = outcome.get_result()  # type: ignore[attr-defined]
+    pages = getattr(item, "browser_pages", None)
+    if report.when == "call" and report.failed and pages:
+        saved = save_artefacts(pages, item.browser_artefacts)  # type: ignore[attr-defined]
+        report.sections.append(("browser artefacts", "\n".join(saved)))
+
+
+@pytest.fixture
+def page(chromium: str, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
+    """A headless Chromium page (1280x800), closed afterwards."""
+    with chromium_pages(chromium, ("page",), request, tmp_path) as (pg,):
+        yield pg
+
+
+@pytest.fixture
+def pages(chromium: str, request: pytest.FixtureRequest, tmp_path: Path
+          ) -> Iterator[tuple[Any, Any]]:
+    """Two headless Chromiums, a page each: two browsers of the designer."""
+    with chromium_pages(chromium, ("a", "b"), request, tmp_path) as (a, b):
+        yield a, b
 
 
 @pytest.fixture
@@ -101,7 +148,7 @@ def live_designer() -> Iterator[Designer]:
         yield d
     finally:
         d.stop()
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + TIMEOUT_S
         while time.monotonic() < deadline and any(
                 t.name in DESIGNER_THREADS and t.is_alive() for t in threading.enumerate()):
             time.sleep(0.05)

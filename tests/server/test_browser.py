@@ -22,13 +22,11 @@ from __future__ import annotations
 
 import io
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 import viser
 import viser.transforms as tf
 
@@ -36,7 +34,18 @@ from trackdesigner.server.designer import Designer
 from trackdesigner.server.designer.app import track_points
 from trackdesigner.server.designer.scene import GIZMO_PX
 
-from .browser_support import TIMEOUT_S
+from .browser_support import (
+    TIMEOUT_MS,
+    TIMEOUT_S,
+    click,
+    connect,
+    next_frames,
+    open_folder,
+    panel_left,
+    pick,
+    still,
+    wait_for,
+)
 
 GATE = 7  # G8: mid-track, its neighbours far away
 CAMERA_OFFSET = np.array([-3.0, -3.5, 1.5])  # camera position in the gate's frame, m (~4.8 m)
@@ -46,26 +55,16 @@ DRAG_PX = 30.0  # at the first view a pixel is ~0.2 m
 DRAG_STEPS = 5
 
 
-def wait_for(cond: Callable[[], Any], what: str, timeout_s: float = TIMEOUT_S) -> Any:
-    """Poll ``cond`` until it returns something truthy or an array (returned); fail after
-    ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if isinstance(value, np.ndarray) or value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        time.sleep(0.05)
-
-
 class CameraLog:
     """The camera states a browser reports (viser's ``camera.on_update``: only messages from
-    the browser, never the server's own assignments)."""
+    the browser, never the server's own assignments), starting with the last one before the
+    log was made (viser lists a client once its first camera came; make the log before the
+    server assigns that browser's camera)."""
 
     def __init__(self, client: viser.ClientHandle) -> None:
         self._lock = threading.Lock()
         self.states: list[dict[str, Any]] = []
+        self._record(client.camera)
         client.camera.on_update(self._record)
 
     def _record(self, cam: viser.CameraHandle) -> None:
@@ -99,12 +98,6 @@ def inside(uv: np.ndarray, box: dict[str, float], margin: float = 0.0) -> bool:
                        & (uv[:, 1] <= box["y"] + box["height"] - margin)))
 
 
-def next_frames(page: Any, n: int = 3) -> None:
-    """Let the page render ``n`` more animation frames."""
-    for _ in range(n):
-        page.evaluate("() => new Promise(r => requestAnimationFrame(() => r(null)))")
-
-
 def blue_at(page: Any, uv: np.ndarray, radius: float = 6.0) -> bool:
     """Whether a blue-dominant pixel (the gizmo's z axis is drei's #2080ff) is near ``uv``."""
     from PIL import Image
@@ -114,29 +107,6 @@ def blue_at(page: Any, uv: np.ndarray, radius: float = 6.0) -> bool:
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     return bool(np.any((b - r > 100) & (b - g > 40)))
-
-
-def panel_left(page: Any) -> float:
-    """The page x of the control panel's left edge (viser's panel, right of the canvas)."""
-    rect = page.get_by_text("Connected").first.evaluate(
-        "e => e.closest('.mantine-Paper-root').getBoundingClientRect().toJSON()")
-    return float(rect["left"])
-
-
-def pick(page: Any, label: str, option: str) -> None:
-    """Choose ``option`` in the panel's dropdown ``label`` with the mouse."""
-    box = page.get_by_label(label, exact=True)
-    box.scroll_into_view_if_needed()
-    box.click()
-    page.get_by_role("option", name=option, exact=True).click()
-
-
-def open_folder(page: Any, folder: str, inside_label: str) -> None:
-    """Unfold the panel's ``folder`` (folded at first) unless ``inside_label`` shows already."""
-    target = page.get_by_text(inside_label, exact=True).first
-    if not target.is_visible():
-        page.get_by_text(folder, exact=True).first.click()
-        target.wait_for(state="visible")
 
 
 def point_camera_at_gate(client: viser.ClientHandle, log: CameraLog, gate_pos: np.ndarray,
@@ -160,19 +130,19 @@ def point_camera_at_gate(client: viser.ClientHandle, log: CameraLog, gate_pos: n
 def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
         chromium: str, live_designer: Designer, page: Any, tmp_path: Path) -> None:
     # (fixture order: skip before starting anything; the browser closes before the designer)
+    from playwright.sync_api import expect
+
     designer = live_designer
     assert designer.server is not None and designer.scene is not None
     assert designer.editor is not None
     server, scene, editor = designer.server, designer.scene, designer.editor
 
-    # -- the scene: the browser connects (first camera message) and draws the canvas --
-    page.goto(f"http://127.0.0.1:{designer.port}/")
-    clients = wait_for(server.get_clients, "the browser to connect to the viser server")
-    assert len(clients) == 1
-    client = next(iter(clients.values()))
+    # -- the scene: the browser connects (the server has its client and its own view) and
+    # draws the canvas --
+    client = connect(page, designer)
+    assert len(server.get_clients()) == 1
     log = CameraLog(client)
-    page.wait_for_selector("canvas", state="visible")
-    box = page.locator("canvas").first.bounding_box()
+    box = still(page.locator("canvas").first)
     assert box is not None and box["width"] > 600 and box["height"] > 400, box
     next_frames(page, 2)
 
@@ -187,8 +157,9 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     uv0, depth0 = project(cam0, box, track_points(designer.track))
     assert np.all(depth0 > 1.0), depth0
     assert inside(uv0, box, margin=10.0), uv0
-    free_px = panel_left(page) - box["x"]
-    assert uv0[:, 0].max() < panel_left(page) - 10.0, (uv0[:, 0].max(), panel_left(page))
+    left = panel_left(page)
+    free_px = left - box["x"]
+    assert uv0[:, 0].max() < left - 10.0, (uv0[:, 0].max(), left)
     spread = uv0.max(axis=0) - uv0.min(axis=0)
     assert spread[0] > 0.6 * free_px or spread[1] > 0.6 * box["height"], spread
 
@@ -213,11 +184,18 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     async def record(event: viser.TransformControlsEvent) -> None:  # on viser's event loop
         phases.append(event.phase)
 
-    def wait_for_phase(phase: str, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while phase not in phases and time.monotonic() < deadline:
-            time.sleep(0.05)
-        return phase in phases
+    def drag_done(cam: dict[str, Any]) -> Callable[[], bool]:
+        """The browser told the server how the drag went: the gizmo's "end" (a drag), or
+        a camera that moved away from ``cam`` without a gizmo "start" (a missed arrow orbits
+        the view; a pressed handle keeps the camera still). Both come in order over the
+        one websocket, so no fixed wait decides."""
+        def done() -> bool:
+            if "end" in phases:
+                return True
+            s = log.latest()
+            return "start" not in phases and s is not None and not np.allclose(
+                s["position"], cam["position"], atol=0.02)
+        return done
 
     attempts: list[str] = []
     moved, e_z = None, np.zeros(3)
@@ -254,7 +232,8 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
         next_frames(page, 1)
         page.mouse.up()
 
-        ended = wait_for_phase("end", 5.0)
+        wait_for(drag_done(cam), "the browser to report the drag (gizmo end, or an orbit)")
+        ended = "end" in phases
         shift = np.array(gizmo.position, dtype=float) - gate_pos
         if ended and np.linalg.norm(shift) > 0.05:
             moved = np.array(gizmo.position, dtype=float) - before_pos
@@ -302,19 +281,20 @@ def test_dragging_a_gizmo_with_the_mouse_moves_the_gate_and_replans(
     (centre_px,), _ = project(cam, box, np.array(other.position)[None])
     page.mouse.click(float(centre_px[0]), float(centre_px[1]))
     wait_for(lambda: scene.selected(client.client_id) == 3, "a click on G4's opening")
-    page.get_by_label("Gate", exact=True).scroll_into_view_if_needed()
-    assert page.get_by_label("Gate", exact=True).input_value() == view.gate.options[3]
+    # (what the browser shows once the server's new value arrived)
+    expect(page.get_by_label("Gate", exact=True)).to_have_value(view.gate.options[3],
+                                                                 timeout=TIMEOUT_MS)
 
     # the panel, clicked in the browser: pause and play the flight, add a gate after the
     # selected one; the scene gets its gizmo, named by its place
     flight = designer.flight
     open_folder(page, "Flight", "Reset flight")
-    page.get_by_role("button", name="Pause").click()
+    click(page.get_by_role("button", name="Pause"))
     wait_for(lambda: flight.paused, "the Pause button to pause the flight")
-    page.get_by_role("button", name="Play").click()
+    click(page.get_by_role("button", name="Play"))
     wait_for(lambda: not flight.paused, "the Play button to resume the flight")
     n_gates = len(editor.latest().track.gates)
-    page.get_by_role("button", name="Add after").click()
+    click(page.get_by_role("button", name="Add after"))
     wait_for(lambda: len(scene.gizmos) == n_gates + 1, "Add after to add a gate and its gizmo")
     assert editor.wait_idle(TIMEOUT_S) and editor.latest().error is None
     gates = editor.latest().track.gates
@@ -334,6 +314,8 @@ def test_the_race_line_button_plans_in_the_background_and_the_flight_switches(
     flight's, and the panel says so; Cancel is enabled only while it runs."""
     from dataclasses import replace
 
+    from playwright.sync_api import expect
+
     from trackdesigner.app.flight import FlightSpec
     from trackdesigner.io.files import load_track
 
@@ -344,21 +326,18 @@ def test_the_race_line_button_plans_in_the_background_and_the_flight_switches(
     try:
         assert d.editor is not None and d.panel is not None and d.flight is not None
         before = d.editor.latest().plan.trajectory
-        page.goto(f"http://127.0.0.1:{d.port}/")
-        page.wait_for_selector("canvas", state="visible")
+        connect(page, d)
         open_folder(page, "Race line", "Plan race line")
-        button = page.get_by_role("button", name="Plan race line")
-        button.scroll_into_view_if_needed()
-        button.click()
+        click(page.get_by_role("button", name="Plan race line"))
         wait_for(lambda: d.editor.racing or d.editor.latest().plan.race is not None,
                  "the race line to start")
         snap = wait_for(lambda: d.editor.latest() if d.editor.latest().plan.race is not None
-                        else None, "the race line to be published", timeout_s=120.0)
+                        else None, "the race line to be published")
         assert snap.plan.trajectory.gate_times_s[-1] < before.gate_times_s[-1]
         assert snap.plan.feasibility is not None and snap.plan.feasibility.feasible
         wait_for(lambda: "race line: lap" in d.panel.race_status.content, "the panel's status")
-        page.get_by_text("race line: lap").wait_for()  # what the browser shows
-        assert page.get_by_role("button", name="Cancel").is_disabled()
+        page.get_by_text("race line: lap").wait_for(timeout=TIMEOUT_MS)  # what it shows
+        expect(page.get_by_role("button", name="Cancel")).to_be_disabled(timeout=TIMEOUT_MS)
         wait_for(lambda: d.flight.current().plan.trajectory is snap.plan.trajectory,
                  "the flight to switch to the race line")
     finally:
