@@ -115,11 +115,14 @@ def test_live_figures_stay_true_through_edits_a_timing_change_and_a_controller_s
     edit_flight, edit_t = clock.last
     wait_for(lambda: clock.advanced() >= 1.0, "1 s of flight after the last edit")
     errors = []
-    while clock.advanced() < 4.0:
+
+    def sampled_errors() -> bool:
         data = d.flight.latest().data
         if not data["done"]:
             errors.append(data["position_error_m"])
-        time.sleep(0.05)
+        return clock.advanced() >= 4.0
+
+    wait_for(sampled_errors, "3 s of flight sampled after the blend")
     assert errors and max(errors) < 0.05, max(errors)  # the bug showed 0.3-0.5 m, for good
     # what the plot shows, from the last edit on (the edits' blend incl.), once the panel (its
     # render thread) caught up with the flight
