@@ -241,7 +241,9 @@ class LiveSession:
         if self._thread is not None:
             self._thread.join(timeout_s)
             if self._thread.is_alive():
-                log.warning("the live flight thread did not stop within %s s", timeout_s)
+                # numba's first compile cannot be interrupted; the process ends it
+                log.info("the live flight was still starting (compiling the simulator) after "
+                         "%s s; not waiting for it", timeout_s)
             self._thread = None
 
     @property
