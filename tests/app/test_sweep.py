@@ -187,7 +187,7 @@ def test_a_crashed_run_records_where_it_crashed() -> None:
     assert crashed
     for r in crashed:
         assert r["crash_reason"] == "gate_frame" and r["lap_time_s"] is None
-        gate = int(r["crash_detail"].rsplit(" ", 1)[1])  # "the frame of gate 1"
+        gate = int(r["crash_detail"].rsplit(" ", 1)[1]) - 1  # "the frame of gate 2": 1-based
         centre = np.array(NARROW.gates[gate].position) + r["draw"]["gate_offsets_m"][gate]
         pos = np.array(r["crash_position_m"])
         assert pos.shape == (3,) and np.linalg.norm(pos - centre) < 0.6  # at that gate
