@@ -20,7 +20,7 @@ from trackdesigner.core.planning.pipeline import PlanResult, TimingSpec
 from trackdesigner.core.planning.pipeline import plan_trajectory as _plan
 from trackdesigner.core.planning.race import Progress
 from trackdesigner.core.track.model import Track
-from trackdesigner.core.vehicle.params import Vehicle, VehicleLimits
+from trackdesigner.core.vehicle.params import PRESETS, Vehicle, VehicleLimits
 from trackdesigner.io.files import load_track
 from trackdesigner.io.vehicle_files import load_vehicle
 
@@ -42,8 +42,9 @@ def _vehicle(vehicle: object) -> Vehicle:
         return vehicle
     if isinstance(vehicle, str | os.PathLike):
         return load_vehicle(vehicle if isinstance(vehicle, str) else Path(vehicle))
-    raise TypeError(f"plan_trajectory: vehicle must be a Vehicle, a preset name ('racer', "
-                    f"'crazyflie', 'cpc') or a vehicle .json file, got {type(vehicle).__name__}")
+    names = ", ".join(repr(name) for name in PRESETS)
+    raise TypeError(f"plan_trajectory: vehicle must be a Vehicle, a preset name ({names}) or "
+                    f"a vehicle .json file, got {type(vehicle).__name__}")
 
 
 def plan_trajectory(track: Track | str | os.PathLike[str], options: PlannerOptions | None = None,
