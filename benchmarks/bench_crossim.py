@@ -55,6 +55,17 @@ from trackdesigner.core.sim.simulation import SimConfig, Simulation
 from trackdesigner.core.track.model import Gate, StartPose, Track
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 
+CRAZYFLOW_PARAMS = ("utiasDSL/crazyflow 0.4.0, crazyflow/control/mellinger/params.toml "
+                    "[cf21B_500.core]")
+STATE_THRUST_GAIN = 132000.0 * (4 * 0.2) / 65535.0 * 0.0393 / 0.0434
+"""crazyflow's state interface (the firmware's Mellinger position controller) turns an
+acceleration command ``a`` into the collective thrust ``STATE_THRUST_GAIN m (a + g e_z)`` on the
+cf21B_500 (m = 0.0434 kg, params.toml of crazyflow/dynamics): it computes the force with a
+0.0393 kg mass model, then maps it to PWM with ``mass_thrust`` = 132000 and back to newtons
+with ``thrust_max`` 4 x 0.2 N over ``pwm_max`` 65535 (``CRAZYFLOW_PARAMS``): 1.459. Flown raw,
+its drone hovers 8 cm above the setpoint and overshoots every acceleration by half. Our
+adapter (:func:`crazyflow_fly`, ``calibrated``) sends ``(a + g e_z) / gain - g e_z`` instead,
+as a team racing through that interface calibrates its feedforward; both are flown."""
 HOVER_M = (0.0, 0.0, 1.0)
 """Where both simulators hover before the step, world m."""
 STEP_M = 1.0
@@ -253,7 +264,8 @@ def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
     return np.array(times), np.array(pos)
 
 
-def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0
+def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0, *,
+                  ff_scale: float = 1.0, lead_s: float = 0.0
                   ) -> tuple[FloatArray, FloatArray]:
     """Fly ``traj`` in crazyflow through its state interface, as lsy_drone_racing's state
     controller does: the reference position, velocity, acceleration and yaw sampled at 50 Hz
@@ -282,8 +294,9 @@ def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0
     times, pos = [0.0], [start.copy()]
     for k in range(n):
         if k % per == 0:
-            p, v, a, psi, _ = sampler.sample(k / freq)
-            cmd[0, 0, 0:3], cmd[0, 0, 3:6], cmd[0, 0, 6:9] = p[0], v[0], a[0]
+            p, v, a, psi, _ = sampler.sample(min(k / freq + lead_s, traj.duration_s))
+            a_cmd = ff_scale * (a[0] + np.array([0.0, 0.0, 9.81])) - np.array([0.0, 0.0, 9.81])
+            cmd[0, 0, 0:3], cmd[0, 0, 3:6], cmd[0, 0, 6:9] = p[0], v[0], a_cmd
             half = 0.5 * float(psi[0])
             cmd[0, 0, 9:13] = (0.0, 0.0, np.sin(half), np.cos(half))  # xyzw
             sim.state_control(cmd)
