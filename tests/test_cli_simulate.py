@@ -69,6 +69,30 @@ def test_simulate_refuses_unknown_controller(capsys: pytest.CaptureFixture[str])
     assert info.value.code == 2
 
 
+@pytest.mark.parametrize("argv,controller,horizon,rate", [
+    (["--race"], "mpc", 25, 50.0),  # RACE_MPC
+    (["--race", "--controller", "lqr"], "lqr", 25, 50.0),
+    (["--race", "--controller", "mpc", "--horizon", "30"], "mpc", 30, 50.0),
+    ([], "lqr", 10, 20.0),
+    (["--speed", "6", "--controller", "mpc"], "mpc", 10, 20.0),
+])
+def test_simulate_flies_a_race_line_with_the_mpc_by_default(
+        argv: list[str], controller: str, horizon: int, rate: float) -> None:
+    from trackdesigner.cli import build_parser
+    from trackdesigner.cli.commands import simulate_controller
+    from trackdesigner.cli.options import flight_spec
+
+    args = build_parser().parse_args(["simulate", *argv])
+    spec = flight_spec(args, simulate_controller(args))
+    assert (spec.controller, spec.mpc_horizon, spec.mpc_rate_hz) == (controller, horizon, rate)
+
+
+def test_simulate_help_names_the_default_controller(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    assert "default: mpc with --race" in " ".join(capsys.readouterr().out.split())
+
+
 def test_simulate_with_the_mpc(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["simulate", "--controller", "mpc", "--speed", "6", "--duration", "12",
                  "--json"]) == 0

@@ -79,8 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_track_arguments(m)
     add_planner_arguments(m)
     f = m.add_argument_group("flight")
-    f.add_argument("--controller", choices=("lqr", "mpc"), default="lqr",
-                   help="outer controller on the flat model (default %(default)s)")
+    f.add_argument("--controller", choices=("lqr", "mpc"), default=None,
+                   help="outer controller on the flat model (default: mpc with --race, at "
+                        "its race preset, else lqr)")
     add_flight_arguments(f)
     add_disturbance_arguments(f)
     o = m.add_argument_group("output")

@@ -208,6 +208,14 @@ def unflyable_plan(plan: Plan) -> str | None:
     return unflyable_message(plan, plan.track)
 
 
+def simulate_controller(args: argparse.Namespace) -> str:
+    """``simulate``'s outer controller: ``--controller``, else the MPC for a race line
+    (``--race``, flown at ``RACE_MPC``) and the LQR for every other timing."""
+    if args.controller is not None:
+        return str(args.controller)
+    return "mpc" if args.race else "lqr"
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from trackdesigner.app.flight import new_simulation
     from trackdesigner.app.summary import flight_summary
@@ -216,7 +224,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_dir("--out", args.out)
-    plan = plan_from_arguments(args, args.controller)
+    plan = plan_from_arguments(args, simulate_controller(args))
     start = start_up(plan, quiet=not shows_status(args))
     sim = new_simulation(plan)
     result = run_with_progress(sim, show=shows_status(args))
