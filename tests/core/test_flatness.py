@@ -24,6 +24,7 @@ from trackdesigner.core.vehicle.flatness import (
     flat_to_attitude,
     heading_target,
     heading_weight,
+    limit_tilt_into,
     rotation_zyx,
     tilt_attitude,
 )
@@ -199,3 +200,52 @@ def test_collective_thrust_clips_to_the_minimum() -> None:
     assert collective_thrust(a, down, 40.0, 2.0) == 2.0
     assert collective_thrust(np.array([0.0, 0.0, -30.0]), down, 40.0, 2.0) == pytest.approx(
         30.0 - GRAVITY_MPS2)
+
+
+def _limited(accel: np.ndarray, jerk: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray,
+                                                                          bool]:
+    a, j = np.array(accel, dtype=float), np.empty(3)
+    bounded = limit_tilt_into(a, np.asarray(jerk, dtype=float), limit, np.array([0.0, 0.0, 1.0]),
+                              j)
+    return a, j, bounded
+
+
+def _tilt(accel: np.ndarray) -> float:
+    f = accel + np.array([0.0, 0.0, GRAVITY_MPS2])
+    return math.atan2(math.hypot(f[0], f[1]), f[2])
+
+
+@pytest.mark.parametrize("accel", [(30.0, -10.0, 2.0), (5.0, 0.0, -9.0), (3.0, 4.0, -30.0),
+                                   (0.0, 0.0, -20.0)])
+@pytest.mark.parametrize("limit_deg", [40.0, 45.0, 90.0, 135.0])
+def test_limit_tilt_bounds_the_thrust_direction_vertical_first(accel: tuple[float, ...],
+                                                              limit_deg: float) -> None:
+    limit = math.radians(limit_deg)
+    a0 = np.array(accel)
+    jerk = np.array([3.0, -2.0, 1.5])
+    a, j, bounded = _limited(a0, jerk, limit)
+    assert bounded == (_tilt(a0) > limit)
+    if not bounded:
+        np.testing.assert_array_equal(a, a0)
+        np.testing.assert_array_equal(j, jerk)
+        return
+    assert _tilt(a) == pytest.approx(limit, abs=1e-9)
+    f0, f = a0[2] + GRAVITY_MPS2, a[2] + GRAVITY_MPS2
+    if f0 > 0.0 and limit_deg < 90.0:  # the vertical component kept, the horizontal scaled
+        assert f == pytest.approx(f0, rel=1e-12)
+        assert a[0] * a0[1] - a[1] * a0[0] == pytest.approx(0.0, abs=1e-9)
+        assert a[:2] @ a0[:2] > 0.0
+    # the bounded command's rate is the derivative of the bound along the jerk
+    h = 1e-6
+    plus, _, _ = _limited(a0 + h * jerk, jerk, limit)
+    minus, _, _ = _limited(a0 - h * jerk, jerk, limit)
+    if np.linalg.norm(a0[:2]) > 0.0:
+        np.testing.assert_allclose(j, (plus - minus) / (2 * h), atol=1e-5)
+
+
+def test_limit_tilt_without_a_limit_changes_nothing() -> None:
+    a0, jerk = np.array([0.0, 30.0, -40.0]), np.array([1.0, 2.0, 3.0])  # upside down
+    a, j, bounded = _limited(a0, jerk, math.pi)
+    assert not bounded
+    np.testing.assert_array_equal(a, a0)
+    np.testing.assert_array_equal(j, jerk)

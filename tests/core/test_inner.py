@@ -29,8 +29,10 @@ from trackdesigner.core.vehicle.inner import (
     LOG_RATE_SP,
     LOG_ROLL_SP,
     LOG_ROTOR_CMD,
+    LOG_SATURATED,
     LOG_SIZE,
     LOG_THRUST,
+    LOG_TILT_SP,
     InnerLoopGains,
     attitude_control,
     default_gains,
@@ -243,6 +245,31 @@ def test_constant_acceleration_is_achieved(vehicle: Vehicle, accel: tuple[float,
     np.testing.assert_allclose(_euler_rpy(x), [roll, pitch, 0.3], atol=1e-3)
     assert log[-1, LOG_THRUST] == pytest.approx(
         v.mass_kg * np.linalg.norm(a + np.array([0.0, 0.0, GRAVITY_MPS2])), rel=1e-3)
+
+
+def test_the_flight_honours_the_vehicles_tilt_limit() -> None:
+    """An acceleration beyond the tilt cone (72 deg) is flown at the 45 deg limit, vertical
+    first (the height held); the same vehicle without a limit tilts to 72 deg."""
+    a = np.array([30.0, 10.0, 0.0])
+    tilts, heights = {}, {}
+    for limit in (CRAZYFLIE.max_tilt_rad, math.pi):
+        v = replace(CRAZYFLIE, max_tilt_rad=limit)
+        x0 = hover_state(v, (0.0, 0.0, 50.0), 0.0)
+        states = np.empty((1500, STATE_SIZE))
+        params, g = pack_vehicle(v), pack_gains(default_gains(v))
+        log = np.empty((1500, LOG_SIZE))
+        run_inner(x0, new_inner_state(), a, 0.0, 0.0, 1500, DT, params, g, np.zeros((1500, 3)),
+                  np.empty((1501, 3)), log, states)
+        q = states[:, QUAT:QUAT + 4]
+        tilt = np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1, 1)))
+        tilts[limit], heights[limit] = tilt, states[:, 2]
+        assert np.degrees(np.nanmax(log[:, LOG_TILT_SP])) <= math.degrees(limit) + 1e-9
+        assert set(np.unique(log[:, LOG_SATURATED])) <= {0.0, 1.0}
+    limited, free = tilts[CRAZYFLIE.max_tilt_rad], tilts[math.pi]
+    assert limited.max() <= 45.0 + 1.0
+    assert limited[-500:].min() > 44.0  # flown at the limit
+    assert free[-500:].min() > 70.0  # tan(72 deg) = |(30, 10)| / g
+    assert abs(heights[CRAZYFLIE.max_tilt_rad][-1] - 50.0) < 0.5  # vertical first
 
 
 def test_constant_acceleration_with_drag_loses_the_drag() -> None:

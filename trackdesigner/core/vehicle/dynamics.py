@@ -77,7 +77,8 @@ P_ROTOR_POS = 18  # rotor (x, y) body positions, 4 x 2 row-major (8 entries), m
 P_YAW_SIGNS = 26  # ROTOR_YAW_SIGNS (4 entries)
 P_ALLOCATION = 30  # allocation matrix A (4 x 4 row-major): w^2 -> [T, tau_x, tau_y, tau_z]
 P_MIXER = 46  # A^-1 (4 x 4 row-major): [T N, tau N m] -> w^2 (rad/s)^2
-PARAMS_SIZE = 62
+P_MAX_TILT = 62  # max_tilt_rad: the flatness map bounds the thrust direction's tilt (pi: none)
+PARAMS_SIZE = 63
 
 GROUND_FRICTION_TIME_S = 0.05
 """Default ground friction time constant T_f, s (sliding speed and spin decay by 1/e)."""
@@ -108,6 +109,7 @@ def pack_vehicle(vehicle: Vehicle, *, ground_friction_time_s: float = GROUND_FRI
     alloc = vehicle.allocation_matrix
     p[P_ALLOCATION:P_ALLOCATION + 16] = alloc.ravel()
     p[P_MIXER:P_MIXER + 16] = np.linalg.inv(alloc).ravel()
+    p[P_MAX_TILT] = vehicle.max_tilt_rad
     return p
 
 

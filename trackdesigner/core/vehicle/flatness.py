@@ -51,6 +51,7 @@ MIN_THRUST_DIRECTION_MPS2 = 1e-6  # below this |f| the thrust direction is undef
 HEADING_FADE = 0.25
 """Where the thrust axis comes closer than asin(0.25) = 14.5 deg to the heading direction
 (+-x_C), the heading's rotation fades linearly to zero (the heading is undefined on the axis)."""
+TILT_LIMITED_MIN_MPS2 = 1e-3  # a tilt-bounded thrust vector keeps at least this length
 FEEDFORWARD_MIN_THRUST_MPS2 = 1.0  # the rate feed-forward divides by max(|f|, this)
 
 
@@ -99,6 +100,56 @@ def collective_thrust(accel_des: FloatArray, body_z: FloatArray, max_thrust_mps2
     t = (accel_des[0] * body_z[0] + accel_des[1] * body_z[1]
          + (accel_des[2] + GRAVITY_MPS2) * body_z[2])
     return min(max(t, min_thrust_mps2), max_thrust_mps2)
+
+
+@njit(cache=True, nogil=True)
+def limit_tilt_into(accel: FloatArray, jerk: FloatArray, max_tilt_rad: float,
+                    body_z: FloatArray, jerk_out: FloatArray) -> bool:
+    """Bound the tilt of the thrust vector ``f = accel + g e_z`` (world, m/s^2) to
+    ``max_tilt_rad`` in place, and write the rate of the bounded command into ``jerk_out``
+    (3,) m/s^3 (``jerk`` the rate of ``accel``); True if it was bounded.
+
+    Vertical first, as PX4's position controller: below a 90 deg limit with upward thrust
+    (``f_z > 0``) the horizontal part of ``f`` is scaled down to ``f_z tan(max_tilt)`` (tilt
+    = the limit, ``f_z`` kept); otherwise (no upward thrust, or a limit of 90 deg and more)
+    ``f`` becomes its projection ``(f . d) d`` on the cone's edge ``d`` in its own vertical
+    plane (what eq. 22's thrust would give along ``d``; at least ``TILT_LIMITED_MIN_MPS2``,
+    so that the direction stays defined). Straight down (no horizontal part) the plane is the
+    one of ``body_z`` (world, unit; else world x). ``max_tilt_rad >= pi``: no limit, the
+    command is unchanged."""
+    for j in range(3):
+        jerk_out[j] = jerk[j]
+    if max_tilt_rad >= math.pi:
+        return False
+    fx, fy, fz = accel[0], accel[1], accel[2] + GRAVITY_MPS2
+    h = math.sqrt(fx * fx + fy * fy)
+    if math.atan2(h, fz) <= max_tilt_rad:
+        return False
+    if h > 0.0:
+        ux, uy = fx / h, fy / h
+    else:
+        bh = math.hypot(body_z[0], body_z[1])
+        ux, uy = (body_z[0] / bh, body_z[1] / bh) if bh > 0.0 else (1.0, 0.0)
+    jx, jy, jz = jerk[0], jerk[1], jerk[2]
+    # u' = (j_h - (u . j_h) u) / |f_h|: the turn of the horizontal direction
+    ju = ux * jx + uy * jy
+    dux, duy = ((jx - ju * ux) / h, (jy - ju * uy) / h) if h > 0.0 else (0.0, 0.0)
+    cl, sl = math.cos(max_tilt_rad), math.sin(max_tilt_rad)
+    if fz > 0.0 and cl > 0.0:  # keep f_z, the horizontal part to f_z tan(limit)
+        t = sl / cl
+        k, dk = fz * t, jz * t
+        accel[0], accel[1] = k * ux, k * uy
+        jerk_out[0], jerk_out[1], jerk_out[2] = dk * ux + k * dux, dk * uy + k * duy, jz
+        return True
+    sp = cl * fz + sl * h  # f . d, d = cos(limit) e_z + sin(limit) u
+    dsp = cl * jz + sl * ju  # (f . d)' = j . d (f . d' = 0)
+    if sp < TILT_LIMITED_MIN_MPS2:
+        sp, dsp = TILT_LIMITED_MIN_MPS2, 0.0
+    accel[0], accel[1], accel[2] = sp * sl * ux, sp * sl * uy, sp * cl - GRAVITY_MPS2
+    jerk_out[0] = dsp * sl * ux + sp * sl * dux
+    jerk_out[1] = dsp * sl * uy + sp * sl * duy
+    jerk_out[2] = dsp * cl
+    return True
 
 
 @njit(cache=True, nogil=True)

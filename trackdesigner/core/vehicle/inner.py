@@ -27,8 +27,10 @@ wxyz body -> world, SI units, radians.
 desired world acceleration, its rate (the jerk feed-forward) and the heading with its rate, and
 applies the flatness map at any attitude (``flatness.py``): within the period the command
 moves on as ``a(tau) = a_des + jerk tau``, ``psi(tau) = psi_des + psi_rate tau`` (tau the time
-since the call), the desired attitude is :func:`~.flatness.desired_attitude` from the current
-attitude (tilt first, then heading) and ``ff`` is :func:`~.flatness.body_rate_feedforward`.
+since the call), bounded to the vehicle's tilt limit (:func:`~.flatness.limit_tilt_into`,
+vertical first; a vehicle without one flies it as it is), the desired attitude is
+:func:`~.flatness.desired_attitude` from the current attitude (tilt first, then heading) and
+``ff`` is :func:`~.flatness.body_rate_feedforward`.
 :func:`run_attitude` (Euler attitude + thrust commanded directly, ``ff = (0, 0, yaw_rate)``)
 and :func:`run_rates` (body rates + thrust) are the same loop entered lower down, for tuning
 and tests.
@@ -49,6 +51,7 @@ from trackdesigner.core.vehicle.flatness import (
     body_rate_feedforward,
     collective_thrust,
     desired_attitude,
+    limit_tilt_into,
     quat_axes,
     quat_from_zyx,
     roll_pitch_of_quat,
@@ -66,7 +69,8 @@ C_STEP = 10  # physics steps taken (float); the attitude loop runs when it is 0 
 C_ROLL_SP = 11  # current roll setpoint (ZYX Euler of the attitude setpoint), rad
 C_PITCH_SP = 12  # current pitch setpoint (ZYX Euler of the attitude setpoint), rad
 C_SATURATED = 13  # 1.0 if the last mixer call saturated (freezes the integrator)
-CTRL_SIZE = 14
+C_TILT_SP = 14  # tilt of the current attitude setpoint's body z, rad
+CTRL_SIZE = 15
 
 # --- log columns (log_out has shape (n_steps, LOG_SIZE), or (0, LOG_SIZE) to skip) ----------
 LOG_THRUST = 0  # collective thrust command, N
@@ -74,10 +78,12 @@ LOG_RATE_SP = 1  # body-rate setpoint (3 columns), rad/s
 LOG_ROTOR_CMD = 4  # rotor speed commands (4 columns), rad/s
 LOG_ROLL_SP = 8  # roll setpoint, rad: ZYX Euler of the attitude setpoint (NaN under run_rates)
 LOG_PITCH_SP = 9  # pitch setpoint, rad, likewise
-LOG_SIZE = 10
+LOG_TILT_SP = 10  # tilt of the attitude setpoint's body z from world z, rad (NaN, run_rates)
+LOG_SATURATED = 11  # 1.0 if the mixer saturated (a rotor command at its min or max), else 0.0
+LOG_SIZE = 12
 LOG_COLUMNS = ("thrust_cmd_n", "rate_sp_x_rad_s", "rate_sp_y_rad_s", "rate_sp_z_rad_s",
                "rotor1_cmd_rad_s", "rotor2_cmd_rad_s", "rotor3_cmd_rad_s", "rotor4_cmd_rad_s",
-               "roll_sp_rad", "pitch_sp_rad")
+               "roll_sp_rad", "pitch_sp_rad", "tilt_sp_rad", "saturated")
 """Names of the LOG_SIZE log columns, in order."""
 
 # --- gains vector (pack_gains) ----------------------------------------------------------------
@@ -380,6 +386,7 @@ def run_steps(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, ya
     cmd = np.empty(4)
     rate_sp = ctrl[C_RATE_SP:C_RATE_SP + 3]
     accel = np.empty(3)
+    jerk_cmd = np.empty(3)
     ff = np.zeros(3)
     period = max(1, int(gains[G_ATT_PERIOD]))
     mass, tmax = params[dyn.P_MASS], params[dyn.P_MAX_THRUST_MPS2]
@@ -398,6 +405,7 @@ def run_steps(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, ya
             ctrl[C_THRUST] = target[3]
             ctrl[C_ROLL_SP] = np.nan
             ctrl[C_PITCH_SP] = np.nan
+            ctrl[C_TILT_SP] = np.nan
         elif int(ctrl[C_STEP]) % period == 0:
             if mode == _MODE_ACCEL:
                 tau = i * dt_s
@@ -405,9 +413,12 @@ def run_steps(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, ya
                     accel[j] = target[j] + jerk_ff[j] * tau
                 yaw = target[3] + yaw_rate_ff * tau
                 r = quat_axes(q)
+                # the thrust direction within the vehicle's tilt limit (none: unchanged)
+                limit_tilt_into(accel, jerk_ff, params[dyn.P_MAX_TILT], r[:, 2].copy(),
+                                jerk_cmd)
                 ctrl[C_THRUST] = collective_thrust(accel, r[:, 2].copy(), tmax, tmin) * mass
                 q_des = desired_attitude(accel, yaw, q)
-                ff = body_rate_feedforward(q, accel, jerk_ff, yaw, yaw_rate_ff)
+                ff = body_rate_feedforward(q, accel, jerk_cmd, yaw, yaw_rate_ff)
             else:
                 q_des = quat_from_zyx(target[2], target[1], target[0])
                 ff[0], ff[1], ff[2] = 0.0, 0.0, yaw_rate_ff
@@ -415,6 +426,8 @@ def run_steps(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, ya
             roll, pitch = roll_pitch_of_quat(q_des)
             ctrl[C_ROLL_SP] = roll
             ctrl[C_PITCH_SP] = pitch
+            ctrl[C_TILT_SP] = math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (
+                q_des[1] * q_des[1] + q_des[2] * q_des[2]))))
             _attitude_into(q, w, q_des, ff, gains, rate_sp)
         _rate_into(w, rate_sp, ctrl, dt_s, params, gains, torque)
         sat = _mix_into(ctrl[C_THRUST], torque, params, cmd)
@@ -427,6 +440,8 @@ def run_steps(x: FloatArray, ctrl: FloatArray, mode: int, target: FloatArray, ya
                 log_out[i, LOG_ROTOR_CMD + j] = cmd[j]
             log_out[i, LOG_ROLL_SP] = ctrl[C_ROLL_SP]
             log_out[i, LOG_PITCH_SP] = ctrl[C_PITCH_SP]
+            log_out[i, LOG_TILT_SP] = ctrl[C_TILT_SP]
+            log_out[i, LOG_SATURATED] = ctrl[C_SATURATED]
         dyn.rk4_into(xs, cmd, wind[i], plant, dt_s, work, xs)
         for j in range(3):
             path_out[i + 1, j] = xs[dyn.POS + j]
@@ -448,7 +463,9 @@ def run_inner(x: FloatArray, ctrl: FloatArray, accel_des_world: FloatArray, yaw_
     The command moves on within the call: ``a(tau) = accel_des_world + jerk_ff tau`` (m/s^2,
     world; ``jerk_ff`` (3,) m/s^3, default zeros) and ``psi(tau) = yaw_des + yaw_rate_ff
     tau`` (rad), tau the time since the call's first step. Every ``attitude_period_steps``
-    steps (counted across calls by ``ctrl``): thrust ``= collective_thrust(a, current body
+    steps (counted across calls by ``ctrl``): ``a`` bounded to the vehicle's tilt limit
+    (``params[P_MAX_TILT]``, :func:`~.flatness.limit_tilt_into`: vertical first), thrust
+    ``= collective_thrust(a, current body
     z, max_thrust, min_thrust) * mass`` (eq. 22), the attitude setpoint
     ``desired_attitude(a, psi, q)`` (tilt first, any attitude) and the body-rate
     feed-forward ``body_rate_feedforward(q, a, jerk_ff, psi, yaw_rate_ff)``, then the
