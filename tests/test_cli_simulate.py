@@ -13,7 +13,9 @@ DATA = Path(__file__).resolve().parent / "data"
 SIM_KEYS = {"controller", "completed", "crashed", "crash_reason", "gates_passed", "gates_total",
             "lap_times_s", "rmse_position_m", "max_position_error_m", "rmse_velocity_mps",
             "mean_speed_mps", "max_speed_mps", "max_tilt_deg", "sim_time_s", "wall_time_s",
-            "realtime_factor", "controller_solve_ms_p50", "controller_solve_ms_p99"}
+            "realtime_factor", "controller_solve_ms_p50", "controller_solve_ms_p99",
+            "max_tilt_time_s", "max_commanded_tilt_deg", "rotor_saturated_fraction",
+            "longest_rotor_saturation_s", "tilt_limit_deg", "tilt_limit_exceeded", "warnings"}
 
 
 def test_simulate_json_and_outputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -28,6 +30,9 @@ def test_simulate_json_and_outputs(capsys: pytest.CaptureFixture[str], tmp_path:
     header = (out / "flight.csv").read_text().split("\n", 1)[0].split(",")
     assert header[:4] == ["t_s", "x_m", "y_m", "z_m"] and "rotor1_rad_s" in header
     assert "x_ref_m" in header and "thrust_cmd_n" in header
+    assert header[-4:] == ["pitch_sp_rad", "tilt_sp_rad", "saturated", "tilt_rad"]
+    assert m["tilt_limit_deg"] is None and m["tilt_limit_exceeded"] is False  # the racer
+    assert 0.0 <= m["rotor_saturated_fraction"] <= 1.0
     rows = (out / "flight.csv").read_text().strip().split("\n")
     assert len(rows) == 10001
     assert (out / "flight.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -44,6 +49,7 @@ def test_simulate_summary_and_lsy_track(capsys: pytest.CaptureFixture[str]) -> N
                  "--speed", "1.0", "--yaw", "zero"])
     text = capsys.readouterr().out
     assert "controller     lqr:" in text and "gates" in text
+    assert "max tilt" in text and "(limit 45)" in text and "rotors         saturated" in text
     failed = "CRASHED" in text or "MISSED A GATE" in text
     assert code == (3 if failed else 0)  # the exit code tells what the summary says
 

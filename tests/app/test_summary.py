@@ -66,3 +66,16 @@ def test_the_advice_for_the_arena_goes_the_right_way_and_names_the_gate(
     assert words in advice and "raise the gates" not in advice
     ground = Violation(ViolationKind.GROUND, t - 0.01, t + 0.01, 2, 0.1, 0.2, "m")
     assert contact_advice(ground, plan.track, plan.trajectory).startswith("raise Gate3 (gate 3)")
+
+
+def test_a_flight_beyond_the_tilt_limit_is_a_warning() -> None:
+    from trackdesigner.app.summary import flight_summary, flight_warnings
+    from trackdesigner.io.builtin import default_track
+
+    metrics = {"max_tilt_deg": 47.23, "max_tilt_time_s": 1.719, "tilt_limit_deg": 45.0,
+               "tilt_limit_exceeded": True}
+    words = "the flight tilted to 47.2 deg at t = 1.72 s, beyond the vehicle's 45 deg tilt limit"
+    assert flight_warnings(metrics) == [words]
+    assert flight_summary(metrics, default_track())["warnings"] == [words]
+    assert flight_warnings({**metrics, "tilt_limit_exceeded": False}) == []
+    assert flight_warnings({"max_tilt_deg": 170.0}) == []  # no limit declared

@@ -205,3 +205,51 @@ def test_the_compiled_lqr_batches_fly_the_same_flight_as_stepping(case: str) -> 
         assert np.array_equal(batched.states, stepped.states)
         assert np.array_equal(batched.inner_log, stepped.inner_log)
     assert m > 0
+
+
+def test_a_flight_commanded_beyond_the_tilt_limit_stays_within_it() -> None:
+    """An LQR built for the crazyflie without its tilt limit commands up to 80 deg on the
+    built-in track at 14 m/s; the crazyflie (45 deg) flies within its limit, and says so;
+    without the limit the same commands are flown at 70 deg."""
+    import math
+    from dataclasses import replace
+
+    cf = get_vehicle("crazyflie")
+    free = replace(cf, max_tilt_rad=math.pi)
+    track = default_track()
+    traj = plan_trajectory(track, timing=TimingSpec(speed_mps=14.0)).trajectory
+    cfg = SimConfig(duration_s=3.0)
+    limited = Simulation(track, traj, cf, LQRController(free), cfg).run().metrics
+    assert limited["max_commanded_tilt_deg"] > 60.0  # measured 80
+    assert limited["max_tilt_deg"] <= 45.0 + 1.0  # measured 45.7
+    assert limited["tilt_limit_deg"] == pytest.approx(45.0)
+    assert limited["tilt_limit_exceeded"] is False
+    assert 0.0 <= limited["rotor_saturated_fraction"] <= 1.0
+    assert limited["longest_rotor_saturation_s"] >= 0.0
+    unlimited = Simulation(track, traj, free, LQRController(free), cfg).run().metrics
+    assert unlimited["max_tilt_deg"] > 60.0  # measured 70
+    assert unlimited["tilt_limit_deg"] is None and unlimited["tilt_limit_exceeded"] is False
+
+
+def test_tilt_and_saturation_report_a_flight_beyond_the_limit() -> None:
+    import math
+
+    from trackdesigner.core.sim.simulation import longest_run, tilt_and_saturation
+
+    times = np.arange(1, 11) * 0.001
+    tilt = np.array([10.0, 20.0, 44.0, 45.5, 47.2, 46.0, 30.0, 20.0, 10.0, 5.0])
+    saturated = np.array([0, 1, 1, 0, 1, 1, 1, 0, 0, 0], dtype=bool)
+    commands = np.array([[9.81, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]])
+    m = tilt_and_saturation(times, tilt, saturated, commands, math.radians(45.0), 0.001)
+    assert m["tilt_limit_exceeded"] is True and m["tilt_limit_deg"] == pytest.approx(45.0)
+    assert m["max_tilt_time_s"] == pytest.approx(0.005)
+    assert m["max_commanded_tilt_deg"] == pytest.approx(45.0)
+    assert m["rotor_saturated_fraction"] == pytest.approx(0.5)
+    assert m["longest_rotor_saturation_s"] == pytest.approx(0.003)
+    within = tilt_and_saturation(times, np.minimum(tilt, 45.9), None, commands,
+                                 math.radians(45.0), 0.001)  # within the 1 deg tolerance
+    assert within["tilt_limit_exceeded"] is False
+    assert within["rotor_saturated_fraction"] is None
+    free = tilt_and_saturation(times, tilt, saturated, commands, math.pi, 0.001)
+    assert free["tilt_limit_deg"] is None and free["tilt_limit_exceeded"] is False
+    assert longest_run(np.zeros(3, dtype=bool)) == 0

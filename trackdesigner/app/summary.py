@@ -146,10 +146,21 @@ def track_warnings(track: Track) -> list[str]:
     return [*ground_warnings(track), *obstacle_warnings(track)]
 
 
+def flight_warnings(metrics: Mapping[str, Any]) -> list[str]:
+    """What went beyond the vehicle's declared limits in a flight, in words (its tilt past
+    the tilt limit, ``tilt_limit_exceeded``); empty if nothing."""
+    if not metrics.get("tilt_limit_exceeded"):
+        return []
+    when = metrics.get("max_tilt_time_s")
+    at = f" at t = {when:.2f} s" if when is not None else ""
+    return [f"the flight tilted to {metrics['max_tilt_deg']:.1f} deg{at}, beyond the "
+            f"vehicle's {metrics['tilt_limit_deg']:g} deg tilt limit"]
+
+
 def flight_summary(metrics: Mapping[str, Any], track: Track) -> dict[str, Any]:
     """The ``simulate --json`` object: a flight's ``metrics`` and the ``warnings`` of the
-    ``track`` flown (:func:`track_warnings`)."""
-    return {**metrics, "warnings": track_warnings(track)}
+    ``track`` flown (:func:`track_warnings`) and of the flight (:func:`flight_warnings`)."""
+    return {**metrics, "warnings": [*track_warnings(track), *flight_warnings(metrics)]}
 
 
 def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str, Any]:

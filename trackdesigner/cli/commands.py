@@ -330,7 +330,11 @@ def print_flight(m: dict[str, Any]) -> None:
                                               for x in m["lap_rmse_position_m"]) + " m"]
          if len(m.get("lap_rmse_position_m", ())) > 1 else []) + [
         f"speed          mean {m['mean_speed_mps']:.2f} m/s, max {m['max_speed_mps']:.2f} m/s; "
-        f"max tilt {m['max_tilt_deg']:.1f} deg",
+        f"max tilt {m['max_tilt_deg']:.1f} deg"
+        + (f" (limit {m['tilt_limit_deg']:g})" if m.get("tilt_limit_deg") is not None else ""),
+    ] + ([f"rotors         saturated {100 * m['rotor_saturated_fraction']:.1f} % of the time, "
+          f"longest {m['longest_rotor_saturation_s']:.3f} s"]
+         if m.get("rotor_saturated_fraction") is not None else []) + [
         f"time           {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.3f} s "
         f"({m['realtime_factor']:.0f}x real time)"
         + (f"; start-up before it {m['startup_s']:.2f} s"

@@ -21,6 +21,10 @@ REFERENCE_COLUMNS = ("x_ref_m", "y_ref_m", "z_ref_m", "vx_ref_mps", "vy_ref_mps"
 COMMAND_COLUMNS = ("ax_des_mps2", "ay_des_mps2", "az_des_mps2", "yaw_des_rad",
                    "yaw_rate_ff_rad_s")
 
+DERIVED_COLUMNS = ("tilt_rad",)
+"""After the inner loop's (``LOG_COLUMNS``, which end with the setpoint's ``tilt_sp_rad`` and
+``saturated``): the flown tilt, the angle of body z from world z, rad."""
+
 
 def flight_table(result: SimResult) -> tuple[list[str], np.ndarray]:
     """Column names and the (M, C) table of the CSV log: one row per physics step."""
@@ -28,10 +32,13 @@ def flight_table(result: SimResult) -> tuple[list[str], np.ndarray]:
     k = np.minimum(np.searchsorted(result.outer_times_s, result.times_s - 1e-12,
                                    side="right") - 1, max(result.commands.shape[0] - 1, 0))
     commands = result.commands[k] if result.commands.size else np.zeros((m, 5))
+    q = result.states[:, dyn.QUAT:dyn.QUAT + 4]
+    tilt = np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0))
     table = np.column_stack([result.times_s, result.states, result.reference_position,
                              result.reference_velocity, result.reference_yaw, commands,
-                             result.inner_log])
-    names = ["t_s", *STATE_COLUMNS, *REFERENCE_COLUMNS, *COMMAND_COLUMNS, *LOG_COLUMNS]
+                             result.inner_log, tilt])
+    names = ["t_s", *STATE_COLUMNS, *REFERENCE_COLUMNS, *COMMAND_COLUMNS, *LOG_COLUMNS,
+             *DERIVED_COLUMNS]
     return names, table
 
 

@@ -31,6 +31,7 @@ from trackdesigner.core.track.model import Track, effective_start
 from trackdesigner.core.vehicle import dynamics as dyn
 from trackdesigner.core.vehicle.inner import (
     LOG_COLUMNS,
+    LOG_SATURATED,
     MODE_ACCEL,
     InnerLoopGains,
     default_gains,
@@ -39,8 +40,10 @@ from trackdesigner.core.vehicle.inner import (
     run_inner,
     run_steps,
 )
-from trackdesigner.core.vehicle.params import Vehicle
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 
+TILT_LIMIT_TOLERANCE_DEG = 1.0
+"""A flight whose tilt exceeds the vehicle's declared limit by more than this is reported."""
 GROUND_START_M = 0.05  # a start pose at or below this height rests on the ground
 BATCH_PERIODS = 25  # the compiled LQR path runs this many outer periods per call
 _NO_POSITIONS = np.zeros((0, 3))  # the LQR predicts nothing (shared, never written)
@@ -625,6 +628,8 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         tilt = np.degrees(np.arccos(np.clip(bz, -1.0, 1.0)))
     else:
         verr = speed = tilt = np.zeros(1)
+    logged = sim.config.log and times.size > 0
+    saturated = (sim.inner_log[:times.size, LOG_SATURATED] != 0.0) if logged else None
     sim_time = float(times[-1]) if times.size else 0.0
     length = float(np.sum(np.linalg.norm(np.diff(sim.path[:times.size + 1], axis=0), axis=1)))
     timed = sim.solve_ms[:sim.k]
@@ -646,6 +651,8 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         "mean_speed_mps": length / sim_time if sim_time > 0 else 0.0,
         "max_speed_mps": float(speed.max()),
         "max_tilt_deg": float(tilt.max()),
+        **tilt_and_saturation(times, tilt, saturated, sim.commands[:sim.k],
+                              sim.vehicle.max_tilt_rad, sim.config.physics_dt_s),
         "sim_time_s": sim_time,
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else float("inf"),
@@ -654,6 +661,55 @@ def flight_metrics(sim: Simulation, times: FloatArray, states: FloatArray, p_ref
         "controller_fallbacks": sim.fallbacks,
         "termination": term.value,
         "outcome": flight_outcome(term, r.gates_passed, sim.traj.gate_times_s, sim_time),
+    }
+
+
+def commanded_tilt_deg(commands: FloatArray) -> FloatArray:
+    """The tilt (deg) of the thrust direction ``a_des + g e_z`` the outer controller asked for
+    at each of its steps (``commands`` (C, 5): accel_des (3) m/s^2, ...), before the inner
+    loop bounds it to the vehicle's tilt limit."""
+    f = np.array(commands[:, :3], dtype=float)
+    f[:, 2] += GRAVITY_MPS2
+    return np.degrees(np.arctan2(np.hypot(f[:, 0], f[:, 1]), f[:, 2]))
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """The length of the longest run of True in ``flags`` (1-d bool)."""
+    if not flags.any():
+        return 0
+    padded = np.concatenate([[False], flags, [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    return int((edges[1::2] - edges[::2]).max())
+
+
+def tilt_and_saturation(times: FloatArray, tilt_deg: FloatArray, saturated: np.ndarray | None,
+                        commands: FloatArray, max_tilt_rad: float, dt_s: float
+                        ) -> dict[str, object]:
+    """The flight's tilt against the vehicle's limit and its rotor saturation.
+
+    ``times`` (M,) s and ``tilt_deg`` (M,) the flown tilt per physics step, ``saturated``
+    (M,) bool (the mixer saturated: a rotor at its minimum or maximum speed; None without
+    a log) at the physics step ``dt_s`` s, ``commands`` the outer controller's (C, 5),
+    ``max_tilt_rad`` the vehicle's (pi: no limit). Keys: ``max_tilt_time_s`` (when the peak
+    tilt was flown), ``max_commanded_tilt_deg`` (the outer controller's peak, before the
+    inner loop's tilt bound), ``rotor_saturated_fraction`` (the share of the flight's time
+    with a rotor saturated) and ``longest_rotor_saturation_s`` (None without a log),
+    ``tilt_limit_deg`` (None: no limit) and ``tilt_limit_exceeded`` (the peak above the
+    limit by more than ``TILT_LIMIT_TOLERANCE_DEG``)."""
+    limited = max_tilt_rad < math.pi
+    peak = int(np.argmax(tilt_deg)) if times.size and tilt_deg.size == times.size else None
+    commanded = commanded_tilt_deg(commands) if commands.size else np.zeros(1)
+    limit_deg = math.degrees(max_tilt_rad) if limited else None
+    return {
+        "max_tilt_time_s": float(times[peak]) if peak is not None else None,
+        "max_commanded_tilt_deg": float(commanded.max()),
+        "rotor_saturated_fraction": (float(saturated.mean()) if saturated is not None
+                                     and saturated.size else None),
+        "longest_rotor_saturation_s": (longest_run(saturated) * dt_s if saturated is not None
+                                       else None),
+        "tilt_limit_deg": limit_deg,
+        "tilt_limit_exceeded": bool(limit_deg is not None and tilt_deg.size > 0 and
+                                    float(tilt_deg.max()) > limit_deg + TILT_LIMIT_TOLERANCE_DEG),
     }
 
 
