@@ -208,6 +208,14 @@ def unflyable_plan(plan: Plan) -> str | None:
     return unflyable_message(plan, plan.track)
 
 
+def simulate_controller(args: argparse.Namespace) -> str:
+    """``simulate``'s outer controller: ``--controller``, else the MPC for a race line
+    (``--race``, flown at ``RACE_MPC``) and the LQR for every other timing."""
+    if args.controller is not None:
+        return str(args.controller)
+    return "mpc" if args.race else "lqr"
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from trackdesigner.app.flight import new_simulation
     from trackdesigner.app.summary import flight_summary
@@ -216,7 +224,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_dir("--out", args.out)
-    plan = plan_from_arguments(args, args.controller)
+    plan = plan_from_arguments(args, simulate_controller(args))
     start = start_up(plan, quiet=not shows_status(args))
     sim = new_simulation(plan)
     result = run_with_progress(sim, show=shows_status(args))
@@ -322,7 +330,11 @@ def print_flight(m: dict[str, Any]) -> None:
                                               for x in m["lap_rmse_position_m"]) + " m"]
          if len(m.get("lap_rmse_position_m", ())) > 1 else []) + [
         f"speed          mean {m['mean_speed_mps']:.2f} m/s, max {m['max_speed_mps']:.2f} m/s; "
-        f"max tilt {m['max_tilt_deg']:.1f} deg",
+        f"max tilt {m['max_tilt_deg']:.1f} deg"
+        + (f" (limit {m['tilt_limit_deg']:g})" if m.get("tilt_limit_deg") is not None else ""),
+    ] + ([f"rotors         saturated {100 * m['rotor_saturated_fraction']:.1f} % of the time, "
+          f"longest {m['longest_rotor_saturation_s']:.3f} s"]
+         if m.get("rotor_saturated_fraction") is not None else []) + [
         f"time           {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.3f} s "
         f"({m['realtime_factor']:.0f}x real time)"
         + (f"; start-up before it {m['startup_s']:.2f} s"
