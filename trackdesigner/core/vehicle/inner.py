@@ -53,7 +53,7 @@ from trackdesigner.core.vehicle.flatness import (
     quat_from_zyx,
     roll_pitch_of_quat,
 )
-from trackdesigner.core.vehicle.params import CRAZYFLIE, RACER, Vehicle
+from trackdesigner.core.vehicle.params import CF21B_500, CRAZYFLIE, RACER, Vehicle
 
 Vec3 = tuple[float, float, float]
 
@@ -163,7 +163,52 @@ _TUNED: dict[str, _TunedGains] = {
                              rate_kd=(3.0, 3.0, 1.5), rate_integral_limit_rad_s2=(50.0, 50.0, 25.0),
                              attitude_kp_per_s=(25.0, 25.0, 25.0), attitude_kd=(0.2, 0.2, 0.0)),
 }
-_PRESET_BY_NAME = {"racer": RACER, "crazyflie": CRAZYFLIE}
+
+
+def _mellinger_equivalent() -> _TunedGains:
+    """crazyflow 0.4.0's Mellinger attitude loop for the cf21B_500 as our cascade (issue 24).
+
+    crazyflow/control/mellinger/control.py ``_attitude2force_torque`` (lines 383-429): the
+    torque in PWM units ``tau_pwm = -kR eR + kw (w_des - w) + ki_m int(-eR) + kd_omega d(w_des -
+    w)/dt`` (no yaw derivative), with the firmware's ``eR = vee(R_des^T R - R^T R_des)``, i.e.
+    twice the attitude error for small errors; roll/pitch PWM halved per motor
+    (``force_torque_pwms2pwms``, line 437), ``pwm2force`` linear (``thrust_max / pwm_max`` N per
+    PWM), the torque ``L`` (roll, pitch) or ``thrust2torque`` (yaw) times the mixed forces.
+    Per PWM unit that is an angular acceleration ``c = 2 (thrust_max / pwm_max) L / J`` about
+    x and y and ``4 (thrust_max / pwm_max) k_t / J_zz`` about z, ``k_t`` the plant's torque per
+    newton at hover (the slopes of its rpm2torque over rpm2thrust at 15,900 rpm, 5.85e-3 m:
+    the rotor speeds are solved with the controller's 5.94e-3, the plant turns them into
+    torque with its curves). Our ``J (kp (kp_att e - w) + ki int(..) - kd dw/dt)`` matches
+    it exactly with ``kp = c kw``, ``kp_att = 2 kR / kw``, ``kd = c kd_omega``, attitude kd
+    0, and for yaw (crazyflow integrates the attitude error, we the rate error) approximately
+    with ``ki = 2 c ki_m / kp_att``. Constants: control/mellinger/params.toml [cf21B_500] (lines
+    121-152: kR (70000, 70000, 60000), kw (20000, 20000, 12000), ki_m (0, 0, 500), kd_omega
+    (200, 200, 0), int_err_max (1, 1, 1500), pwm_max 65535, thrust_max 0.2 N, L 0.035355 m,
+    thrust2torque 5.939e-3 m); dynamics/first_principles/params.toml [cf21B_500] (lines
+    112-124: J, rpm2thrust, rpm2torque). Not modelled: crazyflow's clip of ``|tau_pwm|`` at
+    torque_pwm_max 32000 (276 rad/s^2 roll), reached only by steps above ~13 deg.
+    """
+    pwm_n = 0.2 / 65535.0  # thrust_max / pwm_max, N per PWM unit
+    arm_m, (jxx, jyy, jzz) = 0.035355, CF21B_500.inertia_kg_m2
+    rpm = 15899.876687344424  # hover on crazyflow's thrust curve (params.py)
+    # d(torque)/d(thrust) of one rotor at hover: (k_t1 + 2 k_t2 rpm) / (k_f1 + 2 k_f2 rpm)
+    torque_per_n = (1.65886356219615e-9 + 2 * 2.4693477924534137e-12 * rpm) / (
+        -3.133427287299859e-7 + 2 * 4.407354891648379e-10 * rpm)  # 5.85e-3 m
+    c = (2 * pwm_n * arm_m / jxx, 2 * pwm_n * arm_m / jyy, 4 * pwm_n * torque_per_n / jzz)
+    k_r, k_w = (7e4, 7e4, 6e4), (2e4, 2e4, 1.2e4)
+    ki_m, kd_w = (0.0, 0.0, 500.0), (200.0, 200.0, 0.0)
+    int_max = (1.0, 1.0, 1500.0)
+    kp_att = tuple(2 * k_r[j] / k_w[j] for j in range(3))
+    return _TunedGains(
+        rate_kp_per_s=(c[0] * k_w[0], c[1] * k_w[1], c[2] * k_w[2]),
+        rate_ki_per_s2=(0.0, 0.0, 2 * c[2] * ki_m[2] / kp_att[2]),
+        rate_kd=(c[0] * kd_w[0], c[1] * kd_w[1], c[2] * kd_w[2]),
+        rate_integral_limit_rad_s2=(0.0, 0.0, 2 * c[2] * ki_m[2] * int_max[2]),
+        attitude_kp_per_s=(kp_att[0], kp_att[1], kp_att[2]), attitude_kd=(0.0, 0.0, 0.0))
+
+
+_TUNED["cf21B_500"] = _mellinger_equivalent()
+_PRESET_BY_NAME = {"racer": RACER, "crazyflie": CRAZYFLIE, "cf21B_500": CF21B_500}
 
 
 def _scaled(v: Vec3, factor: float) -> Vec3:
@@ -171,7 +216,8 @@ def _scaled(v: Vec3, factor: float) -> Vec3:
 
 
 def default_gains(vehicle: Vehicle) -> InnerLoopGains:
-    """Gains tuned for the presets; other vehicles get the racer's scaled by motor lag.
+    """Gains tuned for the presets (the cf21B_500's: crazyflow's Mellinger attitude loop,
+    :func:`_mellinger_equivalent`); other vehicles get the racer's scaled by motor lag.
 
     The rate-loop bandwidth is limited by the motor time constant ``tau_m``: for another
     vehicle the racer's gains are scaled by ``tau_racer / tau_m`` (kp, attitude kp),
