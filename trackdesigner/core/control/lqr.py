@@ -27,6 +27,7 @@ from trackdesigner.core.control.observer import (
 )
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.vehicle.inner import acceleration_lag_s
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 
 LQR_RATE_HZ = 50.0
@@ -40,9 +41,10 @@ class LQRController:
 
     ``u = u_ref - K (x - x_ref)``, ``u_ref = [a_ref, psi_rate_ref]``; with drag compensation the
     known drag at the reference velocity is added to the commanded acceleration, and with the
-    disturbance observer (:mod:`observer`, on by default) its estimate of the unmodelled
-    acceleration is taken off. The jerk feed-forward is the reference jerk (plus the rate of
-    the drag compensation).
+    disturbance observer (:mod:`observer`, on by default; it models the vehicle's
+    acceleration lag, :func:`~trackdesigner.core.vehicle.inner.acceleration_lag_s`) its
+    estimate of the unmodelled acceleration is taken off. The jerk feed-forward is the
+    reference jerk (plus the rate of the drag compensation).
     """
 
     name = "lqr"
@@ -62,8 +64,8 @@ class LQRController:
         self.K, self.P = dlqr(self.A, self.B, np.diag(Q), np.diag(R))
         self.limits = ControlLimits.of(vehicle)
         self.drag_compensation = drag_compensation
-        self.observer = (DisturbanceObserver(self.dt_s, observer) if disturbance_observer
-                         else None)
+        self.observer = (DisturbanceObserver(self.dt_s, observer, acceleration_lag_s(vehicle))
+                         if disturbance_observer else None)
         self.K = np.ascontiguousarray(self.K)
         self._lim = np.array([self.limits.max_thrust_mps2, self.limits.max_tilt_rad,
                               self.limits.max_yaw_rate_rad_s])
@@ -71,9 +73,10 @@ class LQRController:
                                vehicle.drag_coefficient_kg_m / vehicle.mass_kg,
                                vehicle.linear_drag_coefficient_kg_s / vehicle.mass_kg])
         self._out = np.zeros(7)
-        self._dummy_s, self._dummy_m = np.zeros((3, 3)), np.zeros(3)
+        self._dummy_s, self._dummy_m = np.zeros((3, 4)), np.zeros(3)
         self._dummy_flag = np.zeros(1, dtype=np.bool_)
-        self._dummy_L, self._dummy_A, self._dummy_B = np.zeros((3, 2)), np.eye(3), np.zeros(3)
+        self._dummy_L = np.zeros((3, 2))
+        self._dummy_A, self._dummy_B = np.zeros((3, 4, 4)), np.zeros((3, 4))
 
     def reset(self) -> None:
         """Forget the disturbance estimate."""

@@ -9,7 +9,13 @@ World frame z-up, SI units. Per axis the augmented model at the controller perio
                          the inner loop's lag)
 
 with ``m`` the net acceleration the controller meant (its command without the drag
-compensation and without the estimate it subtracted) and ``p, v`` measured. The gain is the
+compensation and without the estimate it subtracted) and ``p, v`` measured. When the vehicle's
+acceleration follows the command with a known lag (``lag_s`` per axis: the inner loops'
+response time, :func:`~trackdesigner.core.vehicle.inner.acceleration_lag_s`), ``m`` enters
+through that first-order lag, ``a' = (m - a) / tau``, integrated exactly over the period (a
+fourth, unmeasured and uncorrected state ``a`` per axis): the lag is then no "disturbance" the
+estimate chases and feeds back (with a lag comparable to the observer's 0.14 s it made the
+LQR's steps ring). ``tau = 0`` is the model above. The gain is the
 steady-state Kalman gain of that model (``scipy.linalg.solve_discrete_are`` on the dual), the
 same for the three axes. The controllers command ``m + drag - d_hat``, so that the net
 acceleration ``m - d_hat + d`` is what they planned (offset-free tracking: a constant
@@ -73,29 +79,52 @@ def observer_gain(dt_s: float, config: ObserverConfig) -> FloatArray:
     return L
 
 
+def observer_model(dt_s: float, lag_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                   ) -> tuple[FloatArray, FloatArray]:
+    """The per-axis prediction ``x+ = A[ax] x + B[ax] m`` of ``x = [p, v, d, a]`` (``a`` the
+    lagged acceleration): A (3, 4, 4), B (3, 4). A first-order lag ``tau`` on ``m`` (s, per
+    axis; 0: none, ``a = m``) integrated exactly over ``dt_s``."""
+    A, B = np.zeros((3, 4, 4)), np.zeros((3, 4))
+    for ax, tau in enumerate(lag_s):
+        if not (math.isfinite(tau) and tau >= 0):
+            raise InvalidOptionError(f"observer lag must be >= 0 s, got {tau!r}")
+        e = math.exp(-dt_s / tau) if tau > 0 else 0.0
+        g1 = tau * (1.0 - e)  # the lagged part's share of v: (a0 - m) g1
+        g2 = tau * (dt_s - g1)  # and of p: (a0 - m) g2
+        A[ax] = [[1.0, dt_s, 0.5 * dt_s**2, g2], [0.0, 1.0, dt_s, g1], [0.0, 0.0, 1.0, 0.0],
+                 [0.0, 0.0, 0.0, e]]
+        B[ax] = [0.5 * dt_s**2 - g2, dt_s - g1, 0.0, 1.0 - e]
+    return A, B
+
+
 @njit(cache=True, nogil=True)
 def observer_update(s: FloatArray, started: np.ndarray, m: FloatArray, L: FloatArray,
                     A: FloatArray, B: FloatArray, position: FloatArray, velocity: FloatArray,
                     limit: float, d_out: FloatArray) -> None:
     """One observer step in place (compiled; the LQR's law calls it inside its own kernel):
-    ``s`` (3 axes, [p, v, d]) predicted from the last net command ``m`` (3,) with the per-axis
-    model ``A`` (3, 3), ``B`` (3,), corrected by the gain ``L`` (3, 2) with the measured
-    ``position``, ``velocity`` (3,); the estimate (clipped to +-``limit``) into ``d_out``.
-    ``started[0]`` False: the first call only takes the measurement."""
+    ``s`` (3 axes, [p, v, d, a]) predicted from the last net command ``m`` (3,) with the
+    per-axis model ``A`` (3, 4, 4), ``B`` (3, 4) (:func:`observer_model`), [p, v, d] corrected
+    by the gain ``L`` (3, 2) with the measured ``position``, ``velocity`` (3,); the estimate
+    (clipped to +-``limit``) into ``d_out``. ``started[0]`` False: the first call only takes
+    the measurement (the lagged acceleration starts at 0)."""
     if not started[0]:
         for ax in range(3):
-            s[ax, 0], s[ax, 1], s[ax, 2] = position[ax], velocity[ax], 0.0
+            s[ax, 0], s[ax, 1], s[ax, 2], s[ax, 3] = position[ax], velocity[ax], 0.0, 0.0
             d_out[ax] = 0.0
         started[0] = True
         return
+    pred = np.empty(4)
     for ax in range(3):
-        p = A[0, 0] * s[ax, 0] + A[0, 1] * s[ax, 1] + A[0, 2] * s[ax, 2] + B[0] * m[ax]
-        v = A[1, 0] * s[ax, 0] + A[1, 1] * s[ax, 1] + A[1, 2] * s[ax, 2] + B[1] * m[ax]
-        d = A[2, 0] * s[ax, 0] + A[2, 1] * s[ax, 1] + A[2, 2] * s[ax, 2] + B[2] * m[ax]
-        ip, iv = position[ax] - p, velocity[ax] - v
-        s[ax, 0] = p + L[0, 0] * ip + L[0, 1] * iv
-        s[ax, 1] = v + L[1, 0] * ip + L[1, 1] * iv
-        s[ax, 2] = min(max(d + L[2, 0] * ip + L[2, 1] * iv, -limit), limit)
+        for r in range(4):
+            acc = B[ax, r] * m[ax]
+            for c in range(4):
+                acc += A[ax, r, c] * s[ax, c]
+            pred[r] = acc
+        ip, iv = position[ax] - pred[0], velocity[ax] - pred[1]
+        s[ax, 0] = pred[0] + L[0, 0] * ip + L[0, 1] * iv
+        s[ax, 1] = pred[1] + L[1, 0] * ip + L[1, 1] * iv
+        s[ax, 2] = min(max(pred[2] + L[2, 0] * ip + L[2, 1] * iv, -limit), limit)
+        s[ax, 3] = pred[3]
         d_out[ax] = s[ax, 2]
 
 
@@ -105,16 +134,19 @@ class DisturbanceObserver:
     Call :meth:`update` once per control period with the measured flat state before
     computing the command, then :meth:`commanded` with the net acceleration the command is
     meant to give (see the module docstring). The state lives in arrays that the compiled
-    LQR law updates in place (:attr:`s`, :attr:`started`, :attr:`m`).
+    LQR law updates in place (:attr:`s`, :attr:`started`, :attr:`m`). ``lag_s``: the
+    acceleration's first-order lag behind the command per world axis (s; module docstring).
     """
 
-    def __init__(self, dt_s: float, config: ObserverConfig | None = None) -> None:
+    def __init__(self, dt_s: float, config: ObserverConfig | None = None,
+                 lag_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         self.config = config or ObserverConfig()
         self.dt_s = dt_s
+        self.lag_s = lag_s
+        """The modelled lag of the acceleration behind the command per world axis, s."""
         self.L = np.ascontiguousarray(observer_gain(dt_s, self.config))
-        self.A = np.array([[1.0, dt_s, 0.5 * dt_s**2], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
-        self.B = np.array([0.5 * dt_s**2, dt_s, 0.0])
-        self.s = np.zeros((3, 3))
+        self.A, self.B = observer_model(dt_s, lag_s)
+        self.s = np.zeros((3, 4))
         self.started = np.zeros(1, dtype=np.bool_)
         self.m = np.zeros(3)
         self._d = np.zeros(3)

@@ -236,6 +236,26 @@ def default_gains(vehicle: Vehicle) -> InnerLoopGains:
     return InnerLoopGains(**tuned, max_rate_rad_s=vehicle.max_body_rates_rad_s)
 
 
+def acceleration_lag_s(vehicle: Vehicle, gains: InnerLoopGains | None = None
+                       ) -> tuple[float, float, float]:
+    """How long the world acceleration takes to follow a command, per world axis (x, y, z), s:
+    the time constant of the slowest pole of the linearised roll (x, y: the tilt) and of the
+    motors (z: the thrust). Roll: ``tau_m s^3 + (1 + kd) s^2 + kp (1 + kd_att) s + kp kp_att``
+    (rate loop without its integral, rotor lag ``tau_m``, rigid body). The outer loops' model
+    of the inner loops (``default_gains`` if ``gains`` is None): 0.018 s horizontal for the
+    racer, 0.128 s for the cf21B_500."""
+    g = gains or default_gains(vehicle)
+    tm = vehicle.motor_time_constant_s
+    kp, kd, kpa, kda = (g.rate_kp_per_s[0], g.rate_kd[0], g.attitude_kp_per_s[0],
+                        g.attitude_kd[0])
+    roots = np.roots([tm, 1.0 + kd, kp * (1.0 + kda), kp * kpa])
+    slowest = float(-np.max(roots.real))
+    tilt = 1.0 / slowest if slowest > 0 else math.inf
+    if not math.isfinite(tilt):
+        raise ValueError(f"{vehicle.name}: the attitude loop is unstable (roll poles {roots})")
+    return (tilt, tilt, tm)
+
+
 def pack_gains(gains: InnerLoopGains) -> FloatArray:
     """The float64 gains vector, shape (GAINS_SIZE,), of the ``G_*`` layout above."""
     g = np.zeros(GAINS_SIZE)
