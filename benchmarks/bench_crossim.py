@@ -1,7 +1,7 @@
 """Cross-simulator check (issue 24): our simulator against lsy's crazyflow on the cf21B_500.
 
 Usage: ``python benchmarks/bench_crossim.py [--quick] [--json] [--axis x|z|both|none]
-[--track TRACK.json ...] [--timing limits|race ...]``.
+[--attitude] [--track TRACK.json ...] [--timing limits|race ...]``.
 
 Needs crazyflow (``pip install -e .[crazyflow]``, best in a venv of its own: it pulls JAX and
 MuJoCo); run with this package importable, e.g. ``PYTHONPATH=. /work/venv-crazyflow/bin/python
@@ -22,6 +22,12 @@ plants, the same step is also flown by *our* LQR on crazyflow (through its attit
 :func:`crazyflow_step_lqr`): then only the physics and the attitude loop differ. Printed: rise
 time (10-90 %), overshoot, settling time (into +-5 % of the step for good), the final error and
 the largest excursion off the step's axis.
+
+**Attitude steps** (``--attitude``): from hover, roll and pitch steps of 10 and 30 deg and a
+yaw step of 20 deg at the hover thrust, through our inner loops (:func:`our_attitude_step`,
+the cf21B_500's gains: crazyflow's Mellinger attitude loop mapped onto our cascade,
+``inner._mellinger_equivalent``) and crazyflow's attitude interface
+(:func:`crazyflow_attitude_step`): rise time (10-90 %), overshoot, 5 % settling.
 
 **A planned trajectory** (``--track``): planned for the cf21B_500 at each ``--timing``, flown
 in ours (the LQR at 50 Hz, with and without its disturbance observer) and in crazyflow through
@@ -253,6 +259,106 @@ def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
     return np.array(times), np.array(pos)
 
 
+ATTITUDE_STEPS = (("roll", 0, 10.0), ("roll", 0, 30.0), ("pitch", 1, 10.0), ("pitch", 1, 30.0),
+                  ("yaw", 2, 20.0))
+"""(name, body axis, step in deg) of the attitude comparison."""
+
+
+def _euler_xyz(q_wxyz: FloatArray) -> FloatArray:
+    """(roll, pitch, yaw) rad, shape (N, 3), of unit quaternions (N, 4) wxyz (ZYX Euler, the
+    same angles as scipy's extrinsic "xyz")."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float).T
+    return np.stack([np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                     np.arcsin(np.clip(2 * (w * y - x * z), -1.0, 1.0)),
+                     np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))], axis=1)
+
+
+def our_attitude_step(vehicle: Vehicle, axis: int, angle_rad: float, duration_s: float = 0.8
+                      ) -> tuple[FloatArray, FloatArray]:
+    """Our inner loops (default gains, attitude at the vehicle's rate, physics at 1 kHz) from
+    hover 100 m up: the Euler attitude setpoint steps by ``angle_rad`` about ``axis`` (0 roll,
+    1 pitch, 2 yaw) at the hover thrust. Returns times (N,) s and (roll, pitch, yaw) (N, 3)."""
+    from trackdesigner.core.vehicle.dynamics import QUAT, hover_state, pack_vehicle
+    from trackdesigner.core.vehicle.inner import (
+        LOG_SIZE,
+        default_gains,
+        new_inner_state,
+        pack_gains,
+        run_attitude,
+    )
+
+    dt = 1e-3
+    params, gains = pack_vehicle(vehicle), default_gains(vehicle)
+    period = max(1, round(1.0 / ((vehicle.attitude_rate_hz or 500.0) * dt)))
+    g = pack_gains(replace(gains, attitude_period_steps=period))
+    x = hover_state(vehicle, (0.0, 0.0, 100.0), 0.0)
+    ctrl = new_inner_state()
+    target = np.zeros(3)
+    target[axis] = angle_rad
+    n = round(duration_s / dt)
+    wind, path, log = np.zeros((1, 3)), np.zeros((2, 3)), np.zeros((0, LOG_SIZE))
+    quats = np.empty((n + 1, 4))
+    quats[0] = x[QUAT:QUAT + 4]
+    for i in range(n):
+        x = run_attitude(x, ctrl, target[0], target[1], target[2], 0.0, vehicle.weight_n, 1,
+                         dt, params, g, wind, path, log)
+        quats[i + 1] = x[QUAT:QUAT + 4]
+    return np.arange(n + 1) * dt, _euler_xyz(quats)
+
+
+def crazyflow_attitude_step(vehicle: Vehicle, axis: int, angle_rad: float,
+                            duration_s: float = 0.8) -> tuple[FloatArray, FloatArray]:
+    """The same step through crazyflow's attitude interface (cf21B_500, Mellinger attitude
+    loop and physics at 500 Hz), from hover (rotors at the hover speed) with the thrust
+    ``m g``. Returns times (N,) s and (roll, pitch, yaw) (N, 3) rad."""
+    import crazyflow  # noqa: F401
+    import jax.numpy as jnp
+    from crazyflow.control import Control
+    from crazyflow.drones import Drone
+    from crazyflow.sim import Sim
+
+    freq = 500
+    sim = Sim(drone=Drone.cf21B_500, control=Control.attitude, freq=freq, attitude_freq=500,
+              device="cpu")
+    sim.reset()
+    st = sim.data.states
+    sim.data = sim.data.replace(states=st.replace(
+        pos=jnp.asarray((0.0, 0.0, 100.0), dtype=st.pos.dtype)[None, None],
+        rotor_vel=jnp.full_like(st.rotor_vel, 15899.876687344424)))  # hover rpm (params.py)
+    cmd = np.zeros((1, 1, 4))
+    cmd[0, 0, axis], cmd[0, 0, 3] = angle_rad, vehicle.weight_n
+    times, quats = [0.0], [np.array([1.0, 0.0, 0.0, 0.0])]
+    for k in range(round(duration_s * freq)):
+        sim.attitude_control(cmd)
+        sim.step(1)
+        q = np.asarray(sim.data.states.quat)[0, 0].astype(float)  # xyzw
+        times.append((k + 1) / freq)
+        quats.append(np.array([q[3], q[0], q[1], q[2]]))
+    return np.array(times), _euler_xyz(np.array(quats))
+
+
+def attitude_case(t: FloatArray, rpy: FloatArray, axis: int, angle_rad: float
+                  ) -> dict[str, object]:
+    """Rise, overshoot and 5 % settling of one attitude step (from 0 to ``angle_rad``)."""
+    m = step_metrics(t, rpy[:, axis], 0.0, angle_rad)
+    return {"rise_s": m.rise_s, "overshoot_pct": m.overshoot_pct, "settling_s": m.settling_s}
+
+
+def attitude_comparison(vehicle: Vehicle, have_cf: bool) -> list[dict[str, object]]:
+    """One row per ``ATTITUDE_STEPS``: ours and (with crazyflow) crazyflow's figures."""
+    rows: list[dict[str, object]] = []
+    for name, axis, deg in ATTITUDE_STEPS:
+        ang = float(np.radians(deg))
+        row: dict[str, object] = {"axis": name, "step_deg": deg,
+                                  "ours": attitude_case(*our_attitude_step(vehicle, axis, ang),
+                                                        axis, ang)}
+        if have_cf:
+            row["crazyflow"] = attitude_case(*crazyflow_attitude_step(vehicle, axis, ang),
+                                             axis, ang)
+        rows.append(row)
+    return rows
+
+
 def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0
                   ) -> tuple[FloatArray, FloatArray]:
     """Fly ``traj`` in crazyflow through its state interface, as lsy_drone_racing's state
@@ -398,6 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter hover before the step")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--axis", choices=("x", "z", "both", "none"), default="both")
+    ap.add_argument("--attitude", action="store_true",
+                    help="also compare roll, pitch and yaw steps of the attitude loops")
     ap.add_argument("--track", action="append", default=[], metavar="TRACK",
                     help="also plan this track for the cf21B_500 and fly it in both "
                          "(repeatable; needs crazyflow)")
@@ -425,12 +533,15 @@ def main(argv: list[str] | None = None) -> int:
                 *crazyflow_step_lqr(vehicle, axis, disturbance_observer=False), axis)
             case["diff_pct"] = step_differences(case)
         results[name] = case
+    attitude = attitude_comparison(vehicle, have_cf) if args.attitude else []
     flights = [plan_case(path, timing) for path in args.track
                for timing in (args.timing or ["limits"])] if have_cf else []
     out = {"vehicle": vehicle.name, "step_m": STEP_M, "hover_m": HOVER_M,
            "command_rate_hz": vehicle.command_rate_hz,
            "crazyflow": CRAZYFLOW_VERSION if have_cf else None, "steps": results,
            "flights": flights}
+    if args.attitude:
+        out["attitude_steps"] = attitude
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -456,6 +567,16 @@ def main(argv: list[str] | None = None) -> int:
             for label, d in diffs.items():
                 print(f"{'':5}{label}: rise {_fmt(d['rise_s'], ' %')}, overshoot "
                       f"{_fmt(d['overshoot_pct'], ' %')}")
+        if attitude:
+            print(f"attitude steps from hover at the hover thrust (settling: within "
+                  f"{SETTLE_BAND:.0%})")
+        for row in attitude:
+            for sim_name in ("ours", "crazyflow"):
+                r = row.get(sim_name)
+                if isinstance(r, dict):
+                    print(f"{row['axis']:6}{row['step_deg']:5.0f} deg {sim_name:10}"
+                          f"{_fmt(r['rise_s'], ' s'):>10}{_fmt(r['overshoot_pct'], ' %'):>10}"
+                          f"{_fmt(r['settling_s'], ' s'):>10}")
         for f in flights:
             print(f"{f['track']} ({f['timing']}, planned lap {f['plan_lap_s']:.2f} s):")
             for sim_name in ("ours", "ours_no_observer", "crazyflow"):
