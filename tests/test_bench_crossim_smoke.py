@@ -67,6 +67,22 @@ def test_our_step_hovers_then_steps(bench: ModuleType) -> None:
     x = bench.step_case(t, p, 0)
     assert x["settling_s"] is not None and abs(x["final_error_m"]) < 0.02
     assert p[:, 2].min() > 0.8  # the altitude holds while it tilts
+    # with the disturbance observer (our default; it models the 0.13 s tilt lag) it settles
+    t, p = bench.our_step(v, axis=0, after_s=4.0)
+    x = bench.step_case(t, p, 0)
+    assert x["settling_s"] is not None and x["settling_s"] < 2.0
+    assert abs(x["final_error_m"]) < 0.02
+
+
+def test_our_attitude_step(bench: ModuleType) -> None:
+    """Roll 10 deg on the cf21B_500's inner loops: crazyflow's Mellinger loop rises in about
+    0.27 s without overshoot (measured with --attitude)."""
+    v = get_vehicle("cf21B_500")
+    ang = math.radians(10.0)
+    t, rpy = bench.our_attitude_step(v, 0, ang, duration_s=0.6)
+    r = bench.attitude_case(t, rpy, 0, ang)
+    assert r["rise_s"] == pytest.approx(0.27, abs=0.01) and r["overshoot_pct"] < 0.5
+    assert np.abs(rpy[:, 1:]).max() < math.radians(0.5)
 
 
 def test_main_without_crazyflow_prints_our_half(bench: ModuleType, monkeypatch, capsys) -> None:

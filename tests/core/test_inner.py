@@ -32,6 +32,7 @@ from trackdesigner.core.vehicle.inner import (
     LOG_SIZE,
     LOG_THRUST,
     InnerLoopGains,
+    acceleration_lag_s,
     attitude_control,
     default_gains,
     mix,
@@ -41,7 +42,13 @@ from trackdesigner.core.vehicle.inner import (
     run_inner,
     run_rates,
 )
-from trackdesigner.core.vehicle.params import CRAZYFLIE, GRAVITY_MPS2, RACER, Vehicle
+from trackdesigner.core.vehicle.params import (
+    CF21B_500,
+    CRAZYFLIE,
+    GRAVITY_MPS2,
+    RACER,
+    Vehicle,
+)
 
 DT = 1e-3
 PRESETS = (RACER, CRAZYFLIE)
@@ -332,3 +339,32 @@ def test_default_gains_for_a_custom_vehicle_and_validation() -> None:
         replace(g, attitude_period_steps=0)
     with pytest.raises(ValueError):
         replace(g, rate_kp_per_s=(1.0, -1.0, 1.0))
+
+
+def test_cf21B_500_gains_are_crazyflows_mellinger_attitude_loop() -> None:
+    """kw (20000) and kR (70000) PWM-unit gains through crazyflow's mixer are 172.6 rad/s^2
+    per rad/s and 2 kR / kw = 7 1/s about roll (J_xx 25e-6); pitch scales with J_yy."""
+    g = default_gains(CF21B_500)
+    assert g.rate_kp_per_s[0] == pytest.approx(2 * 0.2 / 65535 * 0.035355 / 25e-6 * 2e4)
+    assert g.rate_kp_per_s[1] == pytest.approx(g.rate_kp_per_s[0] * 25 / 28)
+    assert g.attitude_kp_per_s == pytest.approx((7.0, 7.0, 10.0))
+    assert g.rate_ki_per_s2[:2] == (0.0, 0.0) and g.attitude_kd == (0.0, 0.0, 0.0)
+    assert g.rate_kd[0] == pytest.approx(g.rate_kp_per_s[0] / 100)  # kd_omega / kw = 200 / 2e4
+    # crazyflow 0.4.0's 20 deg roll step through its attitude interface rises (10-90 %) in
+    # 0.270 s without overshoot (bench_crossim.py --attitude); ours on our plant:
+    params, gains = _setup(CF21B_500)
+    traj = _fly(run_attitude, hover_state(CF21B_500, (0.0, 0.0, 100.0)), 800,
+                math.radians(20.0), 0.0, 0.0, 0.0, CF21B_500.weight_n, params, gains)
+    roll = np.array([_euler_rpy(x) for x in traj])[:, 0] / math.radians(20.0)
+    t10, t90 = np.argmax(roll >= 0.1) * 1e-3, np.argmax(roll >= 0.9) * 1e-3
+    assert t90 - t10 == pytest.approx(0.270, abs=0.01)
+    assert roll.max() < 1.005
+
+
+def test_acceleration_lag_is_the_slowest_inner_pole() -> None:
+    racer, cfb = acceleration_lag_s(RACER), acceleration_lag_s(CF21B_500)
+    assert racer[0] == racer[1] == pytest.approx(0.0181, abs=5e-4)
+    assert cfb[0] == pytest.approx(0.128, abs=2e-3)
+    assert racer[2] == RACER.motor_time_constant_s and cfb[2] == CF21B_500.motor_time_constant_s
+    slow = replace(default_gains(RACER), attitude_kp_per_s=(5.0, 5.0, 5.0))
+    assert acceleration_lag_s(RACER, slow)[0] > 0.15  # a slower attitude loop lags more

@@ -111,3 +111,43 @@ def test_a_heavier_drone_than_planned_sinks_without_the_observer() -> None:
     same = Simulation(track, traj, racer, LQRController(racer), SimConfig(log=False)).run()
     assert err[False] > 3.0 * err[True], err
     assert err[True] < 2.0 * same.metrics["rmse_position_m"] + 0.01
+
+
+def test_a_modelled_lag_is_not_estimated_as_a_disturbance() -> None:
+    """A plant whose acceleration follows the command with the modelled first-order lag (and
+    a constant disturbance): the estimate is the disturbance alone; without the lag model
+    the lag shows up in it."""
+    dt, tau, d = 0.02, 0.128, np.array([0.3, 0.0, -0.2])
+
+    def fly(lag: float) -> float:
+        ob = DisturbanceObserver(dt, lag_s=(lag, lag, lag))
+        p, v, a, h = np.zeros(3), np.zeros(3), np.zeros(3), 1e-4
+        ob.update(p, v)
+        worst = 0.0
+        for k in range(150):
+            m = np.array([3.0 * np.sin(0.3 * k), 1.0 if k < 40 else -1.0, 0.0])
+            ob.commanded(m)
+            for _ in range(200):
+                a += h * (m - a) / tau
+                v += h * (a + d)
+                p += h * v
+            est = ob.update(p, v)
+            if k > 60:
+                worst = max(worst, float(np.abs(est - d).max()))
+        return worst
+
+    assert fly(tau) < 0.01
+    assert fly(0.0) > 0.3
+
+
+def test_no_lag_is_the_plain_model_and_bad_lags_are_refused() -> None:
+    from trackdesigner.core.control.observer import observer_model
+
+    dt = 0.02
+    A, B = observer_model(dt)
+    for ax in range(3):
+        np.testing.assert_allclose(A[ax, :3, :3], [[1, dt, dt**2 / 2], [0, 1, dt], [0, 0, 1]])
+        np.testing.assert_allclose(A[ax, :, 3], 0.0)
+        np.testing.assert_allclose(B[ax], [dt**2 / 2, dt, 0.0, 1.0])
+    with pytest.raises(InvalidOptionError, match="lag"):
+        observer_model(dt, (0.1, -0.1, 0.0))
