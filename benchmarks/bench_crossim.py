@@ -371,12 +371,15 @@ def attitude_comparison(vehicle: Vehicle, have_cf: bool) -> list[dict[str, objec
 
 
 def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0, *,
-                  ff_scale: float = 1.0, lead_s: float = 0.0
-                  ) -> tuple[FloatArray, FloatArray]:
+                  ff_scale: float = 1.0, lead_s: float = 0.0, with_quat: bool = False
+                  ) -> tuple[FloatArray, ...]:
     """Fly ``traj`` in crazyflow through its state interface, as lsy_drone_racing's state
     controller does: the reference position, velocity, acceleration and yaw sampled at 50 Hz
     (held at the end), from rest at the track's start. Returns times (s) and positions (N, 3),
-    one per 500 Hz physics step, the start first."""
+    one per 500 Hz physics step, the start first (and, ``with_quat``, the attitudes (N, 4)
+    wxyz). ``ff_scale`` multiplies the specific force ``a + g e_z`` sent as the acceleration
+    (``1 / STATE_THRUST_GAIN``: our adapter's calibration); ``lead_s`` samples the plan's
+    acceleration that much ahead (the position and velocity at the time)."""
     import crazyflow  # noqa: F401
     import jax.numpy as jnp
     from crazyflow.control import Control
@@ -398,9 +401,11 @@ def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0, *,
     n = round((traj.duration_s + extra_s) * freq)
     cmd = np.zeros((1, 1, 16))
     times, pos = [0.0], [start.copy()]
+    quats = [np.array([1.0, 0.0, 0.0, 0.0])]
     for k in range(n):
         if k % per == 0:
-            p, v, a, psi, _ = sampler.sample(min(k / freq + lead_s, traj.duration_s))
+            p, v, _, psi, _ = sampler.sample(k / freq)
+            a = sampler.sample(min(k / freq + lead_s, traj.duration_s))[2]
             a_cmd = ff_scale * (a[0] + np.array([0.0, 0.0, 9.81])) - np.array([0.0, 0.0, 9.81])
             cmd[0, 0, 0:3], cmd[0, 0, 3:6], cmd[0, 0, 6:9] = p[0], v[0], a_cmd
             half = 0.5 * float(psi[0])
@@ -409,6 +414,11 @@ def crazyflow_fly(track: Track, traj: Trajectory, extra_s: float = 2.0, *,
         sim.step(1)
         times.append((k + 1) / freq)
         pos.append(np.asarray(sim.data.states.pos)[0, 0].copy())
+        if with_quat:
+            x, y, z, w = np.asarray(sim.data.states.quat)[0, 0].astype(float)
+            quats.append(np.array([w, x, y, z]))
+    if with_quat:
+        return np.array(times), np.array(pos), np.array(quats)
     return np.array(times), np.array(pos)
 
 
@@ -432,29 +442,78 @@ def judge(track: Track, traj: Trajectory, times: FloatArray, pos: FloatArray,
             "rmse_m": float(np.sqrt(np.mean(err**2))), "max_error_m": float(err.max())}
 
 
+CORPUS = ("lsy_drone_racing_2025_26", "lsy_drone_racing_2025_summer", "iros2022_safe_control_gym")
+"""The Crazyflie courses of the corpus (trackdesigner/data/tracks), flown by ``--corpus``."""
+FLOWN = ("ours", "crazyflow", "crazyflow_raw")
+"""The flights of a plan: ours (``simulate``'s defaults), crazyflow's state interface with our
+adapter's calibrated feedforward, and raw."""
+
+
+def corpus_paths() -> list[str]:
+    """The files of ``CORPUS``."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "trackdesigner" / "data" / "tracks"
+    return [str(root / f"{name}.json") for name in CORPUS]
+
+
+def simulate_spec(track_path: str, timing: str) -> object:
+    """The FlightSpec ``trackdesigner simulate TRACK --vehicle cf21B_500`` flies (``--race``
+    for the race timing): its own parser, so the figures are the command's defaults (the MPC
+    at RACE_MPC for a race line, the LQR otherwise)."""
+    from trackdesigner.cli import build_parser
+    from trackdesigner.cli.commands import simulate_controller
+    from trackdesigner.cli.options import flight_spec
+
+    argv = ["simulate", track_path, "--vehicle", "cf21B_500"] + (
+        ["--race"] if timing == "race" else [])
+    args = build_parser().parse_args(argv)
+    return flight_spec(args, simulate_controller(args))
+
+
+def _max_tilt_deg(times: FloatArray, quats_wxyz: FloatArray) -> float:
+    """The largest angle between body z and world z, deg, over unit quaternions (N, 4)."""
+    w, x, y, _z = np.asarray(quats_wxyz, dtype=float).T
+    cos_tilt = np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos_tilt)).max()) if times.size else 0.0
+
+
 def plan_case(track_path: str, timing: str) -> dict[str, object]:
     """Plan ``track_path`` for the cf21B_500 (``timing``: the CLI's default ``limits`` or
-    ``race``), fly it in ours (the LQR at 50 Hz, our defaults otherwise) and in crazyflow;
-    both judged by our referee with the same drone radius and gate frames."""
+    ``race``) as ``simulate`` does, fly it in ours at ``simulate``'s defaults and in
+    crazyflow's state interface (calibrated and raw); every path judged by our referee with
+    the same drone radius and gate frames."""
     from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight, sim_config
     from trackdesigner.io.files import load_track
 
     track = load_track(track_path)
-    spec = FlightSpec(vehicle="cf21B_500", controller="lqr", timing_mode=timing)
+    spec = simulate_spec(track_path, timing)
+    assert isinstance(spec, FlightSpec)
+    t0 = time.perf_counter()
     plan = plan_flight(track, spec)
+    plan_s = time.perf_counter() - t0
     race = sim_config(spec, plan.vehicle).race
-    out: dict[str, object] = {"track": track.name, "timing": timing,
+    out: dict[str, object] = {"track": track.name, "file": os.path.basename(track_path),
+                              "timing": timing, "controller": spec.controller,
+                              "planning_s": plan_s,
                               "plan_s": float(plan.trajectory.duration_s),
                               "plan_lap_s": float(plan.trajectory.gate_times_s[-1])}
-    for name, observer in (("ours", True), ("ours_no_observer", False)):
-        flown = replace(plan, spec=replace(spec, disturbance_observer=observer))
-        sim = new_simulation(flown, log_flight=False)
-        sim.run()
-        m = sim.k * sim.n_inner + 1
-        out[name] = judge(track, plan.trajectory, np.arange(m) * sim.config.physics_dt_s,
-                          sim.path[:m], race)
-    t, p = crazyflow_fly(track, plan.trajectory)
-    out["crazyflow"] = judge(track, plan.trajectory, t, p, race)
+    sim = new_simulation(plan)
+    metrics = sim.run().metrics
+    m = sim.k * sim.n_inner + 1
+    ours = judge(track, plan.trajectory, np.arange(m) * sim.config.physics_dt_s, sim.path[:m],
+                 race)
+    ours["max_tilt_deg"] = float(metrics["max_tilt_deg"])  # type: ignore[arg-type]
+    ours["rotor_saturated_fraction"] = metrics.get("rotor_saturated_fraction")
+    out["ours"] = ours
+    for name, gain in (("crazyflow", STATE_THRUST_GAIN), ("crazyflow_raw", 1.0)):
+        t, p, q = crazyflow_fly(track, plan.trajectory, ff_scale=1.0 / gain, with_quat=True)
+        res = judge(track, plan.trajectory, t, p, race)
+        res["max_tilt_deg"] = _max_tilt_deg(t, q)
+        out[name] = res
+    lap_ours, lap_cf = ours["lap_s"], out["crazyflow"]["lap_s"]  # type: ignore[index]
+    out["lap_diff_pct"] = (100.0 * (lap_ours - lap_cf) / lap_cf
+                           if isinstance(lap_ours, float) and isinstance(lap_cf, float) else None)
     return out
 
 
@@ -505,8 +564,14 @@ def _fmt(x: object, unit: str = "") -> str:
 
 
 def _crazyflow_available() -> bool:
+    """crazyflow imports (its import prints JAX back-end notes on stdout: kept off ours, so
+    that ``--json`` prints one JSON object)."""
+    import contextlib
+    import io
+
     try:
-        import crazyflow  # noqa: F401
+        with contextlib.redirect_stdout(io.StringIO()):
+            import crazyflow  # noqa: F401
     except ImportError:
         return False
     return True
@@ -523,8 +588,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="also plan this track for the cf21B_500 and fly it in both "
                          "(repeatable; needs crazyflow)")
     ap.add_argument("--timing", choices=("limits", "race"), action="append",
-                    help="the plans' timing (repeatable; default limits)")
+                    help="the plans' timing (repeatable; default limits, with --corpus race)")
+    ap.add_argument("--corpus", action="store_true",
+                    help="also fly the race line of every Crazyflie course of the corpus "
+                         "(lsy 2025/26, lsy summer 2025, IROS 2022)")
     args = ap.parse_args(argv)
+    if args.corpus:
+        args.track = [*args.track, *corpus_paths()]
+        args.timing = args.timing or ["race"]
     vehicle = get_vehicle("cf21B_500")
     axes = {"both": ["x", "z"], "none": []}.get(args.axis, [args.axis])
     have_cf = _crazyflow_available()
@@ -590,14 +661,19 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{row['axis']:6}{row['step_deg']:5.0f} deg {sim_name:10}"
                           f"{_fmt(r['rise_s'], ' s'):>10}{_fmt(r['overshoot_pct'], ' %'):>10}"
                           f"{_fmt(r['settling_s'], ' s'):>10}")
+        labels = {"ours": "ours (simulate)", "crazyflow": "crazyflow",
+                  "crazyflow_raw": "crazyflow, raw ff"}
         for f in flights:
-            print(f"{f['track']} ({f['timing']}, planned lap {f['plan_lap_s']:.2f} s):")
-            for sim_name in ("ours", "ours_no_observer", "crazyflow"):
+            print(f"{f['file']} ({f['timing']}, planned lap {f['plan_lap_s']:.2f} s, "
+                  f"planning {f['planning_s']:.1f} s, ours flown by {f['controller']}; lap "
+                  f"ours against crazyflow {_fmt(f['lap_diff_pct'], ' %')}):")
+            for sim_name in FLOWN:
                 r = f[sim_name]
                 assert isinstance(r, dict)
-                print(f"  {sim_name:17} gates {r['gates_passed']}/{r['gates_total']}, lap "
-                      f"{_fmt(r['lap_s'], ' s')}, RMSE {r['rmse_m']:.3f} m, max error "
-                      f"{r['max_error_m']:.3f} m, crash: {r['crash'] or 'none'}")
+                print(f"  {labels[sim_name]:18} gates {r['gates_passed']}/{r['gates_total']}, "
+                      f"lap {_fmt(r['lap_s'], ' s')}, RMSE {r['rmse_m']:.3f} m, max error "
+                      f"{r['max_error_m']:.3f} m, tilt {r['max_tilt_deg']:.1f} deg, contact: "
+                      f"{r['crash'] or 'none'}")
     if not have_cf:
         print("crazyflow is not installed (pip install -e .[crazyflow]): only our half ran",
               file=sys.stderr)
