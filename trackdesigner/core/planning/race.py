@@ -63,6 +63,7 @@ from trackdesigner.core.planning.clearance import (
     static_clearance,
 )
 from trackdesigner.core.planning.feasibility import Violation, check_feasibility
+from trackdesigner.core.planning.margins import MarginReport, RaceMargins, race_margins
 from trackdesigner.core.planning.trajectory import Trajectory, falling_factorials
 from trackdesigner.core.track.model import Box, Pole, Track
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
@@ -118,6 +119,11 @@ class RaceOptions:
         max_iterations: L-BFGS iterations over all rounds (None: ``PREVIEW_ITERATIONS`` for
             one piece, ``ITERATIONS`` for more).
         tolerance: A sample counts as within a limit when its normalised excess is below this.
+        thrust_headroom_mps2, max_jerk_mps3, tube0_m, tube_s: The margins
+            (:class:`~.margins.RaceMargins`); None: derived from the vehicle
+            (:func:`~.margins.race_margins`). ``tube0_m = tube_s = 0`` turns the tube off,
+            ``thrust_headroom_mps2 = 0`` with ``max_jerk_mps3 = inf`` the thrust and jerk margins.
+        gate_depth: Plan every gate's depth and no backward pass (needs 2+ pieces).
     """
 
     pieces: int = RACE_PIECES
@@ -127,8 +133,22 @@ class RaceOptions:
     sphere_fraction: float = SPHERE_FRACTION
     max_iterations: int | None = None
     tolerance: float = 2e-3
+    thrust_headroom_mps2: float | None = None
+    max_jerk_mps3: float | None = None
+    tube0_m: float | None = None
+    tube_s: float | None = None
+    gate_depth: bool = True
 
     def __post_init__(self) -> None:
+        for name in ("thrust_headroom_mps2", "max_jerk_mps3", "tube0_m", "tube_s"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                                  or math.isnan(v) or v < 0):
+                raise InvalidOptionError(f"{name} must be a number >= 0 or None, got {v!r}")
+        if self.max_jerk_mps3 == 0:
+            raise InvalidOptionError("max_jerk_mps3 must be positive (inf: no bound)")
+        if not isinstance(self.gate_depth, bool):
+            raise InvalidOptionError(f"gate_depth must be true or false, got {self.gate_depth!r}")
         if isinstance(self.pieces, bool) or not isinstance(self.pieces, int) \
                 or not 1 <= self.pieces <= 8:
             raise InvalidOptionError(f"pieces must be an integer 1-8, got {self.pieces!r}")
@@ -146,6 +166,14 @@ class RaceOptions:
                                PREVIEW_ITERATIONS if self.pieces == 1 else ITERATIONS)
         elif not 1 <= self.max_iterations <= 1_000_000:
             raise InvalidOptionError("max_iterations must be 1-1000000")
+
+    def margins(self, limits: VehicleLimits, track: Track | None = None,
+                clearance: ClearanceConfig | None = None) -> RaceMargins:
+        """The margins these options give for ``limits`` (None fields derived)."""
+        return race_margins(limits, track, clearance,
+                            thrust_headroom_mps2=self.thrust_headroom_mps2,
+                            max_jerk_mps3=self.max_jerk_mps3, tube0_m=self.tube0_m,
+                            tube_s=self.tube_s, gate_depth=self.gate_depth)
 
     @property
     def budget(self) -> int:
@@ -170,6 +198,8 @@ class RaceLine:
         rotor_peak_fraction: The most loaded rotor's largest thrust over its maximum, and
             ``rotor_floor_fraction`` the least loaded rotor's smallest thrust over the same
             maximum, along the line (:func:`rotor_loads`; NaN without a mixer).
+        margins: The margins planned with; ``certificate``: the final line measured against
+            them (:func:`~.margins.certify_margins`; set by the pipeline).
     """
 
     trajectory: Trajectory
@@ -182,6 +212,8 @@ class RaceLine:
     touch_ups: int = 0
     rotor_peak_fraction: float = math.nan
     rotor_floor_fraction: float = math.nan
+    margins: RaceMargins | None = None
+    certificate: MarginReport | None = None
 
 
 ROTOR_CHECK_DT_S = 0.002  # the rotor loads of a line are read at this step
@@ -424,8 +456,12 @@ class _Course:
 class _Geometry:
     """Clearance excesses of sample points and their gradients (central differences)."""
 
-    def __init__(self, track: Track, clearance: ClearanceConfig) -> None:
+    def __init__(self, track: Track, clearance: ClearanceConfig,
+                 margins: RaceMargins | None = None) -> None:
         self.req = req = clearance.required_m
+        m = margins or RaceMargins()
+        self.tube0, self.tube_s, self.tube_cap = m.tube0_m, m.tube_s, m.max_tube_m
+        self.tubed = (m.tube0_m > 0 or m.tube_s > 0) and m.max_tube_m > 0
         self.buffer = GEOMETRY_BUFFER * clearance.margin_m  # the cubic penalty's residual
         lower, upper = flight_volume(track)
         self.lower, self.upper = lower, upper
@@ -457,30 +493,51 @@ class _Geometry:
         """Any gate frame, pole or box."""
         return any(a.shape[0] for a in self.kernel_args[:3])
 
-    def excess(self, p: FloatArray, first: np.ndarray, ordered: bool = False
-               ) -> tuple[FloatArray, FloatArray, float]:
-        """Penalty ``sum_k h(excess_k)`` per point (M,), its gradient (M, 3) and the largest
-        normalised excess; ``first`` (M,) flags the samples under the take-off rules: bit 0
-        the ground's, bit 1 the walls' (only coming closer than the start counts)."""
+    def tube(self, v: FloatArray | None, m: int) -> tuple[FloatArray, FloatArray]:
+        """The bodies' tube (M,) at velocities ``v`` (M, 3) and its gradient in v (M, 3):
+        ``min(tube0 + tube_s |v|, cap)`` (zeros without a tube or velocities)."""
+        if v is None or not self.tubed:
+            return np.zeros(m), np.zeros((m, 3))
+        sp = np.linalg.norm(v, axis=1)
+        t = self.tube0 + self.tube_s * sp
+        capped = t >= self.tube_cap
+        dt = np.where(capped, 0.0, self.tube_s / np.maximum(sp, 1e-9))[:, None] * v
+        return np.minimum(t, self.tube_cap), dt
+
+    def excess(self, p: FloatArray, first: np.ndarray, ordered: bool = False,
+               v: FloatArray | None = None
+               ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """Penalty ``sum_k h(excess_k)`` per point (M,), its gradient in position and in
+        velocity (M, 3) each and the largest normalised excess; ``first`` (M,) flags the
+        samples under the take-off rules: bit 0 the ground's, bit 1 the walls' (only coming
+        closer than the start counts); ``v`` (M, 3) the velocities (the tube grows the
+        clearance from the ground and the bodies with speed; None: no tube)."""
         req = self.req
-        val, grad, worst = _floor_and_walls(
+        tube, dtube = self.tube(v, p.shape[0])
+        val, grad, gext, worst = _floor_and_walls(
             # (no buffer under a take-off rule: it asks for the start's own clearance)
             p, first, np.array([self.ground_req_first, req + self.buffer,
                                 self.wall_req_first, self.wall_req + self.wall_buffer, req]),
-            self.lower, self.upper, ordered)
+            self.lower, self.upper, ordered, tube)
+        gv = gext[:, None] * dtube
         if not self.has_bodies:
-            return val, grad, worst
-        bv, bg, bworst = self.body_excess(p)
-        return val + bv, grad + bg, max(worst, bworst)
+            return val, grad, gv, worst
+        bv, bg, bgv, bworst = self.body_excess(p, v, (tube, dtube))
+        return val + bv, grad + bg, gv + bgv, max(worst, bworst)
 
-    def body_excess(self, p: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    def body_excess(self, p: FloatArray, v: FloatArray | None = None,
+                    tube: tuple[FloatArray, FloatArray] | None = None
+                    ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """The frames' and obstacles' part of :meth:`excess`: the nearest body's cubic
-        penalty, its gradient by central differences, the largest normalised excess."""
+        penalty, its gradient in position (central differences) and in velocity (the tube),
+        the largest normalised excess."""
         req = self.req
         val = np.zeros(p.shape[0])
         grad = np.zeros_like(p)
+        t, dt = tube if tube is not None else self.tube(v, p.shape[0])
+        gv = np.zeros_like(p)
         c = self._bodies_min(p)
-        eb = (req + self.buffer - c) / req
+        eb = (req + self.buffer + t - c) / req
         worst = float(eb.max()) if eb.size else -np.inf
         idx = np.flatnonzero(eb > 0)
         if idx.size:
@@ -492,7 +549,8 @@ class _Geometry:
             cs = self._bodies_min(steps).reshape(6, idx.size)
             dc = (cs[:3] - cs[3:]).T / (2.0 * FD_STEP_M)  # (m, 3)
             grad[idx] = (-3.0 * e_hit**2 / req)[:, None] * dc
-        return val, grad, worst
+            gv[idx] = (3.0 * e_hit**2 / req)[:, None] * dt[idx]
+        return val, grad, gv, worst
 
 
 def _kernel_bodies(track: Track, half_depth: float) -> tuple[FloatArray, ...]:
@@ -572,11 +630,14 @@ def _bodies_min_kernel(p: FloatArray, frames: FloatArray, poles: FloatArray, box
 
 @njit(cache=True, nogil=True)
 def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: FloatArray,
-                     upper: FloatArray, ordered: bool) -> tuple[FloatArray, FloatArray, float]:
+                     upper: FloatArray, ordered: bool, extra: FloatArray
+                     ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
     """Cubic penalties of points (M, 3) closer than required to the ground (z = 0) or a wall
     (x, y faces and the ceiling of ``lower``/``upper``), their gradient (M, 3) and the largest
     normalised excess. ``req``: ground (under its take-off rule, after), walls (under theirs,
-    after), scale; ``first`` (M,) the take-off flags (bit 0 ground, bit 1 walls).
+    after), scale; ``first`` (M,) the take-off flags (bit 0 ground, bit 1 walls); ``extra``
+    (M,) added to the ground's clearance outside its take-off rule (the tube), whose
+    penalty's derivative in it comes back (M,) after the gradient.
 
     Under a take-off rule only coming closer than the start counts (the check's rule). With
     ``ordered`` (the samples in time order: the regular grid) the flagged samples may also
@@ -585,17 +646,21 @@ def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: F
     m = p.shape[0]
     val = np.zeros(m)
     grad = np.zeros((m, 3))
+    gext = np.zeros(m)
     scale = req[4]
     worst = -np.inf
     high_z, high_w = req[0], req[2]  # the highest the take-off has reached (capped)
     for i in range(m):
-        g_req = min(req[1], high_z) if first[i] & 1 else req[1]
+        tubed = not first[i] & 1
+        g_req = min(req[1], high_z) if first[i] & 1 else req[1] + extra[i]
         w_req = min(req[3], high_w) if first[i] & 2 else req[3]
         e = (g_req - p[i, 2]) / scale
         worst = max(worst, e)
         if e > 0.0:
             val[i] += e * e * e
             grad[i, 2] -= 3.0 * e * e / scale
+            if tubed:
+                gext[i] += 3.0 * e * e / scale
         nearest = np.inf
         for k in range(5):
             axis = 2 if k == 4 else k // 2
@@ -614,7 +679,7 @@ def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: F
                 high_z = max(high_z, p[i, 2])
             if first[i] & 2:
                 high_w = max(high_w, nearest)
-    return val, grad, worst
+    return val, grad, gext, worst
 
 
 # ---------------------------------------------------------------------------------------------
@@ -623,7 +688,7 @@ def _floor_and_walls(p: FloatArray, first: np.ndarray, req: FloatArray, lower: F
 
 class _Samples:
     """A set of extra samples sorted by piece: (piece, s, w), the basis rows of the orders
-    they need (0..4 with every penalty, 0..1 for the bodies only), the runs of one piece."""
+    they need (0..5 with every penalty, 0..2 for the bodies only), the runs of one piece."""
 
     def __init__(self, piece: np.ndarray, s: FloatArray, w: FloatArray,
                  flags: Callable[[np.ndarray, FloatArray], np.ndarray], full: bool) -> None:
@@ -635,7 +700,7 @@ class _Samples:
         self.runs = np.flatnonzero(np.diff(self.piece, prepend=-1) != 0)
         self.run_piece = self.piece[self.runs]
         self.first = flags(self.piece, self.s)
-        self.B = _basis(self.s, PENALTY_ORDERS + 1 if full else 2)
+        self.B = _basis(self.s, PENALTY_ORDERS + 1 if full else 3)
 
 
 def _basis(s: FloatArray, orders: int) -> FloatArray:
@@ -810,9 +875,9 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
     X: (5, M, 3) position, velocity, acceleration, jerk, snap per sample (world, SI);
     consts: v_max, f_max, f_min, w_max, tilted (0/1), cos(max tilt), quadratic and linear
     drag per mass, the thrust's largest rate, the mixer's lever (0: none) and the rotors'
-    top and bottom (collective-equivalent). Returns phi (M,), dphi/dX (5, M, 3) and the
-    largest normalised excess. The rotors' term (snap enters there) is differentiated by
-    central differences where it is active (rarely: near the flips).
+    top and bottom (collective-equivalent), the largest |jerk|. Returns phi (M,),
+    dphi/dX (5, M, 3) and the largest normalised excess. The rotors' term (snap enters
+    there) is differentiated by central differences where it is active (rarely: near the flips).
     """
     v_max, f_max, f_min, w_max = consts[0], consts[1], consts[2], consts[3]
     tilted, cos_tilt, kq, kl = consts[4] > 0.5, consts[5], consts[6], consts[7]
@@ -825,6 +890,7 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
     worst = -np.inf
     vm2, fm2, wm2 = v_max * v_max, f_max * f_max, w_max * w_max
     fl2 = f_min * f_min
+    jm2 = consts[12] * consts[12]
     f = np.empty(3)
     fd = np.empty(3)
     vh = np.empty(3)
@@ -895,6 +961,15 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
             for k in range(3):
                 gfd[k] += c * 2.0 * ffd * f[k] / f2c
                 gf[k] += c * (2.0 * ffd * fd[k] / f2c - 2.0 * ffd * ffd * f[k] / (f2c * f2c))
+        # |jerk| within what a loop lagging the commands follows (the margins' bound)
+        j2 = jk[0] * jk[0] + jk[1] * jk[1] + jk[2] * jk[2]
+        g = (j2 - jm2) / jm2
+        worst = max(worst, g)
+        if g > 0.0:
+            phi[i] += g * g * g
+            c = 3.0 * g * g * 2.0 / jm2
+            for k in range(3):
+                d[3, i, k] += c * jk[k]
         if tilted:
             fn = max(math.sqrt(f2), 1e-9)
             cz = f[2] / fn
@@ -933,13 +1008,21 @@ class _Objective:
     """J(x) and dJ/dx for the race line (see the module docstring)."""
 
     def __init__(self, course: _Course, limits: VehicleLimits, geometry: _Geometry,
-                 options: RaceOptions) -> None:
+                 options: RaceOptions, margins: RaceMargins | None = None) -> None:
         self.course = course
         self.sys = _System(course.N)
+        margins = margins or RaceMargins(gate_depth=False)
+        self.margins = margins
         m = options.limit_margin
         self.v_max = limits.max_speed_mps * m
-        self.f_max = GRAVITY_MPS2 + (limits.max_thrust_mps2 - GRAVITY_MPS2) * m
-        self.f_min = max(limits.min_thrust_mps2 / m, MIN_THRUST_MPS2)
+        # the thrust within the margin and the loops' headroom at both ends (kept where the
+        # headroom would leave less than a tenth of the range above hover)
+        h = margins.thrust_headroom_mps2
+        self.f_max = min(GRAVITY_MPS2 + (limits.max_thrust_mps2 - GRAVITY_MPS2) * m,
+                         max(limits.max_thrust_mps2 - h,
+                             GRAVITY_MPS2 + 0.1 * (limits.max_thrust_mps2 - GRAVITY_MPS2)))
+        self.f_min = max(limits.min_thrust_mps2 / m, MIN_THRUST_MPS2,
+                         min(limits.min_thrust_mps2 + h, 0.5 * GRAVITY_MPS2))
         self.w_max = limits.max_body_rate_rad_s * m
         self.tilted = limits.max_tilt_rad < math.pi - 1e-9
         self.cos_tilt = math.cos(limits.max_tilt_rad * m)
@@ -951,7 +1034,8 @@ class _Objective:
                                 1.0 if self.tilted else 0.0, self.cos_tilt, self.kq, self.kl,
                                 min(self.fd_max, 1e12), limits.mixer_lever_m, self.f_max,
                                 limits.min_thrust_mps2 + (1.0 - m) * (
-                                    limits.max_thrust_mps2 - limits.min_thrust_mps2)])
+                                    limits.max_thrust_mps2 - limits.min_thrust_mps2),
+                                min(margins.max_jerk_mps3, 1e12)])
         # Samples on normalised time: kappa + 1 uniform, plus a cluster at both ends (a gate's
         # frame is a few centimetres thick: near a passage the samples must be dense).
         kappa = options.samples_per_piece
@@ -989,6 +1073,7 @@ class _Objective:
                                     for g in gates]).reshape(-1, 2)
         self._slab_depth = geometry.frame_half_depth + req
         self._slab_scale = req
+        self._setup_depths(course, geometry, margins)
         self.w_energy = 0.0
         self.evaluations = 0
         self.time_weight = np.ones(course.N)
@@ -999,6 +1084,124 @@ class _Objective:
             for b in range(4, NCOEF):
                 q[a, b] = _FF[4, a] * _FF[4, b] / (a + b - 7)
         self.Qs = q
+
+    def _setup_depths(self, course: _Course, geometry: _Geometry, margins: RaceMargins) -> None:
+        """The gate-depth rule's pieces: per rectangle passage the piece ending there, the
+        one after it (whose end, the first junction after the passage, must lie the depth
+        past the plane; none with one piece per segment) and the one before it (whose end,
+        the last junction before, that far before the plane); per piece up to two gate axes
+        the velocity may not turn against (the pieces between those junctions and the
+        passage); every rectangle gate's opening box for the no-backward rule."""
+        N = course.N
+        self._dir_normals = np.zeros((N, 2, 3))
+        rows: list[tuple[int, int, int, int]] = []  # (passage, piece at it, after, before)
+        if margins.gate_depth:
+            for p, pas in enumerate(course.passages):
+                if pas.normal is None:
+                    continue
+                i = int(course.segment_end_piece[p])
+                after = i + 1 if p + 1 < course.S and course.pieces[p + 1] >= 2 else -1
+                before = i - 1 if course.pieces[p] >= 2 else -1
+                if after < 0 and before < 0:
+                    continue
+                rows.append((p, i, after, before))
+                for k in ([after] if after >= 0 else []) + ([i] if before >= 0 else []):
+                    slot = 0 if not self._dir_normals[k, 0].any() else 1
+                    self._dir_normals[k, slot] = pas.normal
+        self._depth_rows = np.array(rows, dtype=int).reshape(-1, 4)
+        self._depth_normals = np.array([course.passages[r[0]].normal for r in rows]
+                                       ).reshape(-1, 3)
+        self._depth_centres = course.centres[self._depth_rows[:, 0]] if rows \
+            else np.zeros((0, 3))
+        self._depth_half = geometry.frame_half_depth
+        gates = [g for g in course.track.gates if not g.is_sphere] if margins.gate_depth else []
+        self._box_rot = np.array([g.rotation for g in gates]).reshape(-1, 3, 3)
+        self._box_centre = np.array([g.position for g in gates], dtype=float).reshape(-1, 3)
+        self._box_half = np.array([[geometry.frame_half_depth + geometry.req, 0.5 * g.width_m,
+                                    0.5 * g.height_m] for g in gates]).reshape(-1, 3)
+
+    def _directions(self, X: FloatArray) -> tuple[float, FloatArray, float]:
+        """The no-turning-back rules at the regular samples X (orders >= 2, N, samples, 3):
+        ``h(-v . n / CROSSING_SPEED_MPS)`` on the pieces next to a passage (its gate's axis
+        n) and, anywhere, inside a rectangle gate's opening box (the frame's slab widened
+        by the clearance); summed (times mu), its gradient in v (N, samples, 3) and the
+        largest excess."""
+        v = X[1]
+        gv = np.zeros_like(v)
+        J, worst = 0.0, -np.inf
+        scale = CROSSING_SPEED_MPS
+        for slot in range(2):
+            n = self._dir_normals[:, slot]  # (N, 3)
+            live = n.any(axis=1)
+            if not live.any():
+                continue
+            g = -np.einsum("nsa,na->ns", v, n) / scale
+            g[~live] = 0.0
+            worst = max(worst, float(g[live].max()))
+            gp = np.maximum(g, 0.0)
+            J += float(np.sum(gp**3))
+            gv -= (3.0 * gp**2 / scale)[:, :, None] * n[:, None, :]
+        if self._box_rot.shape[0]:
+            p = X[0].reshape(-1, 3)
+            vf = v.reshape(-1, 3)
+            loc = np.einsum("gij,gmi->gmj", self._box_rot, p[None] - self._box_centre[:, None])
+            inside = np.all(np.abs(loc) <= self._box_half[:, None, :], axis=2)  # (G, M)
+            if inside.any():
+                nrm = self._box_rot[:, :, 0]  # (G, 3)
+                g = -(nrm @ vf.T) / scale  # (G, M)
+                g = np.where(inside, g, 0.0)
+                worst = max(worst, float(g.max()))
+                gp = np.maximum(g, 0.0)
+                J += float(np.sum(gp**3))
+                gv -= np.einsum("gm,ga->ma", 3.0 * gp**2 / scale, nrm).reshape(v.shape)
+        return self.mu * J, self.mu * gv, worst
+
+    def _depths(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
+                ) -> tuple[float, float]:
+        """The gate depths: the first junction after a passage at least
+        ``half depth + tube(speed at the passage)`` past the gate's plane and the last one
+        before it that far before (``h`` of the shortfall over the clearance); added into
+        gc, gT in place; the value (times mu) and the largest excess."""
+        rows = self._depth_rows
+        if rows.shape[0] == 0:
+            return 0.0, -np.inf
+        m = self.margins
+        scale = self._slab_scale
+        n, c = self._depth_normals, self._depth_centres
+        pc = rows[:, 1]
+        Ti = T[pc]
+        b1, b2 = _end_rows(Ti, 1), _end_rows(Ti, 2)
+        v = np.einsum("rl,rla->ra", b1, coef[pc])
+        acc = np.einsum("rl,rla->ra", b2, coef[pc])
+        sp = np.maximum(np.linalg.norm(v, axis=1), 1e-9)
+        D = self._depth_half + m.tube0_m + m.tube_s * sp
+        J, worst = 0.0, -np.inf
+        dv = np.zeros_like(v)
+        for col, side in ((2, 1.0), (3, -1.0)):
+            has = rows[:, col] >= 0
+            if not has.any():
+                continue
+            k = np.where(has, rows[:, col], 0)
+            Tk = T[k]
+            e0, e1 = _end_rows(Tk, 0), _end_rows(Tk, 1)
+            q = np.einsum("rl,rla->ra", e0, coef[k])
+            qv = np.einsum("rl,rla->ra", e1, coef[k])
+            g = (D - side * np.sum((q - c) * n, axis=1)) / scale
+            g = np.where(has, g, -np.inf)
+            worst = max(worst, float(g.max()))
+            gp = np.maximum(g, 0.0)
+            if not gp.any():
+                continue
+            J += self.mu * float(np.sum(gp**3))
+            dJ = self.mu * 3.0 * gp**2 / scale  # dJ/dg / scale
+            dq = -side * dJ[:, None] * n
+            np.add.at(gc, k, e0[:, :, None] * dq[:, None, :])
+            np.add.at(gT, k, np.sum(dq * qv, axis=1))
+            dv += (dJ * m.tube_s / sp)[:, None] * v
+        if dv.any():
+            np.add.at(gc, pc, b1[:, :, None] * dv[:, None, :])
+            np.add.at(gT, pc, np.sum(dv * acc, axis=1))
+        return J, worst
 
     # -- unpack ------------------------------------------------------------------------------
     def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -1049,10 +1252,10 @@ class _Objective:
         shape = X.shape[1:-1]
         flat = np.ascontiguousarray(X[:PENALTY_ORDERS].reshape(PENALTY_ORDERS, -1, 3))
         phi, d, worst = _vehicle_penalty(flat, self.consts)
-        pf = flat[0]
-        gv, gg, gworst = self.geometry.excess(pf, first, ordered)
+        gv, gg, gvel, gworst = self.geometry.excess(flat[0], first, ordered, flat[1])
         phi += gv
         d[0] += gg
+        d[1] += gvel
         return phi.reshape(shape), d.reshape(PENALTY_ORDERS, *shape, 3), max(worst, gworst)
 
     # -- value and gradient ------------------------------------------------------------------
@@ -1091,6 +1294,16 @@ class _Objective:
         tp = T[:, None, None] ** (np.arange(NCOEF)[None, None, :]
                                   - np.arange(PENALTY_ORDERS)[None, :, None])
         gc += mu * np.sum(go * tp[:, :, :, None], axis=1)
+        # no turning back next to a passage, no backward pass through an opening
+        Jd, gv, w_dir = self._directions(X)
+        if Jd > 0.0:
+            J += Jd
+            gT += np.einsum("nsa,nsa->n", gv, X[2] * self.s[None, :, None])
+            tp1 = T[:, None] ** (np.arange(NCOEF) - 1.0)  # (N, 8)
+            gc += np.einsum("sl,nsa->nla", self.B[1], gv) * tp1[:, :, None]
+        Jg, w_depth = self._depths(T, coef, gc, gT)
+        J += Jg
+        worst = max(worst, w_dir, w_depth)
         if self.extra:
             Je, w_extra = self._extra(T, coef, gc, gT)
             J += Je
@@ -1179,8 +1392,8 @@ class _Objective:
             if g.full:
                 phi, d, w_g = self._pointwise(X, g.first)
             else:
-                phi, d0, w_g = self.geometry.body_excess(X[0])
-                d = d0[None]
+                phi, d0, d1, w_g = self.geometry.body_excess(X[0], X[1])
+                d = np.stack([d0, d1])
             worst = max(worst, w_g)
             wT = Tp * w
             dot = np.einsum("oea,oea->e", d, X[1:d.shape[0] + 1])
@@ -1409,8 +1622,9 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
         assert initial is not None and initial.pieces is not None
         pieces = tuple(max(options.pieces, k) for k in initial.pieces)
     course = _Course(track, clearance, options, hover_point, pieces)
-    geometry = _Geometry(track, clearance)
-    obj = _Objective(course, limits, geometry, options)
+    margins = options.margins(limits, track, clearance)
+    geometry = _Geometry(track, clearance, margins)
+    obj = _Objective(course, limits, geometry, options, margins)
     x = _initial_guess(course, initial, limits)
     T0, coef0 = obj.coefficients(x)
     E0 = obj.snap_energy(T0, coef0)[0]
@@ -1484,7 +1698,7 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     traj = _trajectory(obj, best)
     peak, floor = rotor_loads(traj, limits)
     return RaceLine(traj, float(traj.gate_times_s[-1]), iterations, obj.evaluations,
-                    rounds, float(obj.last_worst), cancelled, touch_ups, peak, floor)
+                    rounds, float(obj.last_worst), cancelled, touch_ups, peak, floor, margins)
 
 
 def _scaled_progress(progress: Progress | None, start: float, share: float

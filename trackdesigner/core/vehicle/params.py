@@ -65,6 +65,9 @@ def _check_tilt(tilt_rad: float) -> None:
             "tilt limit)")
 
 
+DEFAULT_COMMAND_RATE_HZ = 50.0  # the simulator's outer (LQR) rate: a vehicle declaring none
+
+
 @dataclass(frozen=True)
 class VehicleLimits:
     """What the feasibility check compares a trajectory against (SI units, radians).
@@ -94,6 +97,11 @@ class VehicleLimits:
             min_thrust_mps2``. 0: no mixer known (only the collective thrust is bounded).
             Not in the feasibility check (the yaw changes it: the bound is the worst case);
             the race line plans to it.
+        response_lag_s: How far the vehicle's response lags its commands, s: the motor time
+            constant plus half the command period (``command_rate_hz``; 0, not declared: the
+            simulator's outer rate, ``DEFAULT_COMMAND_RATE_HZ``). 0: unknown. Not in the
+            feasibility check; the race line's margins derive from it
+            (:func:`~trackdesigner.core.planning.margins.race_margins`).
     """
 
     max_thrust_mps2: float
@@ -106,6 +114,7 @@ class VehicleLimits:
     linear_drag_per_s: float = 0.0
     max_thrust_rate_mps3: float = math.inf
     mixer_lever_m: float = 0.0
+    response_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -113,7 +122,7 @@ class VehicleLimits:
             if f.name == "max_thrust_rate_mps3" and value == math.inf:
                 continue
             nonneg = f.name in ("min_thrust_mps2", "quadratic_drag_per_m", "linear_drag_per_s",
-                                "mixer_lever_m")
+                                "mixer_lever_m", "response_lag_s")
             object.__setattr__(self, f.name, _check_number(f.name, value, allow_zero=nonneg))
         if not self.max_thrust_mps2 > GRAVITY_MPS2:
             raise InvalidVehicleError(
@@ -311,7 +320,16 @@ class Vehicle:
             / (THRUST_SLEW_TIME_CONSTANTS * self.motor_time_constant_s),
             mixer_lever_m=math.sqrt(2.0) * max(self.inertia_kg_m2[0], self.inertia_kg_m2[1])
             / (self.arm_length_m * self.mass_kg),
+            response_lag_s=self.response_lag_s,
         )
+
+    @property
+    def response_lag_s(self) -> float:
+        """The motor time constant plus half the command period, s (``command_rate_hz``, or
+        ``DEFAULT_COMMAND_RATE_HZ`` where it is not declared): how far the vehicle's thrust
+        lags a command."""
+        rate = self.command_rate_hz if self.command_rate_hz > 0 else DEFAULT_COMMAND_RATE_HZ
+        return self.motor_time_constant_s + 0.5 / rate
 
 
 _VECTOR_FIELDS = frozenset({"inertia_kg_m2", "aero_moment_coefficient_nm_s2",
