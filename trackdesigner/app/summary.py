@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trackdesigner.core.planning.feasibility import Violation
+from trackdesigner.core.planning.margins import margins_record
 from trackdesigner.core.planning.pipeline import PlanResult
 from trackdesigner.core.planning.race import RaceLine
 from trackdesigner.core.planning.trajectory import (
@@ -198,13 +199,17 @@ def plan_summary(track: Track, result: PlanResult, solve_ms: float) -> dict[str,
 
 
 def race_summary(line: RaceLine, traj: Trajectory) -> dict[str, Any]:
-    """The race line's record: its optimisation and the pieces per segment."""
+    """The race line's record: its optimisation, the pieces per segment and the margins
+    (``"margins"``: every margin planned with, units in the keys, and what the line reached:
+    per passage the depth past / before the gate's plane, the backward passes, the largest
+    tilt, jerk and thrust; see :func:`~trackdesigner.core.planning.margins.margins_record`)."""
     return {"pieces_per_segment": int(traj.pieces[0]) if traj.pieces else 1,
             "iterations": line.iterations, "evaluations": line.evaluations,
             "rounds": line.rounds, "touch_ups": line.touch_ups,
             "max_excess": line.max_excess, "cancelled": line.cancelled,
             "rotor_peak_fraction": _finite_or_none(line.rotor_peak_fraction),
-            "rotor_floor_fraction": _finite_or_none(line.rotor_floor_fraction)}
+            "rotor_floor_fraction": _finite_or_none(line.rotor_floor_fraction),
+            "margins": margins_record(line.margins, line.certificate)}
 
 
 def _finite_or_none(x: float) -> float | None:

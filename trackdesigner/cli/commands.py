@@ -145,6 +145,8 @@ def print_summary(s: dict[str, Any]) -> None:
                         f"{100 * r['rotor_peak_fraction']:.0f} % of max"
                         if r["rotor_peak_fraction"] is not None else "")
                      + (" (CANCELLED: the best line so far)" if r["cancelled"] else ""))
+        if r.get("margins"):
+            lines.append("race margins   " + _margins_line(r["margins"]))
     if "within_limits" in s:
         wl = s["within_limits"]
         how = (f"constant {wl['constant_speed_mps']:.2f} m/s kept" if wl["used_constant_speed"]
@@ -417,3 +419,19 @@ def cmd_convert(args: argparse.Namespace) -> int:
     for w in track_warnings(track):
         print(f"warning: {w}")
     return EXIT_OK
+
+
+def _margins_line(m: dict[str, Any]) -> str:
+    """The race record's margins in one line."""
+    def num(key: str, fmt: str, unit: str) -> str:
+        v = m.get(key)
+        return "none" if v is None else f"{v:{fmt}} {unit}"
+    depth = m.get("min_gate_depth_m")
+    out = (f"thrust headroom {num('thrust_headroom_mps2', '.2f', 'm/s^2')}, "
+           f"jerk <= {num('max_jerk_mps3', '.0f', 'm/s^3')}, "
+           f"tube {m.get('tube0_m', 0.0):.3f} m + {m.get('tube_s', 0.0):.3f} s * speed")
+    if "backward_passes" in m:
+        out += (f"; min gate depth {'n/a' if depth is None else f'{100 * depth:.1f} cm'}"
+                f" ({m['short_gates']} short), {m['backward_passes']} backward passes, "
+                f"max jerk {m['max_jerk_mps3_reached']:.0f} m/s^3")
+    return out

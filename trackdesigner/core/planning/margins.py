@@ -124,7 +124,8 @@ class MarginReport:
     Attributes:
         depth_after_m: Per passage, how far past the gate's plane (along +x) the line goes
             before it first turns back (v . x < 0) or the next passage or its end; NaN for a
-            sphere waypoint. ``depth_before_m`` likewise before the plane, backwards in time.
+            sphere waypoint and after a last passage the line ends at. ``depth_before_m`` likewise
+            before the plane, backwards in time.
         required_m: Per passage, frame half-depth + tube(speed at the passage).
         backward_passes: Crossings of any gate's opening against its +x.
         max_tilt_rad, max_jerk_mps3, max_thrust_mps2, min_thrust_mps2: Along the line.
@@ -150,7 +151,7 @@ class MarginReport:
         """Passages whose depth (after or before) is below the required one (1 mm slack)."""
         return sum(1 for a, b, r in zip(self.depth_after_m, self.depth_before_m,
                                         self.required_m, strict=True)
-                   if not math.isnan(r) and min(a, b) < r - 1e-3)
+                   if not math.isnan(r) and _nanmin(a, b) < r - 1e-3)
 
 
 def certify_margins(traj: Trajectory, track: Track, limits: VehicleLimits,
@@ -186,7 +187,9 @@ def certify_margins(traj: Trajectory, track: Track, limits: VehicleLimits,
         lo = int(np.searchsorted(t, gate_t[k - 1])) if k > 0 else 0
         turn = np.flatnonzero(vx[i0:hi] < 0.0)
         end = i0 + int(turn[0]) if turn.size else hi - 1
-        after.append(float(x[max(i0, end)]))
+        # (none where the line ends at the passage: nothing after it to turn)
+        after.append(float(x[max(i0, end)]) if gate_t[k] < traj.duration_s - 1e-9
+                     else math.nan)
         turn_b = np.flatnonzero(vx[lo:i0 + 1][::-1] < 0.0)
         start = i0 - int(turn_b[0]) if turn_b.size else lo
         before.append(float(-x[min(i0, start)]))
@@ -216,7 +219,7 @@ def margins_record(margins: RaceMargins | None, report: MarginReport | None
         def fin(x: float) -> float | None:
             return None if math.isnan(x) or math.isinf(x) else x
         out.update({
-            "gate_depth_m": [fin(min(a, b)) for a, b in zip(report.depth_after_m,
+            "gate_depth_m": [fin(_nanmin(a, b)) for a, b in zip(report.depth_after_m,
                                                             report.depth_before_m, strict=True)],
             "gate_depth_after_m": [fin(x) for x in report.depth_after_m],
             "gate_depth_before_m": [fin(x) for x in report.depth_before_m],
@@ -228,3 +231,10 @@ def margins_record(margins: RaceMargins | None, report: MarginReport | None
             "max_thrust_mps2_reached": report.max_thrust_mps2,
             "min_thrust_mps2_reached": report.min_thrust_mps2})
     return out
+
+
+def _nanmin(a: float, b: float) -> float:
+    """The smaller of a and b, ignoring a NaN (NaN if both are)."""
+    if math.isnan(a):
+        return b
+    return a if math.isnan(b) else min(a, b)

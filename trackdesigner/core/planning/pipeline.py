@@ -20,6 +20,7 @@ from trackdesigner.core.planning.feasibility import (
     check_feasibility,
     stretch_factor_estimate,
 )
+from trackdesigner.core.planning.margins import certify_margins
 from trackdesigner.core.planning.minsnap import (
     MAX_DURATION_S,
     MIN_DURATION_S,
@@ -404,6 +405,9 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         report = check_feasibility(traj, limits, track=track, clearance=clearance)
     sol = Solution(traj, traj.cost, "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))
+    # the final line (stretched as flown) against the margins it was planned with
+    line = replace(line, certificate=certify_margins(traj, track, limits, clearance,
+                                                     margins=line.margins))
     return PlanResult(traj, sol, None, report, stretch, None, line)
 
 

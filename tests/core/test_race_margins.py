@@ -1,0 +1,135 @@
+"""The race line's margins (core/planning/margins.py): derived from the vehicle, planned as
+penalties (gate depth, no backward pass, speed tube, headroom, jerk) and certified."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.core.test_race_line import _gradient_checked
+from trackdesigner.app.summary import race_summary
+from trackdesigner.core.errors import InvalidOptionError
+from trackdesigner.core.geometry.frames import quat_from_euler_zyx
+from trackdesigner.core.planning import race
+from trackdesigner.core.planning.clearance import ClearanceConfig
+from trackdesigner.core.planning.margins import (
+    HEADROOM_FRACTION,
+    RaceMargins,
+    certify_margins,
+    race_margins,
+)
+from trackdesigner.core.planning.minsnap import hover_point
+from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
+from trackdesigner.core.track.model import Gate, Pole, StartPose, Track, with_effective_start
+from trackdesigner.core.vehicle.params import get_vehicle
+
+CLEAR = ClearanceConfig(drone_radius_m=0.1)
+
+
+def _gate(x: float, y: float, z: float, yaw_deg: float) -> Gate:
+    return Gate((x, y, z), tuple(quat_from_euler_zyx(math.radians(yaw_deg), 0.0, 0.0)),
+                0.8, 0.8)
+
+
+def _hairpin() -> Track:
+    """Gate 1 faces +x; gate 2 is behind it (1 m back, 1.5 m aside, facing -x): the line must
+    turn back after gate 1."""
+    return Track("hairpin", (_gate(3.0, 0.0, 1.2, 0.0), _gate(2.0, 1.5, 1.2, 180.0)),
+                 start=StartPose((0.0, 0.0, 1.0), 0.0))
+
+
+def test_the_margins_derive_from_the_vehicle_and_its_interface() -> None:
+    v = get_vehicle("cf21B_500")
+    lim = v.limits
+    assert lim.response_lag_s == pytest.approx(v.motor_time_constant_s + 0.5 / v.command_rate_hz)
+    m = race_margins(lim)
+    h = HEADROOM_FRACTION * (lim.max_thrust_mps2 - lim.min_thrust_mps2)
+    assert m.thrust_headroom_mps2 == pytest.approx(h)
+    assert m.max_jerk_mps3 == pytest.approx(h / lim.response_lag_s)  # jerk * lag <= headroom
+    assert m.tube_s > 0 and m.tube0_m > 0
+    # no declared command rate: the simulator's 50 Hz
+    cf = get_vehicle("crazyflie")
+    assert cf.limits.response_lag_s == pytest.approx(cf.motor_time_constant_s + 0.01)
+    # given ones kept, the tube off with zeros, bad ones refused
+    off = race.RaceOptions(tube0_m=0.0, tube_s=0.0, thrust_headroom_mps2=0.0).margins(lim)
+    assert (off.tube0_m, off.tube_s, off.thrust_headroom_mps2) == (0.0, 0.0, 0.0)
+    assert off.max_jerk_mps3 == math.inf
+    with pytest.raises(InvalidOptionError, match="tube_s"):
+        race.RaceOptions(tube_s=-1.0)
+    with pytest.raises(InvalidOptionError, match="max_jerk"):
+        RaceMargins(max_jerk_mps3=0.0)
+
+
+def test_the_margin_penalties_gradient_matches_finite_differences() -> None:
+    """Gate depth, no turning back, the speed tube (bodies and ground), jerk and headroom."""
+    track = with_effective_start(Track("hairpin+pole", _hairpin().gates, start=_hairpin().start,
+                                       obstacles=(Pole((2.0, 0.7, 2.0), 0.05),)))
+    lim = get_vehicle("crazyflie").limits
+    opts = race.RaceOptions(pieces=3)
+    course = race._Course(track, CLEAR, opts, hover_point(track))
+    margins = opts.margins(lim, track, CLEAR)
+    obj = race._Objective(course, lim, race._Geometry(track, CLEAR, margins), opts, margins)
+    x = race._initial_guess(course, None, lim)
+    x = x + 0.05 * np.random.default_rng(3).standard_normal(x.size)
+    obj.w_energy, obj.mu = 1e-6, 10.0
+    T, coef = obj.coefficients(x)
+    assert obj._depths(T, coef, np.zeros_like(coef), np.zeros_like(T))[0] > 0  # active
+    assert obj._depth_rows.shape[0] == 2
+    assert _gradient_checked(obj, x, min(x.size, 40), seed=5) >= 20
+
+
+@pytest.fixture(scope="module")
+def hairpin_plan() -> tuple[Track, object]:
+    track = _hairpin()
+    limits = get_vehicle("crazyflie").limits
+    result = plan_trajectory(track, timing=TimingSpec(mode="race", pieces=2), limits=limits,
+                             clearance=CLEAR)
+    return with_effective_start(track), result
+
+
+def test_a_gate_whose_next_gate_is_behind_it_is_passed_deep_enough(hairpin_plan) -> None:  # type: ignore[no-untyped-def]
+    track, result = hairpin_plan
+    line = result.race
+    assert line is not None and line.certificate is not None and line.margins is not None
+    cert = certify_margins(result.trajectory, track, get_vehicle("crazyflie").limits, CLEAR,
+                           margins=line.margins)
+    assert cert == line.certificate
+    # gate 1: the line reaches frame half-depth + tube(speed) past the plane before it
+    # turns back (and is that far before it on its straight approach)
+    assert cert.depth_after_m[0] >= cert.required_m[0] - 1e-3, cert
+    assert cert.required_m[0] >= CLEAR.frame_depth_m / 2 + line.margins.tube0_m
+    assert cert.depth_before_m[1] >= cert.required_m[1] - 1e-3, cert
+    assert cert.short_gates == 0
+    assert cert.backward_passes == 0
+    # ... and the planned limits hold as certified: the jerk bound and the thrust headroom
+    m = line.margins
+    lim = get_vehicle("crazyflie").limits
+    assert cert.max_jerk_mps3 <= 1.05 * m.max_jerk_mps3
+    assert cert.max_thrust_mps2 <= lim.max_thrust_mps2 - 0.9 * m.thrust_headroom_mps2
+
+
+def test_the_certificate_counts_a_backward_pass() -> None:
+    """A straight line through a gate against its axis is one backward pass; depths are
+    measured from the passage."""
+    from trackdesigner.core.planning.trajectory import Trajectory
+    track = Track("back", (_gate(1.0, 0.0, 1.0, 180.0),), start=StartPose((0.0, 0.0, 1.0), 0.0))
+    coef = np.zeros((1, 3, 8))
+    coef[0, :, 0] = (0.0, 0.0, 1.0)
+    coef[0, 0, 1] = 1.0  # x = t, 2 s
+    traj = Trajectory(np.array([2.0]), coef, np.array([1.0]))
+    cert = certify_margins(traj, track, get_vehicle("crazyflie").limits, CLEAR)
+    assert cert.backward_passes == 1
+    assert abs(cert.depth_after_m[0]) < 1e-2  # it turns (goes against +x) at once
+
+
+def test_the_margins_are_in_the_race_record(hairpin_plan) -> None:  # type: ignore[no-untyped-def]
+    _, result = hairpin_plan
+    rec = race_summary(result.race, result.trajectory)["margins"]
+    for key in ("thrust_headroom_mps2", "max_jerk_mps3", "tube0_m", "tube_s", "gate_depth_m",
+                "min_gate_depth_m", "backward_passes", "required_gate_depth_m",
+                "max_tilt_rad", "max_jerk_mps3_reached", "max_thrust_mps2_reached"):
+        assert key in rec, key
+    assert len(rec["gate_depth_m"]) == 2 and rec["backward_passes"] == 0
+    assert rec["min_gate_depth_m"] == pytest.approx(min(rec["gate_depth_m"]))
