@@ -31,7 +31,18 @@ thrust axis ``|f_dot - (z_b . f_dot) z_b| / |f|`` (Mellinger & Kumar 2011), the 
 where the vehicle limits it, and the clearance of the drone sphere from the ground, the walls,
 every gate frame and obstacle (the same bodies as :mod:`.clearance`; their gradients by central
 differences, only where a sample is near a body). Limits are the vehicle's times
-``limit_margin`` (95 %: the controller keeps authority). ``mu`` grows by 10 per round until the
+``limit_margin`` (95 %: the controller keeps authority), and within the vehicle's margins
+(:mod:`.margins`, :class:`~.margins.RaceMargins`): the thrust ``headroom`` from both ends of
+its range, ``|jerk| <= headroom / response lag``, the bodies and the ground kept
+``clearance + tube(speed)`` away (the tube's velocity gradient analytic, capped so that the
+narrowest opening still fits), and per rectangle gate its depth: the first junction after a
+passage at least ``frame half-depth + tube(speed at the passage)`` past its plane, the last
+junction before it that far before (the approach: a line that hooks into a gate from beside
+it crosses the frame's slab at a slant the tracking error turns into a hit), ``v . x >= 0``
+between those junctions and the passage, and nowhere a backward motion inside a gate's
+opening box (the frame's slab widened by the clearance). The depth rule needs 2+ pieces per
+segment: with one (the preview) the next junction is the next gate, and only the crossing
+direction and the certificate apply. ``mu`` grows by 10 per round until the
 samples are within the limits; each round is one L-BFGS-B run (SciPy), warm-started.
 
 The result is a plain :class:`~.trajectory.Trajectory` (one polynomial per piece, ``pieces``
