@@ -59,6 +59,7 @@ from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.sim.simulation import SimConfig, Simulation
 from trackdesigner.core.track.model import Gate, StartPose, Track
+from trackdesigner.core.vehicle.inner import acceleration_lag_s
 from trackdesigner.core.vehicle.params import Vehicle, get_vehicle
 
 CRAZYFLOW_PARAMS = ("utiasDSL/crazyflow 0.4.0, crazyflow/control/mellinger/params.toml "
@@ -71,7 +72,10 @@ cf21B_500 (m = 0.0434 kg, params.toml of crazyflow/dynamics): it computes the fo
 with ``thrust_max`` 4 x 0.2 N over ``pwm_max`` 65535 (``CRAZYFLOW_PARAMS``): 1.459. Flown raw,
 its drone hovers 8 cm above the setpoint and overshoots every acceleration by half. Our
 adapter (:func:`crazyflow_fly`, ``calibrated``) sends ``(a + g e_z) / gain - g e_z`` instead,
-as a team racing through that interface calibrates its feedforward; both are flown."""
+as a team racing through that interface calibrates its feedforward, and reads the plan's
+acceleration ahead by the vehicle's acceleration lag (``acceleration_lag_s``, 0.128 s: the
+Mellinger attitude loop's slowest pole), as our MPC does (``MPCConfig.lag_compensation``);
+both the calibrated and the raw interface are flown."""
 HOVER_M = (0.0, 0.0, 1.0)
 """Where both simulators hover before the step, world m."""
 STEP_M = 1.0
@@ -507,7 +511,9 @@ def plan_case(track_path: str, timing: str) -> dict[str, object]:
     ours["rotor_saturated_fraction"] = metrics.get("rotor_saturated_fraction")
     out["ours"] = ours
     for name, gain in (("crazyflow", STATE_THRUST_GAIN), ("crazyflow_raw", 1.0)):
-        t, p, q = crazyflow_fly(track, plan.trajectory, ff_scale=1.0 / gain, with_quat=True)
+        lead = acceleration_lag_s(plan.vehicle)[0] if gain != 1.0 else 0.0
+        t, p, q = crazyflow_fly(track, plan.trajectory, ff_scale=1.0 / gain, lead_s=lead,
+                                with_quat=True)
         res = judge(track, plan.trajectory, t, p, race)
         res["max_tilt_deg"] = _max_tilt_deg(t, q)
         out[name] = res

@@ -79,8 +79,10 @@ def lq_first_input(cfg: MPCConfig, x0: np.ndarray, h: Horizon) -> np.ndarray:
     return sol[:m]
 
 
-@pytest.mark.parametrize("cfg", [MPCConfig(), MPCConfig(horizon=25, rate_hz=50.0),
-                                 MPCConfig(drag_compensation=False, terminal_factor=1.0)])
+@pytest.mark.parametrize("cfg", [MPCConfig(lag_compensation=False),
+                                 MPCConfig(horizon=25, rate_hz=50.0, lag_compensation=False),
+                                 MPCConfig(drag_compensation=False, terminal_factor=1.0,
+                                           lag_compensation=False)])
 def test_unconstrained_first_input_is_the_lq_solution(cfg: MPCConfig) -> None:
     mpc = MPCController(RACER, cfg)
     h = make_horizon(cfg.horizon, mpc.dt_s)
@@ -96,8 +98,32 @@ def test_unconstrained_first_input_is_the_lq_solution(cfg: MPCConfig) -> None:
     assert out.yaw_rate_ff_rad_s == pytest.approx(u[3], abs=1e-9)
 
 
+def test_lag_compensation_sends_the_plans_acceleration_the_lag_ahead() -> None:
+    from trackdesigner.core.vehicle.inner import acceleration_lag_s
+    from trackdesigner.core.vehicle.params import get_vehicle
+
+    vehicle = get_vehicle("cf21B_500")
+    on = MPCConfig(horizon=25, rate_hz=50.0, drag_compensation=False,
+                   disturbance_observer=False)
+    off = replace(on, lag_compensation=False)
+    a, b = MPCController(vehicle, on), MPCController(vehicle, off)
+    h = make_horizon(on.horizon, a.dt_s)
+    x0 = h.states[0] + np.array([0.2, -0.1, 0.05, 0.1, 0.0, -0.05, 0.02])
+    out_on, out_off = a.control(x0, ref_at(h), h), b.control(x0, ref_at(h), h)
+    plan = b._plan.reshape(on.horizon, 4)[:, :3]  # the same plan: only the command differs
+    assert np.allclose(a._plan, b._plan, atol=1e-9)
+    lead = np.array(acceleration_lag_s(vehicle)) / a.dt_s
+    assert lead[0] > 5  # 0.128 s at 50 Hz
+    k = np.floor(lead).astype(int)
+    w = lead - k
+    want = (1 - w) * plan[k, [0, 1, 2]] + w * plan[k + 1, [0, 1, 2]]
+    ramp = 0.5 * a.dt_s * out_on.jerk_ff_mps3
+    assert np.allclose(out_on.accel_des_mps2 + ramp, want, atol=1e-9)
+    assert not np.allclose(out_on.accel_des_mps2, out_off.accel_des_mps2, atol=1e-3)
+
+
 def test_prediction_starts_at_the_current_state() -> None:
-    mpc = MPCController(RACER)
+    mpc = MPCController(RACER, MPCConfig(lag_compensation=False))  # the command is u0
     h = make_horizon(mpc.horizon_steps, mpc.dt_s)
     x0 = h.states[0] + 0.3
     out = mpc.control(x0, ref_at(h), h)
@@ -130,7 +156,9 @@ def test_hover_is_held() -> None:
                                     [15.0, 15.0, 15.0]])
 def test_far_references_get_bounded_finite_inputs(offset: list[float], vehicle: Vehicle
                                                   ) -> None:
-    mpc = MPCController(vehicle)
+    # the plan's first input (with the lag compensation the command reads the plan further
+    # on, whose bounds are those of its own step: see the lag-compensation test)
+    mpc = MPCController(vehicle, MPCConfig(lag_compensation=False))
     h = make_horizon(mpc.horizon_steps, mpc.dt_s)
     x0 = h.states[0].copy()
     x0[:3] += offset

@@ -16,6 +16,8 @@ from trackdesigner.core.planning import race
 from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.margins import (
     HEADROOM_FRACTION,
+    LAG_UNCERTAINTY,
+    TUBE_LAG_SCALE,
     RaceMargins,
     certify_margins,
     race_margins,
@@ -47,8 +49,9 @@ def test_the_margins_derive_from_the_vehicle_and_its_interface() -> None:
     m = race_margins(lim)
     h = HEADROOM_FRACTION * (lim.max_thrust_mps2 - lim.min_thrust_mps2)
     assert m.thrust_headroom_mps2 == pytest.approx(h)
-    assert m.max_jerk_mps3 == pytest.approx(h / lim.response_lag_s)  # jerk * lag <= headroom
-    assert m.tube_s > 0 and m.tube0_m > 0
+    # jerk * (the uncompensated share of the lag) <= headroom
+    assert m.max_jerk_mps3 == pytest.approx(h / (LAG_UNCERTAINTY * lim.response_lag_s))
+    assert m.tube_s == pytest.approx(TUBE_LAG_SCALE * lim.response_lag_s) and m.tube0_m > 0
     # no declared command rate: the simulator's 50 Hz
     cf = get_vehicle("crazyflie")
     assert cf.limits.response_lag_s == pytest.approx(cf.motor_time_constant_s + 0.01)

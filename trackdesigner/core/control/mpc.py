@@ -64,6 +64,7 @@ from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
 from trackdesigner.core.control.observer import DisturbanceObserver, ObserverConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
+from trackdesigner.core.vehicle.inner import acceleration_lag_s
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 
 AZIMUTHS = 8
@@ -89,6 +90,12 @@ class MPCConfig:
             predict with it (offset-free MPC: it enters every step's offset like the drag
             compensation); False: the paper's MPC.
         observer: The observer's noise model.
+        lag_compensation: The vehicle's inner loops make the acceleration follow a command
+            with a lag (:func:`~trackdesigner.core.vehicle.inner.acceleration_lag_s`: 0.128 s
+            horizontally for the cf21B_500, 0.018 s for the racer): send, per world axis, the
+            plan's acceleration that lag ahead (interpolated between its steps; the observer
+            predicts through the same lag), so that the vehicle flies the plan's acceleration
+            on time. False: the command is the plan's first input.
         max_iter: OSQP iteration cap per step (a slow solve falls back instead of stalling).
             4000: a cold solve against the 92-plane thrust ball for a reference 40 m off
             needs about 2000 (25 ms); a warm one a few tens.
@@ -103,6 +110,7 @@ class MPCConfig:
     max_iter: int = 4000
     disturbance_observer: bool = True
     observer: ObserverConfig = field(default_factory=ObserverConfig)
+    lag_compensation: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
@@ -280,7 +288,10 @@ class MPCController:
         self._fallback_lqr = LQRController(vehicle, cfg.rate_hz,
                                            drag_compensation=cfg.drag_compensation,
                                            disturbance_observer=False)
-        self.observer = (DisturbanceObserver(self.dt_s, cfg.observer)
+        lag = acceleration_lag_s(vehicle) if cfg.lag_compensation else (0.0, 0.0, 0.0)
+        self.lead_steps = np.array(lag) / self.dt_s
+        """Per world axis, how many steps ahead the command reads the plan's acceleration."""
+        self.observer = (DisturbanceObserver(self.dt_s, cfg.observer, lag)
                          if cfg.disturbance_observer else None)
         self.reset()
 
@@ -379,8 +390,21 @@ class MPCController:
         if self.config.drag_compensation:
             jerk -= drag_accel_rate(self.vehicle, ref.velocity_mps, ref.accel_mps2)
         accel = u0[:3] + d[0] - 0.5 * self.dt_s * jerk  # the ramp averages u0 + d0
+        sent = u0[:3]
+        if np.any(self.lead_steps > 0):
+            # The plan's acceleration (with its drag terms) the lag ahead, per axis: linear
+            # between steps, the horizon's last step held.
+            plan = U.reshape(N, N_INPUT)[:, :3] + d
+            s = np.minimum(self.lead_steps, N - 1)
+            k0 = np.floor(s).astype(int)
+            k1 = np.minimum(k0 + 1, N - 1)
+            w = s - k0
+            axes = np.arange(3)
+            led = (1.0 - w) * plan[k0, axes] + w * plan[k1, axes]
+            accel = accel + (led - (u0[:3] + d[0]))
+            sent = led - d[0]
         if self.observer is not None and d_hat is not None:
-            self.observer.commanded(u0[:3] - d_hat)
+            self.observer.commanded(sent - d_hat)
         return ControlOutput(accel, float(ref.yaw_rad), float(u0[3]), pred, rbar[:, :3],
                              fallback, jerk_ff_mps3=jerk)
 

@@ -8,8 +8,9 @@ that grows with speed. :class:`RaceMargins` holds what the race line keeps back 
 (world z up, SI units):
 
 - ``thrust_headroom_mps2`` ``h``: the planned collective thrust stays in ``[min + h, max - h]``;
-- ``max_jerk_mps3``: ``|jerk| <= h / lag`` (the acceleration a lagging loop misses stays
-  within the headroom); the rotors' thrust-rate bound is kept besides;
+- ``max_jerk_mps3``: ``|jerk| <= h / (LAG_UNCERTAINTY lag)`` (the acceleration a loop misses
+  by the share of its lag it does not compensate stays within the headroom); the rotors'
+  thrust-rate bound is kept besides;
 - the tube ``tube0_m + tube_s * speed`` (m): every gate is crossed and the line reaches at
   least ``frame half-depth + tube(speed at the passage)`` past the gate's plane (along its +x)
   before it may turn back, and is that far before the plane when it starts its straight
@@ -35,8 +36,14 @@ from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
 HEADROOM_FRACTION = 0.1  # of the thrust range (max - min) kept for the loops at each end
+LAG_UNCERTAINTY = 0.5  # of response_lag_s the flight does not compensate: the controllers lead
+# their acceleration command by the vehicle's lag (MPCConfig.lag_compensation), so the jerk
+# bound covers only the share of the lag that is not known (a lead 25 % short already fails
+# the lsy 2025/26 line in crazyflow at 100 m/s^3)
 TUBE0_M = 0.02  # the tracking tube's radius at rest, m
-TUBE_LAG_SCALE = 0.5  # tube_s = this * response_lag_s (s: metres per m/s of speed)
+TUBE_LAG_SCALE = 0.0  # tube_s = this * response_lag_s (s: metres per m/s of speed): 0, as
+# with the lag compensated the tracking error no longer grows with speed (lsy 2025/26 in
+# crazyflow: RMSE 0.1 m at full speed); at 0.5 the lsy 2025/26 line took 6.33 s, not 3.9 s
 TUBE_ROOM_FRACTION = 0.5  # the bodies' tube is capped at this much of the narrowest
 # opening's spare half-width (beyond the drone's clearance): the line must still fit through
 CERTIFY_DT_S = 0.002  # the certification samples the line at this step
@@ -98,15 +105,15 @@ def race_margins(limits: VehicleLimits, track: Track | None = None,
                  tube0_m: float | None = None, tube_s: float | None = None,
                  gate_depth: bool = True) -> RaceMargins:
     """The margins for ``limits`` (each given one kept, None: derived): the headroom
-    ``HEADROOM_FRACTION`` of the thrust range; the jerk bound headroom / lag (none without a
-    known lag); ``TUBE0_M`` and ``TUBE_LAG_SCALE * lag``; the bodies' tube capped at
+    ``HEADROOM_FRACTION`` of the thrust range; the jerk bound headroom / (``LAG_UNCERTAINTY``
+    lag) (none without a known lag); ``TUBE0_M`` and ``TUBE_LAG_SCALE * lag``; the bodies' tube capped at
     ``TUBE_ROOM_FRACTION`` of the narrowest rectangle opening's spare half-width (with
     ``track`` and ``clearance``)."""
     lag = limits.response_lag_s
     h = (HEADROOM_FRACTION * (limits.max_thrust_mps2 - limits.min_thrust_mps2)
          if thrust_headroom_mps2 is None else thrust_headroom_mps2)
     if max_jerk_mps3 is None:
-        max_jerk_mps3 = h / lag if lag > 0 and h > 0 else math.inf
+        max_jerk_mps3 = h / (LAG_UNCERTAINTY * lag) if lag > 0 and h > 0 else math.inf
     cap = math.inf
     if track is not None and clearance is not None:
         spare = [min(g.width_m, g.height_m) / 2.0 - clearance.required_m

@@ -1105,6 +1105,7 @@ class _Objective:
         passage); every rectangle gate's opening box for the no-backward rule."""
         N = course.N
         self._dir_normals = np.zeros((N, 2, 3))
+        self._dir_centres = np.zeros((N, 2, 3))
         rows: list[tuple[int, int, int, int]] = []  # (passage, piece at it, after, before)
         if margins.gate_depth:
             for p, pas in enumerate(course.passages):
@@ -1119,6 +1120,7 @@ class _Objective:
                 for k in ([after] if after >= 0 else []) + ([i] if before >= 0 else []):
                     slot = 0 if not self._dir_normals[k, 0].any() else 1
                     self._dir_normals[k, slot] = pas.normal
+                    self._dir_centres[k, slot] = course.centres[p]
         self._depth_rows = np.array(rows, dtype=int).reshape(-1, 4)
         self._depth_normals = np.array([course.passages[r[0]].normal for r in rows]
                                        ).reshape(-1, 3)
@@ -1141,12 +1143,18 @@ class _Objective:
         gv = np.zeros_like(v)
         J, worst = 0.0, -np.inf
         scale = CROSSING_SPEED_MPS
+        m = self.margins
+        depth = self._depth_half + m.tube0_m + m.tube_s * np.linalg.norm(v, axis=2)  # (N, s)
         for slot in range(2):
             n = self._dir_normals[:, slot]  # (N, 3)
             live = n.any(axis=1)
             if not live.any():
                 continue
             g = -np.einsum("nsa,na->ns", v, n) / scale
+            # only while the sample is within the required depth of the gate's plane: past
+            # it the line may turn (the junction rule keeps it that far out)
+            dist = np.abs(np.einsum("nsa,na->ns", X[0] - self._dir_centres[:, slot, None, :], n))
+            g[(~live)[:, None] | (dist > depth)] = 0.0
             g[~live] = 0.0
             worst = max(worst, float(g[live].max()))
             gp = np.maximum(g, 0.0)
