@@ -104,7 +104,7 @@ def test_lag_compensation_sends_the_plans_acceleration_the_lag_ahead() -> None:
 
     vehicle = get_vehicle("cf21B_500")
     on = MPCConfig(horizon=25, rate_hz=50.0, drag_compensation=False,
-                   disturbance_observer=False)
+                   disturbance_observer=False, lag_compensation=True)
     off = replace(on, lag_compensation=False)
     a, b = MPCController(vehicle, on), MPCController(vehicle, off)
     h = make_horizon(on.horizon, a.dt_s)
@@ -120,6 +120,21 @@ def test_lag_compensation_sends_the_plans_acceleration_the_lag_ahead() -> None:
     ramp = 0.5 * a.dt_s * out_on.jerk_ff_mps3
     assert np.allclose(out_on.accel_des_mps2 + ramp, want, atol=1e-9)
     assert not np.allclose(out_on.accel_des_mps2, out_off.accel_des_mps2, atol=1e-3)
+
+
+def test_the_observer_predicts_through_the_planned_commands_lag() -> None:
+    from trackdesigner.core.vehicle.inner import acceleration_lag_s, feedforward_lag_s
+    from trackdesigner.core.vehicle.params import get_vehicle
+
+    vehicle = get_vehicle("cf21B_500")
+    ff, att = feedforward_lag_s(vehicle), acceleration_lag_s(vehicle)
+    assert ff[2] == att[2] == vehicle.motor_time_constant_s
+    assert 0.0 < ff[0] < 0.5 * att[0]  # the rates fed forward: the rate loop's lag only
+    plain = MPCController(vehicle, MPCConfig(horizon=25, rate_hz=50.0))
+    assert plain.observer is not None and plain.observer.lag_s == ff
+    assert not plain.lead_steps.any()
+    led = MPCController(vehicle, MPCConfig(horizon=25, rate_hz=50.0, lag_compensation=True))
+    assert led.observer is not None and led.observer.lag_s == att
 
 
 def test_prediction_starts_at_the_current_state() -> None:

@@ -64,7 +64,7 @@ from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
 from trackdesigner.core.control.observer import DisturbanceObserver, ObserverConfig
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
-from trackdesigner.core.vehicle.inner import acceleration_lag_s
+from trackdesigner.core.vehicle.inner import acceleration_lag_s, feedforward_lag_s
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 
 AZIMUTHS = 8
@@ -90,12 +90,18 @@ class MPCConfig:
             predict with it (offset-free MPC: it enters every step's offset like the drag
             compensation); False: the paper's MPC.
         observer: The observer's noise model.
-        lag_compensation: The vehicle's inner loops make the acceleration follow a command
-            with a lag (:func:`~trackdesigner.core.vehicle.inner.acceleration_lag_s`: 0.128 s
-            horizontally for the cf21B_500, 0.018 s for the racer): send, per world axis, the
-            plan's acceleration that lag ahead (interpolated between its steps; the observer
-            predicts through the same lag), so that the vehicle flies the plan's acceleration
-            on time. False: the command is the plan's first input.
+        lag_compensation: For inner loops without the body-rate feed-forward (e.g. an
+            attitude interface such as crazyflow's), whose acceleration follows a command with
+            the attitude loop's lag (:func:`~trackdesigner.core.vehicle.inner.acceleration_lag_s`:
+            0.128 s horizontally for the cf21B_500, 0.018 s for the racer): send, per world
+            axis, the plan's acceleration that lag ahead (interpolated between its steps; the
+            observer predicts through the same lag). False (default; our inner loop feeds the
+            jerk's body rates forward): the command is the plan's first input and the observer
+            predicts through :func:`~trackdesigner.core.vehicle.inner.feedforward_lag_s` (the
+            rate loop's and the motors' lag): with no lag model it takes the cf21B_500's lag
+            for a disturbance and crashes the lsy 2025/26 race line at gate 1 (RMSE 0.12 m),
+            with the attitude loop's 0.128 s at gate 2 (0.14 m); with this one it flies it
+            clean (0.07 m).
         max_iter: OSQP iteration cap per step (a slow solve falls back instead of stalling).
             4000: a cold solve against the 92-plane thrust ball for a reference 40 m off
             needs about 2000 (25 ms); a warm one a few tens.
@@ -110,7 +116,7 @@ class MPCConfig:
     max_iter: int = 4000
     disturbance_observer: bool = True
     observer: ObserverConfig = field(default_factory=ObserverConfig)
-    lag_compensation: bool = True
+    lag_compensation: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
@@ -288,8 +294,8 @@ class MPCController:
         self._fallback_lqr = LQRController(vehicle, cfg.rate_hz,
                                            drag_compensation=cfg.drag_compensation,
                                            disturbance_observer=False)
-        lag = acceleration_lag_s(vehicle) if cfg.lag_compensation else (0.0, 0.0, 0.0)
-        self.lead_steps = np.array(lag) / self.dt_s
+        lag = acceleration_lag_s(vehicle) if cfg.lag_compensation else feedforward_lag_s(vehicle)
+        self.lead_steps = np.array(lag) / self.dt_s if cfg.lag_compensation else np.zeros(3)
         """Per world axis, how many steps ahead the command reads the plan's acceleration."""
         self.observer = (DisturbanceObserver(self.dt_s, cfg.observer, lag)
                          if cfg.disturbance_observer else None)

@@ -262,6 +262,25 @@ def acceleration_lag_s(vehicle: Vehicle, gains: InnerLoopGains | None = None
     return (tilt, tilt, tm)
 
 
+def feedforward_lag_s(vehicle: Vehicle, gains: InnerLoopGains | None = None
+                      ) -> tuple[float, float, float]:
+    """How long the world acceleration takes to follow a *planned* command, per world axis
+    (x, y, z), s: with the body rates of the command's jerk fed forward (as our inner loop
+    does) the tilt follows the rate loop, not the attitude loop; its slowest pole's time
+    constant, from ``tau_m s^2 + (1 + kd) s + kp`` (rate loop with the rotor lag, rigid
+    body), horizontally; the motors' in z. 0.044 s horizontally for the cf21B_500 (the
+    attitude loop's :func:`acceleration_lag_s`: 0.128 s), 0.011 s for the racer. Measured on
+    the cf21B_500's lsy 2025/26 race line (the LQR, no observer): the net acceleration lags
+    the command by about 0.01 s horizontally and 0.05 s vertically."""
+    g = gains or default_gains(vehicle)
+    tm = vehicle.motor_time_constant_s
+    roots = np.roots([tm, 1.0 + g.rate_kd[0], g.rate_kp_per_s[0]])
+    slowest = float(-np.max(roots.real))
+    if not slowest > 0:
+        raise ValueError(f"{vehicle.name}: the rate loop is unstable (poles {roots})")
+    return (1.0 / slowest, 1.0 / slowest, tm)
+
+
 def pack_gains(gains: InnerLoopGains) -> FloatArray:
     """The float64 gains vector, shape (GAINS_SIZE,), of the ``G_*`` layout above."""
     g = np.zeros(GAINS_SIZE)
