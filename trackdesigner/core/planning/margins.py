@@ -11,6 +11,8 @@ that grows with speed. :class:`RaceMargins` holds what the race line keeps back 
 - ``max_jerk_mps3``: ``|jerk| <= h / (LAG_UNCERTAINTY lag)`` (the acceleration a loop misses
   by the share of its lag it does not compensate stays within the headroom); the rotors'
   thrust-rate bound is kept besides;
+- ``tilt_headroom_rad``: a declared tilt limit is planned to less this (the flight's
+  corrections tilt beyond the plan), and the flight holds the limit itself;
 - the tube ``tube0_m + tube_s * speed`` (m): every gate is crossed and the line reaches at
   least ``frame half-depth + tube(speed at the passage)`` past the gate's plane (along its +x)
   before it may turn back, and is that far before the plane when it starts its straight
@@ -35,6 +37,9 @@ from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Track
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
+TILT_HEADROOM_FRACTION = 0.15  # of a declared tilt limit, kept for the loops: the line plans
+# to at most (1 - this) of it (the flight's corrections and the attitude loop's overshoot go
+# beyond the plan's tilt: the cf21B_500's lsy 2025/26 line planned to 38 deg flew to 44 deg)
 HEADROOM_FRACTION = 0.1  # of the thrust range (max - min) kept for the loops at each end
 LAG_UNCERTAINTY = 0.5  # of response_lag_s the flight does not compensate: the controllers lead
 # their acceleration command by the vehicle's lag (MPCConfig.lag_compensation), so the jerk
@@ -61,6 +66,8 @@ class RaceMargins:
         max_tube_m: The bodies' tube is capped here, m (inf: not capped).
         gate_depth: Plan the gate depths and the no-backward rule (needs 2+ pieces).
         response_lag_s: The lag the defaults came from, s (0: unknown; for the record).
+        tilt_headroom_rad: A declared tilt limit is planned to at most the limit less this,
+            rad (>= 0).
     """
 
     thrust_headroom_mps2: float = 0.0
@@ -70,10 +77,11 @@ class RaceMargins:
     max_tube_m: float = math.inf
     gate_depth: bool = True
     response_lag_s: float = 0.0
+    tilt_headroom_rad: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("thrust_headroom_mps2", "max_jerk_mps3", "tube0_m", "tube_s", "max_tube_m",
-                     "response_lag_s"):
+                     "response_lag_s", "tilt_headroom_rad"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) or v < 0:
                 raise InvalidOptionError(f"{name} must be a number >= 0, got {v!r}")
@@ -96,14 +104,16 @@ class RaceMargins:
         return {"thrust_headroom_mps2": self.thrust_headroom_mps2,
                 "max_jerk_mps3": fin(self.max_jerk_mps3), "tube0_m": self.tube0_m,
                 "tube_s": self.tube_s, "max_tube_m": fin(self.max_tube_m),
-                "gate_depth": self.gate_depth, "response_lag_s": self.response_lag_s}
+                "gate_depth": self.gate_depth, "response_lag_s": self.response_lag_s,
+                "tilt_headroom_deg": math.degrees(self.tilt_headroom_rad)}
 
 
 def race_margins(limits: VehicleLimits, track: Track | None = None,
                  clearance: ClearanceConfig | None = None, *,
                  thrust_headroom_mps2: float | None = None, max_jerk_mps3: float | None = None,
                  tube0_m: float | None = None, tube_s: float | None = None,
-                 gate_depth: bool = True) -> RaceMargins:
+                 gate_depth: bool = True, tilt_headroom_rad: float | None = None
+                 ) -> RaceMargins:
     """The margins for ``limits`` (each given one kept, None: derived): the headroom
     ``HEADROOM_FRACTION`` of the thrust range; the jerk bound headroom / (``LAG_UNCERTAINTY``
     lag) (none without a known lag); ``TUBE0_M`` and ``TUBE_LAG_SCALE * lag``; the bodies' tube capped at
@@ -120,8 +130,12 @@ def race_margins(limits: VehicleLimits, track: Track | None = None,
                  for g in track.gates if not g.is_sphere]
         if spare:
             cap = max(0.0, TUBE_ROOM_FRACTION * min(spare))
+    if tilt_headroom_rad is None:
+        tilt_headroom_rad = (TILT_HEADROOM_FRACTION * limits.max_tilt_rad
+                             if limits.tilt_limited else 0.0)
     return RaceMargins(h, max_jerk_mps3, TUBE0_M if tube0_m is None else tube0_m,
-                       TUBE_LAG_SCALE * lag if tube_s is None else tube_s, cap, gate_depth, lag)
+                       TUBE_LAG_SCALE * lag if tube_s is None else tube_s, cap, gate_depth, lag,
+                       tilt_headroom_rad)
 
 
 @dataclass(frozen=True)

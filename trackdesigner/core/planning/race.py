@@ -135,6 +135,8 @@ class RaceOptions:
             (:func:`~.margins.race_margins`). ``tube0_m = tube_s = 0`` turns the tube off,
             ``thrust_headroom_mps2 = 0`` with ``max_jerk_mps3 = inf`` the thrust and jerk margins.
         gate_depth: Plan every gate's depth and no backward pass (needs 2+ pieces).
+        tilt_headroom_rad: Kept below a declared tilt limit (None: ``TILT_HEADROOM_FRACTION``
+            of it; 0: plan to the limit times ``limit_margin``), rad.
     """
 
     pieces: int = RACE_PIECES
@@ -149,9 +151,11 @@ class RaceOptions:
     tube0_m: float | None = None
     tube_s: float | None = None
     gate_depth: bool = True
+    tilt_headroom_rad: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("thrust_headroom_mps2", "max_jerk_mps3", "tube0_m", "tube_s"):
+        for name in ("thrust_headroom_mps2", "max_jerk_mps3", "tube0_m", "tube_s",
+                     "tilt_headroom_rad"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
                                   or math.isnan(v) or v < 0):
@@ -184,7 +188,8 @@ class RaceOptions:
         return race_margins(limits, track, clearance,
                             thrust_headroom_mps2=self.thrust_headroom_mps2,
                             max_jerk_mps3=self.max_jerk_mps3, tube0_m=self.tube0_m,
-                            tube_s=self.tube_s, gate_depth=self.gate_depth)
+                            tube_s=self.tube_s, gate_depth=self.gate_depth,
+                            tilt_headroom_rad=self.tilt_headroom_rad)
 
     @property
     def budget(self) -> int:
@@ -1036,7 +1041,8 @@ class _Objective:
                          min(limits.min_thrust_mps2 + h, 0.5 * GRAVITY_MPS2))
         self.w_max = limits.max_body_rate_rad_s * m
         self.tilted = limits.max_tilt_rad < math.pi - 1e-9
-        self.cos_tilt = math.cos(limits.max_tilt_rad * m)
+        self.cos_tilt = math.cos(min(limits.max_tilt_rad * m,
+                                     limits.max_tilt_rad - margins.tilt_headroom_rad))
         self.kq = limits.quadratic_drag_per_m
         self.kl = limits.linear_drag_per_s
         self.geometry = geometry

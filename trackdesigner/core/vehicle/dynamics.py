@@ -43,7 +43,12 @@ from numpy.typing import ArrayLike
 
 from trackdesigner.core.geometry.frames import quat_from_euler_zyx
 from trackdesigner.core.geometry.types import FloatArray
-from trackdesigner.core.vehicle.params import GRAVITY_MPS2, ROTOR_YAW_SIGNS, Vehicle
+from trackdesigner.core.vehicle.params import (
+    GRAVITY_MPS2,
+    NO_TILT_LIMIT_RAD,
+    ROTOR_YAW_SIGNS,
+    Vehicle,
+)
 
 # --- state layout -----------------------------------------------------------------------------
 POS = 0
@@ -84,6 +89,21 @@ GROUND_FRICTION_TIME_S = 0.05
 """Default ground friction time constant T_f, s (sliding speed and spin decay by 1/e)."""
 
 
+TILT_SETPOINT_FRACTION = 0.85
+"""Of a declared tilt limit, the most the inner loop's attitude setpoint may tilt: the attitude
+loop overshoots its setpoint where rotors saturate (the cf21B_500's lsy 2025/26 race line:
+setpoints held at its 40 deg, flown to 44.5 deg), so the setpoint keeps this share and the
+flight the limit."""
+
+
+def setpoint_tilt_limit_rad(vehicle: Vehicle) -> float:
+    """The tilt the inner loop bounds its thrust direction to, rad: ``TILT_SETPOINT_FRACTION``
+    of a declared limit, pi (none) without one."""
+    if not vehicle.tilt_limited:
+        return NO_TILT_LIMIT_RAD
+    return TILT_SETPOINT_FRACTION * vehicle.max_tilt_rad
+
+
 def pack_vehicle(vehicle: Vehicle, *, ground_friction_time_s: float = GROUND_FRICTION_TIME_S
                  ) -> FloatArray:
     """The float64 parameter vector, shape (PARAMS_SIZE,), of the ``P_*`` layout above."""
@@ -109,7 +129,7 @@ def pack_vehicle(vehicle: Vehicle, *, ground_friction_time_s: float = GROUND_FRI
     alloc = vehicle.allocation_matrix
     p[P_ALLOCATION:P_ALLOCATION + 16] = alloc.ravel()
     p[P_MIXER:P_MIXER + 16] = np.linalg.inv(alloc).ravel()
-    p[P_MAX_TILT] = vehicle.max_tilt_rad
+    p[P_MAX_TILT] = setpoint_tilt_limit_rad(vehicle)
     return p
 
 
