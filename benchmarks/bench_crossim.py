@@ -477,7 +477,7 @@ def simulate_spec(track_path: str, timing: str) -> object:
 
 def _max_tilt_deg(times: FloatArray, quats_wxyz: FloatArray) -> float:
     """The largest angle between body z and world z, deg, over unit quaternions (N, 4)."""
-    w, x, y, _z = np.asarray(quats_wxyz, dtype=float).T
+    _w, x, y, _z = np.asarray(quats_wxyz, dtype=float).T
     cos_tilt = np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)
     return float(np.degrees(np.arccos(cos_tilt)).max()) if times.size else 0.0
 

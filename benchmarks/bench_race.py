@@ -18,6 +18,10 @@ waypoint tolerance). Two tasks are also run as published:
 * ``UZH 7 gates``: ``uzh_split_s_togt_gates`` flown once round (7 gates) from the start,
   against TOGT's 8.23 s on its own 7-gate UZH track (a different file: see SOURCES.md).
 
+Printed per line besides: its smallest gate depth (how far past a gate's plane it goes before
+it may turn back, m), its backward passes through an opening, and the flight's largest tilt
+against a declared tilt limit ("!": beyond it; issue 24).
+
 Goals (issue 13): the CPC task within 10 % of 17.56 s (<= 19.3 s) and planned in <= 20 s; the
 7 gates <= 9.0 s; every corpus race line at least 25 % faster than the within-limits plan and
 flown clean. ``--figures DIR`` draws each track's top and side view coloured by speed, the
@@ -38,6 +42,7 @@ import numpy as np
 from common import start  # benchmarks/common.py
 
 from trackdesigner.app.flight import FlightSpec, new_simulation, plan_flight
+from trackdesigner.app.summary import race_summary
 from trackdesigner.core.control.mpc import RACE_MPC
 from trackdesigner.core.planning.minsnap import PlannerOptions
 from trackdesigner.core.planning.pipeline import RACE_LIMIT_MARGIN
@@ -46,7 +51,7 @@ from trackdesigner.core.track.model import Track
 from trackdesigner.io.files import load_track
 
 TRACKS = Path(__file__).resolve().parents[1] / "trackdesigner" / "data" / "tracks"
-VEHICLE_BY_PREFIX = {"lsy": "crazyflie", "iros": "crazyflie", "uzh": "cpc", "bit": "cpc",
+VEHICLE_BY_PREFIX = {"lsy": "cf21B_500", "iros": "crazyflie", "uzh": "cpc", "bit": "cpc",
                      "alphapilot": "racer", "flightgoggles": "racer"}
 MAX_FLIGHT_S = 200.0
 ANCHORS = {  # task -> (published lap s, who)
@@ -89,6 +94,10 @@ def run_one(name: str, track: Track, vehicle: str, *, hover: bool, fly: bool,
                touch_ups=race.race.touch_ups,
                rotor_peak_fraction=race.race.rotor_peak_fraction,
                rotor_floor_fraction=race.race.rotor_floor_fraction)
+    margins = race_summary(race.race, race.trajectory).get("margins", {})
+    row.update(min_gate_depth_m=margins.get("min_gate_depth_m"),
+               short_gates=margins.get("short_gates"),
+               backward_passes=margins.get("backward_passes"))
     row["faster"] = 1.0 - row["race_lap_s"] / row["limits_lap_s"]
     if preview:
         t0 = time.perf_counter()
@@ -102,7 +111,9 @@ def run_one(name: str, track: Track, vehicle: str, *, hover: bool, fly: bool,
                          "crash_detail": m.get("crash_detail"),
                          "rmse_position_m": m["rmse_position_m"],
                          "max_position_error_m": m["max_position_error_m"],
-                         "max_tilt_deg": m["max_tilt_deg"]}
+                         "max_tilt_deg": m["max_tilt_deg"],
+                         "tilt_limit_deg": m.get("tilt_limit_deg"),
+                         "tilt_limit_exceeded": m.get("tilt_limit_exceeded")}
     row["_plans"] = (limits, race)
     return row
 
@@ -187,16 +198,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"race lines ({RACE_PIECES} pieces per segment, {RACE_LIMIT_MARGIN:.0%} of the "
           f"limits), one core: {pinned}")
     print(f"{'task / track':<34} {'veh':<9} {'race s':>7} {'limits s':>8} {'faster':>6} "
-          f"{'plan s':>7} {'tilt':>5} {'rotors %':>8} {'ok':>3} {'MPC flight':>24} {'rmse m':>6}")
+          f"{'plan s':>7} {'tilt':>5} {'rotors %':>8} {'ok':>3} {'MPC flight':>24} {'rmse m':>6}"
+          f" {'depth m':>7} {'back':>4} {'flown tilt':>10}")
     for r in rows:
         fl = r.get("flight")
         flight = "-" if fl is None else f"{fl['gates_passed']}/{fl['of']} {fl['outcome']}"
         rmse = "-" if fl is None else f"{fl['rmse_position_m']:.3f}"
+        depth = "-" if r.get("min_gate_depth_m") is None else f"{r['min_gate_depth_m']:.2f}"
+        flown = "-" if fl is None else (
+            f"{fl['max_tilt_deg']:.0f}" + ("" if fl.get("tilt_limit_deg") is None
+                                           else f"/{fl['tilt_limit_deg']:.0f}"
+                                           + ("!" if fl.get("tilt_limit_exceeded") else "")))
         print(f"{r['track']:<34} {r['vehicle']:<9} {r['race_lap_s']:7.2f} "
               f"{r['limits_lap_s']:8.2f} {r['faster']:6.0%} {r['race_ms'] / 1e3:7.1f} "
               f"{r['max_tilt_deg']:5.0f} "
               f"{_rotors(r):>8} {'yes' if r['feasible'] else 'NO':>3} "
-              f"{flight:>24} {rmse:>6}")
+              f"{flight:>24} {rmse:>6} {depth:>7} {r.get('backward_passes', '-')!s:>4} "
+              f"{flown:>10}")
     for r in rows:
         if r.get("first_problem"):
             print(f"  {r['track']}: {r['first_problem']}")
@@ -215,6 +233,10 @@ def main(argv: list[str] | None = None) -> int:
                     and r.get("flight", {}).get("outcome") == "finished")
         print(f"corpus: {fast}/{len(corpus)} race lines >= 25 % faster than within limits; "
               f"{clean}/{len(corpus)} certified and flown clean (goal: all)")
+        short = sum(1 for r in rows if r.get("short_gates") or r.get("backward_passes"))
+        over = sum(1 for r in rows if (r.get("flight") or {}).get("tilt_limit_exceeded"))
+        print(f"margins: {short} race lines with a gate passed short of its depth or backwards; "
+              f"{over} flights beyond a declared tilt limit (goal: 0 and 0)")
     return 0
 
 

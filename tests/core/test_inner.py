@@ -18,6 +18,7 @@ from trackdesigner.core.vehicle.dynamics import (
     RATE,
     ROTOR,
     STATE_SIZE,
+    TILT_SETPOINT_FRACTION,
     VEL,
     hover_state,
     pack_vehicle,
@@ -255,8 +256,9 @@ def test_constant_acceleration_is_achieved(vehicle: Vehicle, accel: tuple[float,
 
 
 def test_the_flight_honours_the_vehicles_tilt_limit() -> None:
-    """An acceleration beyond the tilt cone (72 deg) is flown at the 45 deg limit, vertical
-    first (the height held); the same vehicle without a limit tilts to 72 deg."""
+    """An acceleration beyond the tilt cone (72 deg) is flown at the setpoint's bound
+    (``TILT_SETPOINT_FRACTION`` of the 45 deg limit), vertical first (the height held); the
+    same vehicle without a limit tilts to 72 deg."""
     a = np.array([30.0, 10.0, 0.0])
     tilts, heights = {}, {}
     for limit in (CRAZYFLIE.max_tilt_rad, math.pi):
@@ -270,11 +272,13 @@ def test_the_flight_honours_the_vehicles_tilt_limit() -> None:
         q = states[:, QUAT:QUAT + 4]
         tilt = np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1, 1)))
         tilts[limit], heights[limit] = tilt, states[:, 2]
-        assert np.degrees(np.nanmax(log[:, LOG_TILT_SP])) <= math.degrees(limit) + 1e-9
+        bound = TILT_SETPOINT_FRACTION * limit if limit < math.pi else limit
+        assert np.degrees(np.nanmax(log[:, LOG_TILT_SP])) <= math.degrees(bound) + 1e-9
         assert set(np.unique(log[:, LOG_SATURATED])) <= {0.0, 1.0}
     limited, free = tilts[CRAZYFLIE.max_tilt_rad], tilts[math.pi]
-    assert limited.max() <= 45.0 + 1.0
-    assert limited[-500:].min() > 44.0  # flown at the limit
+    held = TILT_SETPOINT_FRACTION * 45.0
+    assert limited.max() <= 45.0
+    assert limited[-500:].min() > held - 1.0  # flown at the setpoint's bound
     assert free[-500:].min() > 70.0  # tan(72 deg) = |(30, 10)| / g
     assert abs(heights[CRAZYFLIE.max_tilt_rad][-1] - 50.0) < 0.5  # vertical first
 

@@ -17,6 +17,7 @@ from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.margins import (
     HEADROOM_FRACTION,
     LAG_UNCERTAINTY,
+    TILT_HEADROOM_FRACTION,
     TUBE_LAG_SCALE,
     RaceMargins,
     certify_margins,
@@ -52,6 +53,13 @@ def test_the_margins_derive_from_the_vehicle_and_its_interface() -> None:
     # jerk * (the uncompensated share of the lag) <= headroom
     assert m.max_jerk_mps3 == pytest.approx(h / (LAG_UNCERTAINTY * lim.response_lag_s))
     assert m.tube_s == pytest.approx(TUBE_LAG_SCALE * lim.response_lag_s) and m.tube0_m > 0
+    # a declared tilt limit is planned to with headroom; none without a limit
+    assert m.tilt_headroom_rad == pytest.approx(TILT_HEADROOM_FRACTION * lim.max_tilt_rad)
+    assert race_margins(get_vehicle("racer").limits).tilt_headroom_rad == (
+        0.0 if not get_vehicle("racer").tilt_limited else pytest.approx(
+            TILT_HEADROOM_FRACTION * get_vehicle("racer").max_tilt_rad))
+    assert m.as_record()["tilt_headroom_deg"] == pytest.approx(
+        math.degrees(m.tilt_headroom_rad))
     # no declared command rate: the simulator's 50 Hz
     cf = get_vehicle("crazyflie")
     assert cf.limits.response_lag_s == pytest.approx(cf.motor_time_constant_s + 0.01)

@@ -116,9 +116,10 @@ def race_margins(limits: VehicleLimits, track: Track | None = None,
                  ) -> RaceMargins:
     """The margins for ``limits`` (each given one kept, None: derived): the headroom
     ``HEADROOM_FRACTION`` of the thrust range; the jerk bound headroom / (``LAG_UNCERTAINTY``
-    lag) (none without a known lag); ``TUBE0_M`` and ``TUBE_LAG_SCALE * lag``; the bodies' tube capped at
-    ``TUBE_ROOM_FRACTION`` of the narrowest rectangle opening's spare half-width (with
-    ``track`` and ``clearance``)."""
+    lag) (none without a known lag); ``TUBE0_M`` and ``TUBE_LAG_SCALE * lag``; the bodies'
+    tube capped at ``TUBE_ROOM_FRACTION`` of the narrowest rectangle opening's spare
+    half-width (with ``track`` and ``clearance``); ``TILT_HEADROOM_FRACTION`` of a declared
+    tilt limit."""
     lag = limits.response_lag_s
     h = (HEADROOM_FRACTION * (limits.max_thrust_mps2 - limits.min_thrust_mps2)
          if thrust_headroom_mps2 is None else thrust_headroom_mps2)

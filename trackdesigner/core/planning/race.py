@@ -1160,8 +1160,8 @@ class _Objective:
             # only while the sample is within the required depth of the gate's plane: past
             # it the line may turn (the junction rule keeps it that far out)
             dist = np.abs(np.einsum("nsa,na->ns", X[0] - self._dir_centres[:, slot, None, :], n))
-            g[(~live)[:, None] | (dist > depth)] = 0.0
-            g[~live] = 0.0
+            dead = np.logical_not(live)
+            g[dead[:, None] | (dist > depth)] = 0.0
             worst = max(worst, float(g[live].max()))
             gp = np.maximum(g, 0.0)
             J += float(np.sum(gp**3))
