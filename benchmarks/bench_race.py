@@ -105,7 +105,7 @@ def run_one(name: str, track: Track, vehicle: str, *, hover: bool, fly: bool,
         row["preview_ms"] = (time.perf_counter() - t0) * 1e3
         row["preview_lap_s"] = _lap(one)
     if fly:
-        m = new_simulation(race, log_flight=False).run().metrics
+        m = new_simulation(race).run().metrics  # logged: the flown tilt
         row["flight"] = {"gates_passed": m["gates_passed"], "of": m["gates_total"],
                          "outcome": m["outcome"], "crash_reason": m["crash_reason"],
                          "crash_detail": m.get("crash_detail"),

@@ -21,13 +21,16 @@ from trackdesigner.core.control.mpc import (
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.planning.pipeline import RACE_LIMIT_MARGIN, TimingSpec, plan_trajectory
 from trackdesigner.core.sim.simulation import Termination, simulate
+from trackdesigner.core.vehicle.dynamics import TILT_SETPOINT_FRACTION
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle, get_vehicle
 
 from .helpers import curve_track
 
 RACER = get_vehicle("racer")  # no tilt limit: the thrust ball
 CPC = get_vehicle("cpc")
-RACER_67 = replace(RACER, name="racer67", max_tilt_rad=math.radians(67.0))  # the tilt cone
+# the tilt cone: a racer whose inner loop holds its tilt setpoint to 67 deg
+RACER_67 = replace(RACER, name="racer67",
+                   max_tilt_rad=math.radians(67.0) / TILT_SETPOINT_FRACTION)
 
 
 def make_horizon(N: int, dt: float, v: float = 3.0, a: float = 0.5) -> Horizon:
@@ -188,7 +191,7 @@ def test_far_references_get_bounded_finite_inputs(offset: list[float], vehicle: 
     elif not out.fallback:  # solved: the thrust along the reference's direction stays up
         f_ref = h.inputs[0, :3] + (planned - mpc._plan[:3]) + np.array([0.0, 0.0, GRAVITY_MPS2])
         assert f @ f_ref / np.linalg.norm(f_ref) >= MIN_SPECIFIC_THRUST_MPS2 - 1e-4
-    assert np.linalg.norm(f) <= lim.max_thrust_mps2 + 1e-6
+    assert np.linalg.norm(f) <= lim.max_thrust_mps2 * (1.0 + 1e-6)  # OSQP's eps_rel
     assert abs(out.yaw_rate_ff_rad_s) <= lim.max_yaw_rate_rad_s + 1e-6
     assert mpc.solver_calls == 1
 

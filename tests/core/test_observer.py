@@ -151,3 +151,23 @@ def test_no_lag_is_the_plain_model_and_bad_lags_are_refused() -> None:
         np.testing.assert_allclose(B[ax], [dt**2 / 2, dt, 0.0, 1.0])
     with pytest.raises(InvalidOptionError, match="lag"):
         observer_model(dt, (0.1, -0.1, 0.0))
+
+
+def test_a_lag_is_modelled_only_from_two_control_periods_on() -> None:
+    from trackdesigner.core.control.lqr import LQRController
+    from trackdesigner.core.control.mpc import MPCConfig, MPCController
+    from trackdesigner.core.control.observer import MODELLED_LAG_PERIODS, modelled_lag_s
+    from trackdesigner.core.vehicle.inner import acceleration_lag_s, feedforward_lag_s
+    from trackdesigner.core.vehicle.params import get_vehicle
+
+    assert modelled_lag_s((0.011, 0.05, 0.039), 0.02) == (0.0, 0.05, 0.0)
+    assert MODELLED_LAG_PERIODS * 0.02 == 0.04
+    slow, fast = get_vehicle("cf21B_500"), get_vehicle("cpc")
+    mpc = MPCConfig(horizon=25, rate_hz=50.0)
+    # the cf21B_500's lags are several periods: modelled; the cpc's about one: not
+    cf = MPCController(slow, mpc).observer
+    assert cf is not None and cf.lag_s == feedforward_lag_s(slow)
+    cp = MPCController(fast, mpc).observer
+    assert cp is not None and cp.lag_s == (0.0, 0.0, 0.0)
+    lq = LQRController(slow, 50.0).observer
+    assert lq is not None and lq.lag_s == acceleration_lag_s(slow)

@@ -71,7 +71,11 @@ class ControlLimits:
 
     @staticmethod
     def of(vehicle: Vehicle) -> ControlLimits:
-        return ControlLimits(vehicle.max_thrust_mps2, vehicle.max_tilt_rad,
+        """The vehicle's limits as the outer loop sees them: the tilt the inner loop holds its
+        setpoint to (:func:`~trackdesigner.core.vehicle.dynamics.setpoint_tilt_limit_rad`)."""
+        from trackdesigner.core.vehicle.dynamics import setpoint_tilt_limit_rad
+
+        return ControlLimits(vehicle.max_thrust_mps2, setpoint_tilt_limit_rad(vehicle),
                              vehicle.max_body_rates_rad_s[2])
 
 

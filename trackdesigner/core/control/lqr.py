@@ -23,6 +23,7 @@ from trackdesigner.core.control.flat_model import (
 from trackdesigner.core.control.observer import (
     DisturbanceObserver,
     ObserverConfig,
+    modelled_lag_s,
     observer_update,
 )
 from trackdesigner.core.errors import InvalidOptionError
@@ -64,8 +65,9 @@ class LQRController:
         self.K, self.P = dlqr(self.A, self.B, np.diag(Q), np.diag(R))
         self.limits = ControlLimits.of(vehicle)
         self.drag_compensation = drag_compensation
-        self.observer = (DisturbanceObserver(self.dt_s, observer, acceleration_lag_s(vehicle))
-                         if disturbance_observer else None)
+        self.observer = (DisturbanceObserver(
+            self.dt_s, observer, modelled_lag_s(acceleration_lag_s(vehicle), self.dt_s))
+            if disturbance_observer else None)
         self.K = np.ascontiguousarray(self.K)
         self._lim = np.array([self.limits.max_thrust_mps2, self.limits.max_tilt_rad,
                               self.limits.max_yaw_rate_rad_s])

@@ -61,7 +61,11 @@ from trackdesigner.core.control.flat_model import (
     flat_model,
 )
 from trackdesigner.core.control.lqr import PAPER_Q, PAPER_R, LQRController
-from trackdesigner.core.control.observer import DisturbanceObserver, ObserverConfig
+from trackdesigner.core.control.observer import (
+    DisturbanceObserver,
+    ObserverConfig,
+    modelled_lag_s,
+)
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.vehicle.inner import acceleration_lag_s, feedforward_lag_s
@@ -297,7 +301,8 @@ class MPCController:
         lag = acceleration_lag_s(vehicle) if cfg.lag_compensation else feedforward_lag_s(vehicle)
         self.lead_steps = np.array(lag) / self.dt_s if cfg.lag_compensation else np.zeros(3)
         """Per world axis, how many steps ahead the command reads the plan's acceleration."""
-        self.observer = (DisturbanceObserver(self.dt_s, cfg.observer, lag)
+        self.observer = (DisturbanceObserver(self.dt_s, cfg.observer,
+                                             modelled_lag_s(lag, self.dt_s))
                          if cfg.disturbance_observer else None)
         self.reset()
 
