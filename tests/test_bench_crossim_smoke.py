@@ -107,3 +107,26 @@ def test_step_differences_pair_the_cases(bench: ModuleType) -> None:
     no_dob = d["ours (no DOB) against crazyflow's own state controller"]
     assert no_dob["rise_s"] is None and no_dob["overshoot_pct"] == pytest.approx(-75.0)
     assert "the same LQR on both plants" not in d
+
+
+def test_the_corpus_flights_use_simulates_own_spec(bench: ModuleType) -> None:
+    """The flights' "ours" is what ``simulate --race --vehicle cf21B_500`` flies: the MPC at
+    RACE_MPC for the race line, the LQR within limits; the corpus is every Crazyflie
+    course, and the thrust gain is crazyflow's (132000 x 0.8 / 65535 x 0.0393 / 0.0434)."""
+    from trackdesigner.core.control.mpc import RACE_MPC
+
+    paths = bench.corpus_paths()
+    assert len(paths) == 3 and all(Path(p).is_file() for p in paths)
+    race = bench.simulate_spec(paths[0], "race")
+    assert (race.controller, race.timing_mode, race.vehicle) == ("mpc", "race", "cf21B_500")
+    assert (race.mpc_horizon, race.mpc_rate_hz) == (RACE_MPC.horizon, RACE_MPC.rate_hz)
+    assert bench.simulate_spec(paths[0], "limits").controller == "lqr"
+    assert bench.STATE_THRUST_GAIN == pytest.approx(1.459, abs=1e-3)
+
+
+def test_the_tilt_of_recorded_attitudes(bench: ModuleType) -> None:
+    """Level is 0 deg; a roll of 30 deg about x is 30 deg (wxyz quaternions)."""
+    half = math.radians(30.0) / 2.0
+    q = np.array([[1.0, 0.0, 0.0, 0.0], [math.cos(half), math.sin(half), 0.0, 0.0]])
+    assert bench._max_tilt_deg(np.arange(2.0), q) == pytest.approx(30.0)
+    assert bench._max_tilt_deg(np.arange(1.0), q[:1]) == pytest.approx(0.0)
