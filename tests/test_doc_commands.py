@@ -25,7 +25,9 @@ U = load_update_figures()
 TRANSCRIPTS = U.transcripts()
 COMMAND_LINES = U.command_lines()
 # Flags written in inline code that belong to a script, not to the trackdesigner command.
-SCRIPT_FLAGS = {"--case": "benchmarks/bench_robust_sweeps.py"}
+SCRIPT_FLAGS = {"--case": "benchmarks/bench_robust_sweeps.py",
+                "--corpus": "benchmarks/bench_crossim.py",
+                "--attitude": "benchmarks/bench_crossim.py"}
 
 
 def test_the_docs_have_transcripts_and_command_lines() -> None:

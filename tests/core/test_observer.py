@@ -153,15 +153,16 @@ def test_no_lag_is_the_plain_model_and_bad_lags_are_refused() -> None:
         observer_model(dt, (0.1, -0.1, 0.0))
 
 
-def test_a_lag_is_modelled_only_from_two_control_periods_on() -> None:
+def test_a_lag_is_modelled_only_beyond_a_control_period() -> None:
     from trackdesigner.core.control.lqr import LQRController
     from trackdesigner.core.control.mpc import MPCConfig, MPCController
     from trackdesigner.core.control.observer import MODELLED_LAG_PERIODS, modelled_lag_s
     from trackdesigner.core.vehicle.inner import acceleration_lag_s, feedforward_lag_s
     from trackdesigner.core.vehicle.params import get_vehicle
 
-    assert modelled_lag_s((0.011, 0.05, 0.039), 0.02) == (0.0, 0.05, 0.0)
-    assert MODELLED_LAG_PERIODS * 0.02 == 0.04
+    assert modelled_lag_s((0.011, 0.05, 0.02), 0.02) == (0.0, 0.05, 0.0)
+    assert modelled_lag_s((0.011, 0.05, 0.025), 0.02) == (0.0, 0.05, 0.025)
+    assert MODELLED_LAG_PERIODS == 1.0
     slow, fast = get_vehicle("cf21B_500"), get_vehicle("cpc")
     mpc = MPCConfig(horizon=25, rate_hz=50.0)
     # the cf21B_500's lags are several periods: modelled; the cpc's about one: not

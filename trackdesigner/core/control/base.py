@@ -71,11 +71,11 @@ class ControlLimits:
 
     @staticmethod
     def of(vehicle: Vehicle) -> ControlLimits:
-        """The vehicle's limits as the outer loop sees them: the tilt the inner loop holds its
-        setpoint to (:func:`~trackdesigner.core.vehicle.dynamics.setpoint_tilt_limit_rad`)."""
-        from trackdesigner.core.vehicle.dynamics import setpoint_tilt_limit_rad
-
-        return ControlLimits(vehicle.max_thrust_mps2, setpoint_tilt_limit_rad(vehicle),
+        """The vehicle's declared limits (the inner loop holds its tilt setpoint to a share
+        of the tilt limit, :func:`~trackdesigner.core.vehicle.dynamics.setpoint_tilt_limit_rad`:
+        given that share, the MPC held the lsy 2025/26 line's corrections to nothing and
+        crashed it at gate 4)."""
+        return ControlLimits(vehicle.max_thrust_mps2, vehicle.max_tilt_rad,
                              vehicle.max_body_rates_rad_s[2])
 
 

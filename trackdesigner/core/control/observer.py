@@ -79,19 +79,21 @@ def observer_gain(dt_s: float, config: ObserverConfig) -> FloatArray:
     return L
 
 
-MODELLED_LAG_PERIODS = 2.0
-"""A lag the observer predicts through only from this many control periods on, per axis: a
-shorter one the command's ramp over its period absorbs (modelled, the cpc's 0.011/0.020 s
-raised the Split-S race line's RMSE from 0.006 to 0.055 m); a longer one the observer must
-model, or it takes it for a disturbance (unmodelled, the cf21B_500's 0.044/0.060 s crashed the
-lsy 2025/26 race line)."""
+MODELLED_LAG_PERIODS = 1.0
+"""A lag the observer predicts through only where it is longer than this many control
+periods, per axis: up to a period the command's ramp over its period absorbs it (modelled,
+the cpc's 0.011/0.020 s at 50 Hz raised the Split-S race line's RMSE from 0.006 to 0.055 m); a
+longer one the observer must model, or it takes it for a disturbance (unmodelled, the
+cf21B_500's 0.044/0.060 s crashed the lsy 2025/26 race line, the crazyflie's 0.025 s in z the
+IROS 2022 one)."""
 
 
 def modelled_lag_s(lag_s: tuple[float, float, float], dt_s: float
                    ) -> tuple[float, float, float]:
-    """``lag_s`` (s, per world axis) where it is at least ``MODELLED_LAG_PERIODS`` control
-    periods ``dt_s``, else 0."""
-    x, y, z = (float(v) if v >= MODELLED_LAG_PERIODS * dt_s else 0.0 for v in lag_s)
+    """``lag_s`` (s, per world axis) where it is longer than ``MODELLED_LAG_PERIODS``
+    control periods ``dt_s``, else 0."""
+    x, y, z = (float(v) if v > MODELLED_LAG_PERIODS * dt_s * (1.0 + 1e-9) else 0.0
+               for v in lag_s)
     return (x, y, z)
 
 

@@ -347,6 +347,11 @@ def _plan_fixed_path(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
     return PlanResult(sol.trajectory, sol, timing_result, report, stretch, limits_result)
 
 
+DEPTH_FALLBACK_EXCESS = 0.5
+"""A race line left this far beyond a limit (normalised excess) with the gate-depth rules is
+planned again without them."""
+
+
 def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
                limits: VehicleLimits | None, clearance: ClearanceConfig, repair: bool,
                progress: Progress | None, status: Status | None = None) -> PlanResult:
@@ -370,8 +375,20 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         track, planner, replace(timing, mode="limits"), limits, False, clearance,
         repair, _prefixed(status, "race line's start: ")).trajectory
     hover = hover_point(track) if planner.options.hover else None
-    line = optimise_race_line(track, limits, clearance, timing.race_options(),
+    options = timing.race_options()
+    line = optimise_race_line(track, limits, clearance, options,
                               hover_point=hover, initial=warm, progress=progress)
+    if options.gate_depth and line.max_excess > DEPTH_FALLBACK_EXCESS and not line.cancelled:
+        # The gate-depth rules left the optimisation stuck far outside the limits (a start
+        # that passes the gates the other way round; a perturbed lsy 2025/26 course with the
+        # gates' centres ended at a 50 s lap): planned without them, the record says so.
+        if status is not None:
+            status("race line: again without the gate-depth rules")
+        options = replace(options, gate_depth=False)
+        again = optimise_race_line(track, limits, clearance, options,
+                                   hover_point=hover, initial=warm, progress=progress)
+        if again.max_excess < line.max_excess:
+            line = again
     yaw = planner.options.yaw
     traj = with_yaw(line.trajectory, yaw, track)
     report = check_feasibility(traj, limits, track=track, clearance=clearance)
@@ -381,7 +398,7 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         # from this line, planned with the margin widened by twice that (the check keeps
         # the user's margin).
         wider = replace(clearance, margin_m=clearance.margin_m + max(2.0 * contact, 0.01))
-        again = optimise_race_line(track, limits, wider, timing.race_options(),
+        again = optimise_race_line(track, limits, wider, options,
                                    hover_point=hover, initial=line.trajectory,
                                    progress=progress)
         retraj = with_yaw(again.trajectory, yaw, track)
