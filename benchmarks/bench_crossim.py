@@ -292,33 +292,16 @@ def our_attitude_step(vehicle: Vehicle, axis: int, angle_rad: float, duration_s:
                       ) -> tuple[FloatArray, FloatArray]:
     """Our inner loops (default gains, attitude at the vehicle's rate, physics at 1 kHz) from
     hover 100 m up: the Euler attitude setpoint steps by ``angle_rad`` about ``axis`` (0 roll,
-    1 pitch, 2 yaw) at the hover thrust. Returns times (N,) s and (roll, pitch, yaw) (N, 3)."""
-    from trackdesigner.core.vehicle.dynamics import QUAT, hover_state, pack_vehicle
-    from trackdesigner.core.vehicle.inner import (
-        LOG_SIZE,
-        default_gains,
-        new_inner_state,
-        pack_gains,
-        run_attitude,
-    )
+    1 pitch, 2 yaw) at the hover thrust (``tune_attitude.step_response``). Returns times (N,)
+    s and (roll, pitch, yaw) (N, 3)."""
+    from trackdesigner.core.vehicle.inner import default_gains
 
-    dt = 1e-3
-    params, gains = pack_vehicle(vehicle), default_gains(vehicle)
-    period = max(1, round(1.0 / ((vehicle.attitude_rate_hz or 500.0) * dt)))
-    g = pack_gains(replace(gains, attitude_period_steps=period))
-    x = hover_state(vehicle, (0.0, 0.0, 100.0), 0.0)
-    ctrl = new_inner_state()
-    target = np.zeros(3)
-    target[axis] = angle_rad
-    n = round(duration_s / dt)
-    wind, path, log = np.zeros((1, 3)), np.zeros((2, 3)), np.zeros((0, LOG_SIZE))
-    quats = np.empty((n + 1, 4))
-    quats[0] = x[QUAT:QUAT + 4]
-    for i in range(n):
-        x = run_attitude(x, ctrl, target[0], target[1], target[2], 0.0, vehicle.weight_n, 1,
-                         dt, params, g, wind, path, log)
-        quats[i + 1] = x[QUAT:QUAT + 4]
-    return np.arange(n + 1) * dt, _euler_xyz(quats)
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from tune_attitude import DT_S, step_response  # benchmarks/tune_attitude.py
+
+    period = max(1, round(1.0 / ((vehicle.attitude_rate_hz or 500.0) * DT_S)))
+    gains = replace(default_gains(vehicle), attitude_period_steps=period)
+    return step_response(vehicle, gains, axis, angle_rad, duration_s)
 
 
 def crazyflow_attitude_step(vehicle: Vehicle, axis: int, angle_rad: float,
