@@ -885,6 +885,21 @@ def _rotor_penalty(v: FloatArray, a: FloatArray, jk: FloatArray, sn: FloatArray,
 
 
 @njit(cache=True, nogil=True)
+def _norm_cap(x: FloatArray, max2: float, i: int, order: int, phi: FloatArray,
+              d: FloatArray) -> float:
+    """``h(g)`` of ``g = (|x|^2 - max^2) / max^2`` (x (3,) the sample's derivative of
+    ``order``) added to ``phi[i]`` and its gradient to ``d[order, i]``; returns g."""
+    x2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
+    g = (x2 - max2) / max2
+    if g > 0.0:
+        phi[i] += g * g * g
+        c = 3.0 * g * g * 2.0 / max2
+        for k in range(3):
+            d[order, i, k] += c * x[k]
+    return g
+
+
+@njit(cache=True, nogil=True)
 def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, FloatArray, float]:
     """Sum of the vehicle's cubic penalties per sample and their gradient.
 
@@ -917,13 +932,7 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
         a = X[2, i]
         jk = X[3, i]
         v2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
-        g = (v2 - vm2) / vm2
-        worst = max(worst, g)
-        if g > 0.0:
-            phi[i] += g * g * g
-            c = 3.0 * g * g * 2.0 / vm2
-            for k in range(3):
-                d[1, i, k] += c * v[k]
+        worst = max(worst, _norm_cap(v, vm2, i, 1, phi, d))
         sp = math.sqrt(v2)
         spc = max(sp, 1e-9)
         va = 0.0
@@ -978,14 +987,7 @@ def _vehicle_penalty(X: FloatArray, consts: FloatArray) -> tuple[FloatArray, Flo
                 gfd[k] += c * 2.0 * ffd * f[k] / f2c
                 gf[k] += c * (2.0 * ffd * fd[k] / f2c - 2.0 * ffd * ffd * f[k] / (f2c * f2c))
         # |jerk| within what a loop lagging the commands follows (the margins' bound)
-        j2 = jk[0] * jk[0] + jk[1] * jk[1] + jk[2] * jk[2]
-        g = (j2 - jm2) / jm2
-        worst = max(worst, g)
-        if g > 0.0:
-            phi[i] += g * g * g
-            c = 3.0 * g * g * 2.0 / jm2
-            for k in range(3):
-                d[3, i, k] += c * jk[k]
+        worst = max(worst, _norm_cap(jk, jm2, i, 3, phi, d))
         if tilted:
             fn = max(math.sqrt(f2), 1e-9)
             cz = f[2] / fn
