@@ -185,3 +185,25 @@ def test_the_thread_keeps_the_flights_clock_across_a_retarget(
     ts = [m["t"] for m in live.published]
     assert all(b >= a for a, b in pairwise(ts)), ts
     assert ts[-1] == pytest.approx(live.stats()["t"], abs=1e-5)
+
+
+@pytest.mark.parametrize("ending", ["done", "failed"])
+def test_a_retarget_of_an_ended_flight_is_a_new_flight(ending: str) -> None:
+    """An edit after the flight ended (before its restart) starts the new plan from t = 0:
+    that is a new flight (number + 1), so a client never sees one flight's clock go back
+    (the designer's browser test saw flight 2 at 30.5 s, done, then flight 2 at 0.05 s)."""
+    track = default_track()
+    spec = FlightSpec(timing_mode="speed", speed_mps=8.0)
+    live = LiveSession(track=track, spec=spec, run=False)
+    _fly_to(live, 1.0)
+    flight = live.current()
+    if ending == "done":
+        flight.sim.k = flight.sim.n_outer_max
+        assert flight.sim.done
+    else:
+        flight.failed = True
+    live.retarget(plan_flight(track, replace(spec, speed_mps=11.0)))
+    new = live.current()
+    assert new is not flight and new.sim.t == 0.0
+    assert new.number == flight.number + 1
+    assert live.latest().data["flight"] == new.number and live.latest().data["t"] == 0.0

@@ -399,8 +399,8 @@ class LiveSession:
         made by it between two steps; without (or paused), at once in the caller's thread.
         The flight continues (re-timed without a jump, :func:`~trackdesigner.core.sim.retime.
         retime`) unless ``restart``, the course (:func:`~trackdesigner.core.sim.retime.
-        same_course`) or the controller's settings (:meth:`FlightSpec.flight_key`) changed:
-        then it starts over (flight number + 1)."""
+        same_course`) or the controller's settings (:meth:`FlightSpec.flight_key`) changed,
+        or the flight had ended or failed: then it starts over (flight number + 1)."""
         with self._lock:
             self._pending = (plan, restart)
         if not self.running or self.paused:  # nobody steps: switch now (a paused flight
@@ -416,11 +416,13 @@ class LiveSession:
         plan, restart = pending
         sim, old = flight.sim, flight.plan
         new_controller = plan.spec.flight_key() != old.spec.flight_key()
-        restart = restart or new_controller or not same_course(old.track, plan.track)
+        # a flight that ended (or failed) starts the new plan over: a new flight, a new number
+        restart = (restart or new_controller or not same_course(old.track, plan.track)
+                   or sim.done or flight.failed)
         controller = (build_controller(plan.vehicle, plan.spec) if new_controller
                       else flight.controller)
         new_sim = new_simulation(plan, log_flight=False, controller=controller)
-        if not (restart or sim.done or flight.failed or sim.k == 0):
+        if not (restart or sim.k == 0):
             try:
                 retime(sim, new_sim)
             except Exception:  # a bug must not stop the flight: start the new plan over
