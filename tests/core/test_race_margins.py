@@ -88,6 +88,9 @@ def test_the_margin_penalties_gradient_matches_finite_differences() -> None:
     T, coef = obj.coefficients(x)
     assert obj._depths(T, coef, np.zeros_like(coef), np.zeros_like(T))[0] > 0  # active
     assert obj._depth_rows.shape[0] == 2
+    # the no-turning-back rules active, their fade-out (a gradient in position) too
+    J, gp, gv, _ = obj._directions(obj.samples(T, coef, race.PENALTY_ORDERS + 1))
+    assert J > 0 and np.abs(gp).max() > 0 and np.abs(gv).max() > 0
     assert _gradient_checked(obj, x, min(x.size, 40), seed=5) >= 20
 
 

@@ -93,6 +93,7 @@ ROUND_SHARES = (8, 4, 3, 2, 2, 1)  # of the iterations, per penalty round (the f
 MIN_THRUST_MPS2 = 2.5  # planned at least (a quarter g): near zero the mixer has no torque left
 CROSSING_COS = 0.2  # a gate is crossed with v . axis >= this * |v|
 CROSSING_SPEED_MPS = 1.0  # ... and v . axis >= this (from the second penalty round on)
+DIRECTION_RAMP_M = 0.05  # the no-turning-back rules fade out over this beyond depth and box
 END_CLUSTER = (0.005, 0.015, 0.03, 0.05)  # extra samples near both ends of a piece
 PRELUDE_CHECK_DT_S = 0.005  # the one-piece prelude is checked for bodies at this step
 PRELUDE_EXCESS = 0.1  # a one-piece line this far beyond a limit is not a start
@@ -719,6 +720,12 @@ class _Samples:
         self.B = _basis(self.s, PENALTY_ORDERS + 1 if full else 3)
 
 
+def _smoothstep(u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``3u^2 - 2u^3`` of u clipped to [0, 1] and its derivative in u (0 outside)."""
+    c = np.clip(u, 0.0, 1.0)
+    return c * c * (3.0 - 2.0 * c), 6.0 * c * (1.0 - c)
+
+
 def _basis(s: FloatArray, orders: int) -> FloatArray:
     """Derivatives 0..orders-1 of the power basis on normalised time ``s`` (M,):
     ``B[o, j, l] = ff[o, l] s_j^(l - o)``, shape (orders, M, 8)."""
@@ -1141,47 +1148,72 @@ class _Objective:
         self._box_half = np.array([[geometry.frame_half_depth + geometry.req, 0.5 * g.width_m,
                                     0.5 * g.height_m] for g in gates]).reshape(-1, 3)
 
-    def _directions(self, X: FloatArray) -> tuple[float, FloatArray, float]:
+    def _directions(self, X: FloatArray) -> tuple[float, FloatArray, FloatArray, float]:
         """The no-turning-back rules at the regular samples X (orders >= 2, N, samples, 3):
-        ``h(-v . n / CROSSING_SPEED_MPS)`` on the pieces next to a passage (its gate's axis
-        n) and, anywhere, inside a rectangle gate's opening box (the frame's slab widened
-        by the clearance); summed (times mu), its gradient in v (N, samples, 3) and the
-        largest excess."""
-        v = X[1]
-        gv = np.zeros_like(v)
+        ``w(p) h(-v . n / CROSSING_SPEED_MPS)`` on the pieces next to a passage (its gate's
+        axis n, w = 1 within the required depth of its plane) and, anywhere, inside a
+        rectangle gate's opening box (the frame's slab widened by the clearance; w = 1 in
+        it). Beyond the depth or the box w falls to 0 smoothly over DIRECTION_RAMP_M (a mask
+        would be a wall the optimiser cannot see: on a perturbed lsy 2025/26 course a start
+        through a box the wrong way stalled at a 52 s lap). Summed (times mu), its gradient in
+        p and v (each N, samples, 3) and the largest excess where w = 1."""
+        p, v = X[0], X[1]
+        gv, gp_ = np.zeros_like(v), np.zeros_like(p)
         J, worst = 0.0, -np.inf
-        scale = CROSSING_SPEED_MPS
+        scale, ramp = CROSSING_SPEED_MPS, DIRECTION_RAMP_M
         m = self.margins
-        depth = self._depth_half + m.tube0_m + m.tube_s * np.linalg.norm(v, axis=2)  # (N, s)
+        speed = np.linalg.norm(v, axis=2)  # (N, s)
+        depth = self._depth_half + m.tube0_m + m.tube_s * speed
         for slot in range(2):
             n = self._dir_normals[:, slot]  # (N, 3)
             live = n.any(axis=1)
             if not live.any():
                 continue
             g = -np.einsum("nsa,na->ns", v, n) / scale
-            # only while the sample is within the required depth of the gate's plane: past
-            # it the line may turn (the junction rule keeps it that far out)
-            dist = np.abs(np.einsum("nsa,na->ns", X[0] - self._dir_centres[:, slot, None, :], n))
-            dead = np.logical_not(live)
-            g[dead[:, None] | (dist > depth)] = 0.0
-            worst = max(worst, float(g[live].max()))
-            gp = np.maximum(g, 0.0)
-            J += float(np.sum(gp**3))
-            gv -= (3.0 * gp**2 / scale)[:, :, None] * n[:, None, :]
+            off = np.einsum("nsa,na->ns", p - self._dir_centres[:, slot, None, :], n)
+            dist = np.abs(off)
+            # w: 1 while the sample is within the required depth of the gate's plane, then
+            # to 0 over the ramp: past it the line may turn (the junction rule keeps it
+            # that far out)
+            w, dw = _smoothstep((depth + ramp - dist) / ramp)
+            w[~live] = 0.0
+            full = live[:, None] & (dist <= depth)
+            if full.any():
+                worst = max(worst, float(g[full].max()))
+            gpos = np.maximum(g, 0.0)
+            h = gpos**3
+            J += float(np.sum(w * h))
+            gv -= (w * 3.0 * gpos**2 / scale)[:, :, None] * n[:, None, :]
+            dwd = np.where(live[:, None], dw / ramp, 0.0) * h  # dJ/d(depth - dist)
+            gp_ -= (dwd * np.sign(off))[:, :, None] * n[:, None, :]
+            if m.tube_s:
+                gv += (dwd * m.tube_s / np.maximum(speed, 1e-9))[:, :, None] * v
         if self._box_rot.shape[0]:
-            p = X[0].reshape(-1, 3)
-            vf = v.reshape(-1, 3)
-            loc = np.einsum("gij,gmi->gmj", self._box_rot, p[None] - self._box_centre[:, None])
-            inside = np.all(np.abs(loc) <= self._box_half[:, None, :], axis=2)  # (G, M)
-            if inside.any():
-                nrm = self._box_rot[:, :, 0]  # (G, 3)
-                g = -(nrm @ vf.T) / scale  # (G, M)
-                g = np.where(inside, g, 0.0)
-                worst = max(worst, float(g.max()))
-                gp = np.maximum(g, 0.0)
-                J += float(np.sum(gp**3))
-                gv -= np.einsum("gm,ga->ma", 3.0 * gp**2 / scale, nrm).reshape(v.shape)
-        return self.mu * J, self.mu * gv, worst
+            pf, vf = p.reshape(-1, 3), v.reshape(-1, 3)
+            loc = np.einsum("gij,gmi->gmj", self._box_rot, pf[None] - self._box_centre[:, None])
+            half = self._box_half[:, None, :]
+            near = np.all(np.abs(loc) < half + ramp, axis=2)  # (G, M)
+            if near.any():
+                gi, mi = np.nonzero(near)
+                lk = loc[gi, mi]  # (K, 3)
+                sk, dsk = _smoothstep((half[gi, 0] + ramp - np.abs(lk)) / ramp)
+                w = np.prod(sk, axis=1)
+                nrm = self._box_rot[gi, :, 0]  # (K, 3)
+                g = -np.einsum("ka,ka->k", vf[mi], nrm) / scale
+                inside = np.all(np.abs(lk) <= half[gi, 0], axis=1)
+                if inside.any():
+                    worst = max(worst, float(g[inside].max()))
+                gpos = np.maximum(g, 0.0)
+                h = gpos**3
+                J += float(np.sum(w * h))
+                np.add.at(gv.reshape(-1, 3), mi, -(w * 3.0 * gpos**2 / scale)[:, None] * nrm)
+                # dw/dloc_j = prod_{i != j} s_i * s_j' * d(u_j)/d(loc_j), u_j's slope -sign/ramp
+                others = np.stack([sk[:, 1] * sk[:, 2], sk[:, 0] * sk[:, 2],
+                                   sk[:, 0] * sk[:, 1]], axis=1)
+                dloc = others * dsk * (-np.sign(lk) / ramp) * h[:, None]  # (K, 3)
+                np.add.at(gp_.reshape(-1, 3), mi,
+                          np.einsum("kij,kj->ki", self._box_rot[gi], dloc))
+        return self.mu * J, self.mu * gp_, self.mu * gv, worst
 
     def _depths(self, T: FloatArray, coef: FloatArray, gc: FloatArray, gT: FloatArray
                 ) -> tuple[float, float]:
@@ -1322,12 +1354,15 @@ class _Objective:
                                   - np.arange(PENALTY_ORDERS)[None, :, None])
         gc += mu * np.sum(go * tp[:, :, :, None], axis=1)
         # no turning back next to a passage, no backward pass through an opening
-        Jd, gv, w_dir = self._directions(X)
+        Jd, gpd, gv, w_dir = self._directions(X)
         if Jd > 0.0:
             J += Jd
             gT += np.einsum("nsa,nsa->n", gv, X[2] * self.s[None, :, None])
+            gT += np.einsum("nsa,nsa->n", gpd, X[1] * self.s[None, :, None])
             tp1 = T[:, None] ** (np.arange(NCOEF) - 1.0)  # (N, 8)
             gc += np.einsum("sl,nsa->nla", self.B[1], gv) * tp1[:, :, None]
+            tp0 = T[:, None] ** np.arange(NCOEF, dtype=float)
+            gc += np.einsum("sl,nsa->nla", self.B[0], gpd) * tp0[:, :, None]
         Jg, w_depth = self._depths(T, coef, gc, gT)
         J += Jg
         worst = max(worst, w_dir, w_depth)
