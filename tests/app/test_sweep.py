@@ -473,10 +473,10 @@ def test_a_race_line_does_not_stall_at_a_perturbed_gate() -> None:
         along = (np.array(gate.rotation).T @ traj.evaluate(traj.gate_times_s[k], 1))[0]
         assert along >= 0.9 * CROSSING_SPEED_MPS, (k, along)
     assert traj.gate_times_s[-1] < 6.0
-    # the gate-depth rules left that start stuck (a 50 s lap): planned without them, and
-    # the record says so
+    # the gate-depth rules once left that start stuck (a 52 s lap: their masks were walls
+    # L-BFGS could not see) and it was planned without them; they fade out smoothly now
     assert plan.race is not None and plan.race.margins is not None
-    assert plan.race.margins.gate_depth is False
+    assert plan.race.margins.gate_depth is True
 
 
 # --- crash reasons in words -------------------------------------------------------------------

@@ -147,3 +147,74 @@ def test_the_margins_are_in_the_race_record(hairpin_plan) -> None:  # type: igno
         assert key in rec, key
     assert len(rec["gate_depth_m"]) == 2 and rec["backward_passes"] == 0
     assert rec["min_gate_depth_m"] == pytest.approx(min(rec["gate_depth_m"]))
+
+
+def test_a_line_left_beyond_the_limits_is_planned_again_without_the_depth_rules(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fallback (pipeline.DEPTH_FALLBACK_EXCESS, forced here): a second line without the
+    depth rules; the one with the smaller excess is kept and its record says which."""
+    from trackdesigner.core.planning import pipeline
+    monkeypatch.setattr(pipeline, "DEPTH_FALLBACK_EXCESS", -np.inf)
+    calls: list[bool] = []
+    real = pipeline.optimise_race_line
+
+    def recorded(*args, **kwargs):  # type: ignore[no-untyped-def]
+        line = real(*args, **kwargs)
+        calls.append(line.margins.gate_depth)
+        recorded.lines.append(line)
+        return line
+
+    recorded.lines = []  # type: ignore[attr-defined]
+    monkeypatch.setattr(pipeline, "optimise_race_line", recorded)
+    said: list[str] = []
+    result = plan_trajectory(_hairpin(), timing=TimingSpec(mode="race", pieces=2),
+                             limits=get_vehicle("crazyflie").limits, clearance=CLEAR,
+                             status=said.append)
+    assert calls[:2] == [True, False]
+    assert any("without the gate-depth rules" in m for m in said)
+    first, again = recorded.lines  # type: ignore[attr-defined]
+    kept = again if again.max_excess < first.max_excess else first
+    assert result.race is not None and result.race.margins is not None
+    assert result.race.margins.gate_depth is kept.margins.gate_depth
+
+
+def test_a_start_back_through_the_opening_is_moved_around_the_frame() -> None:
+    """Gate 2 straight behind gate 1: the straight-line start goes back through gate 1's
+    opening (a trap for the no-backward rule: leaving the box sideways crosses the frame).
+    Its free junctions go beside the frame, the start no longer passes a box backwards and
+    the line planned from it passes no gate backwards."""
+    track = with_effective_start(Track(
+        "behind", (_gate(3.0, 0.0, 1.5, 0.0), _gate(1.5, 0.0, 1.5, 180.0)),
+        start=StartPose((0.0, 0.0, 1.5), 0.0)))
+    lim = get_vehicle("crazyflie").limits
+    opts = race.RaceOptions(pieces=3)
+    course = race._Course(track, CLEAR, opts, hover_point(track))
+    margins = opts.margins(lim, track, CLEAR)
+    obj = race._Objective(course, lim, race._Geometry(track, CLEAR, margins), opts, margins)
+    x = race._initial_guess(course, None, lim)
+
+    def backward_in_box(x: np.ndarray) -> int:
+        traj = race._trajectory(obj, x)
+        t = np.arange(0.0, traj.duration_s, 0.002)
+        P, V = traj.evaluate_up_to(t, 1)
+        n = 0
+        for g, half in zip(track.gates, obj._box_half, strict=True):
+            R = np.array(g.rotation)
+            loc = (P - np.array(g.position)) @ R
+            n += int(np.sum(np.all(np.abs(loc) <= half, axis=1) & (V @ R[:, 0] < 0)))
+        return n
+
+    assert backward_in_box(x) > 0
+    moved = race._around_frames(obj, x, CLEAR)
+    assert backward_in_box(moved) == 0
+    g = track.gates[0]
+    free = moved[course.o_free:course.o_tail].reshape(-1, 3)
+    seg1 = free[2:4]  # segment 1 (gate 1 -> gate 2): beside gate 1's frame
+    loc = (seg1 - np.array(g.position)) @ np.array(g.rotation)
+    assert np.all(np.maximum(np.abs(loc[:, 1]) - 0.5 * g.width_m,
+                             np.abs(loc[:, 2]) - 0.5 * g.height_m)
+                  >= g.border_m + CLEAR.required_m)
+    result = plan_trajectory(track, timing=TimingSpec(mode="race", pieces=3), limits=lim,
+                             clearance=CLEAR)
+    assert result.race is not None and result.race.certificate is not None
+    assert result.race.certificate.backward_passes == 0

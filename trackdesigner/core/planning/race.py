@@ -1628,6 +1628,83 @@ def _initial_guess(course: _Course, initial: Trajectory | None, limits: VehicleL
     return x
 
 
+AROUND_STEP_S = 0.005  # the start is searched for backward passes at this step
+AROUND_EXTRA_M = 0.1  # an around-the-frame junction this far beyond the frame and the box
+
+
+def _around_frames(obj: _Objective, x: FloatArray, clearance: ClearanceConfig) -> FloatArray:
+    """x with the free junctions of every segment whose start passes a rectangle gate's
+    opening box backwards moved around that gate's frame (the no-backward rule's start).
+
+    A start that turns back through the opening it has just passed (the within-limits plan
+    of a perturbed lsy 2025/26 course, whose next gate is behind) is a trap for the penalty:
+    leaving the box sideways means crossing the frame. The segment's free junctions are
+    put on a line beside the frame, from ``box depth + AROUND_EXTRA_M`` in front of the gate's
+    plane to as far behind it, on the side (gate y or z, either sign; never into the ground)
+    that its start and end points lean to; the optimiser takes it from there."""
+    course = obj.course
+    gates = [g for g in course.track.gates if not g.is_sphere]
+    if not gates or course.free_junctions.size == 0:
+        return x
+    traj = _trajectory(obj, x)
+    T = np.exp(x[:course.N])
+    piece_starts = np.concatenate(([0.0], np.cumsum(T)))
+    K = np.array(course.pieces)
+    first_piece = np.concatenate(([0], np.cumsum(K)[:-1]))
+    seg_of_free = np.repeat(np.arange(course.S), K - 1)
+    free = x[course.o_free:course.o_tail].reshape(-1, 3).copy()
+    depth = obj._box_half[:, 0] if obj._box_half.shape[0] else np.zeros(0)
+    moved = False
+    for s_idx in range(course.S):
+        rows = np.flatnonzero(seg_of_free == s_idx)
+        if rows.size == 0:
+            continue
+        t0 = piece_starts[first_piece[s_idx]]
+        t1 = piece_starts[first_piece[s_idx] + K[s_idx]]
+        t = np.arange(t0, t1, AROUND_STEP_S)
+        if t.size < 2:
+            continue
+        P, V = traj.evaluate_up_to(t, 1)
+        for k, g in enumerate(gates):
+            R = np.array(g.rotation)
+            c = np.array(g.position, dtype=float)
+            loc = (P - c) @ R
+            half = np.array([depth[k], 0.5 * g.width_m, 0.5 * g.height_m])
+            inside = np.all(np.abs(loc) <= half, axis=1)
+            if not np.any(inside & (V @ R[:, 0] < 0.0)):
+                continue
+            ends = (np.array([P[0], P[-1]]) - c) @ R  # in the gate's frame
+            lean = ends.sum(axis=0)
+            reach = [0.5 * g.width_m + g.border_m, 0.5 * g.height_m + g.border_m]
+            best: tuple[float, int, float] | None = None
+            for axis in (1, 2):
+                for sign in (1.0, -1.0):
+                    off = sign * (reach[axis - 1] + clearance.required_m + AROUND_EXTRA_M)
+                    if c[2] + off * R[2, axis] < clearance.required_m + AROUND_EXTRA_M:
+                        continue  # not into the ground
+                    score = sign * lean[axis] / reach[axis - 1]
+                    if best is None or score > best[0]:
+                        best = (score, axis, off)
+            if best is None:
+                continue
+            _, axis, off = best
+            ahead = depth[k] + AROUND_EXTRA_M
+            xs = np.linspace(ahead, -ahead, rows.size) if rows.size > 1 else np.zeros(1)
+            for r, xl in zip(rows, xs, strict=True):
+                local = np.zeros(3)
+                local[0], local[axis] = xl, off
+                local[3 - axis] = float(np.clip(np.mean(ends[:, 3 - axis]), -half[3 - axis],
+                                                half[3 - axis]))
+                free[r] = c + R @ local
+            moved = True
+            break
+    if not moved:
+        return x
+    out = x.copy()
+    out[course.o_free:course.o_tail] = free.ravel()
+    return out
+
+
 def optimise_race_line(track: Track, limits: VehicleLimits, clearance: ClearanceConfig,
                        options: RaceOptions | None = None, *,
                        hover_point: FloatArray | None = None, initial: Trajectory | None = None,
@@ -1688,6 +1765,8 @@ def optimise_race_line(track: Track, limits: VehicleLimits, clearance: Clearance
     geometry = _Geometry(track, clearance, margins)
     obj = _Objective(course, limits, geometry, options, margins)
     x = _initial_guess(course, initial, limits)
+    if margins.gate_depth:
+        x = _around_frames(obj, x, clearance)
     T0, coef0 = obj.coefficients(x)
     E0 = obj.snap_energy(T0, coef0)[0]
     obj.w_energy = ENERGY_WEIGHT * float(T0.sum()) / max(E0, 1e-9)
