@@ -1166,7 +1166,7 @@ class _Objective:
         depth = self._depth_half + m.tube0_m + m.tube_s * speed
         for slot in range(2):
             n = self._dir_normals[:, slot]  # (N, 3)
-            live = n.any(axis=1)
+            live: np.ndarray = np.asarray(n.any(axis=1))
             if not live.any():
                 continue
             g = -np.einsum("nsa,na->ns", v, n) / scale
