@@ -217,7 +217,8 @@ def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
     state, its acceleration command turned into crazyflow's attitude interface (roll, pitch,
     yaw, collective thrust) every 500 Hz physics step the way our inner loop does (thrust
     ``m (a + g e_z)`` on the current body z, clipped to the rotors' range; the attitude whose
-    z axis is ``a + g e_z`` at the reference yaw), crazyflow's Mellinger attitude loop and
+    z axis is ``a + g e_z`` at the reference yaw; its tilt first bounded as our inner loop
+    bounds it, ``setpoint_tilt_limit_rad``), crazyflow's Mellinger attitude loop and
     physics below. Only the plant and the attitude loop differ from :func:`our_step`. Starts
     at hover (rotors at the hover speed). Returns times from the step (s) and positions."""
     import crazyflow  # noqa: F401
@@ -227,6 +228,8 @@ def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
     from crazyflow.sim import Sim
     from scipy.spatial.transform import Rotation
 
+    from trackdesigner.core.vehicle.dynamics import setpoint_tilt_limit_rad
+    from trackdesigner.core.vehicle.flatness import limit_tilt_into
     from trackdesigner.core.vehicle.params import GRAVITY_MPS2
 
     freq, rate = 500, round(vehicle.command_rate_hz or 50.0)
@@ -244,6 +247,7 @@ def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
     target = np.array(HOVER_M)
     zero = np.zeros(3)
     tmin, tmax = vehicle.min_thrust_n, vehicle.max_thrust_n
+    tilt_sp = setpoint_tilt_limit_rad(vehicle)
     n_hover, n = round(hover_s * freq), round((hover_s + after_s) * freq)
     times, pos = [], []
     accel = zero
@@ -258,8 +262,12 @@ def crazyflow_step_lqr(vehicle: Vehicle, axis: int = 0, step_m: float = STEP_M,
             yaw = float(rot.as_euler("xyz")[2])
             state = np.array([*p, *v, yaw])
             accel = lqr.command(state, target, zero, zero, 0.0, 0.0, zero)[:3].copy()
-        f = accel + np.array([0.0, 0.0, GRAVITY_MPS2])
         body_z = rot.as_matrix()[:, 2]
+        # the thrust direction bounded as our inner loop bounds it (the setpoint's share of
+        # the declared tilt limit): the same controller on both plants
+        bounded = accel.copy()
+        limit_tilt_into(bounded, zero, tilt_sp, body_z.copy(), np.zeros(3))
+        f = bounded + np.array([0.0, 0.0, GRAVITY_MPS2])
         thrust = float(np.clip(vehicle.mass_kg * f @ body_z, tmin, tmax))
         z_des = f / np.linalg.norm(f)
         y_des = np.cross(z_des, [1.0, 0.0, 0.0])
