@@ -4,6 +4,7 @@ penalties (gate depth, no backward pass, speed tube, headroom, jerk) and certifi
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ from trackdesigner.core.planning.margins import (
 from trackdesigner.core.planning.minsnap import hover_point
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.track.model import Gate, Pole, StartPose, Track, with_effective_start
-from trackdesigner.core.vehicle.params import get_vehicle
+from trackdesigner.core.vehicle.params import VehicleLimits, get_vehicle
 
 CLEAR = ClearanceConfig(drone_radius_m=0.1)
 
@@ -73,16 +74,23 @@ def test_the_margins_derive_from_the_vehicle_and_its_interface() -> None:
         RaceMargins(max_jerk_mps3=0.0)
 
 
+def _objective(track: Track, lim: VehicleLimits
+               ) -> tuple[race._Course, race._Objective, np.ndarray]:
+    """The 3-piece race objective of ``track`` (with its hover point, the margins on) and
+    its straight-line start."""
+    opts = race.RaceOptions(pieces=3)
+    course = race._Course(track, CLEAR, opts, hover_point(track))
+    margins = opts.margins(lim, track, CLEAR)
+    obj = race._Objective(course, lim, race._Geometry(track, CLEAR, margins), opts, margins)
+    return course, obj, race._initial_guess(course, None, lim)
+
+
 def test_the_margin_penalties_gradient_matches_finite_differences() -> None:
     """Gate depth, no turning back, the speed tube (bodies and ground), jerk and headroom."""
     track = with_effective_start(Track("hairpin+pole", _hairpin().gates, start=_hairpin().start,
                                        obstacles=(Pole((2.0, 0.7, 2.0), 0.05),)))
     lim = get_vehicle("crazyflie").limits
-    opts = race.RaceOptions(pieces=3)
-    course = race._Course(track, CLEAR, opts, hover_point(track))
-    margins = opts.margins(lim, track, CLEAR)
-    obj = race._Objective(course, lim, race._Geometry(track, CLEAR, margins), opts, margins)
-    x = race._initial_guess(course, None, lim)
+    _, obj, x = _objective(track, lim)
     x = x + 0.05 * np.random.default_rng(3).standard_normal(x.size)
     obj.w_energy, obj.mu = 1e-6, 10.0
     T, coef = obj.coefficients(x)
@@ -155,27 +163,26 @@ def test_a_line_left_beyond_the_limits_is_planned_again_without_the_depth_rules(
     depth rules; the one with the smaller excess is kept and its record says which."""
     from trackdesigner.core.planning import pipeline
     monkeypatch.setattr(pipeline, "DEPTH_FALLBACK_EXCESS", -np.inf)
-    calls: list[bool] = []
+    lines: list[race.RaceLine] = []
     real = pipeline.optimise_race_line
 
-    def recorded(*args, **kwargs):  # type: ignore[no-untyped-def]
+    def recorded(*args: Any, **kwargs: Any) -> race.RaceLine:
         line = real(*args, **kwargs)
-        calls.append(line.margins.gate_depth)
-        recorded.lines.append(line)
+        lines.append(line)
         return line
 
-    recorded.lines = []  # type: ignore[attr-defined]
     monkeypatch.setattr(pipeline, "optimise_race_line", recorded)
     said: list[str] = []
     result = plan_trajectory(_hairpin(), timing=TimingSpec(mode="race", pieces=2),
                              limits=get_vehicle("crazyflie").limits, clearance=CLEAR,
                              status=said.append)
-    assert calls[:2] == [True, False]
+    depth_rules = [line.margins.gate_depth if line.margins else None for line in lines[:2]]
+    assert depth_rules == [True, False]
     assert any("without the gate-depth rules" in m for m in said)
-    first, again = recorded.lines  # type: ignore[attr-defined]
+    first, again = lines[:2]
     kept = again if again.max_excess < first.max_excess else first
     assert result.race is not None and result.race.margins is not None
-    assert result.race.margins.gate_depth is kept.margins.gate_depth
+    assert result.race.margins.gate_depth is (kept is first)
 
 
 def test_a_start_back_through_the_opening_is_moved_around_the_frame() -> None:
@@ -187,11 +194,7 @@ def test_a_start_back_through_the_opening_is_moved_around_the_frame() -> None:
         "behind", (_gate(3.0, 0.0, 1.5, 0.0), _gate(1.5, 0.0, 1.5, 180.0)),
         start=StartPose((0.0, 0.0, 1.5), 0.0)))
     lim = get_vehicle("crazyflie").limits
-    opts = race.RaceOptions(pieces=3)
-    course = race._Course(track, CLEAR, opts, hover_point(track))
-    margins = opts.margins(lim, track, CLEAR)
-    obj = race._Objective(course, lim, race._Geometry(track, CLEAR, margins), opts, margins)
-    x = race._initial_guess(course, None, lim)
+    course, obj, x = _objective(track, lim)
 
     def backward_in_box(x: np.ndarray) -> int:
         traj = race._trajectory(obj, x)
