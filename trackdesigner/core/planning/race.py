@@ -1359,10 +1359,9 @@ class _Objective:
             J += Jd
             gT += np.einsum("nsa,nsa->n", gv, X[2] * self.s[None, :, None])
             gT += np.einsum("nsa,nsa->n", gpd, X[1] * self.s[None, :, None])
-            tp1 = T[:, None] ** (np.arange(NCOEF) - 1.0)  # (N, 8)
-            gc += np.einsum("sl,nsa->nla", self.B[1], gv) * tp1[:, :, None]
-            tp0 = T[:, None] ** np.arange(NCOEF, dtype=float)
-            gc += np.einsum("sl,nsa->nla", self.B[0], gpd) * tp0[:, :, None]
+            # tp[:, o] = T^(l - o): the same powers as the pointwise penalties'
+            gc += np.einsum("sl,nsa->nla", self.B[1], gv) * tp[:, 1, :, None]
+            gc += np.einsum("sl,nsa->nla", self.B[0], gpd) * tp[:, 0, :, None]
         Jg, w_depth = self._depths(T, coef, gc, gT)
         J += Jg
         worst = max(worst, w_dir, w_depth)
@@ -1643,8 +1642,8 @@ def _around_frames(obj: _Objective, x: FloatArray, clearance: ClearanceConfig) -
     plane to as far behind it, on the side (gate y or z, either sign; never into the ground)
     that its start and end points lean to; the optimiser takes it from there."""
     course = obj.course
-    gates = [g for g in course.track.gates if not g.is_sphere]
-    if not gates or course.free_junctions.size == 0:
+    gates = [g for g in course.track.gates if not g.is_sphere]  # obj's opening boxes' gates
+    if obj._box_rot.shape[0] == 0 or course.free_junctions.size == 0:
         return x
     traj = _trajectory(obj, x)
     T = np.exp(x[:course.N])
@@ -1653,7 +1652,6 @@ def _around_frames(obj: _Objective, x: FloatArray, clearance: ClearanceConfig) -
     first_piece = np.concatenate(([0], np.cumsum(K)[:-1]))
     seg_of_free = np.repeat(np.arange(course.S), K - 1)
     free = x[course.o_free:course.o_tail].reshape(-1, 3).copy()
-    depth = obj._box_half[:, 0] if obj._box_half.shape[0] else np.zeros(0)
     moved = False
     for s_idx in range(course.S):
         rows = np.flatnonzero(seg_of_free == s_idx)
@@ -1665,11 +1663,9 @@ def _around_frames(obj: _Objective, x: FloatArray, clearance: ClearanceConfig) -
         if t.size < 2:
             continue
         P, V = traj.evaluate_up_to(t, 1)
-        for k, g in enumerate(gates):
-            R = np.array(g.rotation)
-            c = np.array(g.position, dtype=float)
+        for k, g in enumerate(gates):  # the opening boxes of the no-backward rule
+            R, c, half = obj._box_rot[k], obj._box_centre[k], obj._box_half[k]
             loc = (P - c) @ R
-            half = np.array([depth[k], 0.5 * g.width_m, 0.5 * g.height_m])
             inside = np.all(np.abs(loc) <= half, axis=1)
             if not np.any(inside & (V @ R[:, 0] < 0.0)):
                 continue
@@ -1688,7 +1684,7 @@ def _around_frames(obj: _Objective, x: FloatArray, clearance: ClearanceConfig) -
             if best is None:
                 continue
             _, axis, off = best
-            ahead = depth[k] + AROUND_EXTRA_M
+            ahead = half[0] + AROUND_EXTRA_M
             xs = np.linspace(ahead, -ahead, rows.size) if rows.size > 1 else np.zeros(1)
             for r, xl in zip(rows, xs, strict=True):
                 local = np.zeros(3)
