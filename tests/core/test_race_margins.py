@@ -18,6 +18,7 @@ from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.margins import (
     HEADROOM_FRACTION,
     LAG_UNCERTAINTY,
+    TILT_CORRECTION_FRACTION,
     TILT_HEADROOM_FRACTION,
     TUBE_LAG_SCALE,
     RaceMargins,
@@ -27,6 +28,7 @@ from trackdesigner.core.planning.margins import (
 from trackdesigner.core.planning.minsnap import hover_point
 from trackdesigner.core.planning.pipeline import TimingSpec, plan_trajectory
 from trackdesigner.core.track.model import Gate, Pole, StartPose, Track, with_effective_start
+from trackdesigner.core.vehicle.dynamics import setpoint_tilt_limit_rad
 from trackdesigner.core.vehicle.params import VehicleLimits, get_vehicle
 
 CLEAR = ClearanceConfig(drone_radius_m=0.1)
@@ -83,6 +85,28 @@ def _objective(track: Track, lim: VehicleLimits
     margins = opts.margins(lim, track, CLEAR)
     obj = race._Objective(course, lim, race._Geometry(track, CLEAR, margins), opts, margins)
     return course, obj, race._initial_guess(course, None, lim)
+
+
+def test_the_line_keeps_the_headroom_at_both_rotor_ends_and_tilts_below_the_setpoint_bound(
+        ) -> None:
+    """What the race objective plans to for the cf21B_500 at the race margin (95 %): the
+    least loaded rotor at least the thrust headroom above its floor (not only the 5 % of the
+    range the margin leaves: at the floor the attitude loop has no torque to turn with), the
+    most loaded one that far below its top, and the tilt below the inner loop's setpoint
+    bound by the position loop's share, so the flight's corrections have room."""
+    v = get_vehicle("cf21B_500")
+    lim = v.limits
+    _, obj, _ = _objective(_hairpin(), lim)
+    h = obj.margins.thrust_headroom_mps2
+    span = lim.max_thrust_mps2 - lim.min_thrust_mps2
+    assert h > (1.0 - race.RaceOptions().limit_margin) * span  # the wider of the two here
+    bottom, top = obj.consts[11], obj.consts[10]
+    assert bottom == pytest.approx(lim.min_thrust_mps2 + h)
+    assert top <= lim.max_thrust_mps2 - h + 1e-9
+    planned_tilt = math.acos(obj.cos_tilt)
+    assert planned_tilt == pytest.approx((1.0 - TILT_HEADROOM_FRACTION) * lim.max_tilt_rad)
+    assert planned_tilt <= (setpoint_tilt_limit_rad(v)
+                            - TILT_CORRECTION_FRACTION * lim.max_tilt_rad + 1e-9)
 
 
 def test_the_margin_penalties_gradient_matches_finite_differences() -> None:

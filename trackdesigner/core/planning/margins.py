@@ -35,11 +35,17 @@ from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Track
+from trackdesigner.core.vehicle.dynamics import TILT_SETPOINT_FRACTION
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
-TILT_HEADROOM_FRACTION = 0.15  # of a declared tilt limit, kept for the loops: the line plans
-# to at most (1 - this) of it (the flight's corrections and the attitude loop's overshoot go
-# beyond the plan's tilt: the cf21B_500's lsy 2025/26 line planned to 38 deg flew to 44 deg)
+TILT_CORRECTION_FRACTION = 0.05  # of a declared tilt limit, between the line's tilt and the
+# inner loop's setpoint bound (TILT_SETPOINT_FRACTION of it): room for the position loop's
+# corrections (planned up to the setpoint bound itself, the cf21B_500's IROS 2022 line held its
+# setpoint at the bound for 0.4 s while the drone fell behind, and crashed braking)
+TILT_HEADROOM_FRACTION = 1.0 - TILT_SETPOINT_FRACTION + TILT_CORRECTION_FRACTION
+"""Of a declared tilt limit, kept for the loops: the line plans to at most (1 - this) of it
+(0.8). The setpoint bound keeps ``1 - TILT_SETPOINT_FRACTION`` for the attitude loop's
+overshoot, ``TILT_CORRECTION_FRACTION`` is the position loop's."""
 HEADROOM_FRACTION = 0.1  # of the thrust range (max - min) kept for the loops at each end
 LAG_UNCERTAINTY = 0.5  # of response_lag_s the flight does not compensate: the controllers lead
 # their acceleration command by the vehicle's lag (MPCConfig.lag_compensation), so the jerk

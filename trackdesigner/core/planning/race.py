@@ -1059,8 +1059,10 @@ class _Objective:
         self.consts = np.array([self.v_max, self.f_max, self.f_min, self.w_max,
                                 1.0 if self.tilted else 0.0, self.cos_tilt, self.kq, self.kl,
                                 min(self.fd_max, 1e12), limits.mixer_lever_m, self.f_max,
-                                limits.min_thrust_mps2 + (1.0 - m) * (
-                                    limits.max_thrust_mps2 - limits.min_thrust_mps2),
+                                # the least loaded rotor keeps the headroom too: at the
+                                # floor the attitude loop has no torque to turn with
+                                limits.min_thrust_mps2 + max((1.0 - m) * (
+                                    limits.max_thrust_mps2 - limits.min_thrust_mps2), h),
                                 min(margins.max_jerk_mps3, 1e12)])
         # Samples on normalised time: kappa + 1 uniform, plus a cluster at both ends (a gate's
         # frame is a few centimetres thick: near a passage the samples must be dense).
