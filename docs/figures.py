@@ -119,7 +119,7 @@ FIGURES: list[Figure] = [
            LSY_2526, slow=True),
     Figure("README.md", "IROS flies {lap_time_s:.2f} s with `--no-hover`",
            f"solve {T}iros2022_safe_control_gym.json --vehicle crazyflie --no-hover"),
-    Figure("README.md", "(preview 0.64 s: {lap_time_s:.2f} s)", SPLIT_S + " --pieces 1"),
+    Figure("README.md", "(preview 0.40 s: {lap_time_s:.2f} s)", SPLIT_S + " --pieces 1"),
     # --- docs/planner.md: the within-limits timing ------------------------------------------
     *(Figure("docs/planner.md",
              f"| {row} | {{lap_time_s:.2f}} s | {{within_limits.constant_lap_time_s:.2f}} s "
@@ -188,7 +188,7 @@ FIGURES: list[Figure] = [
            {"alphapilot": f"solve {T}alphapilot_2019_final_challenge.json",
             "togt": f"solve {T}uzh_split_s_togt_gates.json --vehicle cpc", "lsy": LSY_2526},
            slow=True),
-    Figure("docs/race.md", "of the Split-S task: {lap_time_s:.2f} s in 0.64 s",
+    Figure("docs/race.md", "of the Split-S task: {lap_time_s:.2f} s in 0.40 s",
            SPLIT_S + " --pieces 1"),
     Figure("docs/race.md", "the within-limits plan's {lap_time_s:.2f} s is {quarter:.2f} s.",
            f"solve {T}bit_fast_fly_n7_loop.json --vehicle cpc",

@@ -41,6 +41,7 @@ from trackdesigner.core.vehicle.inner import (
     mix,
     new_inner_state,
     pack_gains,
+    rate_control,
     run_attitude,
     run_inner,
     run_rates,
@@ -390,6 +391,41 @@ def test_cf21B_500_gains_are_crazyflows_mellinger_attitude_loop() -> None:
     t10, t90 = np.argmax(roll >= 0.1) * 1e-3, np.argmax(roll >= 0.9) * 1e-3
     assert t90 - t10 == pytest.approx(0.270, abs=0.01)
     assert roll.max() < 1.005
+
+
+def test_the_firmwares_sine_error_and_torque_clip() -> None:
+    """``attitude_error_sine`` makes the attitude error ``2 sin(a)`` where ours is ``4 sin(a/2)``
+    (the firmware's ``vee(R_des^T R - R^T R_des)`` against our rotation-vector-like law, at
+    crazyflow's kp_att = 2 kR / kw); the rate loop's output is clipped to
+    ``max_angular_acceleration_rad_s2`` before the inertia, and the cf21B_500 has both."""
+    g = replace(default_gains(RACER), max_rate_rad_s=(1e3, 1e3, 1e3))
+    plain, sine = pack_gains(g), pack_gains(replace(g, attitude_error_sine=True))
+    level, w0 = quat_from_euler_zyx(0.0, 0.0, 0.0), np.zeros(3)
+    for deg in (5.0, 40.0, 68.0, 120.0):
+        a = math.radians(deg)
+        for axis in range(3):
+            angles = [0.0, 0.0, 0.0]
+            angles[axis] = a
+            p = attitude_control(level, w0, angles[0], angles[1], angles[2], 0.0, plain)[axis]
+            s = attitude_control(level, w0, angles[0], angles[1], angles[2], 0.0, sine)[axis]
+            assert p == pytest.approx(25.0 * 2 * math.sin(a / 2), rel=1e-9)
+            assert s == pytest.approx(25.0 * math.sin(a), rel=1e-9)
+    # the clip: a rate step that asks for more than the bound gets the bound
+    clipped = replace(g, max_angular_acceleration_rad_s2=(50.0, 60.0, 70.0))
+    ctrl = new_inner_state()
+    torque = rate_control(np.zeros(3), np.array([5.0, -5.0, 5.0]), ctrl, DT,
+                          pack_vehicle(RACER), pack_gains(clipped))
+    np.testing.assert_allclose(torque, np.array([50.0, -60.0, 70.0]) * RACER.inertia_kg_m2)
+    with pytest.raises(ValueError, match="max_angular_acceleration_rad_s2"):
+        replace(g, max_angular_acceleration_rad_s2=(1.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="attitude_error_sine"):
+        replace(g, attitude_error_sine=1)  # type: ignore[arg-type]
+    cfb = default_gains(CF21B_500)
+    assert cfb.attitude_error_sine and not default_gains(CRAZYFLIE).attitude_error_sine
+    # torque_pwm_max 32000 PWM units through the mixer: 276 rad/s^2 about roll
+    assert cfb.max_angular_acceleration_rad_s2[0] == pytest.approx(
+        2 * 0.2 / 65535 * 0.035355 / 25e-6 * 32000)
+    assert default_gains(RACER).max_angular_acceleration_rad_s2 == (math.inf,) * 3
 
 
 def test_acceleration_lag_is_the_slowest_inner_pole() -> None:

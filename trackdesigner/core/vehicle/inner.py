@@ -12,11 +12,13 @@ wxyz body -> world, SI units, radians.
   error it is ``2 sign(q_err.w) vec(q_err)``). A large yaw error, which a vehicle with a low
   yaw-rate limit corrects slowly, never turns into roll or pitch commands. Then
   ``rate_sp = kp e + kd (ff - w) + ff`` with the body-rate feed-forward ``ff`` (3,), clipped
-  per axis to ``max_rate_rad_s``.
+  per axis to ``max_rate_rad_s``. With ``attitude_error_sine`` (the cf21B_500's, as the
+  Crazyflie firmware) the tilt and yaw parts are scaled by the cosines of their half angles.
 * Rate loop (every step): ``e = rate_sp - w``; torque ``= J (kp e + ki int(e) + kd d) + w x J w``
   with the derivative on the measurement ``d = -(w - w_prev) / dt`` (no kick when the setpoint
   steps). Anti-windup: ``ki int(e)`` is clamped per axis to ``rate_integral_limit_rad_s2`` and
-  the integrator is frozen while the mixer saturates.
+  the integrator is frozen while the mixer saturates. The PID's output (rad/s^2) is clipped per
+  axis to ``max_angular_acceleration_rad_s2`` (inf for all presets but the cf21B_500).
 * Mixer: ``w^2 = A^-1 [T, tau]``. When a rotor leaves ``[w_min^2, w_max^2]`` the priorities are
   roll/pitch torque (scaled down only if its spread alone exceeds the range), then collective
   thrust (shifted so roll/pitch fit; this raises thrust near zero, "air mode"), then yaw torque
@@ -40,7 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import TypedDict
+from typing import NotRequired, TypedDict
 
 import numpy as np
 from numba import njit
@@ -95,7 +97,9 @@ G_ATT_KP = 12  # (3) 1/s
 G_ATT_KD = 15  # (3) dimensionless
 G_MAX_RATE = 18  # (3) rad/s
 G_ATT_PERIOD = 21  # attitude period, physics steps (as float)
-GAINS_SIZE = 22
+G_ATT_SINE = 22  # 1.0: the attitude error scaled by cos(angle / 2) (the firmware's sin law)
+G_MAX_ANG_ACC = 23  # (3) bound on the rate PID's angular acceleration, rad/s^2 (inf: none)
+GAINS_SIZE = 26
 
 _MODE_ACCEL, _MODE_ATTITUDE, _MODE_RATES = 0, 1, 2
 MODE_ACCEL = _MODE_ACCEL  # run_steps' mode for a world acceleration command
@@ -119,6 +123,12 @@ class InnerLoopGains:
         attitude_period_steps: The attitude loop runs every this many physics steps. Default 2
             (500 Hz at 1 kHz physics): ~100x the attitude bandwidth (kp 25 1/s, ~4 Hz); steps
             with 1, 2 or 4 settle within 10 ms of each other (``tune_attitude.py --period``).
+        attitude_error_sine: Scale the attitude error by ``cos(angle / 2)`` (tilt and yaw
+            parts by their own angles), so that it grows as ``sin(angle)``, not as
+            ``2 sin(angle / 2)``: the Crazyflie firmware's Mellinger error
+            ``vee(R_des^T R - R^T R_des)``, weaker on large errors (0.83x at 68 deg).
+        max_angular_acceleration_rad_s2: Bound per axis on the rate PID's output before the
+            inertia (the firmware's clip of its torque command), rad/s^2; inf: none.
     """
 
     rate_kp_per_s: Vec3
@@ -129,10 +139,23 @@ class InnerLoopGains:
     attitude_kd: Vec3
     max_rate_rad_s: Vec3
     attitude_period_steps: int = 2
+    attitude_error_sine: bool = False
+    max_angular_acceleration_rad_s2: Vec3 = (math.inf, math.inf, math.inf)
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "attitude_error_sine":
+                if not isinstance(value, bool):
+                    raise ValueError(f"{f.name}: must be true or false, got {value!r}")
+                continue
+            if f.name == "max_angular_acceleration_rad_s2":
+                vec = tuple(float(v) for v in value)
+                if len(vec) != 3 or not all(v > 0 for v in vec):  # NaN fails too
+                    raise ValueError(f"{f.name}: must be 3 positive numbers (inf: no bound), "
+                                     f"got {value}")
+                object.__setattr__(self, f.name, vec)
+                continue
             if f.name == "attitude_period_steps":
                 if isinstance(value, bool) or int(value) != value or value < 1:
                     raise ValueError(f"{f.name}: must be a positive integer, got {value!r}")
@@ -157,6 +180,8 @@ class _TunedGains(TypedDict):
     rate_integral_limit_rad_s2: Vec3
     attitude_kp_per_s: Vec3
     attitude_kd: Vec3
+    attitude_error_sine: NotRequired[bool]
+    max_angular_acceleration_rad_s2: NotRequired[Vec3]
 
 
 _TUNED: dict[str, _TunedGains] = {
@@ -191,8 +216,10 @@ def _mellinger_equivalent() -> _TunedGains:
     121-152: kR (70000, 70000, 60000), kw (20000, 20000, 12000), ki_m (0, 0, 500), kd_omega
     (200, 200, 0), int_err_max (1, 1, 1500), pwm_max 65535, thrust_max 0.2 N, L 0.035355 m,
     thrust2torque 5.939e-3 m); dynamics/first_principles/params.toml [cf21B_500] (lines
-    112-124: J, rpm2thrust, rpm2torque). Not modelled: crazyflow's clip of ``|tau_pwm|`` at
-    torque_pwm_max 32000 (276 rad/s^2 roll), reached only by steps above ~13 deg.
+    112-124: J, rpm2thrust, rpm2torque). Its two nonlinearities too: the error grows as
+    ``sin(angle)`` (``attitude_error_sine``), and ``|tau_pwm|`` is clipped at torque_pwm_max
+    32000 (params.toml line 139; ``c`` times it: 276 rad/s^2 roll, reached by steps above ~13
+    deg). Both matter where the setpoint reverses: a 1 m step's pitch goes from +32 to -32 deg.
     """
     pwm_n = 0.2 / 65535.0  # thrust_max / pwm_max, N per PWM unit
     arm_m, (jxx, jyy, jzz) = 0.035355, CF21B_500.inertia_kg_m2
@@ -204,13 +231,17 @@ def _mellinger_equivalent() -> _TunedGains:
     k_r, k_w = (7e4, 7e4, 6e4), (2e4, 2e4, 1.2e4)
     ki_m, kd_w = (0.0, 0.0, 500.0), (200.0, 200.0, 0.0)
     int_max = (1.0, 1.0, 1500.0)
+    torque_max = 32000.0  # torque_pwm_max, PWM units
     kp_att = tuple(2 * k_r[j] / k_w[j] for j in range(3))
     return _TunedGains(
         rate_kp_per_s=(c[0] * k_w[0], c[1] * k_w[1], c[2] * k_w[2]),
         rate_ki_per_s2=(0.0, 0.0, 2 * c[2] * ki_m[2] / kp_att[2]),
         rate_kd=(c[0] * kd_w[0], c[1] * kd_w[1], c[2] * kd_w[2]),
         rate_integral_limit_rad_s2=(0.0, 0.0, 2 * c[2] * ki_m[2] * int_max[2]),
-        attitude_kp_per_s=(kp_att[0], kp_att[1], kp_att[2]), attitude_kd=(0.0, 0.0, 0.0))
+        attitude_kp_per_s=(kp_att[0], kp_att[1], kp_att[2]), attitude_kd=(0.0, 0.0, 0.0),
+        attitude_error_sine=True,
+        max_angular_acceleration_rad_s2=(c[0] * torque_max, c[1] * torque_max,
+                                         c[2] * torque_max))
 
 
 _TUNED["cf21B_500"] = _mellinger_equivalent()
@@ -291,6 +322,8 @@ def pack_gains(gains: InnerLoopGains) -> FloatArray:
             (G_MAX_RATE, gains.max_rate_rad_s)):
         g[start:start + 3] = value
     g[G_ATT_PERIOD] = gains.attitude_period_steps
+    g[G_ATT_SINE] = 1.0 if gains.attitude_error_sine else 0.0
+    g[G_MAX_ANG_ACC:G_MAX_ANG_ACC + 3] = gains.max_angular_acceleration_rad_s2
     return g
 
 
@@ -318,6 +351,10 @@ def _attitude_into(q: FloatArray, w: FloatArray, q_des: FloatArray, rate_ff: Flo
         yaw_err = 2.0 * ez / n if ew >= 0.0 else -2.0 * ez / n
     else:  # a half turn about an axis in the body x-y plane: all tilt
         tx, ty, yaw_err = ex, ey, 0.0
+    if gains[G_ATT_SINE] != 0.0:  # 2 sin(a/2) -> sin(a): times cos(a/2), tilt and yaw apart
+        c_tilt = min(n, 1.0)
+        c_yaw = abs(ew) / n if n > 1e-12 else 1.0
+        tx, ty, yaw_err = tx * c_tilt, ty * c_tilt, yaw_err * c_yaw
     err = (2.0 * tx, 2.0 * ty, yaw_err)
     for j in range(3):
         ff = rate_ff[j]
@@ -370,7 +407,9 @@ def _rate_into(w: FloatArray, rate_sp: FloatArray, ctrl: FloatArray, dt_s: float
         ctrl[C_RATE_INT + j] = integ
         d = 0.0 if first else -(w[j] - ctrl[C_PREV_RATE + j]) / dt_s
         ctrl[C_PREV_RATE + j] = w[j]
-        out[j] = gains[G_RATE_KP + j] * e + ki * integ + gains[G_RATE_KD + j] * d  # rad/s^2
+        acc = gains[G_RATE_KP + j] * e + ki * integ + gains[G_RATE_KD + j] * d  # rad/s^2
+        lim = gains[G_MAX_ANG_ACC + j]
+        out[j] = min(max(acc, -lim), lim)
     ixx, iyy, izz = params[dyn.P_INERTIA], params[dyn.P_INERTIA + 1], params[dyn.P_INERTIA + 2]
     jwx, jwy, jwz = ixx * w[0], iyy * w[1], izz * w[2]
     out[0] = ixx * out[0] + (w[1] * jwz - w[2] * jwy)
