@@ -4,6 +4,7 @@ penalties (gate depth, no backward pass, speed tube, headroom, jerk) and certifi
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -207,6 +208,40 @@ def test_a_line_left_beyond_the_limits_is_planned_again_without_the_depth_rules(
     kept = again if again.max_excess < first.max_excess else first
     assert result.race is not None and result.race.margins is not None
     assert result.race.margins.gate_depth is (kept is first)
+
+
+def test_a_line_left_above_its_planned_tilt_is_slowed_down_to_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Penalty rounds that run out of iterations can leave a line above the tilt it was
+    planned to (lsy summer 2025: 35 deg against 32). Forced here by flying the optimiser's
+    line 15 % faster: the pipeline slows it down uniformly until its tilt is within the
+    planned one (``pipeline.PLANNED_TILT_TOLERANCE_RAD``), and no further."""
+    from trackdesigner.core.planning import pipeline
+    from trackdesigner.core.planning.feasibility import check_feasibility
+    real = pipeline.optimise_race_line
+    raw: list[race.RaceLine] = []
+
+    def hurried(*args: Any, **kwargs: Any) -> race.RaceLine:
+        line = real(*args, **kwargs)
+        fast = replace(line, trajectory=pipeline.time_scaled(line.trajectory, 0.85))
+        raw.append(fast)
+        return fast
+
+    monkeypatch.setattr(pipeline, "optimise_race_line", hurried)
+    lim = get_vehicle("crazyflie").limits
+    result = plan_trajectory(_hairpin(), timing=TimingSpec(mode="race", pieces=2), limits=lim,
+                             clearance=CLEAR)
+    assert result.race is not None and result.race.margins is not None
+    planned = result.race.margins.planned_tilt_rad(lim.max_tilt_rad, 0.95)
+    assert planned == pytest.approx(0.8 * lim.max_tilt_rad)
+    before = check_feasibility(raw[-1].trajectory, lim).max_tilt_rad
+    after = check_feasibility(result.trajectory, lim).max_tilt_rad
+    assert before > planned + pipeline.PLANNED_TILT_TOLERANCE_RAD  # the forced excess
+    assert after <= planned + pipeline.PLANNED_TILT_TOLERANCE_RAD
+    assert after > planned - math.radians(1.0)  # slowed to the bound, not beyond
+    assert result.stretch > 1.0
+    assert result.trajectory.duration_s == pytest.approx(
+        raw[-1].trajectory.duration_s * result.stretch)
 
 
 def test_a_start_back_through_the_opening_is_moved_around_the_frame() -> None:

@@ -103,6 +103,12 @@ class RaceMargins:
         """How far past (before) a gate's plane the line must reach at ``speed``, m."""
         return half_depth_m + self.tube_m(speed)
 
+    def planned_tilt_rad(self, max_tilt_rad: float, limit_margin: float) -> float:
+        """The tilt a line is planned to under a declared limit ``max_tilt_rad`` (rad) at
+        ``limit_margin``: the lower of the limit times the margin and the limit less the
+        headroom, rad."""
+        return min(max_tilt_rad * limit_margin, max_tilt_rad - self.tilt_headroom_rad)
+
     def as_record(self) -> dict[str, float | bool | None]:
         """The margins with units in their keys (JSON: inf as None)."""
         def fin(x: float) -> float | None:

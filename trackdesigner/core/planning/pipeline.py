@@ -55,6 +55,10 @@ from trackdesigner.core.vehicle.params import VehicleLimits
 
 DEFAULT_SPEED_MPS = 8.0
 MAX_STRETCH_ROUNDS = 20
+PLANNED_TILT_TOLERANCE_RAD = 0.5 * np.pi / 180.0
+"""A race line may exceed the tilt it was planned to by this before it is slowed down, rad."""
+TILT_STRETCH_MARGIN = 1.005
+"""The tilt stretch's factor over the one its samples need (the check samples every 10 ms)."""
 REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
 TIMING_MODES = ("speed", "optimize", "limits", "race")
 RACE_LIMIT_MARGIN = 0.95  # the race line's default margin (the controller keeps authority)
@@ -420,6 +424,26 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         stretch *= lam
         traj = with_yaw(time_scaled(line.trajectory, stretch), yaw, track)
         report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    if limits.tilt_limited:
+        # Penalty rounds that run out of iterations can leave the line above the tilt it was
+        # planned to (lsy summer 2025's cf21B_500 line: 35 deg against 32, above the inner
+        # loop's 34 deg setpoint bound; our flight fell behind and hit gate 3's frame), so it
+        # is slowed down uniformly until it is within that tilt (the path stays put).
+        margins = line.margins if line.margins is not None else options.margins(limits)
+        bound = margins.planned_tilt_rad(limits.max_tilt_rad, options.limit_margin)
+        planned = replace(limits, max_tilt_rad=bound + PLANNED_TILT_TOLERANCE_RAD)
+        stretched = False
+        for _ in range(MAX_STRETCH_ROUNDS):
+            tilt = check_feasibility(traj, planned)
+            lam = max((f for kind, f in tilt.required_stretch if kind is ViolationKind.TILT),
+                      default=1.0)
+            if lam <= 1.0:
+                break
+            stretch *= lam * TILT_STRETCH_MARGIN
+            traj = with_yaw(time_scaled(line.trajectory, stretch), yaw, track)
+            stretched = True
+        if stretched:
+            report = check_feasibility(traj, limits, track=track, clearance=clearance)
     sol = Solution(traj, traj.cost, "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))
     # the final line (stretched as flown) against the margins it was planned with

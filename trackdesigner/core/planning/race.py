@@ -1050,8 +1050,7 @@ class _Objective:
                          min(limits.min_thrust_mps2 + h, 0.5 * GRAVITY_MPS2))
         self.w_max = limits.max_body_rate_rad_s * m
         self.tilted = limits.max_tilt_rad < math.pi - 1e-9
-        self.cos_tilt = math.cos(min(limits.max_tilt_rad * m,
-                                     limits.max_tilt_rad - margins.tilt_headroom_rad))
+        self.cos_tilt = math.cos(margins.planned_tilt_rad(limits.max_tilt_rad, m))
         self.kq = limits.quadratic_drag_per_m
         self.kl = limits.linear_drag_per_s
         self.geometry = geometry
