@@ -21,7 +21,7 @@ from trackdesigner.core.control.mpc import (
 from trackdesigner.core.errors import InvalidOptionError
 from trackdesigner.core.planning.pipeline import RACE_LIMIT_MARGIN, TimingSpec, plan_trajectory
 from trackdesigner.core.sim.simulation import Termination, simulate
-from trackdesigner.core.vehicle.dynamics import TILT_SETPOINT_FRACTION
+from trackdesigner.core.vehicle.dynamics import THRUST_HEADROOM_FRACTION, TILT_SETPOINT_FRACTION
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle, get_vehicle
 
 from .helpers import curve_track
@@ -279,6 +279,29 @@ def test_inverted_reference_is_tracked_without_a_tilt_limit() -> None:
     f = mpc._plan[:3] + np.array([0.0, 0.0, GRAVITY_MPS2])
     assert mpc.solver_calls == 1 and not out.fallback
     assert -f[2] == pytest.approx(MIN_SPECIFIC_THRUST_MPS2, abs=1e-3)
+
+
+def test_under_a_tilt_limit_the_mpc_keeps_the_thrust_above_the_rotors_floor() -> None:
+    """A tilt-limited vehicle's MPC commands at least the rotors' floor plus the loops'
+    headroom of vertical thrust (near the floor the attitude loop cannot stop a rotation: the
+    cf21B_500's IROS 2022 flight tilted past its limit there): far above a hovering
+    reference, where it would fall, it falls at that floor and no faster."""
+    cfb = get_vehicle("cf21B_500")
+    lim = cfb.limits
+    floor = lim.min_thrust_mps2 + THRUST_HEADROOM_FRACTION * (lim.max_thrust_mps2
+                                                               - lim.min_thrust_mps2)
+    assert ControlLimits.of(cfb).thrust_floor_mps2 == pytest.approx(floor)
+    assert MIN_SPECIFIC_THRUST_MPS2 < floor < 0.5 * GRAVITY_MPS2
+    assert ControlLimits.of(CPC).thrust_floor_mps2 == 0.0  # no tilt limit: the ball's rules
+    mpc = MPCController(cfb)
+    N = mpc.horizon_steps
+    states = np.zeros((N + 1, 7))
+    states[:, 2] = 1.0
+    h = Horizon(states, np.zeros((N + 1, 4)))
+    out = mpc.control(states[0] + [0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0], ref_at(h), h)
+    f = mpc._plan[:3] + np.array([0.0, 0.0, GRAVITY_MPS2])
+    assert mpc.solver_calls == 1 and not out.fallback
+    assert f[2] == pytest.approx(floor, abs=1e-3)
 
 
 def test_failed_solves_fall_back_and_are_counted() -> None:

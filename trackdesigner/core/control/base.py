@@ -15,7 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from trackdesigner.core.geometry.types import FloatArray
-from trackdesigner.core.vehicle.params import Vehicle
+from trackdesigner.core.vehicle.dynamics import THRUST_HEADROOM_FRACTION
+from trackdesigner.core.vehicle.params import GRAVITY_MPS2, Vehicle
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,13 @@ class Horizon:
 @dataclass(frozen=True)
 class ControlLimits:
     """Bounds on the flat input from the vehicle: tilt of ``a + g e_z`` (rad; pi: none),
-    thrust (m/s^2), yaw rate (rad/s)."""
+    thrust (m/s^2), yaw rate (rad/s); ``thrust_floor_mps2``: under a tilt limit, the least
+    vertical specific thrust the MPC commands (m/s^2; 0: only the MPC's own minimum)."""
 
     max_thrust_mps2: float
     max_tilt_rad: float
     max_yaw_rate_rad_s: float
+    thrust_floor_mps2: float = 0.0
 
     @property
     def tilt_limited(self) -> bool:
@@ -74,9 +77,17 @@ class ControlLimits:
         """The vehicle's declared limits (the inner loop holds its tilt setpoint to a share
         of the tilt limit, :func:`~trackdesigner.core.vehicle.dynamics.setpoint_tilt_limit_rad`:
         given that share, the MPC held the lsy 2025/26 line's corrections to nothing and
-        crashed it at gate 4)."""
+        crashed it at gate 4). Under a tilt limit the thrust floor is the rotors' minimum
+        plus ``THRUST_HEADROOM_FRACTION`` of the range, at most half g: the cf21B_500's
+        IROS 2022 race line, flown with the MPC free down to 0.5 m/s^2, had its rotors on
+        their floor while turning and tilted to 41.6 deg (limit 40); with the floor, 37.4."""
+        floor = 0.0
+        if vehicle.tilt_limited:
+            lim = vehicle.limits
+            floor = min(lim.min_thrust_mps2 + THRUST_HEADROOM_FRACTION * (
+                lim.max_thrust_mps2 - lim.min_thrust_mps2), 0.5 * GRAVITY_MPS2)
         return ControlLimits(vehicle.max_thrust_mps2, vehicle.max_tilt_rad,
-                             vehicle.max_body_rates_rad_s[2])
+                             vehicle.max_body_rates_rad_s[2], floor)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ as linear inequalities that are an *inscribed* polyhedron of the set the vehicle
 
 * A vehicle with a tilt limit (up to 90 deg; a limit between 90 deg and pi is treated as
   90 deg, the largest convex cone inside it): the set {tilt <= max tilt, |f| <= max thrust,
-  f_z >= f_min}. For ``AZIMUTHS`` directions n_i in the horizontal plane the radial part
+  f_z >= f_min} (f_min: the rotors' floor plus the loops' headroom, ``ControlLimits.of``).
+  For ``AZIMUTHS`` directions n_i in the horizontal plane the radial part
   ``r_i = n_i . f_xy / cos(pi / AZIMUTHS)`` (>= |f_xy| for the nearest n_i) must lie in the
   (r, f_z) polygon inscribed in the cone-and-sphere section (``CHORDS`` chords of the thrust
   sphere). It gives away at most 1 - cos(pi/8) = 7.6 % of the tilt range.
@@ -165,7 +166,8 @@ def prediction_matrices(A: FloatArray, B: FloatArray, N: int) -> tuple[FloatArra
 def thrust_polyhedron(limits: ControlLimits) -> tuple[FloatArray, FloatArray]:
     """Rows G (rows, 3) and bounds h with ``G f <= h`` inscribed in the set of specific thrusts
     f (m/s^2) the vehicle can produce within its tilt and thrust limits: the tilt cone (with
-    ``f_z >= MIN_SPECIFIC_THRUST_MPS2``) where the vehicle has a tilt limit, else the thrust
+    ``f_z`` at least ``MIN_SPECIFIC_THRUST_MPS2`` and the limits' ``thrust_floor_mps2``) where
+    the vehicle has a tilt limit, else the thrust
     ball (:func:`ball_polyhedron`; the lower bound is then per step, along the reference)."""
     if not limits.tilt_limited:
         return ball_polyhedron(limits.max_thrust_mps2)
@@ -183,7 +185,7 @@ def thrust_polyhedron(limits: ControlLimits) -> tuple[FloatArray, FloatArray]:
             rows.append([*(n * math.sin(mid)), math.cos(mid)])
             rhs.append(tmax * math.cos(0.5 * tilt / CHORDS))
     rows.append([0.0, 0.0, -1.0])
-    rhs.append(-MIN_SPECIFIC_THRUST_MPS2)
+    rhs.append(-max(MIN_SPECIFIC_THRUST_MPS2, limits.thrust_floor_mps2))
     return np.array(rows), np.array(rhs)
 
 

@@ -35,7 +35,7 @@ from trackdesigner.core.geometry.types import FloatArray
 from trackdesigner.core.planning.clearance import ClearanceConfig
 from trackdesigner.core.planning.trajectory import Trajectory
 from trackdesigner.core.track.model import Track
-from trackdesigner.core.vehicle.dynamics import TILT_SETPOINT_FRACTION
+from trackdesigner.core.vehicle.dynamics import THRUST_HEADROOM_FRACTION, TILT_SETPOINT_FRACTION
 from trackdesigner.core.vehicle.params import GRAVITY_MPS2, VehicleLimits
 
 TILT_CORRECTION_FRACTION = 0.05  # of a declared tilt limit, between the line's tilt and the
@@ -46,7 +46,7 @@ TILT_HEADROOM_FRACTION = 1.0 - TILT_SETPOINT_FRACTION + TILT_CORRECTION_FRACTION
 """Of a declared tilt limit, kept for the loops: the line plans to at most (1 - this) of it
 (0.8). The setpoint bound keeps ``1 - TILT_SETPOINT_FRACTION`` for the attitude loop's
 overshoot, ``TILT_CORRECTION_FRACTION`` is the position loop's."""
-HEADROOM_FRACTION = 0.1  # of the thrust range (max - min) kept for the loops at each end
+HEADROOM_FRACTION = THRUST_HEADROOM_FRACTION  # of the thrust range kept at each end (0.1)
 LAG_UNCERTAINTY = 0.5  # of response_lag_s the flight does not compensate: the controllers lead
 # their acceleration command by the vehicle's lag (MPCConfig.lag_compensation), so the jerk
 # bound covers only the share of the lag that is not known (a lead 25 % short already fails

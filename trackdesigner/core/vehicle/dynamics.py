@@ -96,6 +96,13 @@ setpoints held at its 40 deg, flown to 44.5 deg), so the setpoint keeps this sha
 flight the limit."""
 
 
+THRUST_HEADROOM_FRACTION = 0.1
+"""Of the thrust range (max - min), what the loops keep at each end: a race line plans within
+it (``margins.HEADROOM_FRACTION``), and under a tilt limit the MPC commands no less vertical
+thrust than the floor plus it (``ControlLimits.thrust_floor_mps2``): near the rotors' floor the
+attitude loop has no torque to stop a rotation."""
+
+
 def setpoint_tilt_limit_rad(vehicle: Vehicle) -> float:
     """The tilt the inner loop bounds its thrust direction to, rad: ``TILT_SETPOINT_FRACTION``
     of a declared limit, pi (none) without one."""
