@@ -57,8 +57,6 @@ DEFAULT_SPEED_MPS = 8.0
 MAX_STRETCH_ROUNDS = 20
 PLANNED_TILT_TOLERANCE_RAD = 0.5 * np.pi / 180.0
 """A race line may exceed the tilt it was planned to by this before it is slowed down, rad."""
-TILT_STRETCH_MARGIN = 1.005
-"""The tilt stretch's factor over the one its samples need (the check samples every 10 ms)."""
 REPAIR_TIMING_ROUNDS = 4  # timing -> repair rounds at most (then a last timing)
 TIMING_MODES = ("speed", "optimize", "limits", "race")
 RACE_LIMIT_MARGIN = 0.95  # the race line's default margin (the controller keeps authority)
@@ -416,34 +414,28 @@ def _plan_race(track: Track, planner: MinSnapPlanner, timing: TimingSpec,
         yaw = "zero"
         traj = with_yaw(line.trajectory, yaw, track)
         report = check_feasibility(traj, limits, track=track, clearance=clearance)
+    # Where a limit is still exceeded the line is slowed down uniformly (the path stays put).
+    # Under a tilt limit it is held to the tilt it was planned to, not only to the limit:
+    # penalty rounds that run out of iterations can leave it above (lsy summer 2025's
+    # cf21B_500 line: 35 deg against 32, above the inner loop's 34 deg setpoint bound; our
+    # flight fell behind and hit gate 3's frame).
+    held, own = limits, report
+    if limits.tilt_limited:
+        margins = line.margins if line.margins is not None else options.margins(limits)
+        bound = margins.planned_tilt_rad(limits.max_tilt_rad, options.limit_margin)
+        held = replace(limits, max_tilt_rad=min(limits.max_tilt_rad,
+                                                bound + PLANNED_TILT_TOLERANCE_RAD))
+        report = check_feasibility(traj, held, track=track, clearance=clearance)
     stretch = 1.0
     for _ in range(MAX_STRETCH_ROUNDS):
         if report.within_limits:
             break
-        lam = stretch_factor_estimate(report)
-        stretch *= lam
+        stretch *= stretch_factor_estimate(report)
         traj = with_yaw(time_scaled(line.trajectory, stretch), yaw, track)
-        report = check_feasibility(traj, limits, track=track, clearance=clearance)
-    if limits.tilt_limited:
-        # Penalty rounds that run out of iterations can leave the line above the tilt it was
-        # planned to (lsy summer 2025's cf21B_500 line: 35 deg against 32, above the inner
-        # loop's 34 deg setpoint bound; our flight fell behind and hit gate 3's frame), so it
-        # is slowed down uniformly until it is within that tilt (the path stays put).
-        margins = line.margins if line.margins is not None else options.margins(limits)
-        bound = margins.planned_tilt_rad(limits.max_tilt_rad, options.limit_margin)
-        planned = replace(limits, max_tilt_rad=bound + PLANNED_TILT_TOLERANCE_RAD)
-        stretched = False
-        for _ in range(MAX_STRETCH_ROUNDS):
-            tilt = check_feasibility(traj, planned)
-            lam = max((f for kind, f in tilt.required_stretch if kind is ViolationKind.TILT),
-                      default=1.0)
-            if lam <= 1.0:
-                break
-            stretch *= lam * TILT_STRETCH_MARGIN
-            traj = with_yaw(time_scaled(line.trajectory, stretch), yaw, track)
-            stretched = True
-        if stretched:
-            report = check_feasibility(traj, limits, track=track, clearance=clearance)
+        report = check_feasibility(traj, held, track=track, clearance=clearance)
+    if held is not limits:  # the record's report is against the vehicle's own limits
+        report = own if stretch == 1.0 else check_feasibility(traj, limits, track=track,
+                                                              clearance=clearance)
     sol = Solution(traj, traj.cost, "race", np.zeros((0, 0, 3)), np.zeros(0),
                    np.zeros(0, dtype=int))
     # the final line (stretched as flown) against the margins it was planned with
